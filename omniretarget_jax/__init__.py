@@ -1,0 +1,1 @@
+"""omniretarget-jax: interaction-preserving humanoid motion retargeting in JAX."""

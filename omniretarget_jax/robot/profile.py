@@ -1,0 +1,228 @@
+"""Robot profiles: one JSON file per robot, normalised into one flat dict.
+
+Two schemas are accepted.
+
+Flat::
+
+    {"name": "unitree_g1",
+     "urdf_path": "pkg://some_package/path/robot.xml",     # or a path; required
+     "joint_mapping": {"Pelvis": "pelvis", ...},          # source target -> robot body; required
+     "robot_height": null,                                # metres, null = detect from the model
+     "source_target_names": ["Pelvis", ...],              # alias: "smplx_joint_names"
+     "height_estimation": {"head": "Head", "feet": ["L_Foot", "R_Foot"], "head_top_offset": 0.12},
+     "base_orientation": {"pelvis": "Pelvis", "left_hip": "L_Hip", "right_hip": "R_Hip",
+                          "spine": "Spine3"},
+     "link_offset_config": {"left_ankle_roll_link": [0.05, 0.0, -0.03]},
+     "retargeting": {"penetration_resolver": "hard_constraint", ...}}
+
+Nested::
+
+    {"robot": {"name": ..., "urdf_path" (or "model_path"): ..., "robot_height": ...,
+               "link_offset_config": {...}},
+     "retargeting": {"solver": {...}, ...},
+     "active_source": "smplx",
+     "source": [{"name": "smplx", "type": "smplx", "joint_mapping": {...},
+                 "source_target_names": [...], "height_estimation": {...},
+                 "base_orientation": {...}}, ...]}
+
+In the nested schema the robot keys (name, urdf_path/model_path, robot_height,
+link_offset_config) are looked up in the robot block, then at the top level; the source keys
+(joint_mapping, source_target_names, height_estimation, base_orientation) in the selected
+source entry, then the robot block, then the top level. The source entry is picked by the
+``source`` argument (matching an entry's name or type), else by ``active_source``, else the
+first entry. ``retargeting.solver``
+keys are merged flat into ``retargeting`` (a solver key wins over a same-named outer key).
+
+Model path values: ``pkg://<python package>/<path inside it>``, an absolute path, or a path
+relative to the profile file's folder.
+
+link_offset_config: ``{"<robot body name>": [dx, dy, dz]}``, the offset (metres) of the mapped
+point from the body's origin, in the body's frame. One offset per body, so two source targets
+mapped to one body share its point.
+
+The normalised dict has the keys: name, urdf_path (absolute, existing), joint_mapping,
+robot_height (float or None), source_target_names (list or None), height_estimation,
+base_orientation, link_offset_config (dicts or None), retargeting (dict), profile_path.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import importlib.util
+import json
+from pathlib import Path
+from typing import Any
+
+PKG_SCHEME = "pkg://"
+
+
+def default_profile_path() -> Path:
+    """The shipped Unitree G1 profile."""
+    return Path(str(importlib.resources.files("robot_models"))) / "unitree_g1" / "unitree_g1.json"
+
+
+def resolve_model_path(value: str, base_dir: Path) -> Path:
+    """Absolute path of a model-path value (``pkg://package/rel``, absolute, or base_dir-relative).
+
+    Raises FileNotFoundError when the package or the file does not exist.
+    """
+    if value.startswith(PKG_SCHEME):
+        package, _, rel = value[len(PKG_SCHEME) :].partition("/")
+        try:
+            spec = importlib.util.find_spec(package)
+        except (ImportError, ValueError):
+            spec = None
+        if spec is None or not spec.submodule_search_locations:
+            raise FileNotFoundError(f"{value!r}: no installed Python package named {package!r}")
+        root = Path(list(spec.submodule_search_locations)[0])
+        path = root / rel
+    else:
+        path = Path(value).expanduser()
+        if not path.is_absolute():
+            path = Path(base_dir) / path
+    path = path.resolve()
+    if not path.exists():
+        raise FileNotFoundError(f"{value!r} resolves to {path}, which does not exist")
+    return path
+
+
+def load_robot_config(path: str | Path | None = None, source: str | None = None) -> dict:
+    """Load a flat or nested robot profile (JSON) and return the normalised flat dict.
+
+    path: the profile file (default: the shipped G1 profile). source: the nested-schema source
+    entry to use (name or type); ignored by flat profiles, which have one mapping.
+    Raises FileNotFoundError for a missing profile or model file, ValueError (naming the
+    profile file and the key) for invalid JSON or content.
+    """
+    path = Path(path).expanduser().resolve() if path is not None else default_profile_path()
+    if not path.is_file():
+        raise FileNotFoundError(f"robot profile not found: {path}")
+    text = path.read_text()
+    try:
+        raw = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ValueError(
+            f"robot profile {path}: invalid JSON at line {err.lineno}, column {err.colno}: "
+            f"{err.msg}"
+        ) from err
+    if not isinstance(raw, dict):
+        raise ValueError(f"robot profile {path}: the top level must be a JSON object")
+
+    if isinstance(raw.get("robot"), dict):
+        entry = _select_source(raw, path, source)
+        robot_layers, source_layers = [raw["robot"], raw], [entry, raw["robot"], raw]
+    else:
+        robot_layers = source_layers = [raw]
+    retargeting = raw.get("retargeting") or {}
+
+    def get(*keys: str, layers: list[dict] = robot_layers) -> Any:
+        for layer in layers:
+            for key in keys:
+                if layer.get(key) is not None:
+                    return layer[key]
+        return None
+
+    def fail(key: str, why: str) -> ValueError:
+        return ValueError(f"robot profile {path}: key {key!r} {why}")
+
+    model_value = get("urdf_path", "model_path")
+    if model_value is None:
+        raise fail("urdf_path", "is required")
+    if not isinstance(model_value, str):
+        raise fail("urdf_path", "must be a string")
+    try:
+        model_path = resolve_model_path(model_value, path.parent)
+    except FileNotFoundError as err:
+        raise FileNotFoundError(f"robot profile {path}: urdf_path {err}") from err
+
+    mapping = get("joint_mapping", layers=source_layers)
+    if mapping is None:
+        raise fail("joint_mapping", "is required")
+    if not _is_str_dict(mapping) or not mapping:
+        raise fail("joint_mapping", "must be a non-empty object of source name -> body name")
+
+    name = get("name")
+    if name is None:
+        name = path.stem
+    if not isinstance(name, str):
+        raise fail("name", "must be a string")
+
+    height = get("robot_height")
+    if height is not None:
+        if isinstance(height, bool) or not isinstance(height, (int, float)) or height <= 0:
+            raise fail("robot_height", "must be a positive number or null")
+        height = float(height)
+
+    names = get("source_target_names", "smplx_joint_names", layers=source_layers)
+    if names is not None:
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise fail("source_target_names", "must be a list of strings")
+        unknown = [k for k in mapping if k not in names]
+        if unknown:
+            raise fail("joint_mapping", f"names targets not in source_target_names: {unknown}")
+
+    optional = {}
+    for key in ("height_estimation", "base_orientation", "link_offset_config"):
+        value = get(key, layers=robot_layers if key == "link_offset_config" else source_layers)
+        if value is not None and not isinstance(value, dict):
+            raise fail(key, "must be an object")
+        optional[key] = value
+    offsets = optional["link_offset_config"]
+    if offsets is not None:
+        for body, offset in offsets.items():
+            if not _is_vec3(offset):
+                raise fail("link_offset_config", f"entry {body!r} must be a list of 3 numbers")
+        optional["link_offset_config"] = {b: [float(x) for x in o] for b, o in offsets.items()}
+
+    if not isinstance(retargeting, dict):
+        raise fail("retargeting", "must be an object")
+    solver = retargeting.get("solver", {})
+    if not isinstance(solver, dict):
+        raise fail("retargeting.solver", "must be an object")
+    flat_retargeting = {k: v for k, v in retargeting.items() if k != "solver"}
+    flat_retargeting.update(solver)
+
+    return {
+        "name": name,
+        "urdf_path": str(model_path),
+        "joint_mapping": dict(mapping),
+        "robot_height": height,
+        "source_target_names": list(names) if names is not None else None,
+        **optional,
+        "retargeting": flat_retargeting,
+        "profile_path": str(path),
+    }
+
+
+def _select_source(raw: dict, path: Path, source: str | None) -> dict:
+    """The nested profile's source entry: by ``source``, else ``active_source``, else the first."""
+    entries = raw.get("source", [])
+    if isinstance(entries, dict):
+        entries = [entries]
+    if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
+        raise ValueError(f"robot profile {path}: key 'source' must be a list of objects")
+    wanted = source if source is not None else raw.get("active_source")
+    if wanted is None:
+        return entries[0] if entries else {}
+    for entry in entries:
+        if wanted in (entry.get("name"), entry.get("type")):
+            return entry
+    available = [e.get("name", e.get("type")) for e in entries]
+    key = "source" if source is not None else "active_source"
+    raise ValueError(
+        f"robot profile {path}: {key} {wanted!r} matches no source entry; available: {available}"
+    )
+
+
+def _is_str_dict(value: Any) -> bool:
+    return isinstance(value, dict) and all(
+        isinstance(k, str) and isinstance(v, str) for k, v in value.items()
+    )
+
+
+def _is_vec3(value: Any) -> bool:
+    return (
+        isinstance(value, (list, tuple))
+        and len(value) == 3
+        and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)
+    )

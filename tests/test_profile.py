@@ -1,0 +1,219 @@
+"""Robot profiles: the shipped G1 profile, flat/nested normalisation, source selection, errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from humanoid_urdf import write_humanoid_urdf
+
+from omniretarget_jax.robot import (
+    body_names,
+    default_profile_path,
+    load_robot_config,
+    load_robot_model,
+    resolve_model_path,
+)
+
+KEYS = {
+    "name", "urdf_path", "joint_mapping", "robot_height", "source_target_names",
+    "height_estimation", "base_orientation", "link_offset_config", "retargeting", "profile_path",
+}  # fmt: skip
+NAMES = ["Pelvis", "L_Hip", "R_Hip", "Torso", "Head", "L_Hand", "R_Hand", "L_Foot", "R_Foot"]
+MAPPING = {"Pelvis": "pelvis", "L_Hip": "left_thigh", "R_Hip": "right_thigh", "Torso": "torso"}
+OTHER_MAPPING = {"Pelvis": "pelvis", "L_Hand": "left_hand", "R_Hand": "right_hand"}
+HEIGHT_EST = {"head": "Head", "feet": ["L_Foot", "R_Foot"], "head_top_offset": 0.12}
+BASE_ORIENT = {"pelvis": "Pelvis", "left_hip": "L_Hip", "right_hip": "R_Hip", "spine": "Torso"}
+
+
+def write_json(path: Path, data) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=2))
+    return path
+
+
+def flat_profile(model_path: str) -> dict:
+    return {
+        "name": "humanoid",
+        "urdf_path": model_path,
+        "joint_mapping": MAPPING,
+        "robot_height": 1.3,
+        "smplx_joint_names": NAMES,
+        "height_estimation": HEIGHT_EST,
+        "base_orientation": BASE_ORIENT,
+        "link_offset_config": {"torso": [0, 0, 0.2]},
+        "retargeting": {"terrain_sample_points": 50, "max_iterations": 10, "w_smooth": 0.2},
+    }
+
+
+def nested_profile(model_path: str) -> dict:
+    return {
+        "robot": {
+            "name": "humanoid",
+            "model_path": model_path,
+            "robot_height": 1.3,
+            "link_offset_config": {"torso": [0.0, 0.0, 0.2]},
+        },
+        "retargeting": {
+            "terrain_sample_points": 50,
+            "solver": {"max_iterations": 10, "w_smooth": 0.2},
+        },
+        "active_source": "smplx",
+        "source": [
+            {"name": "lafan", "type": "bvh", "joint_mapping": OTHER_MAPPING},
+            {
+                "name": "smplx",
+                "type": "smplx",
+                "joint_mapping": MAPPING,
+                "source_target_names": NAMES,
+                "height_estimation": HEIGHT_EST,
+                "base_orientation": BASE_ORIENT,
+            },
+        ],
+    }
+
+
+@pytest.fixture
+def robot_dir(tmp_path) -> Path:
+    write_humanoid_urdf(tmp_path / "robot")
+    return tmp_path
+
+
+def test_shipped_g1_profile():
+    path = default_profile_path()
+    assert path.name == "unitree_g1.json" and path.is_file()
+    cfg = load_robot_config()
+    assert cfg == load_robot_config(path)
+    assert set(cfg) == KEYS
+    assert cfg["name"] == "unitree_g1"
+    assert Path(cfg["urdf_path"]).is_absolute() and Path(cfg["urdf_path"]).is_file()
+    assert cfg["robot_height"] is None
+    assert len(cfg["source_target_names"]) == 22 and cfg["source_target_names"][15] == "Head"
+    assert set(cfg["joint_mapping"]) <= set(cfg["source_target_names"])
+    assert cfg["retargeting"]["penetration_resolver"] == "hard_constraint"
+    assert cfg["link_offset_config"] == {}
+    model = load_robot_model(cfg["urdf_path"])
+    bodies = set(body_names(model))
+    missing = [b for b in cfg["joint_mapping"].values() if b not in bodies]
+    assert not missing
+    assert set(cfg["link_offset_config"]) <= bodies
+
+
+def test_flat_and_nested_normalise_alike(robot_dir):
+    flat_path = write_json(robot_dir / "flat.json", flat_profile("robot/humanoid.urdf"))
+    flat = load_robot_config(flat_path)
+    nested_path = write_json(
+        robot_dir / "profiles" / "nested.json", nested_profile("../robot/humanoid.urdf")
+    )
+    nested = load_robot_config(nested_path)
+    assert set(flat) == set(nested) == KEYS
+    assert nested["profile_path"] == str(nested_path)
+    assert {k: v for k, v in flat.items() if k != "profile_path"} == {
+        k: v for k, v in nested.items() if k != "profile_path"
+    }
+    assert nested["urdf_path"] == str((robot_dir / "robot" / "humanoid.urdf").resolve())
+    expected = {"terrain_sample_points": 50, "max_iterations": 10, "w_smooth": 0.2}
+    assert nested["retargeting"] == expected
+    assert nested["link_offset_config"] == {"torso": [0.0, 0.0, 0.2]}
+    bodies = set(body_names(load_robot_model(nested["urdf_path"])))
+    assert set(nested["joint_mapping"].values()) <= bodies
+
+
+def test_minimal_flat_profile_defaults(robot_dir):
+    path = write_json(
+        robot_dir / "mini.json",
+        {"urdf_path": str(robot_dir / "robot" / "humanoid.urdf"), "joint_mapping": MAPPING},
+    )
+    cfg = load_robot_config(path)
+    assert cfg["name"] == "mini"
+    assert cfg["retargeting"] == {}
+    for key in ("robot_height", "source_target_names", "height_estimation", "base_orientation",
+                "link_offset_config"):  # fmt: skip
+        assert cfg[key] is None
+
+
+def test_source_selection(robot_dir):
+    data = nested_profile("robot/humanoid.urdf")
+    path = write_json(robot_dir / "nested.json", data)
+    assert load_robot_config(path)["joint_mapping"] == MAPPING  # active_source
+    assert load_robot_config(path, source="lafan")["joint_mapping"] == OTHER_MAPPING  # by name
+    lafan = load_robot_config(path, source="bvh")  # by type
+    assert lafan["joint_mapping"] == OTHER_MAPPING and lafan["source_target_names"] is None
+    del data["active_source"]
+    path = write_json(robot_dir / "first.json", data)
+    assert load_robot_config(path)["joint_mapping"] == OTHER_MAPPING  # the first entry
+
+
+def test_pkg_model_path():
+    resolved = resolve_model_path("pkg://robot_models/unitree_g1/unitree_g1.json", Path("/"))
+    assert resolved == default_profile_path().resolve()
+    with pytest.raises(FileNotFoundError, match="no_such_package_xyz"):
+        resolve_model_path("pkg://no_such_package_xyz/robot.urdf", Path("/"))
+
+
+# ---- errors --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("key", ["urdf_path", "joint_mapping"])
+def test_missing_required_key(robot_dir, key):
+    data = flat_profile("robot/humanoid.urdf")
+    del data[key]
+    path = write_json(robot_dir / "missing.json", data)
+    with pytest.raises(ValueError, match=key) as err:
+        load_robot_config(path)
+    assert str(path) in str(err.value)
+
+
+@pytest.mark.parametrize(
+    "key, value",
+    [
+        ("robot_height", "tall"),
+        ("joint_mapping", ["Pelvis"]),
+        ("source_target_names", "Pelvis"),
+        ("link_offset_config", {"torso": [0, 0]}),
+        ("base_orientation", "Pelvis"),
+        ("retargeting", [1, 2]),
+    ],
+)
+def test_wrong_type(robot_dir, key, value):
+    data = flat_profile("robot/humanoid.urdf")
+    data[key] = value
+    path = write_json(robot_dir / "wrong.json", data)
+    with pytest.raises(ValueError, match=key) as err:
+        load_robot_config(path)
+    assert str(path) in str(err.value)
+
+
+def test_mapping_outside_target_names(robot_dir):
+    data = flat_profile("robot/humanoid.urdf")
+    data["joint_mapping"] = {**MAPPING, "Tail": "pelvis"}
+    with pytest.raises(ValueError, match="Tail"):
+        load_robot_config(write_json(robot_dir / "tail.json", data))
+
+
+def test_unknown_source(robot_dir):
+    path = write_json(robot_dir / "nested.json", nested_profile("robot/humanoid.urdf"))
+    with pytest.raises(ValueError, match="mocap_xyz") as err:
+        load_robot_config(path, source="mocap_xyz")
+    assert str(path) in str(err.value)
+
+
+def test_bad_json(tmp_path):
+    path = tmp_path / "bad.json"
+    path.write_text('{\n  "name": "x",\n  "urdf_path": oops\n}\n')
+    with pytest.raises(ValueError, match="line 3") as err:
+        load_robot_config(path)
+    assert str(path) in str(err.value)
+
+
+def test_missing_model_file(tmp_path):
+    path = write_json(tmp_path / "p.json", flat_profile("robot/absent.urdf"))
+    with pytest.raises(FileNotFoundError, match="robot/absent.urdf") as err:
+        load_robot_config(path)
+    assert str(path) in str(err.value)
+
+
+def test_missing_profile(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nothing.json"):
+        load_robot_config(tmp_path / "nothing.json")
