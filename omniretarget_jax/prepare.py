@@ -1,0 +1,97 @@
+"""Host preparation of one clip: resample, scale, ground, interaction mesh, initial guess.
+
+    MotionData --resample--> solver rate --scale s = h_robot / h_source--> robot size
+               --ground--> lowest foot at z = 0 --Delaunay per frame--> C (T, K, K)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from . import mesh
+from .motion import MotionData, estimate_source_height, ground, resample, scale
+from .robot.mapping import KeypointMapping
+from .solve.problem import ClipProblem, SolverConfig
+
+DEFAULT_HEIGHT_ESTIMATION = {"head": "Head", "feet": ["L_Foot", "R_Foot"], "head_top_offset": 0.12}
+DEFAULT_BASE_ORIENTATION = {"pelvis": "Pelvis", "left_hip": "L_Hip", "right_hip": "R_Hip", "spine": "Spine3"}
+
+
+@dataclass(frozen=True)
+class PreparedClip:
+    """A clip ready for the solver, and what preparing it found.
+
+    problem: unpadded ClipProblem (numpy); motion: the resampled, scaled, grounded source.
+    """
+
+    problem: ClipProblem
+    motion: MotionData
+    scale: float
+    source_height: float
+    ground_offset: float
+
+
+def base_orientation_targets(
+    positions: np.ndarray, pelvis: int, left_hip: int, right_hip: int, spine: int
+) -> np.ndarray:
+    """Base quaternions (T, 4) wxyz from the source: up = spine - pelvis, right = R_hip - L_hip,
+    forward = up x right; columns of R are (forward, left, up)."""
+    up = positions[:, spine] - positions[:, pelvis]
+    right = positions[:, right_hip] - positions[:, left_hip]
+    up = up / np.linalg.norm(up, axis=-1, keepdims=True)
+    forward = np.cross(up, right)
+    forward = forward / np.linalg.norm(forward, axis=-1, keepdims=True)
+    left = np.cross(up, forward)
+    matrices = np.stack([forward, left, up], axis=-1)
+    xyzw = Rotation.from_matrix(matrices).as_quat()
+    wxyz = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
+    return wxyz * np.where(wxyz[:, :1] < 0, -1.0, 1.0)
+
+
+def yaw_only(quat_wxyz: np.ndarray) -> np.ndarray:
+    """The heading part (4,) wxyz of a base orientation: rotation about +Z only."""
+    forward = Rotation.from_quat(np.r_[quat_wxyz[1:], quat_wxyz[0]]).apply([1.0, 0.0, 0.0])
+    yaw = np.arctan2(forward[1], forward[0])
+    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+def prepare_clip(
+    motion: MotionData,
+    mapping: KeypointMapping,
+    *,
+    robot_height: float,
+    neutral_joints: np.ndarray,
+    config: SolverConfig,
+    height_estimation: dict | None = None,
+    base_orientation: dict | None = None,
+) -> PreparedClip:
+    """Everything the solver needs for one clip, as numpy arrays (see ClipProblem)."""
+    height_cfg = {**DEFAULT_HEIGHT_ESTIMATION, **(height_estimation or {})}
+    base_cfg = {**DEFAULT_BASE_ORIENTATION, **(base_orientation or {})}
+    motion = resample(motion, config.framerate)
+    source_height = estimate_source_height(
+        motion, height_cfg["head"], height_cfg["feet"], height_cfg.get("head_top_offset", 0.12)
+    )
+    factor = float(robot_height) / float(source_height)
+    motion, offset = ground(scale(motion, factor), height_cfg["feet"])
+    keypoint_index = [motion.index_of(name) for name in mapping.target_names]
+    keypoints = motion.positions[:, keypoint_index]  # (T, K, 3)
+    laplacian_sqrt = mesh.clip_laplacian_sqrt(
+        keypoints, config.laplacian_weight, config.ground_grid_size, config.ground_grid_margin
+    )
+    base_targets = base_orientation_targets(
+        motion.positions, *(motion.index_of(base_cfg[k]) for k in ("pelvis", "left_hip", "right_hip", "spine"))
+    )
+    pelvis = motion.positions[0, motion.index_of(base_cfg["pelvis"])]
+    q_init = np.concatenate([pelvis, yaw_only(base_targets[0]), np.asarray(neutral_joints, float)])
+    problem = ClipProblem(
+        targets=keypoints,
+        laplacian_sqrt=laplacian_sqrt,
+        base_quat_target=base_targets,
+        valid=np.ones(motion.num_frames, bool),
+        q_init=q_init,
+    )
+    return PreparedClip(problem, motion, factor, float(source_height), float(offset))

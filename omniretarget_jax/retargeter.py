@@ -1,0 +1,294 @@
+"""The public retargeter: a robot, a scene (flat ground) and solver settings, over many clips.
+
+    OmniRetargeter(robot, mapping, ...).retarget(motion)
+        = prepare_clip (host, numpy) -> pad to a bucket -> solve_clip (device, one jit per bucket)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .body.names import SMPLX_BODY_JOINTS
+from .motion import MotionData, as_motion_data
+from .prepare import PreparedClip, prepare_clip
+from .robot.kinematics import KeypointModel, make_keypoint_model
+from .robot.mapping import KeypointMapping, build_mapping
+from .robot.model import detect_robot_height, joint_info, load_robot_model, neutral_joint_pose
+from .solve.buckets import bucket_length, pad_problem
+from .solve.clip import solve_clip_jit
+from .solve.frame import solve_frame
+from .solve.problem import SolverConfig, SolverWeights
+
+# Profile "retargeting" keys that belong to later stages (terrain, contact), accepted here.
+SCENE_KEYS = {
+    "penetration_resolver",
+    "terrain_sample_points",
+    "collision_detection_threshold",
+    "replace_cylinders_with_capsules",
+    "foot_stabilization",
+}
+
+
+def enable_compilation_cache(directory: str | os.PathLike | None = None) -> None:
+    """Turn on JAX's persistent compilation cache (default ~/.cache/omniretarget_jax/xla).
+
+    JAX_COMPILATION_CACHE_DIR, when set, wins. A second run of the same shapes then loads the
+    compiled programs instead of compiling them again.
+    """
+    if jax.config.jax_compilation_cache_dir:
+        return
+    directory = directory or os.environ.get("JAX_COMPILATION_CACHE_DIR") or (
+        Path.home() / ".cache" / "omniretarget_jax" / "xla"
+    )
+    jax.config.update("jax_compilation_cache_dir", str(directory))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def solver_config_from(retargeting: dict | None) -> SolverConfig:
+    """SolverConfig with the profile's retargeting keys applied; unknown keys are an error."""
+    retargeting = dict(retargeting or {})
+    fields = {f.name for f in dataclasses.fields(SolverConfig)}
+    unknown = set(retargeting) - fields - SCENE_KEYS
+    if unknown:
+        raise ValueError(
+            f"unknown retargeting settings {sorted(unknown)}; known: {sorted(fields | SCENE_KEYS)}"
+        )
+    return SolverConfig(**{k: v for k, v in retargeting.items() if k in fields})
+
+
+@dataclass(frozen=True)
+class RetargetResult:
+    """One retargeted clip.
+
+    qpos: (T, 7 + DOF) rows [base xyz, base quaternion wxyz, joint angles (rad)] at framerate.
+    diagnostics: per-frame solver figures, each (T,): energy_initial, energy, accepted.
+    """
+
+    qpos: np.ndarray
+    framerate: float
+    scale: float
+    joint_names: tuple[str, ...]
+    diagnostics: dict
+    prepared: PreparedClip
+
+
+class OmniRetargeter:
+    """Retargets source motion onto one robot with the interaction-mesh objective.
+
+    robot_urdf_path: URDF or MJCF. terrain_mesh_path: None for flat ground at z = 0.
+    joint_mapping: source target name -> robot body name. robot_height: metres, detected from
+    the default pose when None. retargeting: solver settings (SolverConfig fields) and scene
+    settings. link_offset_config: {body: [dx, dy, dz]} body-frame offsets of mapped points.
+    """
+
+    def __init__(
+        self,
+        robot_urdf_path,
+        terrain_mesh_path=None,
+        joint_mapping=None,
+        robot_height=None,
+        source_target_names=None,
+        height_estimation=None,
+        base_orientation=None,
+        retargeting=None,
+        link_offset_config=None,
+    ):
+        if terrain_mesh_path is not None:
+            raise ValueError(
+                f"terrain mesh {terrain_mesh_path}: only flat ground (terrain_mesh_path=None) "
+                "is supported in this version"
+            )
+        if not joint_mapping:
+            raise ValueError("joint_mapping is required: source target name -> robot body name")
+        retargeting = dict(retargeting or {})
+        self.config = solver_config_from(retargeting)
+        self.model = load_robot_model(
+            robot_urdf_path,
+            replace_cylinders_with_capsules=bool(retargeting.get("replace_cylinders_with_capsules", False)),
+        )
+        self.robot_path = str(robot_urdf_path)
+        self.joints = joint_info(self.model)
+        self.joint_mapping = dict(joint_mapping)
+        self.source_target_names = tuple(source_target_names or SMPLX_BODY_JOINTS)
+        problems = self.validate_joint_mapping()
+        if problems:
+            raise ValueError(f"joint mapping for {self.robot_path}: " + "; ".join(problems))
+        self.mapping: KeypointMapping = build_mapping(
+            self.joint_mapping, self.source_target_names, self.model, link_offset_config
+        )
+        self.robot_height = float(robot_height) if robot_height else detect_robot_height(self.model)
+        self.height_estimation = height_estimation
+        self.base_orientation = base_orientation
+        self.neutral_joints = neutral_joint_pose(self.model)
+        self.keypoints: KeypointModel = make_keypoint_model(
+            self.model, list(self.mapping.body_names), self.mapping.offsets
+        )
+        prior = np.zeros(len(self.joints.names))
+        for name, weight in self.config.joint_prior_weights.items():
+            if name in self.joints.names:
+                prior[self.joints.names.index(name)] = float(weight)
+        self.weights = SolverWeights(
+            smoothness=jnp.float32(self.config.smoothness_weight),
+            orientation=jnp.float32(self.config.orientation_weight),
+            joint_prior=jnp.asarray(prior, jnp.float32),
+        )
+        enable_compilation_cache()
+
+    # -- robot information -------------------------------------------------------------------
+    def get_robot_dof(self) -> int:
+        """Number of joints, the floating base excluded."""
+        return len(self.joints.names)
+
+    def get_joint_names(self) -> list[str]:
+        """Joint names in qpos order, the floating base excluded."""
+        return list(self.joints.names)
+
+    def validate_joint_mapping(self) -> list[str]:
+        """Problems of the mapping: targets the source lacks, bodies the robot lacks ([] if none)."""
+        bodies = {self.model.body(i).name for i in range(self.model.nbody)}
+        problems = []
+        for target, body in self.joint_mapping.items():
+            if target not in self.source_target_names:
+                problems.append(f"source target {target!r} is not among {list(self.source_target_names)}")
+            if body not in bodies:
+                problems.append(f"robot body {body!r} (for {target!r}) is not in the robot model")
+        return problems
+
+    # -- retargeting -------------------------------------------------------------------------
+    def prepare(self, motion, framerate: float | None = None) -> PreparedClip:
+        """Host preparation of one clip (see prepare.prepare_clip)."""
+        motion = as_motion_data(motion, target_names=self.source_target_names, framerate=framerate)
+        return prepare_clip(
+            motion,
+            self.mapping,
+            robot_height=self.robot_height,
+            neutral_joints=self.neutral_joints,
+            config=self.config,
+            height_estimation=self.height_estimation,
+            base_orientation=self.base_orientation,
+        )
+
+    def _static(self) -> dict:
+        c = self.config
+        return dict(
+            iterations=c.iterations,
+            first_frame_iterations=c.first_frame_iterations,
+            max_step=c.max_step,
+            damping=c.damping,
+        )
+
+    def retarget(self, motion, framerate: float | None = None) -> RetargetResult:
+        """Retarget one clip: a MotionData, a DataSource, a (T, J, 3) array or a .npy path."""
+        prepared = self.prepare(motion, framerate)
+        num_frames = prepared.problem.num_frames
+        padded = pad_problem(prepared.problem, bucket_length(num_frames))
+        device_problem = jax.tree.map(jnp.asarray, _as_float32(padded))
+        qpos, diagnostics = solve_clip_jit(self.keypoints, self.weights, device_problem, **self._static())
+        qpos = np.asarray(qpos, dtype=np.float64)[:num_frames]
+        diagnostics = {k: np.asarray(v)[:num_frames] for k, v in diagnostics.items()}
+        return RetargetResult(
+            qpos=self._finish(qpos),
+            framerate=self.config.framerate,
+            scale=prepared.scale,
+            joint_names=self.joints.names,
+            diagnostics=diagnostics,
+            prepared=prepared,
+        )
+
+    def _finish(self, qpos: np.ndarray) -> np.ndarray:
+        """Unit quaternions and joint limits exactly, in float64 (the device works in float32)."""
+        qpos = qpos.copy()
+        qpos[..., 3:7] /= np.linalg.norm(qpos[..., 3:7], axis=-1, keepdims=True)
+        qpos[..., 7:] = np.clip(qpos[..., 7:], self.joints.lower, self.joints.upper)
+        return qpos
+
+    def retarget_motion(
+        self,
+        motion,
+        base_orientations=None,
+        base_translations=None,
+        framerate=None,
+        visualize_trajectory=False,
+        enable_terrain_scaling=False,
+    ) -> tuple[float, np.ndarray]:
+        """The seed's API: (source_to_robot_scale, (T, 7 + DOF)) at the solver framerate.
+
+        base_orientations (T, 4) wxyz and base_translations (T, 3) are attached to the motion
+        as its root orientations and translations. On flat ground enable_terrain_scaling has
+        nothing to scale. visualize_trajectory needs the viewer, which this version lacks.
+        """
+        motion = as_motion_data(motion, target_names=self.source_target_names, framerate=framerate)
+        if base_orientations is not None or base_translations is not None:
+            motion = dataclasses.replace(
+                motion,
+                root_orientations=base_orientations if base_orientations is not None else motion.root_orientations,
+                root_translations=base_translations if base_translations is not None else motion.root_translations,
+            )
+        if visualize_trajectory:
+            warnings.warn("visualize_trajectory: no viewer in this version; nothing is shown", stacklevel=2)
+        result = self.retarget(motion)
+        return result.scale, result.qpos
+
+    def retarget_stream(self, motion, framerate: float | None = None) -> Iterator[np.ndarray]:
+        """Yield the solved configuration (7 + DOF,) of each frame as soon as it is solved.
+
+        The clip is prepared whole first (scale and grounding need every frame); the frames are
+        then solved one jitted call each, with the same per-frame solve as retarget().
+        """
+        prepared = self.prepare(motion, framerate)
+        problem = jax.tree.map(jnp.asarray, _as_float32(prepared.problem))
+        static = self._static()
+        q_prev = problem.q_init
+        for t in range(prepared.problem.num_frames):
+            first = t == 0
+            q_prev, _ = _solve_frame_jit(
+                self.keypoints,
+                self.weights,
+                problem.targets[t],
+                problem.laplacian_sqrt[t],
+                problem.base_quat_target[t],
+                q_prev,
+                q_prev,
+                jnp.float32(0.0 if first else self.config.smoothness_weight),
+                iterations=static["first_frame_iterations"] if first else static["iterations"],
+                max_step=static["max_step"],
+                damping=static["damping"],
+            )
+            yield self._finish(np.asarray(q_prev, dtype=np.float64))
+
+
+_solve_frame_jit = jax.jit(solve_frame, static_argnames=("iterations", "max_step", "damping"))
+
+
+def _as_float32(problem):
+    """Floating arrays to float32 for the device; masks stay boolean."""
+    return jax.tree.map(
+        lambda a: np.asarray(a, np.float32) if np.asarray(a).dtype.kind == "f" else np.asarray(a), problem
+    )
+
+
+def from_profile(profile: dict, **overrides) -> OmniRetargeter:
+    """An OmniRetargeter built from a load_robot_config() dict; keyword overrides win."""
+    kwargs = dict(
+        robot_urdf_path=profile["urdf_path"],
+        terrain_mesh_path=None,
+        joint_mapping=profile["joint_mapping"],
+        robot_height=profile.get("robot_height"),
+        source_target_names=profile.get("source_target_names"),
+        height_estimation=profile.get("height_estimation"),
+        base_orientation=profile.get("base_orientation"),
+        retargeting=profile.get("retargeting"),
+        link_offset_config=profile.get("link_offset_config"),
+    )
+    kwargs.update(overrides)
+    return OmniRetargeter(**kwargs)

@@ -1,0 +1,133 @@
+"""Forward kinematics of the mapped robot points and their Jacobians, on the device (MJX).
+
+Configuration q (nq = 7 + DOF): base position (3), base quaternion wxyz (4), joint values (DOF).
+Tangent vector dq (nv = 6 + DOF): base translation (3, world), base rotation (3, world frame),
+joint increments (DOF). The retraction is
+
+    retract(q, dq) = (p + dq[:3], exp(dq[3:6]) * quat, theta + dq[6:]).
+
+A mapped point k is p_k = x_b + R_b o_k (body b = body_ids[k], body-frame offset o_k). Its
+Jacobian columns: base translation I; base rotation -[p_k - p_base]_x; a hinge joint j that is
+an ancestor of b: a_j x (p_k - anchor_j); a slide joint j: a_j.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class KeypointModel:
+    """What the solver needs of a robot: its MJX model and the mapped points.
+
+    Shapes: K mapped points, DOF joints.
+    """
+
+    mjx_model: mjx.Model
+    body_ids: jax.Array  # (K,) int32 body of each mapped point
+    offsets: jax.Array  # (K, 3) body-frame offset of each mapped point
+    ancestors: jax.Array  # (K, DOF) 1.0 where joint j moves point k
+    is_hinge: jax.Array  # (DOF,) 1.0 for hinge joints, 0.0 for slide joints
+    lower: jax.Array  # (DOF,) joint lower limits
+    upper: jax.Array  # (DOF,) joint upper limits
+
+
+def make_keypoint_model(
+    model: mujoco.MjModel, body_names: list[str], offsets: np.ndarray | None = None
+) -> KeypointModel:
+    """Build the KeypointModel for the named bodies (K,) with body-frame offsets (K, 3).
+
+    The model's first joint must be a free joint on its root body and the others hinge or
+    slide (robot.model.load_robot_model guarantees this).
+    """
+    if model.njnt < 1 or model.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE:
+        raise ValueError("the robot model's first joint must be a free joint")
+    body_ids = []
+    for name in body_names:
+        body_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if body_id < 0:
+            raise ValueError(f"robot body {name!r} is not in the model")
+        body_ids.append(body_id)
+    joints = range(1, model.njnt)
+    ancestors = np.zeros((len(body_ids), model.njnt - 1))
+    for k, body_id in enumerate(body_ids):
+        chain = set()
+        b = body_id
+        while b > 0:
+            chain.add(b)
+            b = model.body_parentid[b]
+        for j in joints:
+            ancestors[k, j - 1] = float(model.jnt_bodyid[j] in chain)
+    is_hinge = np.array([model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE for j in joints], float)
+    limited = np.array([bool(model.jnt_limited[j]) for j in joints], dtype=bool)
+    ranges = np.array([model.jnt_range[j] for j in joints]).reshape(-1, 2)
+    lower = np.where(limited, ranges[:, 0], -np.inf)
+    upper = np.where(limited, ranges[:, 1], np.inf)
+    kinematic = _kinematics_only(model)
+    if offsets is None:
+        offsets = np.zeros((len(body_ids), 3))
+    return KeypointModel(
+        mjx_model=mjx.put_model(kinematic),
+        body_ids=jnp.asarray(body_ids, dtype=jnp.int32),
+        offsets=jnp.asarray(np.asarray(offsets, dtype=float).reshape(-1, 3)),
+        ancestors=jnp.asarray(ancestors),
+        is_hinge=jnp.asarray(is_hinge),
+        lower=jnp.asarray(lower),
+        upper=jnp.asarray(upper),
+    )
+
+
+def _kinematics_only(model: mujoco.MjModel) -> mujoco.MjModel:
+    """A copy with contacts off: MJX rejects some geom pairs that kinematics never needs."""
+    kinematic = copy.copy(model)
+    kinematic.geom_contype[:] = 0
+    kinematic.geom_conaffinity[:] = 0
+    return kinematic
+
+
+def forward(km: KeypointModel, q: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Mapped points (K, 3) and their Jacobian (K, 3, nv) at configuration q (nq,)."""
+    data = mjx.kinematics(km.mjx_model, mjx.make_data(km.mjx_model).replace(qpos=q))
+    points = data.xpos[km.body_ids] + jnp.einsum("kij,kj->ki", data.xmat[km.body_ids], km.offsets)
+    axis = data.xaxis[1:]  # (DOF, 3) world joint axes
+    anchor = data.xanchor[1:]  # (DOF, 3)
+    lever = points[:, None, :] - anchor[None, :, :]  # (K, DOF, 3)
+    hinge = jnp.cross(axis[None, :, :], lever)
+    joint_columns = km.ancestors[:, :, None] * jnp.where(
+        km.is_hinge[None, :, None] > 0, hinge, axis[None, :, :]
+    )  # (K, DOF, 3)
+    num_points = points.shape[0]
+    translation = jnp.broadcast_to(jnp.eye(3), (num_points, 3, 3))
+    rotation = -skew(points - q[:3])  # (K, 3, 3)
+    jacobian = jnp.concatenate(
+        [translation, rotation, jnp.swapaxes(joint_columns, 1, 2)], axis=2
+    )  # (K, 3, nv)
+    return points, jacobian
+
+
+def positions(km: KeypointModel, q: jax.Array) -> jax.Array:
+    """Mapped points (K, 3) at configuration q (nq,)."""
+    data = mjx.kinematics(km.mjx_model, mjx.make_data(km.mjx_model).replace(qpos=q))
+    return data.xpos[km.body_ids] + jnp.einsum("kij,kj->ki", data.xmat[km.body_ids], km.offsets)
+
+
+def skew(v: jax.Array) -> jax.Array:
+    """Cross-product matrices (..., 3, 3) of vectors (..., 3): skew(a) @ b = a x b."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    zero = jnp.zeros_like(x)
+    return jnp.stack(
+        [
+            jnp.stack([zero, -z, y], -1),
+            jnp.stack([z, zero, -x], -1),
+            jnp.stack([-y, x, zero], -1),
+        ],
+        -2,
+    )

@@ -1,0 +1,1 @@
+"""The device solver: per-frame Gauss-Newton step, lax.scan over frames, vmap over clips."""

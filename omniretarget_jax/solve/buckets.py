@@ -1,0 +1,47 @@
+"""Padded clip lengths, so that clips of different lengths reuse a few compiled programs."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+from .problem import ClipProblem
+
+MIN_BUCKET = 64
+
+
+def bucket_length(num_frames: int) -> int:
+    """Smallest bucket >= num_frames: 64, then four sizes per octave (80, 96, 112, 128, 160...).
+
+    Padding wastes at most 25% of a clip's frames.
+    """
+    if num_frames <= MIN_BUCKET:
+        return MIN_BUCKET
+    octave = 1 << (int(num_frames - 1).bit_length() - 1)  # largest power of two < num_frames
+    step = max(octave // 4, 1)
+    return int(-(-num_frames // step) * step)
+
+
+def pad_problem(problem: ClipProblem, length: int) -> ClipProblem:
+    """Pad the frame axis to length by repeating the last frame, marked invalid."""
+    num_frames = problem.num_frames
+    if length < num_frames:
+        raise ValueError(f"cannot pad {num_frames} frames to {length}")
+
+    def pad(array):
+        array = np.asarray(array)
+        tail = np.repeat(array[-1:], length - num_frames, axis=0)
+        return np.concatenate([array, tail], axis=0)
+
+    return ClipProblem(
+        targets=pad(problem.targets),
+        laplacian_sqrt=pad(problem.laplacian_sqrt),
+        base_quat_target=pad(problem.base_quat_target),
+        valid=np.concatenate([np.asarray(problem.valid), np.zeros(length - num_frames, bool)]),
+        q_init=np.asarray(problem.q_init),
+    )
+
+
+def stack_problems(problems: list[ClipProblem]) -> ClipProblem:
+    """Stack equally padded problems along a new leading batch axis."""
+    return jax.tree.map(lambda *arrays: np.stack(arrays), *problems)
