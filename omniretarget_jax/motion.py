@@ -1,0 +1,378 @@
+"""Source motion clips (MotionData), their validation, and host-side preparation.
+
+All arrays are numpy on the host. Positions are in a +Z-up world frame, in metres.
+Quaternions are unit wxyz.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from omniretarget_jax.body.names import SMPLX_BODY_JOINTS
+
+
+@dataclass(frozen=True, eq=False)
+class MotionData:
+    """One source clip: T frames of J named 3-D targets.
+
+    positions: (T, J, 3) float64, world frame, metres, +Z up.
+    target_names: (J,) unique names.
+    framerate: frames per second, > 0.
+    root_orientations: (T, 4) unit wxyz quaternions, or None.
+    root_translations: (T, 3), or None.
+    human_height: source height in metres when known (from a body model), or None.
+    metadata: free-form information about the clip.
+    source_path: the file the clip came from, used in error messages.
+    """
+
+    positions: np.ndarray
+    target_names: tuple[str, ...]
+    framerate: float
+    root_orientations: np.ndarray | None = None
+    root_translations: np.ndarray | None = None
+    human_height: float | None = None
+    metadata: dict = field(default_factory=dict)
+    source_path: str | None = None
+
+    def __post_init__(self) -> None:
+        source_path = None if self.source_path is None else str(self.source_path)
+        object.__setattr__(self, "source_path", source_path)
+        src = self.source
+
+        try:
+            positions = np.array(self.positions, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{src}: positions are not a numeric array: {exc}") from None
+        if positions.ndim != 3 or positions.shape[-1] != 3:
+            raise ValueError(f"{src}: positions must have shape (T, J, 3), got {positions.shape}")
+        num_frames, num_targets = positions.shape[:2]
+        if num_frames < 2:
+            raise ValueError(f"{src}: a motion needs at least 2 frames, got {num_frames}")
+        if num_targets < 1:
+            raise ValueError(f"{src}: a motion needs at least 1 target, got 0")
+
+        if isinstance(self.target_names, str):
+            raise ValueError(f"{src}: target_names must be a sequence of names, not a string")
+        names = tuple(str(name) for name in self.target_names)
+        if len(names) != num_targets:
+            raise ValueError(
+                f"{src}: {len(names)} target names for {num_targets} targets in positions"
+            )
+        duplicates = sorted(name for name, count in Counter(names).items() if count > 1)
+        if duplicates:
+            raise ValueError(f"{src}: duplicate target names: {duplicates}")
+
+        bad = ~np.isfinite(positions)
+        if bad.any():
+            frame, joint, _ = np.argwhere(bad)[0]
+            raise ValueError(
+                f"{src}: non-finite position at frame {frame}, target {names[joint]!r}"
+                f" ({int(bad.any(axis=2).sum())} bad frame-target entries in all)"
+            )
+
+        try:
+            framerate = float(self.framerate)
+        except (TypeError, ValueError):
+            raise ValueError(f"{src}: framerate must be a number, got {self.framerate!r}") from None
+        if not np.isfinite(framerate) or framerate <= 0.0:
+            raise ValueError(f"{src}: framerate must be finite and > 0, got {framerate}")
+
+        root_orientations = _optional_array(
+            src, "root_orientations", self.root_orientations, (num_frames, 4)
+        )
+        if root_orientations is not None:
+            norms = np.linalg.norm(root_orientations, axis=1)
+            if (norms < 1e-9).any():
+                frame = int(np.argmax(norms < 1e-9))
+                raise ValueError(f"{src}: zero root orientation quaternion at frame {frame}")
+            root_orientations = root_orientations / norms[:, None]
+        root_translations = _optional_array(
+            src, "root_translations", self.root_translations, (num_frames, 3)
+        )
+
+        human_height = self.human_height
+        if human_height is not None:
+            human_height = float(human_height)
+            if not np.isfinite(human_height) or human_height <= 0.0:
+                raise ValueError(f"{src}: human_height must be finite and > 0, got {human_height}")
+
+        object.__setattr__(self, "positions", positions)
+        object.__setattr__(self, "target_names", names)
+        object.__setattr__(self, "framerate", framerate)
+        object.__setattr__(self, "root_orientations", root_orientations)
+        object.__setattr__(self, "root_translations", root_translations)
+        object.__setattr__(self, "human_height", human_height)
+        object.__setattr__(self, "metadata", dict(self.metadata))
+
+    @property
+    def source(self) -> str:
+        """The clip's origin for messages: its source_path, else "motion"."""
+        return self.source_path if self.source_path is not None else "motion"
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.positions.shape[0])
+
+    @property
+    def num_targets(self) -> int:
+        return int(self.positions.shape[1])
+
+    @property
+    def duration(self) -> float:
+        """Time of the last frame in seconds, (T - 1) / framerate."""
+        return (self.num_frames - 1) / self.framerate
+
+    def index_of(self, name: str) -> int:
+        """Index of a target name; KeyError listing the known names."""
+        try:
+            return self.target_names.index(name)
+        except ValueError:
+            raise KeyError(
+                f"{self.source}: unknown target {name!r}; known targets: {list(self.target_names)}"
+            ) from None
+
+    def indices_of(self, names: Sequence[str]) -> np.ndarray:
+        """Indices (K,) of several target names; KeyError listing the known names."""
+        if isinstance(names, str):
+            names = [names]
+        return np.array([self.index_of(name) for name in names], dtype=np.int64)
+
+
+def _optional_array(
+    src: str, label: str, value: Any, shape: tuple[int, int]
+) -> np.ndarray | None:
+    """Validate an optional per-frame array: float64 of the given shape and finite."""
+    if value is None:
+        return None
+    try:
+        array = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{src}: {label} is not a numeric array: {exc}") from None
+    if array.shape != shape:
+        raise ValueError(f"{src}: {label} must have shape {shape}, got {array.shape}")
+    bad = ~np.isfinite(array)
+    if bad.any():
+        frame = int(np.argwhere(bad)[0][0])
+        raise ValueError(f"{src}: non-finite {label} at frame {frame}")
+    return array
+
+
+def default_target_names(num_targets: int) -> tuple[str, ...]:
+    """Names for J unnamed targets: the SMPL-X body joints when J >= 22, then "joint_<i>".
+
+    J == 22: SMPLX_BODY_JOINTS; J > 22: those 22 then "joint_22", "joint_23", ...;
+    J < 22: "joint_0", "joint_1", ...
+    """
+    body = len(SMPLX_BODY_JOINTS)
+    if num_targets >= body:
+        return SMPLX_BODY_JOINTS + tuple(f"joint_{i}" for i in range(body, num_targets))
+    return tuple(f"joint_{i}" for i in range(num_targets))
+
+
+DEFAULT_FRAMERATE = 30.0
+
+
+def as_motion_data(
+    motion: Any,
+    *,
+    target_names: Sequence[str] | None = None,
+    framerate: float | None = None,
+) -> MotionData:
+    """Coerce a clip to MotionData.
+
+    motion: a MotionData; an object with a .load() method returning MotionData (a data source);
+    a (T, J, 3) array; or a str/Path to a .npy file holding (T, J, 3).
+    target_names / framerate: override those of a MotionData, or name an array's targets
+    (default: default_target_names(J)) and give its rate (default 30.0).
+    """
+    if isinstance(motion, MotionData):
+        changes: dict[str, Any] = {}
+        if target_names is not None:
+            changes["target_names"] = tuple(target_names)
+        if framerate is not None:
+            changes["framerate"] = framerate
+        return dataclasses.replace(motion, **changes) if changes else motion
+
+    if not isinstance(motion, (str, Path, np.ndarray)) and callable(getattr(motion, "load", None)):
+        loaded = motion.load()
+        if not isinstance(loaded, MotionData):
+            raise TypeError(
+                f"{type(motion).__name__}.load() returned {type(loaded).__name__}, not MotionData"
+            )
+        return as_motion_data(loaded, target_names=target_names, framerate=framerate)
+
+    source_path = None
+    if isinstance(motion, (str, Path)):
+        source_path = str(motion)
+        array = _load_npy(Path(motion))
+    else:
+        try:
+            array = np.asarray(motion, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise TypeError(
+                "motion must be MotionData, a data source with .load(), a (T, J, 3) array"
+                f" or a path to a .npy file, got {type(motion).__name__}"
+            ) from None
+
+    src = source_path or "motion"
+    if array.ndim != 3 or array.shape[-1] != 3:
+        raise ValueError(f"{src}: expected positions of shape (T, J, 3), got {array.shape}")
+    if target_names is None:
+        names = default_target_names(array.shape[1])
+    else:
+        names = tuple(target_names)
+    return MotionData(
+        positions=array,
+        target_names=names,
+        framerate=DEFAULT_FRAMERATE if framerate is None else framerate,
+        source_path=source_path,
+    )
+
+
+def _load_npy(path: Path) -> np.ndarray:
+    """Read a .npy file of numbers; errors name the file."""
+    if path.suffix.lower() != ".npy":
+        raise ValueError(
+            f"{path}: only .npy files of (T, J, 3) positions are read directly;"
+            " use a data source for other formats"
+        )
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    try:
+        array = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: cannot read as a .npy array: {exc}") from None
+    if not isinstance(array, np.ndarray) or not np.issubdtype(array.dtype, np.number):
+        dtype = getattr(array, "dtype", None)
+        raise ValueError(f"{path}: expected a numeric array, got dtype {dtype}")
+    return array.astype(np.float64)
+
+
+def resample(motion: MotionData, framerate: float) -> MotionData:
+    """Resample to a new rate at times 0, 1/f, 2/f, ... <= the last frame's time.
+
+    Positions and root translations are interpolated linearly, root orientations by
+    shortest-path slerp. The same object is returned when the rate already matches.
+    """
+    framerate = float(framerate)
+    if not np.isfinite(framerate) or framerate <= 0.0:
+        raise ValueError(
+            f"{motion.source}: resample framerate must be finite and > 0, got {framerate}"
+        )
+    if abs(framerate - motion.framerate) <= 1e-9:
+        return motion
+
+    # Source sample coordinate u of each new frame; snap near-integers so aligned rates are exact.
+    ratio = motion.framerate / framerate
+    last = motion.num_frames - 1
+    count = int(np.floor(last / ratio + 1e-9)) + 1
+    if count < 2:
+        raise ValueError(
+            f"{motion.source}: clip of {motion.num_frames} frames at {motion.framerate} fps is too"
+            f" short to resample to {framerate} fps (needs at least 2 frames)"
+        )
+    u = np.arange(count) * ratio
+    nearest = np.round(u)
+    u = np.where(np.abs(u - nearest) < 1e-9, nearest, u)
+    u = np.minimum(u, last)
+    i0 = np.minimum(np.floor(u).astype(np.int64), last - 1)
+    w = u - i0
+
+    def lerp(values: np.ndarray) -> np.ndarray:
+        shape = (-1,) + (1,) * (values.ndim - 1)
+        return values[i0] * (1.0 - w).reshape(shape) + values[i0 + 1] * w.reshape(shape)
+
+    orientations = None
+    if motion.root_orientations is not None:
+        q = motion.root_orientations
+        orientations = slerp(q[i0], q[i0 + 1], w)
+    translations = None if motion.root_translations is None else lerp(motion.root_translations)
+    return dataclasses.replace(
+        motion,
+        positions=lerp(motion.positions),
+        framerate=framerate,
+        root_orientations=orientations,
+        root_translations=translations,
+    )
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Shortest-path spherical interpolation of unit quaternions (N, 4) by weights (N,)."""
+    q0 = np.asarray(q0, dtype=np.float64)
+    q1 = np.asarray(q1, dtype=np.float64)
+    w = np.asarray(w, dtype=np.float64)[:, None]
+    dot = np.sum(q0 * q1, axis=1, keepdims=True)
+    q1 = np.where(dot < 0.0, -q1, q1)
+    dot = np.abs(dot)
+    angle = np.arccos(np.clip(dot, -1.0, 1.0))
+    sin_angle = np.sin(angle)
+    small = sin_angle < 1e-9
+    safe = np.where(small, 1.0, sin_angle)
+    a = np.where(small, 1.0 - w, np.sin((1.0 - w) * angle) / safe)
+    b = np.where(small, w, np.sin(w * angle) / safe)
+    out = a * q0 + b * q1
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def ground(motion: MotionData, foot_names: Sequence[str]) -> tuple[MotionData, float]:
+    """Shift the clip down so the lowest z of the named foot targets over all frames is 0.
+
+    Returns (shifted motion, offset), the offset being the lowest z that was subtracted from
+    every z of positions and root translations.
+    """
+    indices = motion.indices_of(foot_names)
+    if indices.size == 0:
+        raise ValueError(f"{motion.source}: ground needs at least one foot target name")
+    offset = float(motion.positions[:, indices, 2].min())
+    positions = motion.positions.copy()
+    positions[..., 2] -= offset
+    translations = None
+    if motion.root_translations is not None:
+        translations = motion.root_translations.copy()
+        translations[:, 2] -= offset
+    shifted = dataclasses.replace(motion, positions=positions, root_translations=translations)
+    return shifted, offset
+
+
+def scale(motion: MotionData, factor: float) -> MotionData:
+    """Scale positions, root translations and human_height by factor (> 0) about the origin."""
+    factor = float(factor)
+    if not np.isfinite(factor) or factor <= 0.0:
+        raise ValueError(f"{motion.source}: scale factor must be finite and > 0, got {factor}")
+    translations = None if motion.root_translations is None else motion.root_translations * factor
+    height = None if motion.human_height is None else motion.human_height * factor
+    return dataclasses.replace(
+        motion,
+        positions=motion.positions * factor,
+        root_translations=translations,
+        human_height=height,
+    )
+
+
+def estimate_source_height(
+    motion: MotionData,
+    head: str,
+    feet: Sequence[str],
+    head_top_offset: float = 0.12,
+    clip: tuple[float, float] = (1.4, 2.2),
+) -> float:
+    """Source height in metres (METHOD.md section 2).
+
+    motion.human_height when set; else the maximum over frames of (head z - that frame's lowest
+    foot z) + head_top_offset, clipped to [clip[0], clip[1]].
+    """
+    if motion.human_height is not None:
+        return float(motion.human_height)
+    head_z = motion.positions[:, motion.index_of(head), 2]
+    foot_indices = motion.indices_of(feet)
+    if foot_indices.size == 0:
+        raise ValueError(f"{motion.source}: estimate_source_height needs at least one foot name")
+    lowest_foot_z = motion.positions[:, foot_indices, 2].min(axis=1)
+    height = float(np.max(head_z - lowest_foot_z)) + float(head_top_offset)
+    return float(np.clip(height, clip[0], clip[1]))
