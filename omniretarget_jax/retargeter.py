@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import time
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -18,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .body.names import SMPLX_BODY_JOINTS
-from .motion import MotionData, as_motion_data
+from .motion import MotionData, as_motion_data, resample
 from .prepare import PreparedClip, prepare_clip
 from .robot.kinematics import KeypointModel, make_keypoint_model
 from .robot.mapping import KeypointMapping, build_mapping
@@ -26,7 +28,7 @@ from .robot.model import detect_robot_height, joint_info, load_robot_model, neut
 from .solve.buckets import bucket_length, pad_problem
 from .solve.clip import solve_clip_jit
 from .solve.frame import solve_frame
-from .solve.problem import SolverConfig, SolverWeights
+from .solve.problem import ClipProblem, SolverConfig, solver_params
 
 # Profile "retargeting" keys that belong to later stages (terrain, contact), accepted here.
 SCENE_KEYS = {
@@ -72,6 +74,8 @@ class RetargetResult:
 
     qpos: (T, 7 + DOF) rows [base xyz, base quaternion wxyz, joint angles (rad)] at framerate.
     diagnostics: per-frame solver figures, each (T,): energy_initial, energy, accepted.
+    timings: wall seconds of "prepare" (host preparation and compilation, overlapped) and
+    "solve" (the device solve), and "solve_started" (time.perf_counter() when it began).
     """
 
     qpos: np.ndarray
@@ -80,6 +84,7 @@ class RetargetResult:
     joint_names: tuple[str, ...]
     diagnostics: dict
     prepared: PreparedClip
+    timings: dict
 
 
 class OmniRetargeter:
@@ -133,15 +138,8 @@ class OmniRetargeter:
         self.keypoints: KeypointModel = make_keypoint_model(
             self.model, list(self.mapping.body_names), self.mapping.offsets
         )
-        prior = np.zeros(len(self.joints.names))
-        for name, weight in self.config.joint_prior_weights.items():
-            if name in self.joints.names:
-                prior[self.joints.names.index(name)] = float(weight)
-        self.weights = SolverWeights(
-            smoothness=jnp.float32(self.config.smoothness_weight),
-            orientation=jnp.float32(self.config.orientation_weight),
-            joint_prior=jnp.asarray(prior, jnp.float32),
-        )
+        self.params = jax.tree.map(jnp.asarray, solver_params(self.config, self.joints.names))
+        self._solvers = {}
         enable_compilation_cache()
 
     # -- robot information -------------------------------------------------------------------
@@ -178,23 +176,42 @@ class OmniRetargeter:
             base_orientation=self.base_orientation,
         )
 
-    def _static(self) -> dict:
-        c = self.config
-        return dict(
-            iterations=c.iterations,
-            first_frame_iterations=c.first_frame_iterations,
-            max_step=c.max_step,
-            damping=c.damping,
-        )
+    def clip_solver(self, num_frames: int):
+        """The compiled clip solver for the bucket of num_frames: (km, params, problem) -> ...
+
+        Compiled ahead of time once per bucket length and kept (the persistent cache keeps
+        it across processes).
+        """
+        length = bucket_length(num_frames)
+        if length not in self._solvers:
+            problem = ClipProblem(
+                targets=jax.ShapeDtypeStruct((length, len(self.mapping.body_names), 3), jnp.float32),
+                laplacian_sqrt=jax.ShapeDtypeStruct((length, len(self.mapping.body_names), len(self.mapping.body_names)), jnp.float32),
+                base_quat_target=jax.ShapeDtypeStruct((length, 4), jnp.float32),
+                valid=jax.ShapeDtypeStruct((length,), jnp.bool_),
+                q_init=jax.ShapeDtypeStruct((self.model.nq,), jnp.float32),
+            )
+            self._solvers[length] = solve_clip_jit.lower(self.keypoints, self.params, problem).compile()
+        return self._solvers[length]
 
     def retarget(self, motion, framerate: float | None = None) -> RetargetResult:
-        """Retarget one clip: a MotionData, a DataSource, a (T, J, 3) array or a .npy path."""
-        prepared = self.prepare(motion, framerate)
-        num_frames = prepared.problem.num_frames
+        """Retarget one clip: a MotionData, a DataSource, a (T, J, 3) array or a .npy path.
+
+        The host preparation runs in a thread while the solver for its length compiles.
+        """
+        started = time.perf_counter()
+        motion = as_motion_data(motion, target_names=self.source_target_names, framerate=framerate)
+        num_frames = resample(motion, self.config.framerate).num_frames
+        with ThreadPoolExecutor(1) as pool:
+            preparing = pool.submit(self.prepare, motion)
+            solver = self.clip_solver(num_frames)
+            prepared = preparing.result()
         padded = pad_problem(prepared.problem, bucket_length(num_frames))
         device_problem = jax.tree.map(jnp.asarray, _as_float32(padded))
-        qpos, diagnostics = solve_clip_jit(self.keypoints, self.weights, device_problem, **self._static())
+        solve_started = time.perf_counter()
+        qpos, diagnostics = solver(self.keypoints, self.params, device_problem)
         qpos = np.asarray(qpos, dtype=np.float64)[:num_frames]
+        solved = time.perf_counter()
         diagnostics = {k: np.asarray(v)[:num_frames] for k, v in diagnostics.items()}
         return RetargetResult(
             qpos=self._finish(qpos),
@@ -203,6 +220,11 @@ class OmniRetargeter:
             joint_names=self.joints.names,
             diagnostics=diagnostics,
             prepared=prepared,
+            timings={
+                "prepare": solve_started - started,
+                "solve": solved - solve_started,
+                "solve_started": solve_started,
+            },
         )
 
     def _finish(self, qpos: np.ndarray) -> np.ndarray:
@@ -247,27 +269,25 @@ class OmniRetargeter:
         """
         prepared = self.prepare(motion, framerate)
         problem = jax.tree.map(jnp.asarray, _as_float32(prepared.problem))
-        static = self._static()
+        params = self.params
         q_prev = problem.q_init
         for t in range(prepared.problem.num_frames):
             first = t == 0
             q_prev, _ = _solve_frame_jit(
                 self.keypoints,
-                self.weights,
+                params,
                 problem.targets[t],
                 problem.laplacian_sqrt[t],
                 problem.base_quat_target[t],
                 q_prev,
                 q_prev,
-                jnp.float32(0.0 if first else self.config.smoothness_weight),
-                iterations=static["first_frame_iterations"] if first else static["iterations"],
-                max_step=static["max_step"],
-                damping=static["damping"],
+                jnp.where(first, 0.0, params.smoothness).astype(q_prev.dtype),
+                params.first_frame_iterations if first else params.iterations,
             )
             yield self._finish(np.asarray(q_prev, dtype=np.float64))
 
 
-_solve_frame_jit = jax.jit(solve_frame, static_argnames=("iterations", "max_step", "damping"))
+_solve_frame_jit = jax.jit(solve_frame)
 
 
 def _as_float32(problem):

@@ -36,17 +36,24 @@ class ClipProblem:
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
-class SolverWeights:
-    """Energy weights, traced (changing them does not recompile).
+class SolverParams:
+    """Energy weights and iteration settings, all traced: changing them does not recompile.
 
-    smoothness:  w_s in w_s |q - q_prev|^2 (tangent space).
+    smoothness:  w_s in w_s |q - q_prev|^2 (tangent space; 0 on the first frame).
     orientation: w_o in w_o |log(R_base R_target^T)|^2.
     joint_prior: (DOF,) w_j in sum_j w_j theta_j^2 (the waist priors).
+    max_step:    bound on |dq| per iteration.
+    damping:     smallest Levenberg-Marquardt damping lambda.
+    iterations, first_frame_iterations: Gauss-Newton iterations per frame.
     """
 
-    smoothness: jax.Array | float
-    orientation: jax.Array | float
-    joint_prior: jax.Array | np.ndarray
+    smoothness: jax.Array
+    orientation: jax.Array
+    joint_prior: jax.Array
+    max_step: jax.Array
+    damping: jax.Array
+    iterations: jax.Array
+    first_frame_iterations: jax.Array
 
 
 @dataclass(frozen=True)
@@ -70,3 +77,20 @@ class SolverConfig:
     ground_grid_size: int = 10
     ground_grid_margin: float = 0.5
     framerate: float = 30.0
+
+
+def solver_params(config: SolverConfig, joint_names: tuple[str, ...]) -> SolverParams:
+    """SolverParams (float32, int32) for a robot with these joints from a SolverConfig."""
+    prior = np.zeros(len(joint_names), np.float32)
+    for name, weight in config.joint_prior_weights.items():
+        if name in joint_names:
+            prior[joint_names.index(name)] = float(weight)
+    return SolverParams(
+        smoothness=np.float32(config.smoothness_weight),
+        orientation=np.float32(config.orientation_weight),
+        joint_prior=prior,
+        max_step=np.float32(config.max_step),
+        damping=np.float32(config.damping),
+        iterations=np.int32(config.iterations),
+        first_frame_iterations=np.int32(config.first_frame_iterations),
+    )
