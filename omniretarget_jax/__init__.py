@@ -1,1 +1,17 @@
 """omniretarget-jax: interaction-preserving humanoid motion retargeting in JAX."""
+
+from .demo import demo_motion
+from .motion import MotionData
+from .retargeter import OmniRetargeter, RetargetResult, from_profile
+from .robot.profile import load_robot_config
+from .solve.problem import SolverConfig
+
+__all__ = [
+    "MotionData",
+    "OmniRetargeter",
+    "RetargetResult",
+    "SolverConfig",
+    "demo_motion",
+    "from_profile",
+    "load_robot_config",
+]

@@ -46,12 +46,11 @@ def enable_compilation_cache(directory: str | os.PathLike | None = None) -> None
     JAX_COMPILATION_CACHE_DIR, when set, wins. A second run of the same shapes then loads the
     compiled programs instead of compiling them again.
     """
-    if jax.config.jax_compilation_cache_dir:
-        return
-    directory = directory or os.environ.get("JAX_COMPILATION_CACHE_DIR") or (
-        Path.home() / ".cache" / "omniretarget_jax" / "xla"
-    )
-    jax.config.update("jax_compilation_cache_dir", str(directory))
+    if not jax.config.jax_compilation_cache_dir:
+        directory = directory or os.environ.get("JAX_COMPILATION_CACHE_DIR") or (
+            Path.home() / ".cache" / "omniretarget_jax" / "xla"
+        )
+        jax.config.update("jax_compilation_cache_dir", str(directory))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -9,7 +10,18 @@ from pathlib import Path
 
 import tyro
 
-START = time.perf_counter()
+
+
+def seconds_since_process_start() -> float:
+    """Wall seconds since this process started (Linux /proc; else since this module loaded)."""
+    try:
+        ticks = int(open("/proc/self/stat").read().rsplit(")", 1)[1].split()[19])
+        return time.clock_gettime(time.CLOCK_BOOTTIME) - ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, AttributeError):
+        return time.perf_counter() - _LOADED
+
+
+_LOADED = time.perf_counter()
 
 
 @dataclass
@@ -52,7 +64,8 @@ def retarget_main(argv: list[str]) -> int:
     print(f"source-to-robot scale: {result.scale:.4f}")
     print(f"frames: {frames} at {result.framerate:g} frames/s")
     timings = result.timings
-    print(f"ready to solve after: {timings['solve_started'] - START:.2f} s (start-up, preparation, compilation)")
+    ready = seconds_since_process_start() - (time.perf_counter() - timings["solve_started"])
+    print(f"ready to solve after: {ready:.2f} s (process start-up, preparation, compilation)")
     print(f"solve: {timings['solve']:.2f} s ({frames / timings['solve']:.0f} frames/s)")
     print(f"wrote: {path}")
     return 0
