@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
-from functools import partial
-
 import numpy as np
 from scipy.spatial import Delaunay
 
@@ -33,30 +31,40 @@ def delaunay_edges(vertices: np.ndarray) -> np.ndarray:
     return simplices[:, [0, 0, 0, 1, 1, 2, 1, 2, 3, 2, 3, 3]].reshape(-1, 2, 6).transpose(0, 2, 1).reshape(-1, 2)
 
 
-def uniform_laplacian(num_vertices: int, edges: np.ndarray) -> np.ndarray:
-    """Dense uniform graph Laplacian (V, V): L = I - D^-1 A, from edges (E, 2) that may repeat.
-
-    Isolated vertices get a zero row.
-    """
+def adjacency_matrix(num_vertices: int, edges: np.ndarray) -> np.ndarray:
+    """Symmetric 0/1 adjacency (V, V) of edges (E, 2), which may repeat."""
     adjacency = np.zeros((num_vertices, num_vertices))
     adjacency[edges[:, 0], edges[:, 1]] = 1.0
     adjacency[edges[:, 1], edges[:, 0]] = 1.0
-    degree = adjacency.sum(axis=1)
-    inv_degree = np.where(degree > 0, 1.0 / np.maximum(degree, 1.0), 0.0)
-    laplacian = np.eye(num_vertices) - inv_degree[:, None] * adjacency
-    laplacian[degree == 0] = 0.0
-    return laplacian
+    return adjacency
+
+
+def laplacian_from_adjacency(adjacency: np.ndarray) -> np.ndarray:
+    """Uniform Laplacian (..., V, V): L = I - D^-1 A; isolated vertices get a zero row."""
+    degree = adjacency.sum(axis=-1, keepdims=True)
+    laplacian = np.eye(adjacency.shape[-1]) - adjacency / np.maximum(degree, 1.0)
+    return np.where(degree > 0, laplacian, 0.0)
+
+
+def uniform_laplacian(num_vertices: int, edges: np.ndarray) -> np.ndarray:
+    """Dense uniform graph Laplacian (V, V) of edges (E, 2) that may repeat."""
+    return laplacian_from_adjacency(adjacency_matrix(num_vertices, edges))
+
+
+def energy_matrix(laplacian: np.ndarray, num_keypoints: int, vertex_weight) -> np.ndarray:
+    """H = L_K^T W L_K (..., K, K) from Laplacians (..., V, V); L_K = the first K columns."""
+    l_k = laplacian[..., :, :num_keypoints]
+    weights = np.broadcast_to(np.asarray(vertex_weight, dtype=float), laplacian.shape[-1:])
+    return np.einsum("...vk,v,...vl->...kl", l_k, weights, l_k)
 
 
 def laplacian_energy_matrix(
     keypoints: np.ndarray, scene_points: np.ndarray, vertex_weight: float | np.ndarray
 ) -> np.ndarray:
-    """H = L_K^T W L_K (K, K) for one frame, from keypoints (K, 3) and scene points (S, 3)."""
+    """H (K, K) for one frame, from keypoints (K, 3) and scene points (S, 3)."""
     vertices = np.concatenate([keypoints, scene_points], axis=0)
     laplacian = uniform_laplacian(len(vertices), delaunay_edges(vertices))
-    weights = np.broadcast_to(np.asarray(vertex_weight, dtype=float), (len(vertices),))
-    l_k = laplacian[:, : len(keypoints)]  # (V, K)
-    return l_k.T @ (weights[:, None] * l_k)
+    return energy_matrix(laplacian, len(keypoints), vertex_weight)
 
 
 def matrix_sqrt(h: np.ndarray) -> np.ndarray:
@@ -66,21 +74,15 @@ def matrix_sqrt(h: np.ndarray) -> np.ndarray:
 
 
 def ground_grid(keypoints: np.ndarray, size: int, margin: float, height: float = 0.0) -> np.ndarray:
-    """A size x size grid (size^2, 3) at z = height over the keypoints' xy box grown by margin."""
-    low = keypoints[:, :2].min(axis=0) - margin
-    high = keypoints[:, :2].max(axis=0) + margin
-    xs = np.linspace(low[0], high[0], size)
-    ys = np.linspace(low[1], high[1], size)
-    grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
-    return np.concatenate([grid, np.full((len(grid), 1), height)], axis=1)
-
-
-def frame_laplacian_sqrt(
-    keypoints: np.ndarray, vertex_weight: float, grid_size: int, grid_margin: float
-) -> np.ndarray:
-    """C (K, K) of one frame's keypoints (K, 3) over flat ground at z = 0."""
-    scene = ground_grid(keypoints, grid_size, grid_margin)
-    return matrix_sqrt(laplacian_energy_matrix(keypoints, scene, vertex_weight))
+    """size x size grids (..., size^2, 3) at z = height over the keypoints' (..., K, 3) xy box
+    grown by margin."""
+    low = keypoints[..., :, :2].min(axis=-2) - margin  # (..., 2)
+    high = keypoints[..., :, :2].max(axis=-2) + margin
+    u = np.linspace(0.0, 1.0, size)
+    uu, vv = np.meshgrid(u, u, indexing="ij")
+    fractions = np.stack([uu.ravel(), vv.ravel()], axis=-1)  # (size^2, 2)
+    grid = low[..., None, :] + fractions * (high - low)[..., None, :]
+    return np.concatenate([grid, np.full(grid.shape[:-1] + (1,), height)], axis=-1)
 
 
 def clip_laplacian_sqrt(
@@ -89,19 +91,33 @@ def clip_laplacian_sqrt(
     grid_size: int,
     grid_margin: float,
     workers: int | None = None,
+    topology_interval: int = 1,
 ) -> np.ndarray:
-    """Per-frame C (T, K, K) for keypoints (T, K, 3), frames spread over threads.
+    """Per-frame C (T, K, K) for keypoints (T, K, 3) over flat ground at z = 0.
 
-    Qhull releases the GIL, so threads run the Delaunay of several frames at once.
+    With uniform weights C depends only on the mesh topology, so topology_interval = n
+    tetrahedralises every n-th frame and keeps its C for the n - 1 frames after it (1: every
+    frame, as the reference). The Delaunay calls run in threads (Qhull releases the GIL); the
+    Laplacians, H and C of all frames are then computed at once.
     """
+    if topology_interval < 1:
+        raise ValueError(f"topology_interval must be >= 1, got {topology_interval}")
+    sampled = keypoints[::topology_interval]  # (T', K, 3)
+    vertices = np.concatenate([sampled, ground_grid(sampled, grid_size, grid_margin)], axis=1)
     workers = workers or os.cpu_count() or 1
-    solve = partial(
-        frame_laplacian_sqrt, vertex_weight=vertex_weight, grid_size=grid_size, grid_margin=grid_margin
-    )
-    if workers == 1 or len(keypoints) < 8:
-        return np.stack([solve(frame) for frame in keypoints])
-    with ThreadPoolExecutor(workers) as pool:
-        return np.stack(list(pool.map(solve, keypoints)))
+    if workers == 1 or len(vertices) < 8:
+        edges = [delaunay_edges(frame) for frame in vertices]
+    else:
+        with ThreadPoolExecutor(workers) as pool:
+            edges = list(pool.map(delaunay_edges, vertices))
+    num_vertices = vertices.shape[1]
+    adjacency = np.zeros((len(vertices), num_vertices, num_vertices))
+    frame = np.concatenate([np.full(len(e), t) for t, e in enumerate(edges)])
+    pairs = np.concatenate(edges)
+    adjacency[frame, pairs[:, 0], pairs[:, 1]] = 1.0
+    adjacency[frame, pairs[:, 1], pairs[:, 0]] = 1.0
+    h = energy_matrix(laplacian_from_adjacency(adjacency), keypoints.shape[1], vertex_weight)
+    return np.repeat(matrix_sqrt(h), topology_interval, axis=0)[: len(keypoints)]
 
 
 def laplacian_energy(c: np.ndarray, points: np.ndarray, targets: np.ndarray) -> np.ndarray:

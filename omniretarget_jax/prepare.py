@@ -67,8 +67,12 @@ def prepare_clip(
     config: SolverConfig,
     height_estimation: dict | None = None,
     base_orientation: dict | None = None,
+    mesh_threads: int | None = None,
 ) -> PreparedClip:
-    """Everything the solver needs for one clip, as numpy arrays (see ClipProblem)."""
+    """Everything the solver needs for one clip, as numpy arrays (see ClipProblem).
+
+    mesh_threads: threads for the per-frame Delaunay (default: one per core).
+    """
     height_cfg = {**DEFAULT_HEIGHT_ESTIMATION, **(height_estimation or {})}
     base_cfg = {**DEFAULT_BASE_ORIENTATION, **(base_orientation or {})}
     motion = resample(motion, config.framerate)
@@ -80,7 +84,12 @@ def prepare_clip(
     keypoint_index = [motion.index_of(name) for name in mapping.target_names]
     keypoints = motion.positions[:, keypoint_index]  # (T, K, 3)
     laplacian_sqrt = mesh.clip_laplacian_sqrt(
-        keypoints, config.laplacian_weight, config.ground_grid_size, config.ground_grid_margin
+        keypoints,
+        config.laplacian_weight,
+        config.ground_grid_size,
+        config.ground_grid_margin,
+        workers=mesh_threads,
+        topology_interval=config.topology_interval,
     )
     base_targets = base_orientation_targets(
         motion.positions, *(motion.index_of(base_cfg[k]) for k in ("pelvis", "left_hip", "right_hip", "spine"))

@@ -21,13 +21,13 @@ import numpy as np
 
 from .body.names import SMPLX_BODY_JOINTS
 from .motion import MotionData, as_motion_data, resample
-from .prepare import PreparedClip, prepare_clip
+from .batch import Preparer, retarget_batch
+from .prepare import PreparedClip
 from .robot.kinematics import KeypointModel, make_keypoint_model
 from .robot.mapping import KeypointMapping, build_mapping
 from .robot.model import detect_robot_height, joint_info, load_robot_model, neutral_joint_pose
-from .solve.buckets import bucket_length, pad_problem
-from .solve.clip import solve_clip_jit
-from .solve.frame import solve_frame
+from .solve.buckets import bucket_length, pad_problem, stack_problems
+from .solve.clip import MIN_LANES, solve_clips, solve_frames
 from .solve.problem import ClipProblem, SolverConfig, solver_params
 
 # Profile "retargeting" keys that belong to later stages (terrain, contact), accepted here.
@@ -162,35 +162,39 @@ class OmniRetargeter:
         return problems
 
     # -- retargeting -------------------------------------------------------------------------
-    def prepare(self, motion, framerate: float | None = None) -> PreparedClip:
-        """Host preparation of one clip (see prepare.prepare_clip)."""
-        motion = as_motion_data(motion, target_names=self.source_target_names, framerate=framerate)
-        return prepare_clip(
-            motion,
-            self.mapping,
+    def preparer(self) -> Preparer:
+        """The host-preparation step of this retargeter, as a picklable callable."""
+        return Preparer(
+            mapping=self.mapping,
             robot_height=self.robot_height,
             neutral_joints=self.neutral_joints,
             config=self.config,
+            source_target_names=self.source_target_names,
             height_estimation=self.height_estimation,
             base_orientation=self.base_orientation,
         )
 
+    def prepare(self, motion, framerate: float | None = None) -> PreparedClip:
+        """Host preparation of one clip (see prepare.prepare_clip)."""
+        return self.preparer()(as_motion_data(motion, target_names=self.source_target_names, framerate=framerate))
+
     def clip_solver(self, num_frames: int):
-        """The compiled clip solver for the bucket of num_frames: (km, params, problem) -> ...
+        """The compiled solver of MIN_LANES clips of num_frames' bucket: (km, params, problems).
 
         Compiled ahead of time once per bucket length and kept (the persistent cache keeps
         it across processes).
         """
         length = bucket_length(num_frames)
         if length not in self._solvers:
+            lanes, k = MIN_LANES, len(self.mapping.body_names)
             problem = ClipProblem(
-                targets=jax.ShapeDtypeStruct((length, len(self.mapping.body_names), 3), jnp.float32),
-                laplacian_sqrt=jax.ShapeDtypeStruct((length, len(self.mapping.body_names), len(self.mapping.body_names)), jnp.float32),
-                base_quat_target=jax.ShapeDtypeStruct((length, 4), jnp.float32),
-                valid=jax.ShapeDtypeStruct((length,), jnp.bool_),
-                q_init=jax.ShapeDtypeStruct((self.model.nq,), jnp.float32),
+                targets=jax.ShapeDtypeStruct((lanes, length, k, 3), jnp.float32),
+                laplacian_sqrt=jax.ShapeDtypeStruct((lanes, length, k, k), jnp.float32),
+                base_quat_target=jax.ShapeDtypeStruct((lanes, length, 4), jnp.float32),
+                valid=jax.ShapeDtypeStruct((lanes, length), jnp.bool_),
+                q_init=jax.ShapeDtypeStruct((lanes, self.model.nq), jnp.float32),
             )
-            self._solvers[length] = solve_clip_jit.lower(self.keypoints, self.params, problem).compile()
+            self._solvers[length] = solve_clips.lower(self.keypoints, self.params, problem).compile()
         return self._solvers[length]
 
     def retarget(self, motion, framerate: float | None = None) -> RetargetResult:
@@ -206,24 +210,30 @@ class OmniRetargeter:
             solver = self.clip_solver(num_frames)
             prepared = preparing.result()
         padded = pad_problem(prepared.problem, bucket_length(num_frames))
-        device_problem = jax.tree.map(jnp.asarray, _as_float32(padded))
+        lanes = stack_problems([padded] * MIN_LANES)  # see solve.clip.MIN_LANES
+        device_problem = jax.tree.map(jnp.asarray, _as_float32(lanes))
         solve_started = time.perf_counter()
         qpos, diagnostics = solver(self.keypoints, self.params, device_problem)
-        qpos = np.asarray(qpos, dtype=np.float64)[:num_frames]
+        qpos = np.asarray(qpos)[0, :num_frames]
         solved = time.perf_counter()
-        diagnostics = {k: np.asarray(v)[:num_frames] for k, v in diagnostics.items()}
+        diagnostics = {k: np.asarray(v)[0, :num_frames] for k, v in diagnostics.items()}
+        timings = {"prepare": solve_started - started, "solve": solved - solve_started, "solve_started": solve_started}
+        return self.result_from(qpos, diagnostics, prepared, timings)
+
+    def retarget_batch(self, motions, **options) -> list[RetargetResult]:
+        """Retarget many clips in padded, vmapped batches (see batch.retarget_batch)."""
+        return retarget_batch(self, motions, **options)
+
+    def result_from(self, qpos, diagnostics: dict, prepared: PreparedClip, timings: dict | None = None) -> RetargetResult:
+        """A RetargetResult from solver output rows (T, nq) of one clip."""
         return RetargetResult(
-            qpos=self._finish(qpos),
+            qpos=self._finish(np.asarray(qpos, dtype=np.float64)),
             framerate=self.config.framerate,
             scale=prepared.scale,
             joint_names=self.joints.names,
-            diagnostics=diagnostics,
+            diagnostics=dict(diagnostics),
             prepared=prepared,
-            timings={
-                "prepare": solve_started - started,
-                "solve": solved - solve_started,
-                "solve_started": solve_started,
-            },
+            timings=dict(timings or {}),
         )
 
     def _finish(self, qpos: np.ndarray) -> np.ndarray:
@@ -269,24 +279,22 @@ class OmniRetargeter:
         prepared = self.prepare(motion, framerate)
         problem = jax.tree.map(jnp.asarray, _as_float32(prepared.problem))
         params = self.params
-        q_prev = problem.q_init
+        lanes = lambda a: jnp.stack([a] * MIN_LANES)  # noqa: E731 - see solve.clip.MIN_LANES
+        q_prev = lanes(problem.q_init)
         for t in range(prepared.problem.num_frames):
             first = t == 0
-            q_prev, _ = _solve_frame_jit(
+            q_prev, _ = solve_frames(
                 self.keypoints,
                 params,
-                problem.targets[t],
-                problem.laplacian_sqrt[t],
-                problem.base_quat_target[t],
+                lanes(problem.targets[t]),
+                lanes(problem.laplacian_sqrt[t]),
+                lanes(problem.base_quat_target[t]),
                 q_prev,
                 q_prev,
                 jnp.where(first, 0.0, params.smoothness).astype(q_prev.dtype),
                 params.first_frame_iterations if first else params.iterations,
             )
-            yield self._finish(np.asarray(q_prev, dtype=np.float64))
-
-
-_solve_frame_jit = jax.jit(solve_frame)
+            yield self._finish(np.asarray(q_prev[0], dtype=np.float64))
 
 
 def _as_float32(problem):

@@ -1,15 +1,20 @@
-"""Benchmark of the one-clip retargeter: G1, flat ground, the demo clip at 30 frames/s.
+"""Benchmarks: G1, flat ground, clips at 30 frames/s. Results are written as JSON and printed.
 
-    python scripts/bench.py [--output benchmarks/core_cpu.json] [--repeats 5]
+    python scripts/bench.py core  [--output benchmarks/core_cpu.json] [--repeats 5]
+    python scripts/bench.py batch [--output benchmarks/batch_cpu.json] [--clips 64] [--frames 300]
+                                  [--sweep 1,4,16,64] [--topology-interval 1] [--grid 10]
 
-Measures, in one run:
+core measures the one-clip retargeter on the demo clip, in one run:
 - compile time: the first retarget() with an empty compilation cache (a fresh temporary one);
 - frames/s after compilation: retarget() end to end (host preparation + solve) and solve alone,
   median of --repeats runs;
 - the CLI started twice as a subprocess sharing one compilation cache: seconds before its solve
   starts ("ready to solve after"), the second run being the one that loads cached programs;
 - peak resident memory of this process.
-Results are written as JSON to --output and printed.
+
+batch measures the dataset converter end to end (files in, files out) on --clips clips of
+--frames frames against a one-clip loop over the same files in the same run, then the frames/s
+of the device solve alone for each batch size of --sweep, with the peak device memory.
 """
 
 from __future__ import annotations
@@ -41,12 +46,15 @@ def cli_ready_seconds(cache_dir: str, output_dir: str) -> float:
     return float(match.group(1))
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--output", type=Path, default=Path("benchmarks/core_cpu.json"))
-    parser.add_argument("--repeats", type=int, default=5)
-    args = parser.parse_args()
+def machine() -> str:
+    import jax
 
+    device = jax.devices()[0]
+    return f"{platform.machine()}, {os.cpu_count()} CPU cores, JAX {jax.__version__} on {device.device_kind} x{jax.device_count()}"
+
+
+def core(args) -> dict:
+    """The one-clip figures (see the module docstring)."""
     with tempfile.TemporaryDirectory() as cache_dir, tempfile.TemporaryDirectory() as out_dir:
         os.environ["JAX_COMPILATION_CACHE_DIR"] = cache_dir
         import jax
@@ -70,15 +78,13 @@ def main() -> None:
         cli_cold = cli_ready_seconds(cache_dir + "/cli", out_dir)
         cli_warm = cli_ready_seconds(cache_dir + "/cli", out_dir)
 
-    figures = {
-        "machine": f"{platform.machine()} {os.cpu_count()} cores, {platform.processor() or platform.platform()}",
-        "jax": jax.__version__,
-        "backend": jax.default_backend(),
+    return {
+        "machine": machine(),
         "clip": f"demo clip, {frames} frames at {result.framerate:g} frames/s, G1, flat ground",
         "first_call_s (compile + prepare + solve, empty cache)": round(first_call, 2),
         "frames_per_s_end_to_end (median)": round(frames / statistics.median(end_to_end), 1),
         "frames_per_s_solve_only (median)": round(frames / statistics.median(solve_only), 1),
-        "host_prepare_s (median, overlapped with nothing after compile)": round(
+        "host_prepare_s (median, retarget() minus solve)": round(
             statistics.median(e - s for e, s in zip(end_to_end, solve_only)), 3
         ),
         "cli_ready_to_solve_s (first run, empty cache)": cli_cold,
@@ -87,8 +93,127 @@ def main() -> None:
         "reference (shared/METHOD.md, 2-core CPU)": "6 to 8 frames/s",
         "first_clip_mean_energy": float(first.diagnostics["energy"].mean()),
     }
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(json.dumps(figures, indent=2) + "\n")
+
+
+def bench_clips(count: int, frames: int, seed: int = 0) -> list:
+    """count distinct clips of frames frames: windows of a long demo clip, turned and moved."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from omniretarget_jax import demo_motion
+
+    rng = np.random.default_rng(seed)
+    long_clip = demo_motion(duration=60.0).positions  # (1800, 22, 3)
+    clips = []
+    for _ in range(count):
+        start = rng.integers(0, len(long_clip) - frames)
+        window = long_clip[start : start + frames]
+        turn = Rotation.from_euler("z", rng.uniform(-np.pi, np.pi))
+        moved = turn.apply(window.reshape(-1, 3)).reshape(window.shape)
+        moved[..., :2] += rng.uniform(-2.0, 2.0, size=2)
+        clips.append(moved)
+    return clips
+
+
+def batch(args) -> dict:
+    """The dataset-converter figures (see the module docstring)."""
+    import numpy as np
+
+    with tempfile.TemporaryDirectory() as work:
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = f"{work}/cache"
+        import jax
+
+        from omniretarget_jax import from_profile, load_robot_config
+        from omniretarget_jax import dataset
+        from omniretarget_jax.batch import run_batch
+        from omniretarget_jax.cli.batch import batch_main
+        from omniretarget_jax.export import write_seed_npz
+
+        inputs = Path(work) / "clips"
+        inputs.mkdir()
+        for i, clip in enumerate(bench_clips(args.clips, args.frames)):
+            np.save(inputs / f"clip{i:05d}.npy", clip)
+        profile = Path(work) / "profile.json"
+        config = load_robot_config()
+        config["retargeting"] = {
+            **config["retargeting"],
+            "topology_interval": args.topology_interval,
+            "ground_grid_size": args.grid,
+        }
+        config["urdf_path"] = str(config["urdf_path"])
+        profile.write_text(json.dumps(config))
+        flags = ["--input", str(inputs), "--robot-config", str(profile)]
+
+        started = time.perf_counter()
+        assert batch_main([*flags, "--output", f"{work}/out_cold"]) == 0
+        cold = time.perf_counter() - started
+        started = time.perf_counter()
+        assert batch_main([*flags, "--output", f"{work}/out_warm"]) == 0
+        warm = time.perf_counter() - started
+
+        retargeter = from_profile(load_robot_config(profile))
+        lower, upper = retargeter.joints.lower, retargeter.joints.upper
+        loop_clips = sorted(inputs.iterdir())[: min(args.clips, 64)]
+        retargeter.retarget(loop_clips[0])  # compile outside the timing
+        started = time.perf_counter()
+        for path in loop_clips:
+            result = retargeter.retarget(path)
+            npz = write_seed_npz(Path(work) / "loop" / path.name, result.qpos, result.joint_names, result.framerate)
+            dataset.write_atomic_text(dataset.sidecar_path(npz), json.dumps(dataset.quality_figures(result, lower, upper)))
+        loop = time.perf_counter() - started
+        loop_fps = len(loop_clips) * args.frames / loop
+
+        prepared = [item.result.prepared for item in run_batch(retargeter, [np.load(p) for p in sorted(inputs.iterdir())[: max(args.sweep)]])]
+        sweep = {}
+        from omniretarget_jax.batch import BatchSolver
+
+        solver = BatchSolver(retargeter.keypoints, retargeter.params)
+        length = max(p.problem.num_frames for p in prepared)
+        from omniretarget_jax.solve.buckets import bucket_length
+
+        length = bucket_length(length)
+        for size in args.sweep:
+            group = (prepared * (size // len(prepared) + 1))[:size]
+            jax.block_until_ready(solver.launch(group, length, size))  # compile
+            started = time.perf_counter()
+            jax.block_until_ready(solver.launch(group, length, size))
+            elapsed = time.perf_counter() - started
+            sweep[str(size)] = round(size * args.frames / elapsed, 1)
+        stats = jax.devices()[0].memory_stats() or {}
+
+    frames = args.clips * args.frames
+    return {
+        "machine": machine(),
+        "clips": f"{args.clips} clips x {args.frames} frames at 30 frames/s (demo windows), G1, flat ground",
+        "settings": {"topology_interval": args.topology_interval, "ground_grid_size": args.grid},
+        "converter_frames_per_s (first run, compiling)": round(frames / cold, 1),
+        "converter_frames_per_s (second run, compiled)": round(frames / warm, 1),
+        "one_clip_loop_frames_per_s (same files, same run)": round(loop_fps, 1),
+        "one_clip_loop_clips": len(loop_clips),
+        "converter_speedup_over_loop": round(frames / warm / loop_fps, 2),
+        "device_solve_frames_per_s_by_batch_size": sweep,
+        "peak_device_memory_mib": round(stats.get("peak_bytes_in_use", 0) / 2**20, 1) if stats else None,
+        "peak_host_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("mode", choices=["core", "batch"])
+    parser.add_argument("--output", type=Path, default=None)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--clips", type=int, default=64)
+    parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--sweep", type=lambda s: [int(x) for x in s.split(",")], default=[1, 4, 16, 64])
+    parser.add_argument("--topology-interval", type=int, default=1)
+    parser.add_argument("--grid", type=int, default=10)
+    args = parser.parse_args()
+    figures = core(args) if args.mode == "core" else batch(args)
+    import jax
+
+    output = args.output or Path(f"benchmarks/{args.mode}_{jax.default_backend()}.json")
+    output.parent.mkdir(parents=True, exist_ok=True)
+    output.write_text(json.dumps(figures, indent=2) + "\n")
     print(json.dumps(figures, indent=2))
 
 

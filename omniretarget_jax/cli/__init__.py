@@ -1,15 +1,16 @@
 """The omniretarget-jax command line: `omniretarget-jax [SUBCOMMAND] FLAGS`.
 
-Subcommands: retarget (the default when the first argument is a flag or absent).
+Subcommands: retarget (the default when the first argument is a flag or absent), batch.
 """
 
 from __future__ import annotations
 
 import sys
 
+from .batch import batch_main
 from .retarget import retarget_main
 
-SUBCOMMANDS = {"retarget": retarget_main}
+SUBCOMMANDS = {"retarget": retarget_main, "batch": batch_main}
 
 
 def main(argv: list[str] | None = None) -> int:

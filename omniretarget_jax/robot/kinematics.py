@@ -74,6 +74,8 @@ def make_keypoint_model(
     kinematic = _kinematics_only(model)
     if offsets is None:
         offsets = np.zeros((len(body_ids), 3))
+    if np.shape(offsets) != (len(body_ids), 3):
+        raise ValueError(f"offsets must have shape ({len(body_ids)}, 3) for {len(body_ids)} bodies, got {np.shape(offsets)}")
     return KeypointModel(
         mjx_model=mjx.put_model(kinematic),
         body_ids=jnp.asarray(body_ids, dtype=jnp.int32),

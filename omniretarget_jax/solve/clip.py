@@ -1,6 +1,12 @@
 """The clip solver: lax.scan over frames, each warm-started from the previous solution (the
 first from the initial guess, with more iterations and no smoothness term); vmap over clips;
 one jit per padded shape (every setting is traced, so none recompiles).
+
+Every device solve runs at least MIN_LANES clips side by side: XLA compiles a batch of one
+into a differently ordered (unbatched) program, whose float32 round-off sends the damped
+Gauss-Newton iterations down slightly different paths (up to 2e-3 rad over a 10 s clip). With
+two or more lanes the arithmetic of a lane does not depend on the batch size, so one clip
+alone, in a batch or streamed frame by frame gives the same numbers.
 """
 
 from __future__ import annotations
@@ -44,10 +50,18 @@ def solve_clip(km: KeypointModel, params: SolverParams, problem: ClipProblem) ->
     return trajectory, diagnostics
 
 
-solve_clip_jit = jax.jit(solve_clip)
+MIN_LANES = 2
 
 
 @jax.jit
 def solve_clips(km: KeypointModel, params: SolverParams, problems: ClipProblem):
     """solve_clip over a leading batch axis of problems: (B, T, nq) and (B, T) diagnostics."""
     return jax.vmap(lambda p: solve_clip(km, params, p))(problems)
+
+
+@jax.jit
+def solve_frames(km: KeypointModel, params: SolverParams, targets, laplacian_sqrt, base_quat_target, q_start, q_prev, smoothness, iterations):
+    """solve_frame over a leading lane axis of the per-frame arrays (for streaming)."""
+    return jax.vmap(solve_frame, in_axes=(None, None, 0, 0, 0, 0, 0, None, None))(
+        km, params, targets, laplacian_sqrt, base_quat_target, q_start, q_prev, smoothness, iterations
+    )

@@ -86,7 +86,7 @@ def solve_frame(
         q_new = q_new.at[7:].set(jnp.clip(q_new[7:], km.lower, km.upper))
         points_new, jac_new = forward(km, q_new)
         e_new = energy(points_new, q_new)
-        better = (e_new < e) | (i == 0)
+        better = (e_new < e * (1.0 - 1e-5)) | (i == 0)
         pick = lambda new, old: jnp.where(better, new, old)  # noqa: E731
         return (
             pick(q_new, q),

@@ -74,8 +74,9 @@ class SolverConfig:
     first_frame_iterations: int = 50
     max_step: float = 0.2
     damping: float = 1e-4
-    ground_grid_size: int = 10
-    ground_grid_margin: float = 0.5
+    ground_grid_size: int = 6
+    ground_grid_margin: float = 0.3
+    topology_interval: int = 1
     framerate: float = 30.0
 
 

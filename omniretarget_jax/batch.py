@@ -1,0 +1,225 @@
+"""Many clips at once: host preparation in worker processes, device solves of padded buckets.
+
+    jobs --(worker processes: load + prepare_clip)--> PreparedClip per clip
+         --group by bucket length L--> batches of B clips (B a power of two)
+         --jit(vmap(scan)) on all local devices (batch axis sharded)--> results per clip
+
+The device works asynchronously: while one batch solves, the host keeps preparing and
+grouping the next ones. A batch that exhausts device memory is split in two and retried.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing
+import os
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from typing import Callable, Iterable, Iterator
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from .motion import as_motion_data
+from .prepare import PreparedClip, prepare_clip
+from .robot.mapping import KeypointMapping
+from .solve.buckets import bucket_length, pad_problem, stack_problems
+from .solve.clip import MIN_LANES, solve_clips
+from .solve.problem import SolverConfig
+
+
+@dataclass(frozen=True)
+class Preparer:
+    """What host preparation needs of a retargeter; picklable, so it travels to workers."""
+
+    mapping: KeypointMapping
+    robot_height: float
+    neutral_joints: np.ndarray
+    config: SolverConfig
+    source_target_names: tuple[str, ...]
+    height_estimation: dict | None
+    base_orientation: dict | None
+    mesh_threads: int | None = None
+
+    def __call__(self, motion) -> PreparedClip:
+        """Load (if it is a file or a DataSource) and prepare one clip."""
+        motion = as_motion_data(motion, target_names=self.source_target_names)
+        return prepare_clip(
+            motion,
+            self.mapping,
+            robot_height=self.robot_height,
+            neutral_joints=self.neutral_joints,
+            config=self.config,
+            height_estimation=self.height_estimation,
+            base_orientation=self.base_orientation,
+            mesh_threads=self.mesh_threads,
+        )
+
+
+def default_max_batch() -> int:
+    """Clips per device call: 4096 on accelerators, 64 on the CPU."""
+    return 64 if jax.default_backend() == "cpu" else 4096
+
+
+def batch_sizes_for(count: int, max_batch: int, num_devices: int) -> int:
+    """Padded batch size for count clips: a power of two, at least MIN_LANES and num_devices,
+    at most max_batch (unless that is below those)."""
+    size = max(num_devices, MIN_LANES)
+    while size < min(count, max_batch):
+        size *= 2
+    return size
+
+
+class BatchSolver:
+    """Device side: solves stacked problems of one bucket on every local device."""
+
+    def __init__(self, keypoints, params):
+        self.keypoints = keypoints
+        self.params = params
+        self.devices = jax.local_devices()
+        self.mesh = Mesh(np.array(self.devices), ("clips",))
+
+    def launch(self, problems: list[PreparedClip], length: int, batch: int):
+        """Start the solve of up to `batch` clips padded to `length` frames (asynchronous)."""
+        padded = [pad_problem(p.problem, length) for p in problems]
+        padded += [padded[0]] * (batch - len(padded))  # filler clips, results discarded
+        stacked = jax.tree.map(_to_float32, stack_problems(padded))
+        if len(self.devices) > 1:
+            stacked = jax.device_put(stacked, NamedSharding(self.mesh, PartitionSpec("clips")))
+        return solve_clips(self.keypoints, self.params, stacked)
+
+
+def _to_float32(array):
+    array = np.asarray(array)
+    return jnp.asarray(array.astype(np.float32) if array.dtype.kind == "f" else array)
+
+
+def _is_out_of_memory(error: Exception) -> bool:
+    return "RESOURCE_EXHAUSTED" in str(error) or "Out of memory" in str(error)
+
+
+@dataclass
+class BatchItem:
+    """One clip's outcome: index into the jobs, and a result or the error that stopped it."""
+
+    index: int
+    result: object | None = None
+    error: Exception | None = None
+
+
+def run_batch(
+    retargeter,
+    jobs: Iterable,
+    *,
+    workers: int | None = None,
+    max_batch: int | None = None,
+    on_result: Callable[[BatchItem], None] | None = None,
+) -> Iterator[BatchItem]:
+    """Retarget every job (a MotionData, DataSource, array or .npy path); yield BatchItems as
+    clips finish, in no particular order. Failures are yielded, not raised.
+    """
+    jobs = list(jobs)
+    preparer = retargeter.preparer()
+    solver = BatchSolver(retargeter.keypoints, retargeter.params)
+    max_batch = max_batch or default_max_batch()
+    num_devices = len(solver.devices)
+    workers = workers if workers is not None else min(os.cpu_count() or 1, len(jobs))
+
+    pending: dict[int, list[tuple[int, PreparedClip]]] = {}
+    in_flight: list[tuple[list[tuple[int, PreparedClip]], int, int, object]] = []
+
+    def launch(group, length):
+        batch = batch_sizes_for(len(group), max_batch, num_devices)
+        try:
+            outputs = solver.launch([p for _, p in group], length, batch)
+        except Exception as error:  # noqa: BLE001 - split on out-of-memory, report others
+            if _is_out_of_memory(error) and len(group) > 1:
+                half = len(group) // 2
+                launch(group[:half], length)
+                launch(group[half:], length)
+                return
+            in_flight.append((group, length, batch, error))
+            return
+        in_flight.append((group, length, batch, outputs))
+
+    def collect(keep_last: bool = False) -> Iterator[BatchItem]:
+        """Results of the launched batches (all but the newest one when keep_last)."""
+        while len(in_flight) > int(keep_last):
+            group, length, batch, outputs = in_flight.pop(0)
+            if isinstance(outputs, Exception):
+                if _is_out_of_memory(outputs) and len(group) > 1:
+                    half = len(group) // 2
+                    launch(group[:half], length)
+                    launch(group[half:], length)
+                    continue
+                for index, _ in group:
+                    yield BatchItem(index, error=outputs)
+                continue
+            try:
+                qpos, diagnostics = jax.device_get(outputs)
+            except Exception as error:  # noqa: BLE001
+                in_flight.insert(0, (group, length, batch, error))
+                continue
+            for row, (index, prepared) in enumerate(group):
+                frames = prepared.problem.num_frames
+                result = retargeter.result_from(
+                    qpos[row, :frames], {k: v[row, :frames] for k, v in diagnostics.items()}, prepared
+                )
+                yield BatchItem(index, result=result)
+
+    def add(index: int, prepared: PreparedClip):
+        length = bucket_length(prepared.problem.num_frames)
+        group = pending.setdefault(length, [])
+        group.append((index, prepared))
+        if len(group) >= max_batch:
+            launch(pending.pop(length), length)
+
+    def finish(item: BatchItem) -> BatchItem:
+        if on_result:
+            on_result(item)
+        return item
+
+    if workers <= 1 or len(jobs) <= 1:
+        for index, job in enumerate(jobs):
+            try:
+                add(index, preparer(job))
+            except Exception as error:  # noqa: BLE001 - a bad clip is reported, the batch goes on
+                yield finish(BatchItem(index, error=error))
+            yield from map(finish, collect(keep_last=True))
+    else:
+        # Spawned workers, one mesh thread each: the processes already use every core.
+        single = dataclasses.replace(preparer, mesh_threads=1)
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=context) as pool:
+            futures: dict[Future, int] = {
+                pool.submit(single, job): index for index, job in enumerate(jobs)
+            }
+            while futures:
+                done, _ = wait(futures, return_when=FIRST_COMPLETED)
+                for future in done:
+                    index = futures.pop(future)
+                    try:
+                        add(index, future.result())
+                    except Exception as error:  # noqa: BLE001
+                        yield finish(BatchItem(index, error=error))
+                # Keep the newest batch solving on the device while the host prepares more.
+                yield from map(finish, collect(keep_last=True))
+    for length in sorted(pending):
+        launch(pending[length], length)
+    pending.clear()
+    yield from map(finish, collect())
+
+
+def retarget_batch(retargeter, motions: Iterable, **options) -> list:
+    """Retarget many clips; a list of RetargetResult in input order (raises the first error).
+
+    Clips of different lengths are grouped in padded length buckets and solved by one
+    jit(vmap(scan)) per bucket and batch size; each result equals retargeter.retarget(clip).
+    """
+    items = sorted(run_batch(retargeter, motions, **options), key=lambda item: item.index)
+    for item in items:
+        if item.error is not None:
+            raise item.error
+    return [item.result for item in items]

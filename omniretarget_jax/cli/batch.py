@@ -1,0 +1,139 @@
+"""`omniretarget-jax batch`: convert a folder of clips, resumably, in shards for clusters."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+
+@dataclass
+class BatchArgs:
+    """Retarget every clip under --input into --output, keeping the folder structure."""
+
+    input: Path
+    """Folder of source clips (searched recursively with --glob)."""
+    output: Path
+    """Output folder: <clip>_retargeted.npz and its .json sidecar per clip, failures.jsonl."""
+    robot_config: Path | None = None
+    """Robot profile JSON (default: the shipped Unitree G1 profile)."""
+    glob: str = "**/*.npy"
+    """Clip file pattern under --input."""
+    source_type: str = "smplx"
+    """Source adapter for every clip (see omniretarget_jax.data_sources)."""
+    source_options: str = "{}"
+    """Adapter options as a JSON object, e.g. '{"model_directory": "models"}'."""
+    num_shards: int = 1
+    """Split the sorted clip list into this many shards..."""
+    shard_index: int = 0
+    """...and convert this one (a Slurm array task gives its SLURM_ARRAY_TASK_ID)."""
+    job_list: Path | None = None
+    """A file naming the clips to convert, one per line, instead of --glob."""
+    workers: int | None = None
+    """Host preparation processes (default: one per core)."""
+    max_batch: int | None = None
+    """Clips per device call (default: 64 on CPU, 4096 on accelerators)."""
+
+
+class Progress:
+    """A one-line progress report on stderr: clips done, frames/s, estimated time left."""
+
+    def __init__(self, total: int):
+        self.total, self.done, self.frames = total, 0, 0
+        self.started = time.perf_counter()
+        self.last_print = 0.0
+        self.interactive = sys.stderr.isatty()
+
+    def update(self, frames: int) -> None:
+        self.done += 1
+        self.frames += frames
+        now = time.perf_counter()
+        if self.done < self.total and now - self.last_print < (0.2 if self.interactive else 10.0):
+            return
+        self.last_print = now
+        elapsed = now - self.started
+        rate = self.frames / max(elapsed, 1e-9)
+        eta = elapsed / self.done * (self.total - self.done)
+        line = f"[{self.done}/{self.total} clips] {rate:,.0f} frames/s, ETA {eta:,.0f} s"
+        print(("\r" + line) if self.interactive else line, end="" if self.interactive else "\n", file=sys.stderr)
+        if self.interactive and self.done == self.total:
+            print(file=sys.stderr)
+
+    def note(self, message: str) -> None:
+        """A message on its own line, not inside the progress line."""
+        print(("\n" if self.interactive and self.done else "") + message, file=sys.stderr)
+
+
+def batch_main(argv: list[str]) -> int:
+    """Convert the clips; exit 0 when every clip converted, 1 when any failed, 2 on bad flags."""
+    args = tyro.cli(BatchArgs, args=argv, prog="omniretarget-jax batch")
+    from .. import dataset
+    from ..batch import run_batch
+    from ..data_sources import create_data_source
+    from ..export import write_seed_npz
+    from ..retargeter import from_profile
+    from ..robot.profile import load_robot_config
+
+    try:
+        options = json.loads(args.source_options)
+        if not isinstance(options, dict):
+            raise ValueError("--source-options must be a JSON object")
+        clips = (
+            dataset.read_job_list(args.job_list, args.input)
+            if args.job_list
+            else dataset.find_clips(args.input, args.glob)
+        )
+        clips = dataset.shard(clips, args.num_shards, args.shard_index)
+        retargeter = from_profile(load_robot_config(args.robot_config))
+    except (ValueError, FileNotFoundError, json.JSONDecodeError) as error:
+        print(f"omniretarget-jax batch: error: {error}", file=sys.stderr)
+        return 2
+
+    # One failures file per shard, rewritten by each run: it lists this run's failures.
+    name = "failures.jsonl" if args.num_shards == 1 else f"failures_shard{args.shard_index}of{args.num_shards}.jsonl"
+    failures_path = args.output / name
+    failures_path.unlink(missing_ok=True)
+    todo = [c for c in clips if not dataset.is_complete(dataset.output_path(args.output, c))]
+    skipped = len(clips) - len(todo)
+    print(f"{len(clips)} clips in shard {args.shard_index}/{args.num_shards}: {skipped} already done, {len(todo)} to convert")
+    jobs, failed = [], 0
+    for clip in todo:
+        try:
+            jobs.append(create_data_source(args.source_type, args.input / clip, options))
+        except (ValueError, TypeError) as error:
+            jobs.append(None)
+            dataset.append_failure(failures_path, str(clip), error)
+            failed += 1
+    runnable = [i for i, job in enumerate(jobs) if job is not None]
+    progress = Progress(len(runnable))
+    started = time.perf_counter()
+    frames = 0
+    lower, upper = retargeter.joints.lower, retargeter.joints.upper
+    for item in run_batch(retargeter, [jobs[i] for i in runnable], workers=args.workers, max_batch=args.max_batch):
+        clip = todo[runnable[item.index]]
+        if item.error is not None:
+            dataset.append_failure(failures_path, str(clip), item.error)
+            progress.note(f"failed: {clip}: {item.error}")
+            failed += 1
+            progress.update(0)
+            continue
+        result = item.result
+        npz = dataset.output_path(args.output, clip)
+        write_seed_npz(npz, result.qpos, result.joint_names, result.framerate)
+        figures = {"source": str(clip), **dataset.quality_figures(result, lower, upper)}
+        dataset.write_atomic_text(dataset.sidecar_path(npz), json.dumps(figures, indent=2) + "\n")
+        frames += len(result.qpos)
+        progress.update(len(result.qpos))
+    elapsed = time.perf_counter() - started
+    converted = len(todo) - failed
+    print(
+        f"done: {converted} clips converted, {skipped} skipped, {failed} failed; "
+        f"{frames} frames in {elapsed:.1f} s ({frames / max(elapsed, 1e-9):,.0f} frames/s)"
+    )
+    if failed:
+        print(f"failures: {failures_path}")
+    return 1 if failed else 0
