@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
 import tyro
 
@@ -30,12 +33,148 @@ class RetargetArgs:
 
     robot_config: Path | None = None
     """Robot profile JSON (default: the shipped Unitree G1 profile)."""
-    motion: Path | None = None
-    """Source clip: a (T, J, 3) .npy in SMPL-X 22-joint order. Default: the built-in demo clip."""
+    source_config: Path | None = None
+    """YAML source configuration: adapter type, motion file, adapter options, the profile source
+    entry for the joint mapping, terrain, framerate (templates in configs/). Default: the
+    built-in demo clip."""
     output: Path | None = None
     """Output .npz (renamed to end in _retargeted.npz). Default: <motion name>_retargeted.npz."""
     framerate: float | None = None
-    """Frame rate of the source clip, when the file does not say (default 30)."""
+    """Frame rate of the source clip, overriding what the file or source config says."""
+    motion: Path | None = None
+    """Deprecated, use --source-config: the source clip (.npy/.npz read as SMPL-X, .bvh as BVH,
+    unless --source says otherwise)."""
+    source: str | None = None
+    """Deprecated, use --source-config (keys type and source): an adapter type or a robot-profile
+    source entry name."""
+    source_options: str | None = None
+    """Deprecated, use --source-config (adapter option keys): adapter options as a JSON object."""
+    model_dir: Path | None = None
+    """Deprecated, use --source-config (key model_directory): the SMPL-X model folder."""
+    smplx_motion: Annotated[Path | None, tyro.conf.arg(aliases=("--smplx_motion",))] = None
+    """Deprecated alias of --motion."""
+    smplx_model_dir: Annotated[Path | None, tyro.conf.arg(aliases=("--smplx_model_dir",))] = None
+    """Deprecated alias of --model-dir."""
+
+
+# Legacy flag (RetargetArgs field) -> (spelling, replacement named in its DeprecationWarning).
+LEGACY_FLAGS = {
+    "motion": ("--motion", "--source-config FILE.yaml (key 'motion')"),
+    "smplx_motion": ("--smplx_motion", "--source-config FILE.yaml (key 'motion')"),
+    "source": ("--source", "--source-config FILE.yaml (keys 'type' and 'source')"),
+    "source_options": ("--source-options", "--source-config FILE.yaml (the adapter option keys)"),
+    "model_dir": ("--model-dir", "--source-config FILE.yaml (key 'model_directory')"),
+    "smplx_model_dir": ("--smplx_model_dir", "--source-config FILE.yaml (key 'model_directory')"),
+}
+
+
+def warn_deprecated(flag: str, replacement: str) -> None:
+    """A DeprecationWarning for a legacy flag, also printed to stderr (Python hides them)."""
+    message = f"{flag} is deprecated; use {replacement}"
+    warnings.warn(message, DeprecationWarning, stacklevel=3)
+    print(f"omniretarget-jax retarget: warning: {message}", file=sys.stderr)
+
+
+def profile_source_types(profile_path: Path | None) -> dict:
+    """{entry name: adapter type} of a nested profile's source entries ({} for flat profiles or
+    unreadable files, which load_robot_config then reports)."""
+    from ..robot.profile import default_profile_path
+
+    try:
+        raw = json.loads(Path(profile_path or default_profile_path()).read_text())
+    except (OSError, ValueError):
+        return {}
+    entries = raw.get("source") if isinstance(raw, dict) and isinstance(raw.get("robot"), dict) else None
+    if isinstance(entries, dict):
+        entries = [entries]
+    if not isinstance(entries, list):
+        return {}
+    named = [e for e in entries if isinstance(e, dict) and (e.get("name") or e.get("type"))]
+    return {e.get("name") or e.get("type"): e.get("type") for e in named}
+
+
+def resolve_source(args: RetargetArgs):
+    """(SourceConfig or None for the demo clip, robot-profile source entry name or None).
+
+    --source-config is read as is; the legacy flags (each with a DeprecationWarning) are turned
+    into the same SourceConfig. The profile entry is the config's `source`, else the entry whose
+    type is the config's type, else None (the profile's active source).
+    """
+    from ..data_sources import registered_sources
+    from ..data_sources.config import SourceConfig, load_source_config
+
+    entries = profile_source_types(args.robot_config)
+
+    def entry_of_type(source_type: str) -> str | None:
+        return next((name for name, kind in entries.items() if kind == source_type), None)
+
+    used = [field for field in LEGACY_FLAGS if getattr(args, field) is not None]
+    if args.source_config is not None:
+        if used:
+            flags = ", ".join(LEGACY_FLAGS[f][0] for f in used)
+            raise ValueError(f"--source-config cannot be combined with the deprecated {flags}")
+        config = load_source_config(args.source_config)
+        return config, config.source or entry_of_type(config.type)
+    for field in used:
+        warn_deprecated(*LEGACY_FLAGS[field])
+
+    def one_of(a: str, b: str):
+        first, second = getattr(args, a), getattr(args, b)
+        if first is not None and second is not None and first != second:
+            raise ValueError(f"{LEGACY_FLAGS[a][0]} and {LEGACY_FLAGS[b][0]} name different values")
+        return first if first is not None else second
+
+    motion = one_of("motion", "smplx_motion")
+    model_dir = one_of("model_dir", "smplx_model_dir")
+    options = {}
+    if args.source_options is not None:
+        try:
+            options = json.loads(args.source_options)
+        except json.JSONDecodeError as error:
+            raise ValueError(f"--source-options: invalid JSON: {error}") from None
+        if not isinstance(options, dict):
+            raise ValueError(f"--source-options must be a JSON object, got {args.source_options!r}")
+    if model_dir is not None:
+        options["model_directory"] = str(model_dir)
+    if motion is None:
+        if options:
+            raise ValueError("--model-dir and --source-options need a motion file (--source-config)")
+        return None, args.source
+
+    if args.source is None:
+        source_type = "bvh" if motion.suffix.lower() == ".bvh" else "smplx"
+        profile_source = entry_of_type(source_type)
+    elif args.source in entries:
+        profile_source, source_type = args.source, entries[args.source] or args.source
+    elif args.source in registered_sources():
+        source_type, profile_source = args.source, entry_of_type(args.source)
+    else:
+        raise ValueError(
+            f"--source {args.source!r} is neither a source entry of the robot profile"
+            f" ({sorted(entries)}) nor a registered source type ({registered_sources()})"
+        )
+    if source_type not in registered_sources():
+        raise ValueError(f"source type {source_type!r} is not registered; known: {registered_sources()}")
+    return SourceConfig(type=source_type, motion=motion, options=options, source=profile_source), profile_source
+
+
+def target_names_for(profile: dict, motion, profile_source: str | None) -> tuple[str, ...]:
+    """The names of the clip's targets for the retargeter: the clip's own, or the profile's
+    source_target_names when those have the clip's count and only they cover the mapping."""
+    names = tuple(motion.target_names)
+    mapping = profile["joint_mapping"]
+    listed = profile.get("source_target_names")
+    if listed and len(listed) == len(names) and not set(mapping) <= set(names):
+        names = tuple(listed)
+    missing = [target for target in mapping if target not in names]
+    if missing:
+        entry = f"source entry {profile_source!r}" if profile_source else "default source entry"
+        raise ValueError(
+            f"{motion.source}: the joint mapping of the robot profile's {entry} names targets the"
+            f" clip lacks: {missing}; choose a profile source entry that fits (the source config's"
+            f" 'source' key). The clip's targets: {list(names)}"
+        )
+    return names
 
 
 def retarget_main(argv: list[str]) -> int:
@@ -47,12 +186,17 @@ def retarget_main(argv: list[str]) -> int:
     from ..robot.profile import load_robot_config
 
     try:
-        profile = load_robot_config(args.robot_config)
-        retargeter = from_profile(profile)
-        if args.motion is None:
+        config, profile_source = resolve_source(args)
+        profile = load_robot_config(args.robot_config, source=profile_source)
+        if config is None:
             motion, name = demo.demo_motion(), "demo"
         else:
-            motion, name = args.motion, args.motion.stem
+            motion, name = config.load(), config.motion.stem
+        retargeter = from_profile(
+            profile,
+            source_target_names=target_names_for(profile, motion, profile_source),
+            terrain_mesh_path=None if config is None or config.terrain is None else str(config.terrain),
+        )
         output = args.output or Path(f"{name}_retargeted.npz")
         result = retargeter.retarget(motion, framerate=args.framerate)
         path = write_seed_npz(output, result.qpos, result.joint_names, result.framerate)

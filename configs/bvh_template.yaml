@@ -1,0 +1,17 @@
+# Source configuration for BVH motion capture (omniretarget-jax retarget --source-config FILE.yaml).
+# Relative paths resolve against this file's folder.
+type: bvh
+motion: path/to/clip.bvh
+# Length unit of the file: cm (Mixamo and most exporters), m or mm.
+units: cm
+# Up axis of the file: y (the BVH convention) or z. +Y up becomes +Z up by (x, y, z) -> (z, x, y).
+up_axis: y
+# Remove "prefix:" from joint names (mixamorig:Hips -> Hips).
+strip_prefix: true
+# Robot-profile source entry for the joint mapping (default: the entry of type bvh; the G1
+# "bvh" and "mocap" entries fit Hips/LeftUpLeg/.../RightHand skeletons such as Mixamo's).
+source: bvh
+# Optional: the clip's frame rate, overriding 1 / Frame Time.
+framerate: null
+# Optional: terrain mesh (flat ground when null; only flat ground is supported for now).
+terrain: null

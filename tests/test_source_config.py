@@ -1,0 +1,243 @@
+"""YAML source configs (loading, paths, errors, the templates) and the CLI's --source-config and
+deprecated legacy flags."""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tyro
+
+from omniretarget_jax.cli import main
+from omniretarget_jax.cli.retarget import LEGACY_FLAGS, RetargetArgs, resolve_source
+from omniretarget_jax.data_sources import registered_sources
+from omniretarget_jax.data_sources.config import SourceConfig, load_source_config
+from omniretarget_jax.demo import demo_motion
+from omniretarget_jax.robot import load_robot_config
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+def write_yaml(path: Path, text: str) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture(scope="module")
+def short_clip(tmp_path_factory) -> Path:
+    """One second of the demo clip (30 frames) as a named joint-position .npz (SMPL-X names)."""
+    motion = demo_motion(duration=1.0)
+    path = tmp_path_factory.mktemp("clip") / "short.npz"
+    np.savez(path, positions=motion.positions, joint_names=np.array(motion.target_names), fps=30.0)
+    return path
+
+
+# -- load_source_config ------------------------------------------------------------------------
+
+
+def test_load_resolves_relative_paths_and_splits_options(tmp_path):
+    path = write_yaml(
+        tmp_path / "cfg" / "climb.yaml",
+        "type: joint_positions\nmotion: data/joints.npy\nnames_file: data/meta.json\nunits: cm\n"
+        "up_axis: y\njoint_names: null\nsource: mocap\nframerate: 60\nterrain: ../boxes.obj\n",
+    )
+    config = load_source_config(path)
+    assert config.type == "joint_positions"
+    assert config.motion == tmp_path / "cfg" / "data" / "joints.npy"
+    assert config.options == {"names_file": str(tmp_path / "cfg" / "data" / "meta.json"), "units": "cm", "up_axis": "y"}
+    assert config.source == "mocap" and config.framerate == 60.0
+    assert config.terrain == tmp_path / "cfg" / ".." / "boxes.obj"
+    assert config.path == path
+
+
+def test_data_source_and_load_apply_the_options(tmp_path, short_clip):
+    path = write_yaml(tmp_path / "c.yaml", f"type: joint_positions\nmotion: {short_clip}\nunits: cm\nframerate: 15\n")
+    config = load_source_config(path)
+    motion = config.load()
+    assert motion.framerate == 15.0  # the config's framerate replaces the file's
+    assert config.data_source().load().framerate == 30.0
+    np.testing.assert_allclose(motion.positions, demo_motion(duration=1.0).positions * 0.01)
+
+
+def test_missing_type_or_motion(tmp_path):
+    path = write_yaml(tmp_path / "a.yaml", "motion: clip.npy\n")
+    with pytest.raises(ValueError, match=rf"{path}: key 'type' is required"):
+        load_source_config(path)
+    path = write_yaml(tmp_path / "b.yaml", "type: smplx\n")
+    with pytest.raises(ValueError, match=rf"{path}: key 'motion' is required"):
+        load_source_config(path)
+
+
+def test_unknown_type_lists_the_registered_ones(tmp_path):
+    path = write_yaml(tmp_path / "a.yaml", "type: fbx\nmotion: clip.fbx\n")
+    with pytest.raises(ValueError) as info:
+        load_source_config(path)
+    message = str(info.value)
+    assert str(path) in message and "'type'" in message and "'fbx'" in message
+    assert all(name in message for name in registered_sources())
+
+
+def test_bad_yaml_names_the_line(tmp_path):
+    path = write_yaml(tmp_path / "a.yaml", "type: bvh\nmotion: clip.bvh\nunits: [cm\nup_axis: y\n")
+    with pytest.raises(ValueError, match=rf"{path}: invalid YAML at line \d+"):
+        load_source_config(path)
+    path = write_yaml(tmp_path / "b.yaml", "type: bvh\n  motion: clip.bvh\n")
+    with pytest.raises(ValueError, match="invalid YAML at line 2"):
+        load_source_config(path)
+
+
+def test_other_bad_content(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nowhere.yaml"):
+        load_source_config(tmp_path / "nowhere.yaml")
+    path = write_yaml(tmp_path / "list.yaml", "- type: bvh\n")
+    with pytest.raises(ValueError, match="top level must be a mapping"):
+        load_source_config(path)
+    path = write_yaml(tmp_path / "rate.yaml", "type: bvh\nmotion: a.bvh\nframerate: fast\n")
+    with pytest.raises(ValueError, match="key 'framerate' must be a number"):
+        load_source_config(path)
+    path = write_yaml(tmp_path / "opt.yaml", "type: bvh\nmotion: a.bvh\nunit: cm\n")
+    with pytest.raises(ValueError, match=rf"source config {path}: .*unknown options \['unit'\]"):
+        load_source_config(path).data_source()
+
+
+def test_templates_parse_and_name_real_options():
+    templates = sorted(CONFIGS.glob("*_template.yaml"))
+    assert {t.name for t in templates} >= {"smplx_template.yaml", "joint_positions_template.yaml", "bvh_template.yaml"}
+    for template in templates:
+        config = load_source_config(template)
+        assert config.type in registered_sources()
+        config.data_source()  # the adapter accepts every option the template names
+    smplx = load_source_config(CONFIGS / "smplx_template.yaml")
+    assert set(smplx.options) == {"model_directory", "gender"}  # betas: null is left out
+    assert Path(smplx.options["model_directory"]).is_absolute()
+    bvh = load_source_config(CONFIGS / "bvh_template.yaml")
+    assert bvh.options == {"units": "cm", "up_axis": "y", "strip_prefix": True}
+    for config in (smplx, bvh, load_source_config(CONFIGS / "joint_positions_template.yaml")):
+        assert load_robot_config(source=config.source)["joint_mapping"]
+
+
+# -- the CLI -----------------------------------------------------------------------------------
+
+
+def test_cli_with_a_source_config(tmp_path, short_clip, capsys):
+    config = write_yaml(tmp_path / "short.yaml", f"type: joint_positions\nmotion: {short_clip}\nsource: smplx\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        assert main(["retarget", "--source-config", str(config), "--output", str(tmp_path / "out.npz")]) == 0
+    captured = capsys.readouterr()
+    assert "frames: 30 at 30 frames/s" in captured.out and "deprecated" not in captured.err
+    data = np.load(tmp_path / "out_retargeted.npz")
+    assert data["joint_pos"].shape == (30, 29) and np.isfinite(data["joint_pos"]).all()
+
+
+def test_cli_smplx_motion_is_accepted_literally(tmp_path, short_clip, capsys):
+    npy = tmp_path / "clip.npy"
+    np.save(npy, demo_motion(duration=1.0).positions)
+    with pytest.warns(DeprecationWarning, match="--smplx_motion is deprecated; use --source-config"):
+        assert main(["retarget", "--smplx_motion", str(npy), "--output", str(tmp_path / "o.npz")]) == 0
+    assert "warning: --smplx_motion is deprecated; use --source-config" in capsys.readouterr().err
+    assert np.load(tmp_path / "o_retargeted.npz")["joint_pos"].shape == (30, 29)
+
+
+def test_both_spellings_of_the_smplx_aliases_parse():
+    for motion_flag, model_flag in (("--smplx_motion", "--smplx_model_dir"), ("--smplx-motion", "--smplx-model-dir")):
+        args = tyro.cli(RetargetArgs, args=[motion_flag, "m.npz", model_flag, "models"])
+        assert args.smplx_motion == Path("m.npz") and args.smplx_model_dir == Path("models")
+
+
+def test_cli_rejects_a_terrain_for_now(tmp_path, short_clip, capsys):
+    config = write_yaml(tmp_path / "t.yaml", f"type: joint_positions\nmotion: {short_clip}\nsource: smplx\nterrain: boxes.obj\n")
+    assert main(["retarget", "--source-config", str(config), "--output", str(tmp_path / "o.npz")]) == 1
+    err = capsys.readouterr().err
+    assert "boxes.obj" in err and "flat ground" in err
+    assert not (tmp_path / "o_retargeted.npz").exists()
+
+
+def test_cli_reports_a_mapping_that_does_not_fit(tmp_path, short_clip, capsys):
+    config = write_yaml(tmp_path / "m.yaml", f"type: joint_positions\nmotion: {short_clip}\nsource: mocap\n")
+    assert main(["retarget", "--source-config", str(config), "--output", str(tmp_path / "o.npz")]) == 1
+    err = capsys.readouterr().err
+    assert str(short_clip) in err and "'mocap'" in err and "Hips" in err
+
+
+def test_cli_rejects_a_source_config_with_legacy_flags(tmp_path, short_clip, capsys):
+    config = write_yaml(tmp_path / "c.yaml", f"type: joint_positions\nmotion: {short_clip}\n")
+    argv = ["retarget", "--source-config", str(config), "--motion", str(short_clip)]
+    assert main(argv) == 1
+    assert "cannot be combined" in capsys.readouterr().err
+
+
+# -- the legacy flags, resolved without retargeting --------------------------------------------
+
+
+def resolve_with_warning(capsys, flag: str, **fields):
+    with pytest.warns(DeprecationWarning) as record:
+        config, profile_source = resolve_source(RetargetArgs(**fields))
+    messages = [str(w.message) for w in record if issubclass(w.category, DeprecationWarning)]
+    assert any(m.startswith(f"{flag} is deprecated; use --source-config") for m in messages), messages
+    assert f"warning: {flag} is deprecated; use --source-config" in capsys.readouterr().err
+    return config, profile_source
+
+
+def test_legacy_motion(capsys, tmp_path):
+    config, entry = resolve_with_warning(capsys, "--motion", motion=tmp_path / "a.npy")
+    assert isinstance(config, SourceConfig) and config.type == "smplx" and entry == "smplx"
+    assert config.motion == tmp_path / "a.npy" and config.options == {}
+    config, entry = resolve_with_warning(capsys, "--motion", motion=tmp_path / "a.bvh")
+    assert config.type == "bvh" and entry == "bvh"
+
+
+def test_legacy_smplx_motion_and_model_dirs(capsys, tmp_path):
+    config, _ = resolve_with_warning(capsys, "--smplx_motion", smplx_motion=tmp_path / "a.npz")
+    assert config.type == "smplx" and config.motion == tmp_path / "a.npz"
+    config, _ = resolve_with_warning(capsys, "--model-dir", motion=tmp_path / "a.npz", model_dir=tmp_path / "models")
+    assert config.options == {"model_directory": str(tmp_path / "models")}
+    config, _ = resolve_with_warning(capsys, "--smplx_model_dir", motion=tmp_path / "a.npz", smplx_model_dir=tmp_path / "m")
+    assert config.options == {"model_directory": str(tmp_path / "m")}
+
+
+def test_legacy_source_and_source_options(capsys, tmp_path):
+    config, entry = resolve_with_warning(capsys, "--source", motion=tmp_path / "a.npy", source="mocap")
+    assert config.type == "joint_positions" and entry == "mocap"  # a profile entry: its type
+    config, entry = resolve_with_warning(capsys, "--source", motion=tmp_path / "a.bvh", source="bvh")
+    assert config.type == "bvh" and entry == "bvh"
+    options = json.dumps({"joint_names": ["A", "B"], "units": "cm"})
+    config, entry = resolve_with_warning(
+        capsys, "--source-options", motion=tmp_path / "a.npy", source="joint_positions", source_options=options
+    )
+    assert config.type == "joint_positions" and entry == "mocap"  # the profile entry of that type
+    assert config.options == {"joint_names": ["A", "B"], "units": "cm"}
+
+
+def test_every_legacy_flag_names_its_replacement():
+    for field, (flag, replacement) in LEGACY_FLAGS.items():
+        assert field in RetargetArgs.__dataclass_fields__
+        assert replacement.startswith("--source-config")
+
+
+def test_legacy_flag_errors(tmp_path):
+    with pytest.warns(DeprecationWarning):
+        with pytest.raises(ValueError, match="neither a source entry"):
+            resolve_source(RetargetArgs(motion=tmp_path / "a.npy", source="kinect"))
+    with pytest.warns(DeprecationWarning):
+        with pytest.raises(ValueError, match="--source-options must be a JSON object"):
+            resolve_source(RetargetArgs(motion=tmp_path / "a.npy", source_options="[1, 2]"))
+    with pytest.warns(DeprecationWarning):
+        with pytest.raises(ValueError, match="--source-options: invalid JSON"):
+            resolve_source(RetargetArgs(motion=tmp_path / "a.npy", source_options="{nope"))
+    with pytest.warns(DeprecationWarning):
+        with pytest.raises(ValueError, match="need a motion file"):
+            resolve_source(RetargetArgs(model_dir=tmp_path))
+    with pytest.warns(DeprecationWarning):
+        with pytest.raises(ValueError, match="name different values"):
+            resolve_source(RetargetArgs(motion=tmp_path / "a.npy", smplx_motion=tmp_path / "b.npy"))
+
+
+def test_no_flags_means_the_demo_clip_without_warnings():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert resolve_source(RetargetArgs()) == (None, None)
