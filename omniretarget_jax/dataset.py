@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -75,19 +74,6 @@ def is_complete(npz_path: Path) -> bool:
             return all(key in data.files for key in NPZ_KEYS) and len(data["joint_pos"]) > 0
     except Exception:  # noqa: BLE001 - any unreadable file is incomplete
         return False
-
-
-def write_atomic_text(path: Path, text: str) -> None:
-    """Write text to a temporary file beside path, then rename it onto path."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "w") as stream:
-            stream.write(text)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
 
 
 def quality_figures(result, lower: np.ndarray, upper: np.ndarray) -> dict:

@@ -26,19 +26,57 @@ def retargeted_path(path: str | os.PathLike) -> Path:
     return path.with_name(stem + SUFFIX)
 
 
-def write_atomic_npz(path: str | os.PathLike, **arrays) -> Path:
-    """np.savez to a temporary file beside path, then rename it onto path."""
+def _temporary_prefix(path: Path) -> str:
+    """Hidden temporaries beside path, named with the writer's process id: .name.PID."""
+    return f".{path.name}.{os.getpid()}."
+
+
+def write_atomic(path: str | os.PathLike, write) -> Path:
+    """Call write(stream) on a temporary file beside path (binary), then rename it onto path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=_temporary_prefix(path), suffix=".tmp")
     try:
         with os.fdopen(handle, "wb") as stream:
-            np.savez(stream, **arrays)
+            write(stream)
         os.replace(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
         raise
     return path
+
+
+def write_atomic_npz(path: str | os.PathLike, **arrays) -> Path:
+    """np.savez to a temporary file beside path, then rename it onto path."""
+    return write_atomic(path, lambda stream: np.savez(stream, **arrays))
+
+
+def write_atomic_text(path: str | os.PathLike, text: str) -> Path:
+    """Write text to a temporary file beside path, then rename it onto path."""
+    return write_atomic(path, lambda stream: stream.write(text.encode()))
+
+
+def remove_stale_temporaries(folder: str | os.PathLike) -> int:
+    """Delete temporaries under folder left by writers that no longer run (a killed run);
+    returns how many. Temporaries of live processes (another shard) are kept."""
+    removed = 0
+    for temporary in Path(folder).rglob(".*.tmp"):
+        pid = temporary.name.rsplit(".", 3)[-3] if temporary.name.count(".") >= 3 else ""
+        if pid.isdigit() and _process_alive(int(pid)):
+            continue
+        temporary.unlink(missing_ok=True)
+        removed += 1
+    return removed
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def write_seed_npz(path, qpos: np.ndarray, joint_names, framerate: float) -> Path:

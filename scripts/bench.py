@@ -127,7 +127,7 @@ def batch(args) -> dict:
         from omniretarget_jax import dataset
         from omniretarget_jax.batch import run_batch
         from omniretarget_jax.cli.batch import batch_main
-        from omniretarget_jax.export import write_seed_npz
+        from omniretarget_jax.export import write_atomic_text, write_seed_npz
 
         inputs = Path(work) / "clips"
         inputs.mkdir()
@@ -159,7 +159,7 @@ def batch(args) -> dict:
         for path in loop_clips:
             result = retargeter.retarget(path)
             npz = write_seed_npz(Path(work) / "loop" / path.name, result.qpos, result.joint_names, result.framerate)
-            dataset.write_atomic_text(dataset.sidecar_path(npz), json.dumps(dataset.quality_figures(result, lower, upper)))
+            write_atomic_text(dataset.sidecar_path(npz), json.dumps(dataset.quality_figures(result, lower, upper)))
         loop = time.perf_counter() - started
         loop_fps = len(loop_clips) * args.frames / loop
 

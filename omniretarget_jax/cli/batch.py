@@ -74,7 +74,7 @@ def batch_main(argv: list[str]) -> int:
     from .. import dataset
     from ..batch import run_batch
     from ..data_sources import create_data_source
-    from ..export import write_seed_npz
+    from ..export import remove_stale_temporaries, write_atomic_text, write_seed_npz
     from ..retargeter import from_profile
     from ..robot.profile import load_robot_config
 
@@ -97,6 +97,10 @@ def batch_main(argv: list[str]) -> int:
     name = "failures.jsonl" if args.num_shards == 1 else f"failures_shard{args.shard_index}of{args.num_shards}.jsonl"
     failures_path = args.output / name
     failures_path.unlink(missing_ok=True)
+    if args.output.is_dir():
+        stale = remove_stale_temporaries(args.output)
+        if stale:
+            print(f"removed {stale} temporary files of an interrupted run")
     todo = [c for c in clips if not dataset.is_complete(dataset.output_path(args.output, c))]
     skipped = len(clips) - len(todo)
     print(f"{len(clips)} clips in shard {args.shard_index}/{args.num_shards}: {skipped} already done, {len(todo)} to convert")
@@ -125,7 +129,7 @@ def batch_main(argv: list[str]) -> int:
         npz = dataset.output_path(args.output, clip)
         write_seed_npz(npz, result.qpos, result.joint_names, result.framerate)
         figures = {"source": str(clip), **dataset.quality_figures(result, lower, upper)}
-        dataset.write_atomic_text(dataset.sidecar_path(npz), json.dumps(figures, indent=2) + "\n")
+        write_atomic_text(dataset.sidecar_path(npz), json.dumps(figures, indent=2) + "\n")
         frames += len(result.qpos)
         progress.update(len(result.qpos))
     elapsed = time.perf_counter() - started

@@ -1,0 +1,155 @@
+"""The batch engine and the dataset converter."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from omniretarget_jax import dataset, demo_motion, from_profile, load_robot_config
+from omniretarget_jax.batch import batch_sizes_for, run_batch
+from omniretarget_jax.cli import main
+from omniretarget_jax.export import remove_stale_temporaries
+
+
+@pytest.fixture(scope="module")
+def retargeter():
+    return from_profile(load_robot_config())
+
+
+@pytest.fixture(scope="module")
+def clips():
+    """Four short clips in two length buckets (64 and 80 frames at 30 frames/s)."""
+    return [demo_motion(duration=d) for d in (2.0, 2.5, 1.9, 2.4)]
+
+
+def test_batch_equals_one_clip_results(retargeter, clips):
+    batch = retargeter.retarget_batch(clips, workers=0)
+    assert [len(r.qpos) for r in batch] == [60, 75, 57, 72]
+    for clip, result in zip(clips, batch):
+        single = retargeter.retarget(clip)
+        np.testing.assert_allclose(result.qpos[:, 7:], single.qpos[:, 7:], rtol=0, atol=1e-4)
+        np.testing.assert_allclose(result.qpos, single.qpos, rtol=0, atol=1e-6)
+        assert result.scale == single.scale
+
+
+def test_worker_processes_give_the_same_results(retargeter, clips):
+    serial = retargeter.retarget_batch(clips[:2], workers=0)
+    pooled = retargeter.retarget_batch(clips[:2], workers=2)
+    for a, b in zip(serial, pooled):
+        np.testing.assert_array_equal(a.qpos, b.qpos)
+
+
+def test_batch_size_does_not_change_results(retargeter, clips):
+    """The same clips solved two at a time and four at a time (with filler lanes)."""
+    small = retargeter.retarget_batch(clips, workers=0, max_batch=2)
+    large = retargeter.retarget_batch(clips, workers=0, max_batch=64)
+    for a, b in zip(small, large):
+        np.testing.assert_array_equal(a.qpos, b.qpos)
+
+
+def test_bad_clip_is_reported_and_the_rest_converted(retargeter, clips):
+    bad = clips[0].positions.copy()
+    bad[3, 2] = np.nan
+    items = {item.index: item for item in run_batch(retargeter, [clips[0].positions, bad, clips[1]], workers=0)}
+    assert items[1].error is not None and "non-finite" in str(items[1].error)
+    assert items[0].result is not None and items[2].result is not None
+
+
+def test_batch_sizes_are_powers_of_two():
+    assert batch_sizes_for(1, 64, 1) == 2  # never one lane (solve.clip.MIN_LANES)
+    assert batch_sizes_for(3, 64, 1) == 4
+    assert batch_sizes_for(64, 64, 1) == 64
+    assert batch_sizes_for(5, 64, 4) == 8
+    assert batch_sizes_for(1, 64, 8) == 8
+
+
+def test_shards_cover_every_clip_exactly_once(tmp_path):
+    names = [f"d{i % 3}/clip{i:02d}.npy" for i in range(23)]
+    for name in names:
+        (tmp_path / name).parent.mkdir(exist_ok=True)
+        (tmp_path / name).write_bytes(b"")
+    clips = dataset.find_clips(tmp_path, "**/*.npy")
+    assert len(clips) == 23
+    for num_shards in (1, 2, 5, 23, 30):
+        shards = [dataset.shard(clips, num_shards, i) for i in range(num_shards)]
+        flat = [c for s in shards for c in s]
+        assert sorted(flat) == clips and len(flat) == len(set(flat))
+    with pytest.raises(ValueError, match="shard-index"):
+        dataset.shard(clips, 4, 4)
+
+
+def test_job_list(tmp_path):
+    (tmp_path / "in").mkdir()
+    jobs = tmp_path / "jobs.txt"
+    jobs.write_text(f"# a comment\na.npy\n\n{tmp_path / 'in' / 'b' / 'c.npy'}\n")
+    assert [str(p) for p in dataset.read_job_list(jobs, tmp_path / "in")] == ["a.npy", "b/c.npy"]
+    jobs.write_text("/elsewhere/x.npy\n")
+    with pytest.raises(ValueError, match="jobs.txt:1"):
+        dataset.read_job_list(jobs, tmp_path / "in")
+
+
+def write_folder(root, clips, corrupt=True):
+    for i, clip in enumerate(clips):
+        path = root / ("walks" if i % 2 else "misc") / f"clip{i}.npy"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.save(path, clip.positions)
+    if corrupt:
+        (root / "misc" / "corrupt.npy").write_bytes(b"not a numpy file")
+
+
+def test_converter_converts_a_folder_and_reports_the_corrupt_clip(tmp_path, clips, capsys):
+    write_folder(tmp_path / "in", clips)
+    out = tmp_path / "out"
+    code = main(["batch", "--input", str(tmp_path / "in"), "--output", str(out), "--workers", "0"])
+    assert code == 1  # one clip failed
+    for i in range(len(clips)):
+        npz = out / ("walks" if i % 2 else "misc") / f"clip{i}_retargeted.npz"
+        assert dataset.is_complete(npz)
+        figures = json.loads(dataset.sidecar_path(npz).read_text())
+        assert figures["frames"] == len(np.load(npz)["joint_pos"])
+        assert figures["joint_limit_margin_min_rad"] >= 0.0
+    failures = [json.loads(line) for line in (out / "failures.jsonl").read_text().splitlines()]
+    assert [f["path"] for f in failures] == ["misc/corrupt.npy"]
+    assert "corrupt.npy" in failures[0]["error"]
+    printed = capsys.readouterr().out
+    assert "4 clips converted" in printed and "1 failed" in printed
+    # A second run skips the finished clips and retries only the bad one.
+    assert main(["batch", "--input", str(tmp_path / "in"), "--output", str(out), "--workers", "0"]) == 1
+    assert "4 already done, 1 to convert" in capsys.readouterr().out
+
+
+def test_killed_run_restarts_without_redoing_clips_or_partial_files(tmp_path, clips):
+    write_folder(tmp_path / "in", clips * 2, corrupt=False)
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "omniretarget_jax", "batch", "--input", str(tmp_path / "in"),
+               "--output", str(out), "--workers", "0", "--max-batch", "2"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(out.rglob("*_retargeted.json")):
+        time.sleep(0.05)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    done_before = {p for p in out.rglob("*_retargeted.npz") if dataset.is_complete(p)}
+    assert 0 < len(done_before) < 8, "the run should have been killed part way"
+    for npz in out.rglob("*_retargeted.npz"):  # every visible output is complete
+        assert dataset.is_complete(npz) or not dataset.sidecar_path(npz).exists()
+    (out / "misc" / f".clip0_retargeted.npz.{2**22 + 12345}.abc.tmp").write_bytes(b"partial")
+    finished = subprocess.run(command, capture_output=True, text=True, check=True)
+    assert f"{len(done_before)} already done" in finished.stdout
+    assert all(dataset.is_complete(p) for p in out.rglob("*_retargeted.npz"))
+    assert len(list(out.rglob("*_retargeted.npz"))) == 8
+    assert not list(out.rglob("*.tmp"))
+
+
+def test_remove_stale_temporaries_keeps_live_writers(tmp_path):
+    live = tmp_path / f".a.npz.{os.getpid()}.x1.tmp"
+    dead = tmp_path / f".b.npz.{2**22 + 7}.x2.tmp"
+    live.write_bytes(b"")
+    dead.write_bytes(b"")
+    assert remove_stale_temporaries(tmp_path) == 1
+    assert live.exists() and not dead.exists()
