@@ -75,9 +75,10 @@ def batch_sizes_for(count: int, max_batch: int, num_devices: int) -> int:
 class BatchSolver:
     """Device side: solves stacked problems of one bucket on every local device."""
 
-    def __init__(self, keypoints, params):
+    def __init__(self, keypoints, params, scene):
         self.keypoints = keypoints
         self.params = params
+        self.scene = scene
         self.devices = jax.local_devices()
         self.mesh = Mesh(np.array(self.devices), ("clips",))
 
@@ -88,7 +89,7 @@ class BatchSolver:
         stacked = jax.tree.map(_to_float32, stack_problems(padded))
         if len(self.devices) > 1:
             stacked = jax.device_put(stacked, NamedSharding(self.mesh, PartitionSpec("clips")))
-        return solve_clips(self.keypoints, self.params, stacked)
+        return solve_clips(self.keypoints, self.params, self.scene, stacked)
 
 
 def _to_float32(array):
@@ -122,7 +123,7 @@ def run_batch(
     """
     jobs = list(jobs)
     preparer = retargeter.preparer()
-    solver = BatchSolver(retargeter.keypoints, retargeter.params)
+    solver = BatchSolver(retargeter.keypoints, retargeter.params, retargeter.scene)
     max_batch = max_batch or default_max_batch()
     num_devices = len(solver.devices)
     workers = workers if workers is not None else min(os.cpu_count() or 1, len(jobs))

@@ -51,6 +51,14 @@ def base_orientation_targets(
     return wxyz * np.where(wxyz[:, :1] < 0, -1.0, 1.0)
 
 
+def stance_flags(motion: MotionData, feet: list[str], speed: float) -> np.ndarray:
+    """(T, 2) 1.0 where the source's left / right foot target moved slower than speed (m/s)
+    since the frame before (0.0 on frame 0): that foot is in stance."""
+    toes = motion.positions[:, [motion.index_of(name) for name in feet[:2]]]  # (T, 2, 3)
+    moved = np.linalg.norm(np.diff(toes, axis=0), axis=-1) * motion.framerate  # (T-1, 2)
+    return np.concatenate([np.zeros((1, 2)), (moved < speed).astype(float)], axis=0)
+
+
 def yaw_only(quat_wxyz: np.ndarray) -> np.ndarray:
     """The heading part (4,) wxyz of a base orientation: rotation about +Z only."""
     forward = Rotation.from_quat(np.r_[quat_wxyz[1:], quat_wxyz[0]]).apply([1.0, 0.0, 0.0])
@@ -100,6 +108,7 @@ def prepare_clip(
         targets=keypoints,
         laplacian_sqrt=laplacian_sqrt,
         base_quat_target=base_targets,
+        stance=stance_flags(motion, list(height_cfg["feet"]), config.stance_speed),
         valid=np.ones(motion.num_frames, bool),
         q_init=q_init,
     )

@@ -27,16 +27,17 @@ from .robot.kinematics import KeypointModel, make_keypoint_model
 from .robot.mapping import KeypointMapping, build_mapping
 from .robot.model import detect_robot_height, joint_info, load_robot_model, neutral_joint_pose
 from .solve.buckets import bucket_length, pad_problem, stack_problems
-from .solve.clip import MIN_LANES, solve_clips, solve_frames
-from .solve.problem import ClipProblem, SolverConfig, solver_params
+from .solve.clip import MIN_LANES, initial_states, solve_clips, solve_frames
+from .solve.frame import FrameData
+from .solve.problem import ClipProblem, Scene, SolverConfig, solver_params
 
 # Profile "retargeting" keys that belong to later stages (terrain, contact), accepted here.
 SCENE_KEYS = {
-    "penetration_resolver",
     "terrain_sample_points",
     "collision_detection_threshold",
     "replace_cylinders_with_capsules",
     "foot_stabilization",
+    "foot_bodies",
 }
 
 
@@ -134,9 +135,20 @@ class OmniRetargeter:
         self.height_estimation = height_estimation
         self.base_orientation = base_orientation
         self.neutral_joints = neutral_joint_pose(self.model)
+        self.contact = None
+        if self.config.penetration_resolver == "hard_constraint":
+            from .robot.contact import build_contact_model
+
+            self.contact = build_contact_model(self.model, retargeting.get("foot_bodies"))
         self.keypoints: KeypointModel = make_keypoint_model(
-            self.model, list(self.mapping.body_names), self.mapping.offsets
+            self.model,
+            list(self.mapping.body_names),
+            self.mapping.offsets,
+            spheres=self.contact.spheres if self.contact else None,
+            probes=self.contact.probes if self.contact else None,
+            self_pairs=self.contact.self_pairs if self.contact else None,
         )
+        self.scene = Scene()
         self.params = jax.tree.map(jnp.asarray, solver_params(self.config, self.joints.names))
         self._solvers = {}
         enable_compilation_cache()
@@ -191,10 +203,11 @@ class OmniRetargeter:
                 targets=jax.ShapeDtypeStruct((lanes, length, k, 3), jnp.float32),
                 laplacian_sqrt=jax.ShapeDtypeStruct((lanes, length, k, k), jnp.float32),
                 base_quat_target=jax.ShapeDtypeStruct((lanes, length, 4), jnp.float32),
+                stance=jax.ShapeDtypeStruct((lanes, length, 2), jnp.float32),
                 valid=jax.ShapeDtypeStruct((lanes, length), jnp.bool_),
                 q_init=jax.ShapeDtypeStruct((lanes, self.model.nq), jnp.float32),
             )
-            self._solvers[length] = solve_clips.lower(self.keypoints, self.params, problem).compile()
+            self._solvers[length] = solve_clips.lower(self.keypoints, self.params, self.scene, problem).compile()
         return self._solvers[length]
 
     def retarget(self, motion, framerate: float | None = None) -> RetargetResult:
@@ -213,7 +226,7 @@ class OmniRetargeter:
         lanes = stack_problems([padded] * MIN_LANES)  # see solve.clip.MIN_LANES
         device_problem = jax.tree.map(jnp.asarray, _as_float32(lanes))
         solve_started = time.perf_counter()
-        qpos, diagnostics = solver(self.keypoints, self.params, device_problem)
+        qpos, diagnostics = solver(self.keypoints, self.params, self.scene, device_problem)
         qpos = np.asarray(qpos)[0, :num_frames]
         solved = time.perf_counter()
         diagnostics = {k: np.asarray(v)[0, :num_frames] for k, v in diagnostics.items()}
@@ -280,21 +293,25 @@ class OmniRetargeter:
         problem = jax.tree.map(jnp.asarray, _as_float32(prepared.problem))
         params = self.params
         lanes = lambda a: jnp.stack([a] * MIN_LANES)  # noqa: E731 - see solve.clip.MIN_LANES
-        q_prev = lanes(problem.q_init)
+        states = initial_states(self.keypoints, lanes(problem.q_init))
         for t in range(prepared.problem.num_frames):
             first = t == 0
-            q_prev, _ = solve_frames(
+            frame = FrameData(
+                targets=lanes(problem.targets[t]),
+                laplacian_sqrt=lanes(problem.laplacian_sqrt[t]),
+                base_quat_target=lanes(problem.base_quat_target[t]),
+                stance=lanes(problem.stance[t] * (not first)),
+            )
+            states, _ = solve_frames(
                 self.keypoints,
                 params,
-                lanes(problem.targets[t]),
-                lanes(problem.laplacian_sqrt[t]),
-                lanes(problem.base_quat_target[t]),
-                q_prev,
-                q_prev,
-                jnp.where(first, 0.0, params.smoothness).astype(q_prev.dtype),
+                self.scene,
+                frame,
+                states,
+                jnp.where(first, 0.0, params.smoothness).astype(jnp.float32),
                 params.first_frame_iterations if first else params.iterations,
             )
-            yield self._finish(np.asarray(q_prev[0], dtype=np.float64))
+            yield self._finish(np.asarray(states.q[0], dtype=np.float64))
 
 
 def _as_float32(problem):

@@ -167,7 +167,7 @@ def batch(args) -> dict:
         sweep = {}
         from omniretarget_jax.batch import BatchSolver
 
-        solver = BatchSolver(retargeter.keypoints, retargeter.params)
+        solver = BatchSolver(retargeter.keypoints, retargeter.params, retargeter.scene)
         length = max(p.problem.num_frames for p in prepared)
         from omniretarget_jax.solve.buckets import bucket_length
 

@@ -19,6 +19,7 @@ from omniretarget_jax.robot import (
 KEYS = {
     "name", "urdf_path", "joint_mapping", "robot_height", "source_target_names",
     "height_estimation", "base_orientation", "link_offset_config", "retargeting", "profile_path",
+    "robot_model",
 }  # fmt: skip
 NAMES = ["Pelvis", "L_Hip", "R_Hip", "Torso", "Head", "L_Hand", "R_Hand", "L_Foot", "R_Foot"]
 MAPPING = {"Pelvis": "pelvis", "L_Hip": "left_thigh", "R_Hip": "right_thigh", "Torso": "torso"}
@@ -91,7 +92,7 @@ def test_shipped_g1_profile():
     assert cfg["robot_height"] is None
     assert len(cfg["source_target_names"]) == 22 and cfg["source_target_names"][15] == "Head"
     assert set(cfg["joint_mapping"]) <= set(cfg["source_target_names"])
-    assert cfg["retargeting"]["penetration_resolver"] == "hard_constraint"
+    assert cfg["retargeting"]["penetration_resolver"] == "none"
     assert all(len(offset) == 3 for offset in cfg["link_offset_config"].values())
     model = load_robot_model(cfg["urdf_path"])
     bodies = set(body_names(model))

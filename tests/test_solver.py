@@ -127,7 +127,12 @@ def test_energy_never_increases(retargeter, result):
         assert np.all(np.isfinite(d[key])), key
     assert np.all(d["energy"] <= d["energy_initial"])
     lower = d["energy"] < d["energy_initial"]
-    assert lower.mean() >= 0.9, f"energy strictly lower on only {lower.mean():.0%} of frames"
+    # Where the source moves, the warm start is off the new optimum and the solve must improve
+    # it; on still frames the previous optimum may already be optimal.
+    targets = result.prepared.problem.targets
+    moving = np.r_[True, np.abs(np.diff(targets, axis=0)).max(axis=(1, 2)) > 1e-3]
+    assert moving.sum() >= 20
+    assert lower[moving].mean() >= 0.9, f"energy strictly lower on only {lower[moving].mean():.0%} of moving frames"
     accepted = d["accepted"]
     assert 0 < accepted[0] <= retargeter.config.first_frame_iterations
     assert np.all((accepted[1:] >= 0) & (accepted[1:] <= retargeter.config.iterations))
@@ -209,8 +214,8 @@ def test_padding_does_not_change_results(retargeter, result):
     km, params = retargeter.keypoints, retargeter.params
     length = bucket_length(num_frames)
     assert length > num_frames  # the demo clip is really padded (60 -> 64)
-    short_q, short_d = solve_clips(km, params, lanes(problem, length))
-    long_q, long_d = solve_clips(km, params, lanes(problem, 2 * length))
+    short_q, short_d = solve_clips(km, params, retargeter.scene, lanes(problem, length))
+    long_q, long_d = solve_clips(km, params, retargeter.scene, lanes(problem, 2 * length))
     unpadded_q, padded_q = np.asarray(short_q)[0, :num_frames], np.asarray(long_q)[0]
     assert padded_q.shape == (2 * length, unpadded_q.shape[1])
     np.testing.assert_allclose(padded_q[:num_frames], unpadded_q, rtol=0, atol=1e-5)
@@ -249,8 +254,8 @@ def test_solve_clips_equals_per_clip(retargeter, result, still_results):
     problems = [result.prepared.problem, still_results["t_pose"].prepared.problem]
     length = 64
     padded = [pad_problem(p, length) for p in problems]
-    qs, diags = solve_clips(retargeter.keypoints, retargeter.params, device_problem(stack_problems(padded)))
-    qs4, _ = solve_clips(retargeter.keypoints, retargeter.params, device_problem(stack_problems(padded * 2)))
+    qs, diags = solve_clips(retargeter.keypoints, retargeter.params, retargeter.scene, device_problem(stack_problems(padded)))
+    qs4, _ = solve_clips(retargeter.keypoints, retargeter.params, retargeter.scene, device_problem(stack_problems(padded * 2)))
     qs, qs4 = np.asarray(qs), np.asarray(qs4)
     assert qs.shape == (2, length, result.qpos.shape[1])
     np.testing.assert_array_equal(qs, qs4[:2])
@@ -273,7 +278,7 @@ def test_device_solver_holds_binding_joint_limits(retargeter, result):
     problem = result.prepared.problem
     solver = retargeter.clip_solver(problem.num_frames)
     padded = pad_problem(problem, bucket_length(problem.num_frames))
-    q, diagnostics = solver(narrow, retargeter.params, device_problem(stack_problems([padded] * 2)))
+    q, diagnostics = solver(narrow, retargeter.params, retargeter.scene, device_problem(stack_problems([padded] * 2)))
     q = np.asarray(q)[0, : problem.num_frames, 7:]
     diagnostics = {k: np.asarray(v)[0] for k, v in diagnostics.items()}
     assert q.dtype == np.float32

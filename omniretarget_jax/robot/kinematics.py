@@ -1,4 +1,4 @@
-"""Forward kinematics of the mapped robot points and their Jacobians, on the device (MJX).
+"""Forward kinematics of the robot's tracked points and their Jacobians, on the device (MJX).
 
 Configuration q (nq = 7 + DOF): base position (3), base quaternion wxyz (4), joint values (DOF).
 Tangent vector dq (nv = 6 + DOF): base translation (3, world), base rotation (3, world frame),
@@ -14,7 +14,7 @@ an ancestor of b: a_j x (p_k - anchor_j); a slide joint j: a_j.
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import jax
 import jax.numpy as jnp
@@ -26,25 +26,38 @@ from mujoco import mjx
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class KeypointModel:
-    """What the solver needs of a robot: its MJX model and the mapped points.
+    """What the solver needs of a robot: its MJX model and the points it tracks.
 
-    Shapes: K mapped points, DOF joints.
+    The N body-fixed points are, in order: K mapped keypoints, S collision-sphere centres and
+    P foot-sole probes. Shapes: DOF joints, Q self-collision sphere pairs.
     """
 
     mjx_model: mjx.Model
-    body_ids: jax.Array  # (K,) int32 body of each mapped point
-    offsets: jax.Array  # (K, 3) body-frame offset of each mapped point
-    ancestors: jax.Array  # (K, DOF) 1.0 where joint j moves point k
+    body_ids: jax.Array  # (N,) int32 body of each point
+    offsets: jax.Array  # (N, 3) body-frame offset of each point
+    ancestors: jax.Array  # (N, DOF) 1.0 where joint j moves point n
     is_hinge: jax.Array  # (DOF,) 1.0 for hinge joints, 0.0 for slide joints
     lower: jax.Array  # (DOF,) joint lower limits
     upper: jax.Array  # (DOF,) joint upper limits
+    sphere_radii: jax.Array  # (S,) collision-sphere radii
+    probe_foot: jax.Array  # (P,) int32 foot (0 left, 1 right) of each sole probe
+    self_pairs: jax.Array  # (Q, 2) int32 sphere index pairs tested for self-collision
+    num_keypoints: int = field(metadata=dict(static=True), default=0)
+    num_spheres: int = field(metadata=dict(static=True), default=0)
 
 
 def make_keypoint_model(
-    model: mujoco.MjModel, body_names: list[str], offsets: np.ndarray | None = None
+    model: mujoco.MjModel,
+    body_names: list[str],
+    offsets: np.ndarray | None = None,
+    spheres=None,
+    probes: list[tuple[str, int, np.ndarray]] | None = None,
+    self_pairs: np.ndarray | None = None,
 ) -> KeypointModel:
     """Build the KeypointModel for the named bodies (K,) with body-frame offsets (K, 3).
 
+    spheres: robot.collision.RobotSpheres (S spheres) or None; probes: (body name, foot index,
+    (P_f, 3) body-frame points) per foot, or None; self_pairs: (Q, 2) sphere index pairs.
     The model's first joint must be a free joint on its root body and the others hinge or
     slide (robot.model.load_robot_model guarantees this).
     """
@@ -56,9 +69,29 @@ def make_keypoint_model(
         if body_id < 0:
             raise ValueError(f"robot body {name!r} is not in the model")
         body_ids.append(body_id)
+    if offsets is None:
+        offsets = np.zeros((len(body_ids), 3))
+    if np.shape(offsets) != (len(body_ids), 3):
+        raise ValueError(f"offsets must have shape ({len(body_ids)}, 3) for {len(body_ids)} bodies, got {np.shape(offsets)}")
+    point_bodies = list(body_ids)
+    point_offsets = [np.asarray(offsets, dtype=float).reshape(-1, 3)]
+    radii = np.zeros(0)
+    if spheres is not None:
+        point_bodies += [int(b) for b in np.asarray(spheres.body_ids)]
+        point_offsets.append(np.asarray(spheres.centers, dtype=float).reshape(-1, 3))
+        radii = np.asarray(spheres.radii, dtype=float)
+    probe_foot = []
+    for name, foot, points in probes or []:
+        body_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if body_id < 0:
+            raise ValueError(f"foot body {name!r} is not in the model")
+        points = np.asarray(points, dtype=float).reshape(-1, 3)
+        point_bodies += [body_id] * len(points)
+        point_offsets.append(points)
+        probe_foot += [foot] * len(points)
     joints = range(1, model.njnt)
-    ancestors = np.zeros((len(body_ids), model.njnt - 1))
-    for k, body_id in enumerate(body_ids):
+    ancestors = np.zeros((len(point_bodies), model.njnt - 1))
+    for k, body_id in enumerate(point_bodies):
         chain = set()
         b = body_id
         while b > 0:
@@ -72,18 +105,20 @@ def make_keypoint_model(
     lower = np.where(limited, ranges[:, 0], -np.inf)
     upper = np.where(limited, ranges[:, 1], np.inf)
     kinematic = _kinematics_only(model)
-    if offsets is None:
-        offsets = np.zeros((len(body_ids), 3))
-    if np.shape(offsets) != (len(body_ids), 3):
-        raise ValueError(f"offsets must have shape ({len(body_ids)}, 3) for {len(body_ids)} bodies, got {np.shape(offsets)}")
+    pairs = np.zeros((0, 2), np.int32) if self_pairs is None else np.asarray(self_pairs, np.int32).reshape(-1, 2)
     return KeypointModel(
         mjx_model=mjx.put_model(kinematic),
-        body_ids=jnp.asarray(body_ids, dtype=jnp.int32),
-        offsets=jnp.asarray(np.asarray(offsets, dtype=float).reshape(-1, 3)),
+        body_ids=jnp.asarray(point_bodies, dtype=jnp.int32),
+        offsets=jnp.asarray(np.concatenate(point_offsets, axis=0)),
         ancestors=jnp.asarray(ancestors),
         is_hinge=jnp.asarray(is_hinge),
         lower=jnp.asarray(lower),
         upper=jnp.asarray(upper),
+        sphere_radii=jnp.asarray(radii),
+        probe_foot=jnp.asarray(np.asarray(probe_foot, dtype=np.int32)),
+        self_pairs=jnp.asarray(pairs),
+        num_keypoints=len(body_ids),
+        num_spheres=len(radii),
     )
 
 
@@ -95,30 +130,37 @@ def _kinematics_only(model: mujoco.MjModel) -> mujoco.MjModel:
     return kinematic
 
 
-def forward(km: KeypointModel, q: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Mapped points (K, 3) and their Jacobian (K, 3, nv) at configuration q (nq,)."""
+def forward_points(km: KeypointModel, q: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """All N points (N, 3) and their Jacobian (N, 3, nv) at configuration q (nq,)."""
     data = mjx.kinematics(km.mjx_model, mjx.make_data(km.mjx_model).replace(qpos=q))
     points = data.xpos[km.body_ids] + jnp.einsum("kij,kj->ki", data.xmat[km.body_ids], km.offsets)
     axis = data.xaxis[1:]  # (DOF, 3) world joint axes
     anchor = data.xanchor[1:]  # (DOF, 3)
-    lever = points[:, None, :] - anchor[None, :, :]  # (K, DOF, 3)
+    lever = points[:, None, :] - anchor[None, :, :]  # (N, DOF, 3)
     hinge = jnp.cross(axis[None, :, :], lever)
     joint_columns = km.ancestors[:, :, None] * jnp.where(
         km.is_hinge[None, :, None] > 0, hinge, axis[None, :, :]
-    )  # (K, DOF, 3)
+    )  # (N, DOF, 3)
     num_points = points.shape[0]
     translation = jnp.broadcast_to(jnp.eye(3), (num_points, 3, 3))
-    rotation = -skew(points - q[:3])  # (K, 3, 3)
+    rotation = -skew(points - q[:3])  # (N, 3, 3)
     jacobian = jnp.concatenate(
         [translation, rotation, jnp.swapaxes(joint_columns, 1, 2)], axis=2
-    )  # (K, 3, nv)
+    )  # (N, 3, nv)
     return points, jacobian
 
 
+def forward(km: KeypointModel, q: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Mapped keypoints (K, 3) and their Jacobian (K, 3, nv) at configuration q (nq,)."""
+    points, jacobian = forward_points(km, q)
+    return points[: km.num_keypoints], jacobian[: km.num_keypoints]
+
+
 def positions(km: KeypointModel, q: jax.Array) -> jax.Array:
-    """Mapped points (K, 3) at configuration q (nq,)."""
+    """Mapped keypoints (K, 3) at configuration q (nq,)."""
     data = mjx.kinematics(km.mjx_model, mjx.make_data(km.mjx_model).replace(qpos=q))
-    return data.xpos[km.body_ids] + jnp.einsum("kij,kj->ki", data.xmat[km.body_ids], km.offsets)
+    ids, offsets = km.body_ids[: km.num_keypoints], km.offsets[: km.num_keypoints]
+    return data.xpos[ids] + jnp.einsum("kij,kj->ki", data.xmat[ids], offsets)
 
 
 def skew(v: jax.Array) -> jax.Array:

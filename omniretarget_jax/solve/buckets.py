@@ -37,6 +37,7 @@ def pad_problem(problem: ClipProblem, length: int) -> ClipProblem:
         targets=pad(problem.targets),
         laplacian_sqrt=pad(problem.laplacian_sqrt),
         base_quat_target=pad(problem.base_quat_target),
+        stance=pad(problem.stance),
         valid=np.concatenate([np.asarray(problem.valid), np.zeros(length - num_frames, bool)]),
         q_init=np.asarray(problem.q_init),
     )

@@ -1,6 +1,6 @@
-"""The clip solver: lax.scan over frames, each warm-started from the previous solution (the
-first from the initial guess, with more iterations and no smoothness term); vmap over clips;
-one jit per padded shape (every setting is traced, so none recompiles).
+"""The clip solver: lax.scan over frames, each warm-started from the previous frame's state
+(the first from the initial guess, with more iterations and no smoothness term); vmap over
+clips; one jit per padded shape (every setting is traced, so none recompiles).
 
 Every device solve runs at least MIN_LANES clips side by side: XLA compiles a batch of one
 into a differently ordered (unbatched) program, whose float32 round-off sends the damped
@@ -15,53 +15,57 @@ import jax
 import jax.numpy as jnp
 
 from ..robot.kinematics import KeypointModel
-from .frame import solve_frame
-from .problem import ClipProblem, SolverParams
-
-
-def solve_clip(km: KeypointModel, params: SolverParams, problem: ClipProblem) -> tuple[jax.Array, dict]:
-    """Configurations (T, nq) and per-frame diagnostics (each (T,)) for one clip.
-
-    Padded frames (valid False) repeat the previous configuration and report zero energy.
-    """
-    num_frames = problem.targets.shape[0]
-    first = jnp.arange(num_frames) == 0
-    iterations = jnp.where(first, params.first_frame_iterations, params.iterations)
-    smoothness = jnp.where(first, 0.0, params.smoothness).astype(problem.q_init.dtype)
-
-    def body(q_prev, frame):
-        targets, laplacian_sqrt, base_quat_target, valid, frame_iterations, frame_smoothness = frame
-        q, diag = solve_frame(
-            km, params, targets, laplacian_sqrt, base_quat_target, q_prev, q_prev,
-            frame_smoothness, jnp.where(valid, frame_iterations, 0),
-        )
-        diag = {k: jnp.where(valid, v, jnp.zeros_like(v)) for k, v in diag.items()}
-        return q, (q, diag)
-
-    frames = (
-        problem.targets,
-        problem.laplacian_sqrt,
-        problem.base_quat_target,
-        problem.valid,
-        iterations,
-        smoothness,
-    )
-    _, (trajectory, diagnostics) = jax.lax.scan(body, problem.q_init, frames)
-    return trajectory, diagnostics
-
+from .frame import FrameData, FrameState, initial_state, solve_frame
+from .problem import ClipProblem, Scene, SolverParams
 
 MIN_LANES = 2
 
 
+def frame_settings(params: SolverParams, num_frames: int, dtype):
+    """Per-frame (smoothness weight, iterations): none and more on frame 0."""
+    first = jnp.arange(num_frames) == 0
+    iterations = jnp.where(first, params.first_frame_iterations, params.iterations)
+    smoothness = jnp.where(first, 0.0, params.smoothness).astype(dtype)
+    return smoothness, iterations
+
+
+def solve_clip(km: KeypointModel, params: SolverParams, scene: Scene, problem: ClipProblem):
+    """Configurations (T, nq) and per-frame diagnostics (each (T,)) for one clip.
+
+    Padded frames (valid False) repeat the previous configuration and report zeros.
+    """
+    smoothness, iterations = frame_settings(params, problem.targets.shape[0], problem.q_init.dtype)
+    stance = problem.stance * (jnp.arange(problem.targets.shape[0]) > 0)[:, None]
+
+    def body(state: FrameState, inputs):
+        frame, valid, frame_smoothness, frame_iterations = inputs
+        new_state, diag = solve_frame(
+            km, params, scene, frame, state, frame_smoothness, jnp.where(valid, frame_iterations, 0)
+        )
+        diag = {k: jnp.where(valid, v, jnp.zeros_like(v)) for k, v in diag.items()}
+        return new_state, (new_state.q, diag)
+
+    frames = FrameData(problem.targets, problem.laplacian_sqrt, problem.base_quat_target, stance)
+    inputs = (frames, problem.valid, smoothness, iterations)
+    _, (trajectory, diagnostics) = jax.lax.scan(body, initial_state(km, problem.q_init), inputs)
+    return trajectory, diagnostics
+
+
 @jax.jit
-def solve_clips(km: KeypointModel, params: SolverParams, problems: ClipProblem):
+def solve_clips(km: KeypointModel, params: SolverParams, scene: Scene, problems: ClipProblem):
     """solve_clip over a leading batch axis of problems: (B, T, nq) and (B, T) diagnostics."""
-    return jax.vmap(lambda p: solve_clip(km, params, p))(problems)
+    return jax.vmap(lambda p: solve_clip(km, params, scene, p))(problems)
 
 
 @jax.jit
-def solve_frames(km: KeypointModel, params: SolverParams, targets, laplacian_sqrt, base_quat_target, q_start, q_prev, smoothness, iterations):
-    """solve_frame over a leading lane axis of the per-frame arrays (for streaming)."""
-    return jax.vmap(solve_frame, in_axes=(None, None, 0, 0, 0, 0, 0, None, None))(
-        km, params, targets, laplacian_sqrt, base_quat_target, q_start, q_prev, smoothness, iterations
+def solve_frames(km: KeypointModel, params: SolverParams, scene: Scene, frames: FrameData, states: FrameState, smoothness, iterations):
+    """solve_frame over a leading lane axis of frames and states (for streaming)."""
+    return jax.vmap(solve_frame, in_axes=(None, None, None, 0, 0, None, None))(
+        km, params, scene, frames, states, smoothness, iterations
     )
+
+
+@jax.jit
+def initial_states(km: KeypointModel, q_init: jax.Array) -> FrameState:
+    """initial_state over a leading lane axis of q_init (B, nq)."""
+    return jax.vmap(initial_state, in_axes=(None, 0))(km, q_init)

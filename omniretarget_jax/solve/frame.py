@@ -1,24 +1,54 @@
-"""The per-frame solve: damped Gauss-Newton on the tangent space, joint limits held exactly.
+"""The per-frame solve: damped Gauss-Newton on the tangent space, joint limits held exactly,
+contact and collision constraints through an augmented Lagrangian (solve/constraints.py).
 
-Energy of configuration q at one frame (mesh.py gives C, S):
+Objective of configuration q at one frame (mesh.py gives C, S):
 
     E(q) = |C (P(q) - S)|^2 + w_s |q - q_prev|^2 + w_o |log(R(q) R_t^T)|^2 + sum_j w_j theta_j^2
 
-Each iteration linearises P(q + dq) ~ P(q) + J dq, solves (A + lambda I) dq = -b over the free
-coordinates (a joint at a limit whose gradient pushes outward is held), scales dq to |dq| <=
-max_step, retracts, clips the joints into their limits and keeps the step only if E decreased
-(else lambda grows tenfold; it shrinks
-tenfold after a kept step, never below `damping`). So E never increases and the limits hold exactly.
+and the merit function E(q) + psi(g(q), mu). Each iteration linearises the tracked points,
+P(q + dq) ~ P(q) + J dq, solves (A + lambda I) dq = -b over the free coordinates (a joint at a
+limit whose gradient pushes outward is held), scales dq to |dq| <= max_step, retracts, clips
+the joints into their limits and keeps the step only if the merit fell by a relative 1e-5
+(more than float32 round-off); lambda grows tenfold after a rejected step and shrinks tenfold
+after a kept one, never below `damping`. Then the multipliers take their update
+mu <- max(0, mu - rho g). With every constraint switched off the merit is E, which never
+increases.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import jax
 import jax.numpy as jnp
 
-from ..robot.kinematics import KeypointModel, forward
+from ..robot.kinematics import KeypointModel, forward_points
 from ..rotations import quat_conjugate, quat_exp, quat_log, quat_multiply, quat_normalize
-from .problem import SolverParams
+from . import constraints
+from .problem import Scene, SolverParams
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class FrameData:
+    """One frame of a ClipProblem: targets (K, 3), laplacian_sqrt (K, K),
+    base_quat_target (4,), stance (2,) feet in stance (left, right)."""
+
+    targets: jax.Array
+    laplacian_sqrt: jax.Array
+    base_quat_target: jax.Array
+    stance: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class FrameState:
+    """What one frame hands the next: q (nq,), the sole probes' xy (P, 2) at q, and the
+    constraint multipliers (M,)."""
+
+    q: jax.Array
+    probes: jax.Array
+    multipliers: jax.Array
 
 
 def retract(q: jax.Array, dq: jax.Array) -> jax.Array:
@@ -42,38 +72,55 @@ def frame_energy(points, q, q_prev, targets, laplacian_sqrt, base_quat_target, p
     return laplacian + smoothness * smooth + params.orientation * orientation + prior
 
 
+def initial_state(km: KeypointModel, q: jax.Array) -> FrameState:
+    """The state before the first frame: q, its sole probes, zero multipliers."""
+    points, _ = forward_points(km, q)
+    probes = points[km.num_keypoints + km.num_spheres :, :2]
+    return FrameState(q, probes, jnp.zeros(constraints.num_constraints(km), q.dtype))
+
+
 def solve_frame(
     km: KeypointModel,
     params: SolverParams,
-    targets: jax.Array,
-    laplacian_sqrt: jax.Array,
-    base_quat_target: jax.Array,
-    q_start: jax.Array,
-    q_prev: jax.Array,
+    scene: Scene,
+    frame: FrameData,
+    state: FrameState,
     smoothness: jax.Array,
     iterations: jax.Array,
-) -> tuple[jax.Array, dict]:
-    """Solve one frame from q_start (nq,); returns q (nq,) and diagnostics.
-
-    Diagnostics: energy_initial, energy (final), accepted (steps kept).
+) -> tuple[FrameState, dict]:
+    """Solve one frame starting from the previous frame's state; returns the new state and
+    diagnostics: energy_initial and energy (objective E at the start and end), accepted (steps
+    kept), violation (largest constraint violation beyond its tolerance, metres).
     """
+    q_prev = state.q
+    k = km.num_keypoints
+    rho = params.constraint_penalty
 
-    def energy(points, q):
-        return frame_energy(points, q, q_prev, targets, laplacian_sqrt, base_quat_target, params, smoothness)
+    def measure(q, points, jac, multipliers):
+        objective = frame_energy(
+            points[:k], q, q_prev, frame.targets, frame.laplacian_sqrt, frame.base_quat_target, params, smoothness
+        )
+        g, switches, rows, jac_rows = constraints.evaluate(
+            km, params, scene, points, jac, state.probes, frame.stance
+        )
+        merit = objective + constraints.penalty(g, switches, multipliers, rho)
+        return objective, merit, (g, switches, rows, jac_rows)
 
-    num_joints = q_start.shape[0] - 7
-    nv = num_joints + 6
+    nv = q_prev.shape[0] - 1
 
     def step(i, carry):
-        q, e, points, jac, lam, accepted, e_initial = carry
-        jl = jnp.einsum("kl,ldv->kdv", laplacian_sqrt, jac).reshape(-1, nv)
-        rl = (laplacian_sqrt @ (points - targets)).reshape(-1)
+        q, points, jac, objective, merit, cons, multipliers, lam, accepted, e_initial = carry
+        g, switches, rows, jac_rows = cons
+        jl = jnp.einsum("kl,ldv->kdv", frame.laplacian_sqrt, jac[:k]).reshape(-1, nv)
+        rl = (frame.laplacian_sqrt @ (points[:k] - frame.targets)).reshape(-1)
         diff = difference(q, q_prev)
-        orient = quat_log(quat_multiply(q[3:7], quat_conjugate(base_quat_target)))
+        orient = quat_log(quat_multiply(q[3:7], quat_conjugate(frame.base_quat_target)))
         diag = smoothness * jnp.ones(nv)
         diag = diag.at[3:6].add(params.orientation).at[6:].add(params.joint_prior)
-        a = jl.T @ jl + jnp.diag(diag)
-        b = jl.T @ rl + smoothness * diff
+        excess = switches[rows] * jnp.maximum(0.0, multipliers[rows] - rho * g[rows])
+        active = (excess > 0).astype(q.dtype)
+        a = jl.T @ jl + jnp.diag(diag) + 0.5 * rho * (jac_rows.T * active) @ jac_rows
+        b = jl.T @ rl + smoothness * diff - 0.5 * jac_rows.T @ excess
         b = b.at[3:6].add(params.orientation * orient).at[6:].add(params.joint_prior * q[7:])
         theta = q[7:]
         held = ((theta <= km.lower) & (b[6:] > 0)) | ((theta >= km.upper) & (b[6:] < 0))
@@ -84,31 +131,49 @@ def solve_frame(
         dq = dq * jnp.minimum(1.0, params.max_step / jnp.maximum(norm, 1e-12)) * (i > 0)
         q_new = retract(q, dq)
         q_new = q_new.at[7:].set(jnp.clip(q_new[7:], km.lower, km.upper))
-        points_new, jac_new = forward(km, q_new)
-        e_new = energy(points_new, q_new)
-        better = (e_new < e * (1.0 - 1e-5)) | (i == 0)
-        pick = lambda new, old: jnp.where(better, new, old)  # noqa: E731
+        points_new, jac_new = forward_points(km, q_new)
+        objective_new, merit_new, cons_new = measure(q_new, points_new, jac_new, multipliers)
+        better = (merit_new < merit - 1e-5 * jnp.abs(merit)) | (i == 0)
+        pick = lambda new, old: jax.tree.map(lambda n, o: jnp.where(better, n, o), new, old)  # noqa: E731
+        q, points, jac, objective, cons = pick(
+            (q_new, points_new, jac_new, objective_new, cons_new), (q, points, jac, objective, cons)
+        )
+        g, switches, _, _ = cons
+        multipliers = constraints.updated_multipliers(g, switches, multipliers, rho)
+        merit = objective + constraints.penalty(g, switches, multipliers, rho)
         return (
-            pick(q_new, q),
-            pick(e_new, e),
-            pick(points_new, points),
-            pick(jac_new, jac),
+            q,
+            points,
+            jac,
+            objective,
+            merit,
+            cons,
+            multipliers,
             jnp.where(better, jnp.maximum(lam * 0.1, params.damping), lam * 10.0),
             accepted + (better & (i > 0)).astype(jnp.int32),
-            jnp.where(i == 0, e_new, e_initial),
+            jnp.where(i == 0, objective_new, e_initial),
         )
 
-    # Iteration 0 only evaluates q_start (dq = 0), so forward() appears once in the program.
-    num_points = targets.shape[0]
-    dtype = q_start.dtype
+    # Iteration 0 only evaluates the start (dq = 0), so forward_points() appears once.
+    dtype = q_prev.dtype
+    num_points = km.body_ids.shape[0]
+    zeros_points = jnp.zeros((num_points, 3), dtype)
+    zeros_jac = jnp.zeros((num_points, 3, nv), dtype)
+    _, _, cons0 = measure(q_prev, zeros_points, zeros_jac, state.multipliers)
+    inf = jnp.asarray(jnp.inf, dtype)
     carry = (
-        q_start,
-        jnp.asarray(jnp.inf, dtype),
-        jnp.zeros((num_points, 3), dtype),
-        jnp.zeros((num_points, 3, nv), dtype),
-        jnp.asarray(params.damping, dtype),
-        jnp.int32(0),
-        jnp.asarray(0.0, dtype),
+        q_prev, zeros_points, zeros_jac, inf, inf, cons0, state.multipliers,
+        jnp.asarray(params.damping, dtype), jnp.int32(0), jnp.asarray(0.0, dtype),
     )
-    q, e, *_, accepted, e_initial = jax.lax.fori_loop(0, iterations + 1, step, carry)
-    return q, {"energy_initial": e_initial, "energy": e, "accepted": accepted}
+    q, points, _, objective, _, cons, multipliers, _, accepted, e_initial = jax.lax.fori_loop(
+        0, iterations + 1, step, carry
+    )
+    g, switches, _, _ = cons
+    probes = points[k + km.num_spheres :, :2]
+    diagnostics = {
+        "energy_initial": e_initial,
+        "energy": objective,
+        "accepted": accepted,
+        "violation": constraints.violation(g, switches),
+    }
+    return FrameState(q, probes, multipliers), diagnostics

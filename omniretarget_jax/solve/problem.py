@@ -19,6 +19,8 @@ class ClipProblem:
     targets:          (T, K, 3) scaled, grounded source keypoints S.
     laplacian_sqrt:   (T, K, K) C with |C (P - S)|^2 the interaction-mesh energy (mesh.py).
     base_quat_target: (T, 4) wxyz base orientation estimated from the source pelvis, hips, spine.
+    stance:           (T, 2) 1.0 where the source's left / right foot is in stance (here and
+                      on the frame before), else 0.0.
     valid:            (T,) bool, False on padded frames.
     q_init:           (nq,) first-frame initial guess.
     """
@@ -26,6 +28,7 @@ class ClipProblem:
     targets: jax.Array | np.ndarray
     laplacian_sqrt: jax.Array | np.ndarray
     base_quat_target: jax.Array | np.ndarray
+    stance: jax.Array | np.ndarray
     valid: jax.Array | np.ndarray
     q_init: jax.Array | np.ndarray
 
@@ -45,6 +48,9 @@ class SolverParams:
     max_step:    bound on |dq| per iteration.
     damping:     smallest Levenberg-Marquardt damping lambda.
     iterations, first_frame_iterations: Gauss-Newton iterations per frame.
+    use_penetration, use_sticking, use_self_collision: 1.0 switches a constraint family on.
+    penetration_tolerance, sticking_tolerance, self_collision_tolerance: metres.
+    constraint_penalty: rho of the augmented Lagrangian.
     """
 
     smoothness: jax.Array
@@ -54,6 +60,22 @@ class SolverParams:
     damping: jax.Array
     iterations: jax.Array
     first_frame_iterations: jax.Array
+    use_penetration: jax.Array
+    use_sticking: jax.Array
+    use_self_collision: jax.Array
+    penetration_tolerance: jax.Array
+    sticking_tolerance: jax.Array
+    self_collision_tolerance: jax.Array
+    constraint_penalty: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Scene:
+    """What the robot stands on: grid None for flat ground at z = 0, else a terrain's
+    scene.sdf.SdfGrid."""
+
+    grid: object = None
 
 
 @dataclass(frozen=True)
@@ -62,6 +84,10 @@ class SolverConfig:
 
     laplacian_weight is w_i for every interaction-mesh vertex; joint_prior_weights maps joint
     names to prior weights toward 0 (names absent from the robot are ignored).
+    penetration_resolver: "none" (the interaction-mesh objective and joint limits only) or
+    "hard_constraint" (non-penetration, foot sticking and self-collision constraints in the
+    solve, through an augmented Lagrangian; still being tuned, see the README).
+    stance_speed: a source toe slower than this (m/s) is in stance.
     """
 
     laplacian_weight: float = 10.0
@@ -73,15 +99,27 @@ class SolverConfig:
     iterations: int = 6
     first_frame_iterations: int = 50
     max_step: float = 0.2
-    damping: float = 1e-4
+    damping: float = 1e-2
     ground_grid_size: int = 6
     ground_grid_margin: float = 0.3
     topology_interval: int = 1
     framerate: float = 30.0
+    penetration_resolver: str = "none"
+    penetration_tolerance: float = 0.001
+    sticking_tolerance: float = 0.001
+    self_collision_tolerance: float = 0.005
+    self_collision: bool = True
+    stance_speed: float = 0.3
+    constraint_penalty: float = 1000.0
 
 
 def solver_params(config: SolverConfig, joint_names: tuple[str, ...]) -> SolverParams:
     """SolverParams (float32, int32) for a robot with these joints from a SolverConfig."""
+    if config.penetration_resolver not in ("none", "hard_constraint"):
+        raise ValueError(
+            f"penetration_resolver must be 'none' or 'hard_constraint', got {config.penetration_resolver!r}"
+        )
+    hard = config.penetration_resolver == "hard_constraint"
     prior = np.zeros(len(joint_names), np.float32)
     for name, weight in config.joint_prior_weights.items():
         if name in joint_names:
@@ -94,4 +132,11 @@ def solver_params(config: SolverConfig, joint_names: tuple[str, ...]) -> SolverP
         damping=np.float32(config.damping),
         iterations=np.int32(config.iterations),
         first_frame_iterations=np.int32(config.first_frame_iterations),
+        use_penetration=np.float32(hard),
+        use_sticking=np.float32(hard),
+        use_self_collision=np.float32(hard and config.self_collision),
+        penetration_tolerance=np.float32(config.penetration_tolerance),
+        sticking_tolerance=np.float32(config.sticking_tolerance),
+        self_collision_tolerance=np.float32(config.self_collision_tolerance),
+        constraint_penalty=np.float32(config.constraint_penalty),
     )
