@@ -30,6 +30,7 @@ from .solve.buckets import bucket_length, pad_problem, stack_problems
 from .solve.clip import MIN_LANES, initial_states, solve_clips, solve_frames
 from .solve.frame import FrameData
 from .solve.problem import ClipProblem, Scene, SolverConfig, solver_params
+from .solve.programs import cached_compile, model_digest
 
 # Profile "retargeting" keys that belong to later stages (terrain, contact), accepted here.
 SCENE_KEYS = {
@@ -191,10 +192,11 @@ class OmniRetargeter:
         return self.preparer()(as_motion_data(motion, target_names=self.source_target_names, framerate=framerate))
 
     def clip_solver(self, num_frames: int):
-        """The compiled solver of MIN_LANES clips of num_frames' bucket: (km, params, problems).
+        """The compiled solver of MIN_LANES clips of num_frames' bucket:
+        (km, params, scene, problems) -> (qpos, diagnostics).
 
-        Compiled ahead of time once per bucket length and kept (the persistent cache keeps
-        it across processes).
+        Compiled ahead of time once per bucket length and kept; across processes the lowered
+        program (solve/programs.py) and the compiled one (JAX's cache) are loaded from disk.
         """
         length = bucket_length(num_frames)
         if length not in self._solvers:
@@ -207,7 +209,11 @@ class OmniRetargeter:
                 valid=jax.ShapeDtypeStruct((lanes, length), jnp.bool_),
                 q_init=jax.ShapeDtypeStruct((lanes, self.model.nq), jnp.float32),
             )
-            self._solvers[length] = solve_clips.lower(self.keypoints, self.params, self.scene, problem).compile()
+            programs = Path(jax.config.jax_compilation_cache_dir) / "programs"
+            args = (self.keypoints, self.params, self.scene, problem)
+            self._solvers[length] = cached_compile(
+                solve_clips, "solve_clips", args, programs, salt=model_digest(self.model)
+            )
         return self._solvers[length]
 
     def retarget(self, motion, framerate: float | None = None) -> RetargetResult:

@@ -1,0 +1,88 @@
+"""Compiled solver programs, kept on disk so that a new process skips tracing and lowering.
+
+JAX's persistent compilation cache skips XLA compilation, but every process still traces and
+lowers the vmapped scan (seconds). Here the lowered program is also saved, as a jax.export
+artifact of a function over the flat list of argument leaves, under a key made of the
+argument structure and shapes, the JAX version and the solver's source files. A later process
+with the same key deserialises it and only compiles (a persistent-cache hit).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+from pathlib import Path
+
+import jax
+import numpy as np
+
+SOURCES = ("solve/clip.py", "solve/frame.py", "solve/constraints.py", "solve/problem.py", "robot/kinematics.py", "rotations.py", "scene/sdf.py")
+
+
+def _source_digest() -> str:
+    package = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256(jax.__version__.encode())
+    for name in SOURCES:
+        path = package / name
+        if path.is_file():
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def model_digest(model) -> str:
+    """Digest of every array of a mujoco.MjModel: MJX bakes the kinematic tree into programs."""
+    digest = hashlib.sha256()
+    for name in sorted(dir(model)):
+        value = getattr(model, name, None)
+        if isinstance(value, np.ndarray):
+            digest.update(name.encode())
+            digest.update(np.ascontiguousarray(value).tobytes())
+    return digest.hexdigest()
+
+
+def program_key(function_name: str, args, salt: str = "") -> str:
+    """A key for function_name at the structure, shapes and dtypes of args, plus salt (e.g.
+    the model_digest of the robot). Object addresses in the structure's text are left out."""
+    leaves, treedef = jax.tree.flatten(args)
+    digest = hashlib.sha256(function_name.encode())
+    digest.update(_source_digest().encode())
+    digest.update(salt.encode())
+    digest.update(re.sub(r"0x[0-9a-f]+", "", str(treedef)).encode())
+    for leaf in leaves:
+        digest.update(f"{getattr(leaf, 'shape', ())}{getattr(leaf, 'dtype', type(leaf))}".encode())
+    return digest.hexdigest()[:32]
+
+
+def cached_compile(function, name: str, args, directory: str | os.PathLike | None, salt: str = ""):
+    """function (jitted) compiled for args (arrays or ShapeDtypeStructs): a callable over the
+    same argument structure. With directory None, plain ahead-of-time compilation. salt must
+    name whatever the program bakes in that args' shapes do not show (the robot's tree)."""
+    leaves, treedef = jax.tree.flatten(args)
+
+    def flat(*flat_leaves):
+        return function(*jax.tree.unflatten(treedef, flat_leaves))
+
+    specs = [jax.ShapeDtypeStruct(leaf.shape, leaf.dtype) for leaf in leaves]
+    exported = None
+    if directory is not None:
+        path = Path(directory) / f"{name}-{program_key(name, args, salt)}.jaxexport"
+        if path.is_file():
+            try:
+                exported = jax.export.deserialize(bytearray(path.read_bytes()))
+            except Exception:  # noqa: BLE001 - a stale or broken file is rebuilt
+                exported = None
+        if exported is None:
+            exported = jax.export.export(jax.jit(flat))(*specs)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            temporary = path.with_suffix(f".{os.getpid()}.tmp")
+            temporary.write_bytes(exported.serialize())
+            os.replace(temporary, path)
+        compiled = jax.jit(exported.call).lower(*specs).compile()
+    else:
+        compiled = jax.jit(flat).lower(*specs).compile()
+
+    def call(*call_args):
+        return compiled(*jax.tree.leaves(call_args))
+
+    return call

@@ -1,0 +1,31 @@
+"""Compiled solver programs kept on disk (solve/programs.py)."""
+
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from omniretarget_jax import demo_motion, from_profile, load_robot_config
+from omniretarget_jax.robot.model import load_robot_model
+from omniretarget_jax.solve.programs import model_digest, program_key
+from humanoid_urdf import write_humanoid_urdf
+
+
+def test_program_key_is_stable_and_robot_specific(tmp_path):
+    profile = load_robot_config()
+    a, b = from_profile(profile), from_profile(profile)
+    args_a = (a.keypoints, a.params, a.scene)
+    args_b = (b.keypoints, b.params, b.scene)
+    assert program_key("f", args_a, model_digest(a.model)) == program_key("f", args_b, model_digest(b.model))
+    other = load_robot_model(write_humanoid_urdf(tmp_path))
+    assert model_digest(other) != model_digest(a.model)
+    assert program_key("f", args_a, "x") != program_key("f", args_a, "y")
+
+
+def test_saved_program_gives_the_same_result():
+    motion = demo_motion(duration=2.0)
+    fresh = from_profile(load_robot_config()).retarget(motion)  # writes (or reads) the program
+    programs = Path(jax.config.jax_compilation_cache_dir) / "programs"
+    assert list(programs.glob("solve_clips-*.jaxexport"))
+    again = from_profile(load_robot_config())  # a new retargeter loads it from disk
+    np.testing.assert_array_equal(again.retarget(motion).qpos, fresh.qpos)
