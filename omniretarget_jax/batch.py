@@ -15,6 +15,7 @@ import multiprocessing
 import os
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
 import jax
@@ -27,6 +28,7 @@ from .prepare import PreparedClip, prepare_clip
 from .robot.mapping import KeypointMapping
 from .solve.buckets import bucket_length, pad_problem, stack_problems
 from .solve.clip import MIN_LANES, solve_clips
+from .solve.programs import cached_compile, model_digest
 from .solve.problem import SolverConfig
 
 
@@ -75,12 +77,26 @@ def batch_sizes_for(count: int, max_batch: int, num_devices: int) -> int:
 class BatchSolver:
     """Device side: solves stacked problems of one bucket on every local device."""
 
-    def __init__(self, keypoints, params, scene):
+    def __init__(self, keypoints, params, scene, model_digest: str = ""):
         self.keypoints = keypoints
         self.params = params
         self.scene = scene
         self.devices = jax.local_devices()
         self.mesh = Mesh(np.array(self.devices), ("clips",))
+        self.model_digest = model_digest
+        self.programs: dict = {}
+
+    def program(self, stacked):
+        """The compiled solver for this batch shape; on one device it is kept on disk
+        (solve/programs.py), on several the jitted solver shards the clip axis."""
+        if len(self.devices) > 1 or not self.model_digest:
+            return solve_clips
+        shape = stacked.targets.shape
+        if shape not in self.programs:
+            args = (self.keypoints, self.params, self.scene, stacked)
+            directory = Path(jax.config.jax_compilation_cache_dir) / "programs" if jax.config.jax_compilation_cache_dir else None
+            self.programs[shape] = cached_compile(solve_clips, "solve_clips", args, directory, salt=self.model_digest)
+        return self.programs[shape]
 
     def launch(self, problems: list[PreparedClip], length: int, batch: int):
         """Start the solve of up to `batch` clips padded to `length` frames (asynchronous)."""
@@ -89,7 +105,7 @@ class BatchSolver:
         stacked = jax.tree.map(_to_float32, stack_problems(padded))
         if len(self.devices) > 1:
             stacked = jax.device_put(stacked, NamedSharding(self.mesh, PartitionSpec("clips")))
-        return solve_clips(self.keypoints, self.params, self.scene, stacked)
+        return self.program(stacked)(self.keypoints, self.params, self.scene, stacked)
 
 
 def _to_float32(array):
@@ -123,7 +139,7 @@ def run_batch(
     """
     jobs = list(jobs)
     preparer = retargeter.preparer()
-    solver = BatchSolver(retargeter.keypoints, retargeter.params, retargeter.scene)
+    solver = BatchSolver(retargeter.keypoints, retargeter.params, retargeter.scene, model_digest(retargeter.model))
     max_batch = max_batch or default_max_batch()
     num_devices = len(solver.devices)
     workers = workers if workers is not None else min(os.cpu_count() or 1, len(jobs))
