@@ -1,0 +1,459 @@
+"""Sphere model of a robot's collision geometry, foot sole probes, and self-collision pairs.
+
+Collision geoms: geoms on robot bodies (not the world body, no planes) whose contype or
+conaffinity is nonzero. This is how both conventions mark them: the Menagerie G1 MJCF puts
+collision geoms in group 3 (class "collision", contype 1) and visuals in group 2 (contype 0);
+MuJoCo's URDF import puts <collision> in group 0 (contype 1) and <visual> in group 1
+(contype 0). A model where no geom collides falls back to group 3.
+
+Sphere rules (geom frame; every sphere is then expressed in its body's frame):
+- sphere: itself.
+- every other geom is a convex solid G: box; cylinder and capsule along local z; mesh as its
+  convex hull (MuJoCo collides meshes by their convex hull); ellipsoid as the hull of 400 of its
+  surface points; any other kind as its bounding box. With e = the median of G's three extents
+  (its size: a cylinder's diameter, a box's middle side), tol_G = max(tolerance, 0.1 e)
+  (defaults 5 mm and 10 %) and bulge_G = max(min_bulge, 0.5 * bulge * e) (defaults 5 mm and
+  0.5, i.e. a quarter of the size), G is covered greedily by spheres B(c, d_G(c) + bulge_G)
+  whose centres c lie inside G, d_G(c) being the distance from c to G's boundary:
+  1. sample G's surface so that every surface point is within tol_G / 2 of a sample;
+  2. candidates: a grid of interior points (through G's centre, spacing a quarter of G's
+     thinnest extent);
+  3. repeatedly take the candidate that comes within tol_G / 2 of the most uncovered
+     samples, until none is left; samples no candidate reaches (sharp corners) get spheres of
+     radius bulge_G of their own.
+  Guarantees: every point of G is within tol_G of the union of its spheres (coverage), and no
+  sphere reaches more than bulge_G outside G (bulge), because B(c, d_G(c)) lies inside G.
+  A long cylinder or capsule comes out as a row of spheres along its axis (plus smaller ones
+  at a cylinder's rims), a box as larger spheres inside and smaller ones at its corners.
+- Feet: spheres bulge below a flat sole by up to bulge_G; terrain contact of the feet is better
+  taken at the sole probes (exact points of the sole).
+
+Sole probes of a foot: the lowest points of the foot's collision geometry at the default pose
+(qpos0 with neutral joints): among the candidate extreme points of its geoms (box corners,
+hull vertices, the lowest points of spheres and capsule ends, points of cylinder rims), those
+within ``band`` (5 mm) of the lowest, reduced to the extreme ones along the four diagonals
++-x +-y of the foot's body frame (the corners of the sole).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import mujoco
+import numpy as np
+from scipy.spatial import ConvexHull
+
+from .model import neutral_joint_pose
+
+# geom types as plain ints (mujoco's enum does not compare equal to numpy ints from its left)
+SPHERE, CAPSULE, ELLIPSOID, CYLINDER, BOX, MESH, PLANE = (
+    int(t)
+    for t in (
+        mujoco.mjtGeom.mjGEOM_SPHERE,
+        mujoco.mjtGeom.mjGEOM_CAPSULE,
+        mujoco.mjtGeom.mjGEOM_ELLIPSOID,
+        mujoco.mjtGeom.mjGEOM_CYLINDER,
+        mujoco.mjtGeom.mjGEOM_BOX,
+        mujoco.mjtGeom.mjGEOM_MESH,
+        mujoco.mjtGeom.mjGEOM_PLANE,
+    )
+)
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class RobotSpheres:
+    """Spheres covering a robot's collision geoms.
+
+    body_ids: (S,) int32 body of each sphere; centers: (S, 3) body-frame centres;
+    radii: (S,) radii (m); geom_ids: (S,) int32 the geom each sphere covers.
+    """
+
+    body_ids: jax.Array | np.ndarray
+    centers: jax.Array | np.ndarray
+    radii: jax.Array | np.ndarray
+    geom_ids: jax.Array | np.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(np.shape(self.radii)[0])
+
+
+def collision_geom_ids(model: mujoco.MjModel) -> list[int]:
+    """Ids of the collision geoms on robot bodies (see the module docstring)."""
+    robot = [
+        g
+        for g in range(model.ngeom)
+        if model.geom_bodyid[g] != 0 and model.geom_type[g] != PLANE
+    ]
+    colliding = [g for g in robot if model.geom_contype[g] or model.geom_conaffinity[g]]
+    if not colliding:
+        colliding = [g for g in robot if model.geom_group[g] == 3]
+    if not colliding:
+        raise ValueError("the robot model has no collision geoms (contype/conaffinity or group 3)")
+    return colliding
+
+
+def default_pose_data(model: mujoco.MjModel) -> mujoco.MjData:
+    """MjData after mj_kinematics at the default pose: qpos0 with neutral (clipped) joints."""
+    data = mujoco.MjData(model)
+    data.qpos[:] = model.qpos0
+    data.qpos[7:] = neutral_joint_pose(model)
+    mujoco.mj_kinematics(model, data)
+    return data
+
+
+# ---------------------------------------------------------------------------------------------
+# convex solids in their geom frame
+
+
+@dataclass(frozen=True)
+class _Solid:
+    """A convex solid in its geom frame: kind, parameters, axis-aligned bounds (2, 3)."""
+
+    kind: str  # "box" | "cylinder" | "capsule" | "hull"
+    size: np.ndarray  # box: half extents (3,); cylinder/capsule: (radius, half length)
+    planes: np.ndarray | None  # hull: (F, 4) rows (n, b) with n . x + b <= 0 inside
+    points: np.ndarray | None  # hull: (V, 3) vertices
+    bounds: np.ndarray
+
+
+def _hull_solid(points: np.ndarray) -> _Solid:
+    """The convex hull of points (N, 3) as a solid."""
+    hull = ConvexHull(points)
+    vertices = points[hull.vertices]
+    bounds = np.stack([vertices.min(axis=0), vertices.max(axis=0)])
+    return _Solid("hull", np.zeros(3), hull.equations, vertices, bounds)
+
+
+def _geom_solid(model: mujoco.MjModel, g: int) -> _Solid:
+    """The convex solid of a non-sphere geom, in its geom frame."""
+    kind, size = int(model.geom_type[g]), np.asarray(model.geom_size[g], dtype=np.float64)
+    if kind == BOX:
+        return _Solid("box", size.copy(), None, None, np.stack([-size, size]))
+    if kind in (CYLINDER, CAPSULE):
+        r, h = size[0], size[1]
+        z = h + (r if kind == CAPSULE else 0.0)
+        half = np.array([r, r, z])
+        name = "cylinder" if kind == CYLINDER else "capsule"
+        return _Solid(name, np.array([r, h]), None, None, np.stack([-half, half]))
+    if kind == MESH and model.geom_dataid[g] >= 0:
+        mesh = model.geom_dataid[g]
+        start, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+        return _hull_solid(np.asarray(model.mesh_vert[start : start + count], dtype=np.float64))
+    if kind == ELLIPSOID:
+        return _hull_solid(_unit_sphere_points(400) * size)
+    aabb = np.asarray(model.geom_aabb[g], dtype=np.float64)
+    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+    return _hull_solid(aabb[:3] + aabb[3:] * signs)
+
+
+def _unit_sphere_points(n: int) -> np.ndarray:
+    """(n, 3) Fibonacci points on the unit sphere."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    phi = np.pi * (1.0 + 5**0.5) * i
+    rho = np.sqrt(1.0 - z**2)
+    return np.stack([rho * np.cos(phi), rho * np.sin(phi), z], axis=-1)
+
+
+def _inner_distance(solid: _Solid, x: np.ndarray) -> np.ndarray:
+    """(N,) distance from points x (N, 3) to the solid's boundary; negative outside (for box,
+    cylinder and capsule the exact signed distance inside; for hulls the plane bound)."""
+    if solid.kind == "box":
+        return np.min(solid.size - np.abs(x), axis=-1)
+    if solid.kind == "cylinder":
+        r, h = solid.size
+        return np.minimum(r - np.linalg.norm(x[:, :2], axis=-1), h - np.abs(x[:, 2]))
+    if solid.kind == "capsule":
+        r, h = solid.size
+        axis_point = np.zeros_like(x)
+        axis_point[:, 2] = np.clip(x[:, 2], -h, h)
+        return r - np.linalg.norm(x - axis_point, axis=-1)
+    return np.min(-(x @ solid.planes[:, :3].T + solid.planes[:, 3]), axis=-1)
+
+
+def _triangle_samples(triangles: np.ndarray, spacing: float) -> np.ndarray:
+    """(N, 3) barycentric grid points of triangles (F, 3, 3) such that every point of a
+    triangle is within spacing of one (sub-triangles with longest edge <= spacing * sqrt(3))."""
+    edges = triangles - np.roll(triangles, 1, axis=1)
+    longest = np.linalg.norm(edges, axis=-1).max(axis=1)
+    splits = np.maximum(1, np.ceil(longest / (spacing * np.sqrt(3.0)))).astype(int)
+    out = []
+    for n in np.unique(splits):
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = i + j <= n
+        u, v = i[keep] / n, j[keep] / n
+        bary = np.stack([1.0 - u - v, u, v], axis=-1)  # (B, 3)
+        out.append(np.einsum("bk,fkd->fbd", bary, triangles[splits == n]).reshape(-1, 3))
+    return np.concatenate(out)
+
+
+def _surface_samples(solid: _Solid, spacing: float) -> np.ndarray:
+    """(N, 3) points on the solid's surface, every surface point within ~spacing of one."""
+    if solid.kind == "box":
+        e = solid.size
+        out = []
+        for axis in range(3):
+            u, v = [a for a in range(3) if a != axis]
+            nu = max(1, int(np.ceil(2 * e[u] / (spacing * np.sqrt(2.0)))))
+            nv = max(1, int(np.ceil(2 * e[v] / (spacing * np.sqrt(2.0)))))
+            gu, gv = np.meshgrid(np.linspace(-e[u], e[u], nu + 1), np.linspace(-e[v], e[v], nv + 1))
+            for sign in (-1.0, 1.0):
+                face = np.zeros((gu.size, 3))
+                face[:, u], face[:, v], face[:, axis] = gu.ravel(), gv.ravel(), sign * e[axis]
+                out.append(face)
+        return np.concatenate(out)
+    if solid.kind in ("cylinder", "capsule"):
+        r, h = solid.size
+        step = spacing * np.sqrt(2.0)
+        n_around = max(8, int(np.ceil(2 * np.pi * r / step)))
+        angle = np.linspace(0.0, 2 * np.pi, n_around, endpoint=False)
+        z = np.linspace(-h, h, max(1, int(np.ceil(2 * h / step))) + 1)
+        ga, gz = np.meshgrid(angle, z)
+        side = np.stack([r * np.cos(ga.ravel()), r * np.sin(ga.ravel()), gz.ravel()], axis=-1)
+        if solid.kind == "cylinder":
+            rho = np.linspace(0.0, r, max(1, int(np.ceil(r / step))) + 1)
+            caps = []
+            for radius in rho:
+                n = max(1, int(np.ceil(2 * np.pi * radius / step)))
+                t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+                ring = np.stack([radius * np.cos(t), radius * np.sin(t), np.zeros(n)], axis=-1)
+                for sign in (-1.0, 1.0):
+                    caps.append(ring + [0.0, 0.0, sign * h])
+            return np.concatenate([side] + caps)
+        n_cap = max(50, int(np.ceil(4 * np.pi * r**2 / step**2)))
+        ball = _unit_sphere_points(n_cap) * r
+        ball[:, 2] += np.where(ball[:, 2] >= 0, h, -h)
+        return np.concatenate([side, ball])
+    hull = ConvexHull(solid.points)
+    samples = _triangle_samples(solid.points[hull.simplices], spacing)
+    return np.unique(np.round(samples, 7), axis=0)
+
+
+def _greedy(
+    centers: np.ndarray, radii: np.ndarray, samples: np.ndarray, covered: np.ndarray
+) -> list[int]:
+    """Indices of candidate spheres (centers (C, 3), radii (C,)) chosen greedily, most newly
+    contained samples (N, 3) first, until no candidate contains an uncovered sample.
+    covered (N,) bool is updated in place."""
+    open_ids = np.flatnonzero(~covered)
+    pts = samples[open_ids]
+    sq = (
+        np.sum(centers**2, axis=1)[:, None]
+        + np.sum(pts**2, axis=1)[None, :]
+        - 2.0 * centers @ pts.T
+    )
+    contains = (sq <= (radii**2)[:, None]).astype(np.float32)  # (C, N_open)
+    chosen = []
+    alive = np.ones(len(open_ids), dtype=np.float32)
+    while contains.size:
+        counts = contains @ alive
+        best = int(np.argmax(counts))
+        if counts[best] < 0.5:
+            break
+        alive[contains[best] > 0] = 0.0
+        chosen.append(best)
+    alive = alive > 0
+    covered[open_ids[~alive]] = True
+    return chosen
+
+
+def _cover(
+    solid: _Solid, bulge: float, min_bulge: float, tolerance: float, relative_tolerance: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Greedy sphere cover of a convex solid: centres (M, 3) and radii (M,), geom frame."""
+    lo, hi = solid.bounds
+    half_tol = 0.5 * max(tolerance, relative_tolerance * float(np.median(hi - lo)))
+    samples = _surface_samples(solid, half_tol)
+    step = max(float(np.min(hi - lo)) / 4.0, half_tol)
+    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    axes = [mid[a] + step * np.arange(-(half[a] // step), half[a] // step + 1) for a in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    depth = _inner_distance(solid, grid)
+    grid, depth = grid[depth > 0], depth[depth > 0]
+    extra = max(min_bulge, bulge * 0.5 * float(np.median(hi - lo)))
+    covered = np.zeros(len(samples), dtype=bool)
+    chosen = _greedy(grid, depth + extra + half_tol, samples, covered)
+    centers, radii = grid[chosen], depth[chosen] + extra
+    if not covered.all():  # corners no grid sphere reaches: spheres on the samples themselves
+        rest = samples[~covered]
+        picked = _greedy(rest, np.full(len(rest), extra + half_tol), samples, covered)
+        centers = np.concatenate([centers, rest[picked]])
+        radii = np.concatenate([radii, np.full(len(picked), extra)])
+    return centers, radii
+
+
+def _geom_spheres(
+    model: mujoco.MjModel,
+    g: int,
+    bulge: float,
+    min_bulge: float,
+    tolerance: float,
+    relative_tolerance: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres of geom g in its body's frame: centres (M, 3), radii (M,)."""
+    if model.geom_type[g] == SPHERE:
+        local, radii = np.zeros((1, 3)), np.array([float(model.geom_size[g][0])])
+    else:
+        solid = _geom_solid(model, g)
+        local, radii = _cover(solid, bulge, min_bulge, tolerance, relative_tolerance)
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, model.geom_quat[g])
+    return model.geom_pos[g] + local @ rot.reshape(3, 3).T, radii
+
+
+def robot_spheres(
+    model: mujoco.MjModel,
+    tolerance: float = 0.005,
+    relative_tolerance: float = 0.1,
+    bulge: float = 0.5,
+    min_bulge: float = 0.005,
+    visual_bodies: tuple[str, ...] = (),
+) -> RobotSpheres:
+    """Spheres covering every collision geom of model (rules in the module docstring).
+
+    visual_bodies: names of bodies whose non-colliding geoms (visual meshes) are covered too,
+    for models whose collision geometry of a body is too sparse (the Menagerie G1's feet are 4
+    small spheres each).
+    """
+    if not (tolerance > 0 and bulge >= 0 and min_bulge > 0):
+        raise ValueError(
+            f"tolerance and min_bulge must be positive and bulge >= 0, got {tolerance}, "
+            f"{min_bulge}, {bulge}"
+        )
+    geoms = list(collision_geom_ids(model))
+    for name in visual_bodies:
+        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if body < 0:
+            raise ValueError(f"robot body {name!r} is not in the model")
+        geoms += [
+            g
+            for g in range(model.ngeom)
+            if model.geom_bodyid[g] == body
+            and g not in geoms
+            and model.geom_type[g] != PLANE
+        ]
+    body_ids, centers, radii, geom_ids = [], [], [], []
+    for g in sorted(geoms):
+        c, r = _geom_spheres(model, g, bulge, min_bulge, tolerance, relative_tolerance)
+        centers.append(c)
+        radii.append(r)
+        body_ids.append(np.full(len(r), model.geom_bodyid[g]))
+        geom_ids.append(np.full(len(r), g))
+    return RobotSpheres(
+        body_ids=np.concatenate(body_ids).astype(np.int32),
+        centers=np.concatenate(centers),
+        radii=np.concatenate(radii),
+        geom_ids=np.concatenate(geom_ids).astype(np.int32),
+    )
+
+
+def sphere_world_centers(data: mujoco.MjData, spheres: RobotSpheres) -> np.ndarray:
+    """(S, 3) world centres of the spheres for data after mj_kinematics."""
+    body = np.asarray(spheres.body_ids)
+    rot = data.xmat[body].reshape(-1, 3, 3)
+    return data.xpos[body] + np.einsum("sij,sj->si", rot, np.asarray(spheres.centers))
+
+
+# ---------------------------------------------------------------------------------------------
+# sole probes
+
+
+def _rigid_root(model: mujoco.MjModel, body: int) -> int:
+    """The body that a body is welded to: itself if it has a joint or hangs from the world."""
+    while model.body_jntnum[body] == 0 and model.body_parentid[body] != 0:
+        body = int(model.body_parentid[body])
+    return body
+
+
+def _extreme_points(model: mujoco.MjModel, data: mujoco.MjData, g: int) -> np.ndarray:
+    """(N, 3) world points of geom g among which its lowest points are (default pose)."""
+    kind, size = int(model.geom_type[g]), model.geom_size[g]
+    center, rot = data.geom_xpos[g], data.geom_xmat[g].reshape(3, 3)
+    down_local = rot.T @ np.array([0.0, 0.0, -1.0])
+    if kind == SPHERE:
+        local = size[0] * down_local[None]
+    elif kind == CAPSULE:
+        local = np.array([[0.0, 0.0, -size[1]], [0.0, 0.0, size[1]]]) + size[0] * down_local
+    elif kind == CYLINDER:
+        t = np.linspace(0.0, 2 * np.pi, 72, endpoint=False)
+        ring = np.stack([size[0] * np.cos(t), size[0] * np.sin(t), np.zeros_like(t)], axis=-1)
+        local = np.concatenate([ring - [0, 0, size[1]], ring + [0, 0, size[1]]])
+    elif kind == BOX:
+        signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+        local = signs * size
+    else:
+        local = _geom_solid(model, g).points
+    return center + local @ rot.T
+
+
+def foot_sole_probes(
+    model: mujoco.MjModel, foot_body_names: list[str] | tuple[str, ...], band: float = 0.005
+) -> dict[str, np.ndarray]:
+    """name -> (P, 3) body-frame sole probe points of each foot (rules in the module docstring).
+
+    A foot's geometry is that of its collision geoms on the body and on bodies welded to it.
+    Raises ValueError for an unknown body or a foot without collision geoms.
+    """
+    data = default_pose_data(model)
+    colliding = collision_geom_ids(model)
+    probes = {}
+    for name in foot_body_names:
+        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if body < 0:
+            raise ValueError(f"foot body {name!r} is not in the model")
+        root = _rigid_root(model, body)
+        geoms = [g for g in colliding if _rigid_root(model, int(model.geom_bodyid[g])) == root]
+        if not geoms:
+            raise ValueError(f"foot body {name!r} has no collision geoms to find its sole from")
+        world = np.concatenate([_extreme_points(model, data, g) for g in geoms])
+        sole = world[world[:, 2] <= world[:, 2].min() + band]
+        rot = data.xmat[body].reshape(3, 3)
+        local = (sole - data.xpos[body]) @ rot
+        picks = []
+        for sx in (1.0, -1.0):
+            for sy in (1.0, -1.0):
+                picks.append(int(np.argmax(sx * local[:, 0] + sy * local[:, 1])))
+        probes[name] = local[sorted(set(picks))]
+    return probes
+
+
+# ---------------------------------------------------------------------------------------------
+# self-collision
+
+
+def adjacent_body_pairs(model: mujoco.MjModel) -> set[tuple[int, int]]:
+    """Pairs (a, b), a < b, of robot bodies that may not be tested for self-collision: bodies
+    welded together (no joint between them) and bodies whose welded groups are parent and
+    child (one joint between them)."""
+    root = [_rigid_root(model, b) if b else 0 for b in range(model.nbody)]
+    pairs = set()
+    for a in range(1, model.nbody):
+        for b in range(a + 1, model.nbody):
+            ra, rb = root[a], root[b]
+            parent_a = root[model.body_parentid[ra]] if model.body_parentid[ra] else 0
+            parent_b = root[model.body_parentid[rb]] if model.body_parentid[rb] else 0
+            if ra == rb or parent_a == rb or parent_b == ra:
+                pairs.add((a, b))
+    return pairs
+
+
+def self_collision_pairs(
+    spheres: RobotSpheres, model: mujoco.MjModel, margin: float = 0.0
+) -> np.ndarray:
+    """(M, 2) int32 sphere index pairs (i < j) on non-adjacent bodies whose spheres are
+    separated by more than margin at the default pose (pairs overlapping at rest are left out).
+    """
+    data = default_pose_data(model)
+    centers = sphere_world_centers(data, spheres)
+    radii = np.asarray(spheres.radii)
+    body = np.asarray(spheres.body_ids)
+    adjacent = adjacent_body_pairs(model)
+    i, j = np.triu_indices(len(radii), k=1)
+    gap = np.linalg.norm(centers[i] - centers[j], axis=-1) - radii[i] - radii[j]
+    lo, hi = np.minimum(body[i], body[j]), np.maximum(body[i], body[j])
+    allowed = np.array([a != b and (a, b) not in adjacent for a, b in zip(lo, hi)], dtype=bool)
+    keep = allowed & (gap > margin)
+    return np.stack([i[keep], j[keep]], axis=-1).astype(np.int32)

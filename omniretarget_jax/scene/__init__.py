@@ -1,0 +1,34 @@
+"""The scene: terrain meshes, their signed-distance grids and interaction-mesh samples."""
+
+from omniretarget_jax.scene.samples import terrain_samples, terrain_samples_per_frame
+from omniretarget_jax.scene.sdf import (
+    SdfGrid,
+    build_sdf_grid,
+    flat_ground_lookup,
+    mesh_signed_distance,
+    region_of_interest,
+    sdf_lookup,
+)
+from omniretarget_jax.scene.terrain import (
+    TERRAIN_SUFFIXES,
+    Terrain,
+    load_terrain,
+    scale_terrain,
+    write_terrain,
+)
+
+__all__ = [
+    "SdfGrid",
+    "TERRAIN_SUFFIXES",
+    "Terrain",
+    "build_sdf_grid",
+    "flat_ground_lookup",
+    "load_terrain",
+    "mesh_signed_distance",
+    "region_of_interest",
+    "scale_terrain",
+    "sdf_lookup",
+    "terrain_samples",
+    "terrain_samples_per_frame",
+    "write_terrain",
+]

@@ -1,0 +1,148 @@
+"""Terrain meshes: loading, scaling about the world origin, atomic export, and the Terrain value.
+
+Coordinates are taken as stored in the file (metres, +Z up); no axis conversion is applied, so
+a glTF exported +Y up must be rotated before use.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import numpy as np
+import trimesh
+
+from .sdf import SdfGrid, build_sdf_grid, flat_ground_lookup, region_of_interest, sdf_lookup
+
+TERRAIN_SUFFIXES = (".obj", ".stl", ".ply", ".gltf", ".glb")
+
+
+def load_terrain(path: str | Path) -> trimesh.Trimesh:
+    """Load a terrain mesh (.obj, .stl, .ply, .gltf, .glb); a scene is concatenated into one
+    mesh with its node transforms applied.
+
+    Raises FileNotFoundError for a missing file and ValueError (naming the file) for an
+    unsupported suffix, an unreadable file, or a mesh without vertices or faces.
+    """
+    path = Path(path).expanduser()
+    if not path.is_file():
+        raise FileNotFoundError(f"terrain mesh file not found: {path}")
+    suffix = path.suffix.lower()
+    if suffix not in TERRAIN_SUFFIXES:
+        raise ValueError(
+            f"terrain mesh {path}: unsupported file type {suffix!r}; expected one of "
+            f"{', '.join(TERRAIN_SUFFIXES)}"
+        )
+    try:
+        loaded = trimesh.load(str(path), file_type=suffix[1:], force="mesh")
+    except Exception as err:
+        raise ValueError(f"terrain mesh {path} could not be read: {err}") from err
+    if not isinstance(loaded, trimesh.Trimesh):
+        kind = type(loaded).__name__
+        raise ValueError(f"terrain mesh {path} holds no triangle mesh (got {kind})")
+    if len(loaded.vertices) == 0 or len(loaded.faces) == 0:
+        raise ValueError(
+            f"terrain mesh {path} is empty: {len(loaded.vertices)} vertices, "
+            f"{len(loaded.faces)} faces"
+        )
+    if not np.all(np.isfinite(loaded.vertices)):
+        raise ValueError(f"terrain mesh {path} has non-finite vertex coordinates")
+    return loaded
+
+
+def scale_terrain(mesh: trimesh.Trimesh, factor: float) -> trimesh.Trimesh:
+    """A copy of mesh with every vertex multiplied by factor (> 0): scaling about the origin."""
+    if not np.isfinite(factor) or factor <= 0:
+        raise ValueError(f"terrain scale factor must be a positive number, got {factor}")
+    scaled = mesh.copy()
+    scaled.vertices = np.asarray(mesh.vertices, dtype=np.float64) * float(factor)
+    return scaled
+
+
+def write_terrain(mesh: trimesh.Trimesh, path: str | Path) -> Path:
+    """Write mesh to path (format from the suffix, one of TERRAIN_SUFFIXES) atomically: to a
+    temporary file in the same folder, then renamed over path. Returns the path.
+
+    A .gltf file embeds its buffers; .obj is written without materials.
+    """
+    path = Path(path).expanduser()
+    suffix = path.suffix.lower()
+    if suffix not in TERRAIN_SUFFIXES:
+        raise ValueError(
+            f"cannot write terrain {path}: unsupported file type {suffix!r}; expected one of "
+            f"{', '.join(TERRAIN_SUFFIXES)}"
+        )
+    if suffix == ".gltf":
+        data = mesh.export(file_type="gltf", embed_buffers=True)["model.gltf"]
+    else:
+        data = mesh.export(file_type=suffix[1:])
+    if isinstance(data, str):
+        data = data.encode("utf-8")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+@dataclass(frozen=True, eq=False)
+class Terrain:
+    """The scene's ground: flat (mesh None: the plane z = 0) or a mesh with its SDF grid.
+
+    mesh: the terrain mesh (already scaled), or None for flat ground;
+    grid: the SDF grid of mesh over the motion's region (None when flat);
+    ground_plane: whether the grid includes the half-space z <= 0 (boxes on a floor).
+    """
+
+    mesh: trimesh.Trimesh | None = None
+    grid: SdfGrid | None = None
+    ground_plane: bool = True
+
+    def __post_init__(self):
+        if (self.mesh is None) != (self.grid is None):
+            raise ValueError("Terrain needs both a mesh and its grid, or neither (flat ground)")
+
+    @property
+    def is_flat(self) -> bool:
+        return self.mesh is None
+
+    @classmethod
+    def flat(cls) -> Terrain:
+        """Flat ground z = 0."""
+        return cls()
+
+    @classmethod
+    def from_mesh(
+        cls,
+        mesh: trimesh.Trimesh,
+        points: np.ndarray,
+        margin: float = 0.3,
+        spacing: float = 0.02,
+        ground_plane: bool | None = None,
+    ) -> Terrain:
+        """A mesh terrain whose grid covers the bounding box of points (..., 3) (the motion's
+        keypoints) grown by margin, at the given node spacing.
+
+        ground_plane None: True for a closed (watertight) mesh, taken as solids standing on the
+        floor z = 0; False for an open surface, taken as the floor itself.
+        """
+        if ground_plane is None:
+            ground_plane = bool(mesh.is_watertight)
+        lower, upper = region_of_interest(points, margin, spacing)
+        grid = build_sdf_grid(mesh, lower, upper, spacing, ground_plane=ground_plane)
+        return cls(mesh=mesh, grid=grid, ground_plane=ground_plane)
+
+    def lookup(self, points: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Signed distance (...,) and unit normal (..., 3) at points (..., 3) (JAX)."""
+        if self.grid is None:
+            return flat_ground_lookup(points)
+        return sdf_lookup(self.grid, points)
