@@ -83,6 +83,9 @@ class BatchSolver:
         self.scene = scene
         self.devices = jax.local_devices()
         self.mesh = Mesh(np.array(self.devices), ("clips",))
+        if len(self.devices) > 1:  # robot, settings and scene replicated on every device
+            replicated = NamedSharding(self.mesh, PartitionSpec())
+            self.keypoints, self.params, self.scene = jax.device_put((keypoints, params, scene), replicated)
         self.model_digest = model_digest
         self.programs: dict = {}
 
