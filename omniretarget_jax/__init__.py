@@ -3,6 +3,7 @@
 from .demo import demo_motion
 from .motion import MotionData
 from .retargeter import OmniRetargeter, RetargetResult, from_profile
+from .robot.make_profile import make_profile, write_profile
 from .robot.profile import load_robot_config
 from .solve.problem import SolverConfig
 
@@ -14,4 +15,6 @@ __all__ = [
     "demo_motion",
     "from_profile",
     "load_robot_config",
+    "make_profile",
+    "write_profile",
 ]

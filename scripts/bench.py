@@ -206,7 +206,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--sweep", type=lambda s: [int(x) for x in s.split(",")], default=[1, 4, 16, 64])
     parser.add_argument("--topology-interval", type=int, default=1)
-    parser.add_argument("--grid", type=int, default=10)
+    parser.add_argument("--grid", type=int, default=6)
     args = parser.parse_args()
     figures = core(args) if args.mode == "core" else batch(args)
     import jax

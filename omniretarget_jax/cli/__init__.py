@@ -1,6 +1,7 @@
 """The omniretarget-jax command line: `omniretarget-jax [SUBCOMMAND] FLAGS`.
 
-Subcommands: retarget (the default when the first argument is a flag or absent), batch.
+Subcommands: retarget (the default when the first argument is a flag or absent), batch,
+make-profile.
 """
 
 from __future__ import annotations
@@ -8,9 +9,10 @@ from __future__ import annotations
 import sys
 
 from .batch import batch_main
+from .make_profile import make_profile_main
 from .retarget import retarget_main
 
-SUBCOMMANDS = {"retarget": retarget_main, "batch": batch_main}
+SUBCOMMANDS = {"retarget": retarget_main, "batch": batch_main, "make-profile": make_profile_main}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -21,6 +21,9 @@ class BatchArgs:
     """Output folder: <clip>_retargeted.npz and its .json sidecar per clip, failures.jsonl."""
     robot_config: Path | None = None
     """Robot profile JSON (default: the shipped Unitree G1 profile)."""
+    robot_model: Path | None = None
+    """URDF or MJCF of the profile's robot to load instead of the profile's model file (the
+    profile's mapping and settings are kept; bodies it names must exist in this file)."""
     glob: str = "**/*.npy"
     """Clip file pattern under --input."""
     source_type: str = "smplx"
@@ -88,7 +91,7 @@ def batch_main(argv: list[str]) -> int:
             else dataset.find_clips(args.input, args.glob)
         )
         clips = dataset.shard(clips, args.num_shards, args.shard_index)
-        retargeter = from_profile(load_robot_config(args.robot_config))
+        retargeter = from_profile(load_robot_config(args.robot_config, robot_model=args.robot_model))
     except (ValueError, FileNotFoundError, json.JSONDecodeError) as error:
         print(f"omniretarget-jax batch: error: {error}", file=sys.stderr)
         return 2

@@ -33,6 +33,9 @@ class RetargetArgs:
 
     robot_config: Path | None = None
     """Robot profile JSON (default: the shipped Unitree G1 profile)."""
+    robot_model: Path | None = None
+    """URDF or MJCF of the profile's robot to load instead of the profile's model file (the
+    profile's mapping and settings are kept; bodies it names must exist in this file)."""
     source_config: Path | None = None
     """YAML source configuration: adapter type, motion file, adapter options, the profile source
     entry for the joint mapping, terrain, framerate (templates in configs/). Default: the
@@ -187,7 +190,7 @@ def retarget_main(argv: list[str]) -> int:
 
     try:
         config, profile_source = resolve_source(args)
-        profile = load_robot_config(args.robot_config, source=profile_source)
+        profile = load_robot_config(args.robot_config, source=profile_source, robot_model=args.robot_model)
         if config is None:
             motion, name = demo.demo_motion(), "demo"
         else:

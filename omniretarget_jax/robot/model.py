@@ -231,7 +231,14 @@ def _find_mesh_file(name: str, urdf_dir: Path, meshdir: Path) -> Path | None:
 
 
 def _add_free_base(spec: mujoco.MjSpec, path: Path) -> None:
-    """Give the single root body a free joint when it has none (keyframes extended)."""
+    """Give the single root body a free joint when it has none (keyframes extended).
+
+    Empty root bodies (no geoms, joints, sites or children, e.g. Apollo's ``world_link``
+    marker) are removed first.
+    """
+    for body in list(spec.worldbody.bodies):
+        if not (body.geoms or body.joints or body.sites or body.bodies):
+            spec.delete(body)
     roots = list(spec.worldbody.bodies)
     if len(roots) != 1:
         names = [b.name for b in roots]

@@ -42,7 +42,8 @@ mapped to one body share its point.
 
 The normalised dict has the keys: name, urdf_path (absolute, existing), joint_mapping,
 robot_height (float or None), source_target_names (list or None), height_estimation,
-base_orientation, link_offset_config (dicts or None), retargeting (dict), profile_path.
+base_orientation, link_offset_config (dicts or None), retargeting (dict), profile_path,
+robot_model (the user's model file that replaced the profile's, or None).
 """
 
 from __future__ import annotations
@@ -86,13 +87,18 @@ def resolve_model_path(value: str, base_dir: Path) -> Path:
     return path
 
 
-def load_robot_config(path: str | Path | None = None, source: str | None = None) -> dict:
+def load_robot_config(
+    path: str | Path | None = None, source: str | None = None, robot_model: str | Path | None = None
+) -> dict:
     """Load a flat or nested robot profile (JSON) and return the normalised flat dict.
 
     path: the profile file (default: the shipped G1 profile). source: the nested-schema source
     entry to use (name or type); ignored by flat profiles, which have one mapping.
+    robot_model: a URDF or MJCF of the same robot to load instead of the profile's model file
+    (a path or ``pkg://``); the profile's mapping and settings are kept, urdf_path becomes this
+    file and robot_model records it. Every body the profile names must exist in it.
     Raises FileNotFoundError for a missing profile or model file, ValueError (naming the
-    profile file and the key) for invalid JSON or content.
+    profile file and the key) for invalid JSON or content, or for bodies robot_model lacks.
     """
     path = Path(path).expanduser().resolve() if path is not None else default_profile_path()
     if not path.is_file():
@@ -126,14 +132,20 @@ def load_robot_config(path: str | Path | None = None, source: str | None = None)
         return ValueError(f"robot profile {path}: key {key!r} {why}")
 
     model_value = get("urdf_path", "model_path")
-    if model_value is None:
+    if model_value is None and robot_model is None:
         raise fail("urdf_path", "is required")
-    if not isinstance(model_value, str):
+    if robot_model is not None:
+        try:
+            model_path = resolve_model_path(str(robot_model), Path.cwd())
+        except FileNotFoundError as err:
+            raise FileNotFoundError(f"robot_model {err}") from err
+    elif not isinstance(model_value, str):
         raise fail("urdf_path", "must be a string")
-    try:
-        model_path = resolve_model_path(model_value, path.parent)
-    except FileNotFoundError as err:
-        raise FileNotFoundError(f"robot profile {path}: urdf_path {err}") from err
+    else:
+        try:
+            model_path = resolve_model_path(model_value, path.parent)
+        except FileNotFoundError as err:
+            raise FileNotFoundError(f"robot profile {path}: urdf_path {err}") from err
 
     mapping = get("joint_mapping", layers=source_layers)
     if mapping is None:
@@ -182,7 +194,7 @@ def load_robot_config(path: str | Path | None = None, source: str | None = None)
     flat_retargeting = {k: v for k, v in retargeting.items() if k != "solver"}
     flat_retargeting.update(solver)
 
-    return {
+    config = {
         "name": name,
         "urdf_path": str(model_path),
         "joint_mapping": dict(mapping),
@@ -191,7 +203,37 @@ def load_robot_config(path: str | Path | None = None, source: str | None = None)
         **optional,
         "retargeting": flat_retargeting,
         "profile_path": str(path),
+        "robot_model": str(model_path) if robot_model is not None else None,
     }
+    if robot_model is not None:
+        check_profile_bodies(config)
+    return config
+
+
+def check_profile_bodies(config: dict) -> None:
+    """Raise ValueError listing the bodies a normalised profile names (joint_mapping values,
+    link_offset_config keys, retargeting foot_bodies) that its model file lacks."""
+    from difflib import get_close_matches
+
+    from .model import body_names, load_robot_model
+
+    bodies = set(body_names(load_robot_model(config["urdf_path"])))
+    uses = [(body, f"joint_mapping[{target!r}]") for target, body in config["joint_mapping"].items()]
+    uses += [(body, "link_offset_config") for body in config.get("link_offset_config") or {}]
+    uses += [(body, "retargeting.foot_bodies") for body in config["retargeting"].get("foot_bodies") or []]
+    missing = {}
+    for body, where in uses:
+        if body not in bodies:
+            missing.setdefault(body, []).append(where)
+    if missing:
+        lines = []
+        for body, wheres in missing.items():
+            close = get_close_matches(body, sorted(bodies), n=1)
+            lines.append(f"{body!r} (in {', '.join(wheres)}" + (f"; closest: {close[0]!r})" if close else ")"))
+        raise ValueError(
+            f"robot model {config['urdf_path']} lacks {len(missing)} body name(s) that robot profile "
+            f"{config['profile_path']} uses: " + "; ".join(lines)
+        )
 
 
 def _select_source(raw: dict, path: Path, source: str | None) -> dict:

@@ -1,0 +1,55 @@
+"""Tracking error of retargeted clips, shared by the robot-profile, make-profile and
+robot-model-override tests.
+
+Tracking error: per frame and mapped point, the distance between the robot's point
+(robot.kinematics.positions at the solved qpos) and its scaled, grounded source target.
+Retargeters and results are cached per (profile, robot model) for the whole test session, so
+each robot's solver is compiled once however many test modules use it.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from omniretarget_jax.demo import demo_motion, t_pose
+from omniretarget_jax.retargeter import from_profile
+from omniretarget_jax.robot.kinematics import positions
+from omniretarget_jax.robot.profile import load_robot_config
+
+ROBOT_MODELS = Path(__file__).resolve().parents[1] / "robot_models"
+DEMO_SECONDS = 3.0
+STILL_FRAMES = 90  # the T-pose clip as long as the demo clip: one compiled solver serves both
+
+
+def shipped_profiles() -> list[Path]:
+    """Every shipped profile, robot_models/<robot>/<robot>.json."""
+    return sorted(ROBOT_MODELS.glob("*/*.json"))
+
+
+@functools.cache
+def retargeter(profile: str, robot_model: str | None = None):
+    """The OmniRetargeter of a profile file (optionally with another model file)."""
+    return from_profile(load_robot_config(profile, robot_model=robot_model))
+
+
+@functools.cache
+def clip_errors(profile: str, clip: str, robot_model: str | None = None):
+    """(result, tracking errors (T, K) in metres) of clip "demo" (demo_motion of DEMO_SECONDS)
+    or "t_pose" (t_pose of STILL_FRAMES frames; a still pose, so its errors per frame are those
+    of the default 30-frame t_pose())."""
+    motion = demo_motion(duration=DEMO_SECONDS) if clip == "demo" else t_pose(num_frames=STILL_FRAMES)
+    rt = retargeter(profile, robot_model)
+    result = rt.retarget(motion)
+    return result, tracking_errors(rt, result)
+
+
+def tracking_errors(rt, result) -> np.ndarray:
+    """(T, K) distances between the robot's mapped points and the clip's targets."""
+    q = jnp.asarray(result.qpos, jnp.float32)
+    points = np.asarray(jax.vmap(lambda x: positions(rt.keypoints, x))(q))
+    return np.linalg.norm(points - np.asarray(result.prepared.problem.targets), axis=-1)
