@@ -19,14 +19,13 @@ from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .motion import as_motion_data
 from .prepare import PreparedClip, prepare_clip
 from .robot.mapping import KeypointMapping
-from .solve.buckets import bucket_length, pad_problem, stack_problems
+from .solve.buckets import bucket_length, pad_problem, stack_problems, to_device
 from .solve.clip import MIN_LANES, solve_clips
 from .solve.programs import cached_compile, model_digest
 from .solve.problem import SolverConfig
@@ -105,15 +104,10 @@ class BatchSolver:
         """Start the solve of up to `batch` clips padded to `length` frames (asynchronous)."""
         padded = [pad_problem(p.problem, length) for p in problems]
         padded += [padded[0]] * (batch - len(padded))  # filler clips, results discarded
-        stacked = jax.tree.map(_to_float32, stack_problems(padded))
+        stacked = to_device(stack_problems(padded))
         if len(self.devices) > 1:
             stacked = jax.device_put(stacked, NamedSharding(self.mesh, PartitionSpec("clips")))
         return self.program(stacked)(self.keypoints, self.params, self.scene, stacked)
-
-
-def _to_float32(array):
-    array = np.asarray(array)
-    return jnp.asarray(array.astype(np.float32) if array.dtype.kind == "f" else array)
 
 
 def _is_out_of_memory(error: Exception) -> bool:

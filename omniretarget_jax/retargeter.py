@@ -20,13 +20,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from .body.names import SMPLX_BODY_JOINTS
-from .motion import MotionData, as_motion_data, resample
+from .motion import as_motion_data, resample
 from .batch import Preparer, retarget_batch
 from .prepare import PreparedClip
 from .robot.kinematics import KeypointModel, make_keypoint_model
 from .robot.mapping import KeypointMapping, build_mapping
 from .robot.model import detect_robot_height, joint_info, load_robot_model, neutral_joint_pose
-from .solve.buckets import bucket_length, pad_problem, stack_problems
+from .solve.buckets import bucket_length, pad_problem, stack_problems, to_device
 from .solve.clip import MIN_LANES, initial_states, solve_clips, solve_frames
 from .solve.frame import FrameData
 from .solve.problem import ClipProblem, Scene, SolverConfig, solver_params
@@ -230,7 +230,7 @@ class OmniRetargeter:
             prepared = preparing.result()
         padded = pad_problem(prepared.problem, bucket_length(num_frames))
         lanes = stack_problems([padded] * MIN_LANES)  # see solve.clip.MIN_LANES
-        device_problem = jax.tree.map(jnp.asarray, _as_float32(lanes))
+        device_problem = to_device(lanes)
         solve_started = time.perf_counter()
         qpos, diagnostics = solver(self.keypoints, self.params, self.scene, device_problem)
         qpos = np.asarray(qpos)[0, :num_frames]
@@ -296,7 +296,7 @@ class OmniRetargeter:
         then solved one jitted call each, with the same per-frame solve as retarget().
         """
         prepared = self.prepare(motion, framerate)
-        problem = jax.tree.map(jnp.asarray, _as_float32(prepared.problem))
+        problem = to_device(prepared.problem)
         params = self.params
         lanes = lambda a: jnp.stack([a] * MIN_LANES)  # noqa: E731 - see solve.clip.MIN_LANES
         states = initial_states(self.keypoints, lanes(problem.q_init))
@@ -319,12 +319,6 @@ class OmniRetargeter:
             )
             yield self._finish(np.asarray(states.q[0], dtype=np.float64))
 
-
-def _as_float32(problem):
-    """Floating arrays to float32 for the device; masks stay boolean."""
-    return jax.tree.map(
-        lambda a: np.asarray(a, np.float32) if np.asarray(a).dtype.kind == "f" else np.asarray(a), problem
-    )
 
 
 def from_profile(profile: dict, **overrides) -> OmniRetargeter:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from .problem import ClipProblem
@@ -46,3 +47,13 @@ def pad_problem(problem: ClipProblem, length: int) -> ClipProblem:
 def stack_problems(problems: list[ClipProblem]) -> ClipProblem:
     """Stack equally padded problems along a new leading batch axis."""
     return jax.tree.map(lambda *arrays: np.stack(arrays), *problems)
+
+
+def to_device(problem: ClipProblem) -> ClipProblem:
+    """The problem on the device: floating arrays as float32, masks boolean."""
+
+    def convert(array):
+        array = np.asarray(array)
+        return jnp.asarray(array.astype(np.float32) if array.dtype.kind == "f" else array)
+
+    return jax.tree.map(convert, problem)
