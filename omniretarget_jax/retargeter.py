@@ -223,7 +223,8 @@ class OmniRetargeter:
         """
         started = time.perf_counter()
         motion = as_motion_data(motion, target_names=self.source_target_names, framerate=framerate)
-        num_frames = resample(motion, self.config.framerate).num_frames
+        motion = resample(motion, self.config.framerate)  # prepare_clip keeps it as it is
+        num_frames = motion.num_frames
         with ThreadPoolExecutor(1) as pool:
             preparing = pool.submit(self.prepare, motion)
             solver = self.clip_solver(num_frames)

@@ -30,7 +30,7 @@ from scipy.spatial.transform import Rotation
 
 from ..motion import MotionData
 from .base import DataSource
-from .joint_positions import Y_UP_TO_Z_UP, check_up_axis, unit_scale
+from .joint_positions import Y_UP_TO_Z_UP, check_up_axis, to_project_frame, unit_scale
 from .registry import register
 
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
@@ -401,9 +401,8 @@ class BvhSource(DataSource):
         clip = parse_bvh(text, where)
         skeleton = clip.skeleton
         positions, rotations = forward_kinematics(skeleton, clip.frames)
-        positions = positions * scale
+        positions = to_project_frame(positions, scale, up_axis)
         if up_axis == "y":
-            positions = positions @ Y_UP_TO_Z_UP.T
             rotations = Y_UP_TO_Z_UP @ rotations @ Y_UP_TO_Z_UP.T
         names = list(skeleton.names)
         if self.strip_prefix:
