@@ -59,6 +59,12 @@ class Preparer:
         )
 
 
+def host_worker_init() -> None:
+    """Worker-process initialiser: JAX work in host preparation (the SMPL-X skeleton) stays on
+    the CPU, so workers never claim accelerator memory."""
+    jax.config.update("jax_platforms", "cpu")
+
+
 def default_max_batch() -> int:
     """Clips per device call: 4096 on accelerators, 64 on the CPU."""
     return 64 if jax.default_backend() == "cpu" else 4096
@@ -206,7 +212,7 @@ def run_batch(
         # Spawned workers, one mesh thread each: the processes already use every core.
         single = dataclasses.replace(preparer, mesh_threads=1)
         context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=context) as pool:
+        with ProcessPoolExecutor(workers, mp_context=context, initializer=host_worker_init) as pool:
             futures: dict[Future, int] = {
                 pool.submit(single, job): index for index, job in enumerate(jobs)
             }

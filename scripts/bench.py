@@ -117,15 +117,20 @@ def bench_clips(count: int, frames: int, seed: int = 0) -> list:
 
 def batch(args) -> dict:
     """The dataset-converter figures (see the module docstring)."""
+    import dataclasses
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
     import numpy as np
 
+    frames = args.clips * args.frames
     with tempfile.TemporaryDirectory() as work:
         os.environ["JAX_COMPILATION_CACHE_DIR"] = f"{work}/cache"
         import jax
 
         from omniretarget_jax import from_profile, load_robot_config
         from omniretarget_jax import dataset
-        from omniretarget_jax.batch import run_batch
+        from omniretarget_jax.batch import host_worker_init, run_batch
         from omniretarget_jax.cli.batch import batch_main
         from omniretarget_jax.export import write_atomic_text, write_seed_npz
 
@@ -135,11 +140,8 @@ def batch(args) -> dict:
             np.save(inputs / f"clip{i:05d}.npy", clip)
         profile = Path(work) / "profile.json"
         config = load_robot_config()
-        config["retargeting"] = {
-            **config["retargeting"],
-            "topology_interval": args.topology_interval,
-            "ground_grid_size": args.grid,
-        }
+        settings = {"topology_interval": args.topology_interval, "ground_grid_size": args.grid}
+        config["retargeting"] = {**config["retargeting"], **{k: v for k, v in settings.items() if v is not None}}
         config["urdf_path"] = str(config["urdf_path"])
         profile.write_text(json.dumps(config))
         flags = ["--input", str(inputs), "--robot-config", str(profile)]
@@ -147,9 +149,11 @@ def batch(args) -> dict:
         started = time.perf_counter()
         assert batch_main([*flags, "--output", f"{work}/out_cold"]) == 0
         cold = time.perf_counter() - started
+        print(f"converter, first run: {frames / cold:.0f} frames/s", flush=True)
         started = time.perf_counter()
         assert batch_main([*flags, "--output", f"{work}/out_warm"]) == 0
         warm = time.perf_counter() - started
+        print(f"converter, second run: {frames / warm:.0f} frames/s", flush=True)
 
         retargeter = from_profile(load_robot_config(profile))
         lower, upper = retargeter.joints.lower, retargeter.joints.upper
@@ -162,6 +166,16 @@ def batch(args) -> dict:
             write_atomic_text(dataset.sidecar_path(npz), json.dumps(dataset.quality_figures(result, lower, upper)))
         loop = time.perf_counter() - started
         loop_fps = len(loop_clips) * args.frames / loop
+        print(f"one-clip loop: {loop_fps:.0f} frames/s", flush=True)
+
+        workers = os.cpu_count() or 1
+        files = sorted(inputs.iterdir())
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=host_worker_init) as pool:
+            list(pool.map(retargeter.preparer(), files[:workers]))  # start the workers
+            started = time.perf_counter()
+            list(pool.map(dataclasses.replace(retargeter.preparer(), mesh_threads=1), files, chunksize=4))
+            prepare_only = time.perf_counter() - started
+        print(f"host preparation alone: {frames / prepare_only:.0f} frames/s on {workers} workers", flush=True)
 
         prepared = [item.result.prepared for item in run_batch(retargeter, [np.load(p) for p in sorted(inputs.iterdir())[: max(args.sweep)]])]
         sweep = {}
@@ -179,13 +193,15 @@ def batch(args) -> dict:
             jax.block_until_ready(solver.launch(group, length, size))
             elapsed = time.perf_counter() - started
             sweep[str(size)] = round(size * args.frames / elapsed, 1)
+            print(f"device solve, batch {size}: {sweep[str(size)]:.0f} frames/s", flush=True)
         stats = jax.devices()[0].memory_stats() or {}
 
-    frames = args.clips * args.frames
     return {
         "machine": machine(),
         "clips": f"{args.clips} clips x {args.frames} frames at 30 frames/s (demo windows), G1, flat ground",
-        "settings": {"topology_interval": args.topology_interval, "ground_grid_size": args.grid},
+        "settings": {k: getattr(retargeter.config, k) for k in ("topology_interval", "ground_grid_size")},
+        "host_prepare_frames_per_s (worker processes alone, no device)": round(frames / prepare_only, 1),
+        "host_workers": workers,
         "converter_frames_per_s (first run, compiling)": round(frames / cold, 1),
         "converter_frames_per_s (second run, compiled)": round(frames / warm, 1),
         "one_clip_loop_frames_per_s (same files, same run)": round(loop_fps, 1),
@@ -205,8 +221,8 @@ def main() -> None:
     parser.add_argument("--clips", type=int, default=64)
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--sweep", type=lambda s: [int(x) for x in s.split(",")], default=[1, 4, 16, 64])
-    parser.add_argument("--topology-interval", type=int, default=1)
-    parser.add_argument("--grid", type=int, default=6)
+    parser.add_argument("--topology-interval", type=int, default=None, help="default: the profile's")
+    parser.add_argument("--grid", type=int, default=None, help="default: the profile's")
     args = parser.parse_args()
     figures = core(args) if args.mode == "core" else batch(args)
     import jax

@@ -102,7 +102,7 @@ class SolverConfig:
     damping: float = 1e-2
     ground_grid_size: int = 6
     ground_grid_margin: float = 0.3
-    topology_interval: int = 1
+    topology_interval: int = 4
     framerate: float = 30.0
     penetration_resolver: str = "none"
     penetration_tolerance: float = 0.001
