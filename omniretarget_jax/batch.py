@@ -154,33 +154,25 @@ def run_batch(
         batch = batch_sizes_for(len(group), max_batch, num_devices)
         try:
             outputs = solver.launch([p for _, p in group], length, batch)
-        except Exception as error:  # noqa: BLE001 - split on out-of-memory, report others
-            if _is_out_of_memory(error) and len(group) > 1:
-                half = len(group) // 2
-                launch(group[:half], length)
-                launch(group[half:], length)
-                return
-            in_flight.append((group, length, batch, error))
-            return
+        except Exception as error:  # noqa: BLE001 - failures are handled when collected
+            outputs = error
         in_flight.append((group, length, batch, outputs))
 
     def collect(keep_last: bool = False) -> Iterator[BatchItem]:
         """Results of the launched batches (all but the newest one when keep_last)."""
         while len(in_flight) > int(keep_last):
             group, length, batch, outputs = in_flight.pop(0)
-            if isinstance(outputs, Exception):
-                if _is_out_of_memory(outputs) and len(group) > 1:
+            try:
+                if isinstance(outputs, Exception):
+                    raise outputs
+                qpos, diagnostics = jax.device_get(outputs)
+            except Exception as error:  # noqa: BLE001 - split on out-of-memory, report others
+                if _is_out_of_memory(error) and len(group) > 1:
                     half = len(group) // 2
                     launch(group[:half], length)
                     launch(group[half:], length)
-                    continue
-                for index, _ in group:
-                    yield BatchItem(index, error=outputs)
-                continue
-            try:
-                qpos, diagnostics = jax.device_get(outputs)
-            except Exception as error:  # noqa: BLE001
-                in_flight.insert(0, (group, length, batch, error))
+                else:
+                    yield from (BatchItem(index, error=error) for index, _ in group)
                 continue
             for row, (index, prepared) in enumerate(group):
                 frames = prepared.problem.num_frames

@@ -52,6 +52,28 @@ def test_batch_size_does_not_change_results(retargeter, clips):
         np.testing.assert_array_equal(a.qpos, b.qpos)
 
 
+def test_batch_that_exhausts_device_memory_is_split(retargeter, clips, monkeypatch):
+    """A launch of more than two clips fails as XLA does when out of memory; the batch is
+    split until it fits and every clip still gets the one-clip result."""
+    from omniretarget_jax.batch import BatchSolver
+
+    launch, sizes = BatchSolver.launch, []
+
+    def small_device(self, problems, length, batch):
+        sizes.append(len(problems))
+        if len(problems) > 1:
+            raise RuntimeError("RESOURCE_EXHAUSTED: Out of memory while trying to allocate")
+        return launch(self, problems, length, batch)
+
+    monkeypatch.setattr(BatchSolver, "launch", small_device)
+    split = retargeter.retarget_batch(clips[:2] + clips[3:], workers=0, max_batch=4)
+    monkeypatch.undo()
+    whole = retargeter.retarget_batch(clips[:2] + clips[3:], workers=0, max_batch=4)
+    assert max(sizes) > 1 and 1 in sizes
+    for a, b in zip(split, whole):
+        np.testing.assert_allclose(a.qpos, b.qpos, rtol=0, atol=1e-6)
+
+
 def test_bad_clip_is_reported_and_the_rest_converted(retargeter, clips):
     bad = clips[0].positions.copy()
     bad[3, 2] = np.nan
