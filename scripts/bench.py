@@ -2,7 +2,7 @@
 
     python scripts/bench.py core  [--output benchmarks/core_cpu.json] [--repeats 5]
     python scripts/bench.py batch [--output benchmarks/batch_cpu.json] [--clips 64] [--frames 300]
-                                  [--sweep 1,4,16,64] [--topology-interval 1] [--grid 10]
+                                  [--sweep 1,4,16,64] [--loop-clips 64] [--topology-interval N] [--grid N]
 
 core measures the one-clip retargeter on the demo clip, in one run:
 - compile time: the first retarget() with an empty compilation cache (a fresh temporary one);
@@ -157,7 +157,7 @@ def batch(args) -> dict:
 
         retargeter = from_profile(load_robot_config(profile))
         lower, upper = retargeter.joints.lower, retargeter.joints.upper
-        loop_clips = sorted(inputs.iterdir())[: min(args.clips, 64)]
+        loop_clips = sorted(inputs.iterdir())[: min(args.clips, args.loop_clips)]
         retargeter.retarget(loop_clips[0])  # compile outside the timing
         started = time.perf_counter()
         for path in loop_clips:
@@ -220,6 +220,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--clips", type=int, default=64)
     parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--loop-clips", type=int, default=64, help="clips in the one-clip loop baseline")
     parser.add_argument("--sweep", type=lambda s: [int(x) for x in s.split(",")], default=[1, 4, 16, 64])
     parser.add_argument("--topology-interval", type=int, default=None, help="default: the profile's")
     parser.add_argument("--grid", type=int, default=None, help="default: the profile's")
