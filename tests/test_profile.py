@@ -19,7 +19,7 @@ from omniretarget_jax.robot import (
 KEYS = {
     "name", "urdf_path", "joint_mapping", "robot_height", "source_target_names",
     "height_estimation", "base_orientation", "link_offset_config", "retargeting", "profile_path",
-    "robot_model",
+    "robot_model", "joint_velocity_limits", "joint_acceleration_limits", "quality_thresholds",
 }  # fmt: skip
 NAMES = ["Pelvis", "L_Hip", "R_Hip", "Torso", "Head", "L_Hand", "R_Hand", "L_Foot", "R_Foot"]
 MAPPING = {"Pelvis": "pelvis", "L_Hip": "left_thigh", "R_Hip": "right_thigh", "Torso": "torso"}
@@ -218,3 +218,22 @@ def test_missing_model_file(tmp_path):
 def test_missing_profile(tmp_path):
     with pytest.raises(FileNotFoundError, match="nothing.json"):
         load_robot_config(tmp_path / "nothing.json")
+
+
+def test_quality_keys_are_read_and_checked(robot_dir):
+    profile = flat_profile("robot/humanoid.urdf")
+    profile["joint_velocity_limits"] = {"left_knee": 20.0}
+    profile["joint_acceleration_limits"] = 500
+    profile["quality_thresholds"] = {"max_penetration_duration": 0.1, "min_contact_preservation": None}
+    cfg = load_robot_config(write_json(robot_dir / "quality.json", profile))
+    assert cfg["joint_velocity_limits"] == {"left_knee": 20.0} and cfg["joint_acceleration_limits"] == 500
+    assert cfg["quality_thresholds"]["max_penetration_duration"] == 0.1
+    for key, value, message in [
+        ("joint_velocity_limits", {"left_knee": -1}, "positive number"),
+        ("joint_acceleration_limits", "fast", "positive number"),
+        ("quality_thresholds", {"max_penetration": 0.1}, "unknown quality_thresholds"),
+        ("quality_thresholds", {"max_penetration_duration": "high"}, "must be a number"),
+    ]:
+        bad = {**profile, key: value}
+        with pytest.raises(ValueError, match=f"{key}.*{message}"):
+            load_robot_config(write_json(robot_dir / "bad.json", bad))

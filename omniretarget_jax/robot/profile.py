@@ -13,7 +13,10 @@ Flat::
      "base_orientation": {"pelvis": "Pelvis", "left_hip": "L_Hip", "right_hip": "R_Hip",
                           "spine": "Spine3"},
      "link_offset_config": {"left_ankle_roll_link": [0.05, 0.0, -0.03]},
-     "retargeting": {"penetration_resolver": "hard_constraint", ...}}
+     "retargeting": {"penetration_resolver": "hard_constraint", ...},
+     "joint_velocity_limits": {"left_knee_joint": 20.0, ...},   # rad/s, or one number
+     "joint_acceleration_limits": 500.0,                        # rad/s^2, or {joint: number}
+     "quality_thresholds": {"max_penetration_duration": 0.05, ...}}   # metrics/thresholds.py
 
 Nested::
 
@@ -26,7 +29,8 @@ Nested::
                  "base_orientation": {...}}, ...]}
 
 In the nested schema the robot keys (name, urdf_path/model_path, robot_height,
-link_offset_config) are looked up in the robot block, then at the top level; the source keys
+link_offset_config, joint_velocity_limits, joint_acceleration_limits, quality_thresholds) are
+looked up in the robot block, then at the top level; the source keys
 (joint_mapping, source_target_names, height_estimation, base_orientation) in the selected
 source entry, then the robot block, then the top level. The source entry is picked by the
 ``source`` argument (matching an entry's name or type), else by ``active_source``, else the
@@ -42,8 +46,10 @@ mapped to one body share its point.
 
 The normalised dict has the keys: name, urdf_path (absolute, existing), joint_mapping,
 robot_height (float or None), source_target_names (list or None), height_estimation,
-base_orientation, link_offset_config (dicts or None), retargeting (dict), profile_path,
-robot_model (the user's model file that replaced the profile's, or None).
+base_orientation, link_offset_config (dicts or None), joint_velocity_limits,
+joint_acceleration_limits (number, dict or None), quality_thresholds (dict or None),
+retargeting (dict), profile_path, robot_model (the user's model file that replaced the
+profile's, or None).
 """
 
 from __future__ import annotations
@@ -186,6 +192,23 @@ def load_robot_config(
                 raise fail("link_offset_config", f"entry {body!r} must be a list of 3 numbers")
         optional["link_offset_config"] = {b: [float(x) for x in o] for b, o in offsets.items()}
 
+    for key in ("joint_velocity_limits", "joint_acceleration_limits"):
+        value = get(key)
+        if value is not None and not _is_limits(value):
+            raise fail(key, "must be a positive number or an object of joint name -> positive number")
+        optional[key] = value
+    thresholds = get("quality_thresholds")
+    if thresholds is not None:
+        from ..metrics.thresholds import QualityThresholds
+
+        if not isinstance(thresholds, dict):
+            raise fail("quality_thresholds", "must be an object")
+        try:
+            QualityThresholds.from_dict(thresholds)
+        except ValueError as err:
+            raise fail("quality_thresholds", f"is invalid: {err}") from None
+    optional["quality_thresholds"] = thresholds
+
     if not isinstance(retargeting, dict):
         raise fail("retargeting", "must be an object")
     solver = retargeting.get("solver", {})
@@ -260,6 +283,15 @@ def _is_str_dict(value: Any) -> bool:
     return isinstance(value, dict) and all(
         isinstance(k, str) and isinstance(v, str) for k, v in value.items()
     )
+
+
+def _is_limits(value: Any) -> bool:
+    def positive(x: Any) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0
+
+    if isinstance(value, dict):
+        return all(isinstance(k, str) and positive(v) for k, v in value.items())
+    return positive(value)
 
 
 def _is_vec3(value: Any) -> bool:

@@ -1,0 +1,254 @@
+"""The robot's collision geometry as points, posed over a clip, against the terrain.
+
+Geoms: robot.collision.collision_geom_ids (the MuJoCo collision geoms). Each geom becomes points
+in its body's frame, each with a radius r (the point stands for the ball B(p, r)); the signed
+distance of a point to the terrain is sdf(p) - r and a geom's distance is the least over its
+points. Two point sets:
+
+Support points (spacing None), for flat ground. They hold the lowest point of the geom in every
+orientation, so against a plane the distance is exact (float rounding only):
+- sphere: its centre, r = radius;
+- capsule: the two ends of its axis segment, r = radius;
+- box: its 8 corners;
+- mesh: the vertices of its convex hull (the lowest vertex of the mesh is one of them; MuJoCo
+  also collides a mesh as its convex hull);
+- cylinder: its two rims at n points each, n chosen so that the polygon is within
+  CURVE_ERROR (0.1 mm) of the rim (r (1 - cos(pi / n)) <= CURVE_ERROR);
+- ellipsoid: points on its surface, as many as keep the same 0.1 mm bound for its longest
+  semi-axis;
+- any other kind (height field, SDF geom): the 8 corners of its bounding box (approximate).
+
+Surface samples (spacing s), for a terrain mesh: the support points plus points of the geom's
+surface (of the convex hull for meshes) such that every surface point is within s of one (for
+spheres and capsules: points of the centre segment within s). The terrain SDF f is 1-Lipschitz,
+so the least sampled distance is at most s above the true least distance over the surface; the
+SDF grid adds its interpolation error (exact where the terrain is planar over a grid cell, at
+most spacing * sqrt(3) / 2 near edges and corners; scene/sdf.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import mujoco
+import numpy as np
+
+from ..robot.collision import (
+    BOX,
+    CAPSULE,
+    CYLINDER,
+    ELLIPSOID,
+    SPHERE,
+    _geom_solid,
+    _hull_solid,
+    _rigid_root,
+    _surface_samples,
+    _unit_sphere_points,
+    collision_geom_ids,
+    default_pose_data,
+)
+from ..scene.sdf import SdfGrid, sdf_lookup
+from ..scene.terrain import Terrain
+
+CURVE_ERROR = 1e-4
+LOOKUP_CHUNK = 8192
+
+
+@dataclass(frozen=True)
+class CollisionSurface:
+    """N points on the robot's collision geoms.
+
+    body_ids: (N,) body of each point; points: (N, 3) body-frame positions; radii: (N,) m;
+    geom_ids: (N,) the geom each point belongs to; spacing: None (support points, exact on
+    flat ground) or the surface-sample spacing s (m).
+    """
+
+    body_ids: np.ndarray
+    points: np.ndarray
+    radii: np.ndarray
+    geom_ids: np.ndarray
+    spacing: float | None
+
+    @property
+    def bodies(self) -> np.ndarray:
+        """(B,) sorted ids of the bodies that have points."""
+        return np.unique(self.body_ids)
+
+
+def _ring_count(radius: float) -> int:
+    """Points on a circle of radius so that the inscribed polygon is within CURVE_ERROR."""
+    if radius <= CURVE_ERROR:
+        return 8
+    return max(8, int(np.ceil(np.pi / np.arccos(1.0 - CURVE_ERROR / radius))))
+
+
+def _support_points(model: mujoco.MjModel, g: int) -> tuple[np.ndarray, float]:
+    """Support points (M, 3) of geom g in its geom frame, and their radius."""
+    kind, size = int(model.geom_type[g]), np.asarray(model.geom_size[g], dtype=np.float64)
+    if kind == SPHERE:
+        return np.zeros((1, 3)), float(size[0])
+    if kind == CAPSULE:
+        return np.array([[0.0, 0.0, -size[1]], [0.0, 0.0, size[1]]]), float(size[0])
+    if kind == BOX:
+        signs = np.array(np.meshgrid([-1.0, 1.0], [-1.0, 1.0], [-1.0, 1.0])).reshape(3, -1).T
+        return signs * size, 0.0
+    if kind == CYLINDER:
+        n = _ring_count(size[0])
+        t = 2.0 * np.pi * np.arange(n) / n
+        ring = np.stack([size[0] * np.cos(t), size[0] * np.sin(t), np.zeros(n)], axis=-1)
+        return np.concatenate([ring - [0.0, 0.0, size[1]], ring + [0.0, 0.0, size[1]]]), 0.0
+    if kind == ELLIPSOID:
+        # Fibonacci points: spacing about sqrt(4 pi / n) radians; sagitta r (1 - cos(spacing / 2))
+        angle = 2.0 * np.arccos(1.0 - CURVE_ERROR / max(size.max(), 2 * CURVE_ERROR))
+        n = max(200, int(np.ceil(4.0 * np.pi / angle**2)))
+        return _unit_sphere_points(n) * size, 0.0
+    return _geom_solid(model, g).points, 0.0  # mesh: hull vertices; other kinds: box corners
+
+
+def _surface_points(model: mujoco.MjModel, g: int, spacing: float) -> tuple[np.ndarray, float]:
+    """Support points and surface samples (spacing) of geom g in its geom frame, and radius."""
+    support, radius = _support_points(model, g)
+    kind = int(model.geom_type[g])
+    if kind == SPHERE:
+        return support, radius
+    if kind == CAPSULE:
+        half = float(model.geom_size[g][1])
+        z = np.linspace(-half, half, max(2, int(np.ceil(2 * half / spacing)) + 1))
+        return np.stack([np.zeros_like(z), np.zeros_like(z), z], axis=-1), radius
+    solid = _hull_solid(support) if kind == ELLIPSOID else _geom_solid(model, g)
+    return np.concatenate([support, _surface_samples(solid, spacing)]), radius
+
+
+def collision_surface(model: mujoco.MjModel, spacing: float | None = None) -> CollisionSurface:
+    """Points of every collision geom of model (rules in the module docstring)."""
+    if spacing is not None and not spacing > 0:
+        raise ValueError(f"spacing must be positive or None, got {spacing}")
+    bodies, points, radii, geoms = [], [], [], []
+    for g in collision_geom_ids(model):
+        local, radius = _support_points(model, g) if spacing is None else _surface_points(model, g, spacing)
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, model.geom_quat[g])
+        points.append(model.geom_pos[g] + local @ rot.reshape(3, 3).T)
+        radii.append(np.full(len(local), radius))
+        bodies.append(np.full(len(local), model.geom_bodyid[g]))
+        geoms.append(np.full(len(local), g))
+    return CollisionSurface(
+        body_ids=np.concatenate(bodies).astype(np.int64),
+        points=np.concatenate(points),
+        radii=np.concatenate(radii),
+        geom_ids=np.concatenate(geoms).astype(np.int64),
+        spacing=spacing,
+    )
+
+
+def body_poses(model: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World positions (T, nbody, 3) and rotation matrices (T, nbody, 3, 3) of every body over
+    a trajectory qpos (T, nq), by mujoco.mj_kinematics."""
+    qpos = np.asarray(qpos, dtype=np.float64)
+    if qpos.ndim != 2 or qpos.shape[1] != model.nq:
+        raise ValueError(f"qpos must have shape (T, {model.nq}), got {qpos.shape}")
+    data = mujoco.MjData(model)
+    xpos = np.empty((len(qpos), model.nbody, 3))
+    xmat = np.empty((len(qpos), model.nbody, 3, 3))
+    for t, q in enumerate(qpos):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        xpos[t] = data.xpos
+        xmat[t] = data.xmat.reshape(-1, 3, 3)
+    return xpos, xmat
+
+
+def body_points(xpos: np.ndarray, xmat: np.ndarray, body: int, local: np.ndarray) -> np.ndarray:
+    """World positions (T, M, 3) of body-frame points local (M, 3) of one body over poses
+    xpos (T, nbody, 3), xmat (T, nbody, 3, 3)."""
+    return xpos[:, body, None, :] + np.einsum("tij,mj->tmi", xmat[:, body], local)
+
+
+@jax.jit
+def _grid_distance(grid: SdfGrid, points: jax.Array) -> jax.Array:
+    return sdf_lookup(grid, points)[0]
+
+
+def terrain_distance(terrain: Terrain | None, points: np.ndarray) -> np.ndarray:
+    """Signed distance (...,) of points (..., 3) to the terrain (None or flat: z).
+
+    A mesh terrain is looked up by one jitted sdf_lookup over chunks of LOOKUP_CHUNK points
+    (the last one padded), so it compiles once per grid shape, not once per array shape.
+    """
+    points = np.asarray(points)
+    if terrain is None or terrain.is_flat:
+        return points[..., 2]
+    flat = points.reshape(-1, 3).astype(np.float32)
+    padded = np.zeros((-(-len(flat) // LOOKUP_CHUNK) * LOOKUP_CHUNK, 3), np.float32)
+    padded[: len(flat)] = flat
+    chunks = [_grid_distance(terrain.grid, padded[i : i + LOOKUP_CHUNK]) for i in range(0, len(padded), LOOKUP_CHUNK)]
+    distance = np.concatenate([np.asarray(c, dtype=np.float64) for c in chunks])[: len(flat)]
+    return distance.reshape(points.shape[:-1])
+
+
+NEAR = 0.1
+
+
+def body_terrain_distance(
+    surface: CollisionSurface,
+    xpos: np.ndarray,
+    xmat: np.ndarray,
+    terrain: Terrain | None,
+    near: float = NEAR,
+    exact_bodies: tuple[int, ...] = (),
+) -> np.ndarray:
+    """(T, B) least signed distance to the terrain of each body in surface.bodies over poses
+    xpos (T, nbody, 3), xmat (T, nbody, 3, 3).
+
+    A body's points lie in a ball (centre c, radius rho) in its frame, so d(c) - rho is a lower
+    bound of its distance (the terrain distance is 1-Lipschitz). Where that bound is at least
+    `near` (m) the bound is returned (the body is at least that far from the terrain), else the
+    least distance over the body's points; bodies in exact_bodies always get the latter.
+    """
+    flat = terrain is None or terrain.is_flat
+    out = np.empty((len(xpos), len(surface.bodies)))
+    for column, body in enumerate(surface.bodies):
+        mine = surface.body_ids == body
+        local, radii = surface.points[mine], surface.radii[mine]
+        centre = 0.5 * (local.min(axis=0) + local.max(axis=0))
+        reach = float(np.max(np.linalg.norm(local - centre, axis=1) + radii))
+        bound = terrain_distance(terrain, body_points(xpos, xmat, body, centre[None])[:, 0]) - reach
+        rows = np.arange(len(xpos)) if body in exact_bodies else np.flatnonzero(bound < near)
+        out[:, column] = bound
+        if not len(rows):
+            continue
+        if flat:  # only heights: z = x_z + R[2, :] . p, without BLAS (small inner dimension)
+            r = xmat[rows, body, 2, :]
+            z = xpos[rows, body, 2, None] + r[:, 0:1] * local[:, 0] + r[:, 1:2] * local[:, 1] + r[:, 2:3] * local[:, 2]
+        else:
+            z = terrain_distance(terrain, body_points(xpos[rows], xmat[rows], body, local))
+        out[rows, column] = (z - radii).min(axis=1)
+    return out
+
+
+def foot_bodies(model: mujoco.MjModel, surface: CollisionSurface) -> tuple[str, str]:
+    """(left, right): on each side of the root body (+y is left), the body whose collision
+    geometry reaches lowest at the default pose."""
+    data = default_pose_data(model)
+    xpos = data.xpos[None]
+    xmat = data.xmat.reshape(1, -1, 3, 3)
+    lowest = body_terrain_distance(surface, xpos, xmat, None)[0]
+    root_y = data.xpos[1, 1]
+    feet = []
+    for side in (1.0, -1.0):
+        candidates = [i for i, b in enumerate(surface.bodies) if side * (data.xpos[b, 1] - root_y) > 0]
+        if not candidates:
+            raise ValueError("cannot find a foot on each side of the robot's root body")
+        best = min(candidates, key=lambda i: lowest[i])
+        feet.append(model.body(int(surface.bodies[best])).name)
+    return feet[0], feet[1]
+
+
+def welded_group(model: mujoco.MjModel, body_name: str) -> list[int]:
+    """Ids of the bodies rigidly attached to the named body (itself included)."""
+    body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body_name)
+    if body < 0:
+        raise ValueError(f"robot body {body_name!r} is not in the model")
+    root = _rigid_root(model, body)
+    return [b for b in range(1, model.nbody) if _rigid_root(model, b) == root]
