@@ -2,7 +2,8 @@
 paths, completeness (for resuming), per-clip sidecars and the failures file.
 
 Output layout: a clip INPUT/a/b/clip.npz becomes OUTPUT/a/b/clip_retargeted.npz plus its
-sidecar OUTPUT/a/b/clip_retargeted.json (quality figures). A clip is complete when both exist
+sidecar OUTPUT/a/b/clip_retargeted.json (its quality report, metrics.QualityReport without the
+per-frame arrays). A clip is complete when both exist
 and the npz reads back with every key; both are written under temporary names and renamed.
 """
 
@@ -61,7 +62,7 @@ def output_path(output_dir: str | os.PathLike, clip: Path) -> Path:
 
 
 def sidecar_path(npz_path: Path) -> Path:
-    """The quality sidecar beside an output npz: same name, .json."""
+    """The quality report sidecar beside an output npz: same name, .json."""
     return npz_path.with_suffix(".json")
 
 
@@ -74,23 +75,6 @@ def is_complete(npz_path: Path) -> bool:
             return all(key in data.files for key in NPZ_KEYS) and len(data["joint_pos"]) > 0
     except Exception:  # noqa: BLE001 - any unreadable file is incomplete
         return False
-
-
-def quality_figures(result, lower: np.ndarray, upper: np.ndarray) -> dict:
-    """Per-clip figures for the sidecar: solver residual, joint-limit margin (to the (DOF,)
-    limits lower, upper), Gauss-Newton steps kept per frame."""
-    joints = result.qpos[:, 7:]
-    margin = np.minimum(joints - lower, upper - joints)
-    energy = np.asarray(result.diagnostics["energy"], dtype=float)
-    return {
-        "frames": int(len(result.qpos)),
-        "framerate": float(result.framerate),
-        "source_to_robot_scale": float(result.scale),
-        "final_energy_mean": float(energy.mean()),
-        "final_energy_max": float(energy.max()),
-        "joint_limit_margin_min_rad": float(np.min(margin)) if margin.size else None,
-        "solver_steps_per_frame_mean": float(np.mean(result.diagnostics["accepted"])),
-    }
 
 
 def append_failure(failures_path: Path, clip: str, error: BaseException) -> None:

@@ -14,6 +14,7 @@ from omniretarget_jax import dataset, demo_motion, from_profile, load_robot_conf
 from omniretarget_jax.batch import batch_sizes_for, run_batch
 from omniretarget_jax.cli import main
 from omniretarget_jax.export import remove_stale_temporaries
+from omniretarget_jax.metrics import QualityReport
 
 
 @pytest.fixture(scope="module")
@@ -110,14 +111,16 @@ def test_converter_converts_a_folder_and_reports_the_corrupt_clip(tmp_path, clip
     for i in range(len(clips)):
         npz = out / ("walks" if i % 2 else "misc") / f"clip{i}_retargeted.npz"
         assert dataset.is_complete(npz)
-        figures = json.loads(dataset.sidecar_path(npz).read_text())
-        assert figures["frames"] == len(np.load(npz)["joint_pos"])
-        assert figures["joint_limit_margin_min_rad"] >= 0.0
+        report = QualityReport.from_dict(json.loads(dataset.sidecar_path(npz).read_text()))
+        assert report.frames == len(np.load(npz)["joint_pos"]) and report.clip.endswith(f"clip{i}.npy")
+        assert report.figures["joint_limit_margin_min_rad"] >= 0.0
+        assert report.figures["tracking_error_mean_m"] < 0.05 and not report.per_frame
     failures = [json.loads(line) for line in (out / "failures.jsonl").read_text().splitlines()]
     assert [f["path"] for f in failures] == ["misc/corrupt.npy"]
     assert "corrupt.npy" in failures[0]["error"]
     printed = capsys.readouterr().out
     assert "4 clips converted" in printed and "1 failed" in printed
+    assert "clips fail the profile's quality thresholds" in printed
     # A second run skips the finished clips and retries only the bad one.
     assert main(["batch", "--input", str(tmp_path / "in"), "--output", str(out), "--workers", "0"]) == 1
     assert "4 already done, 1 to convert" in capsys.readouterr().out

@@ -18,7 +18,7 @@ class BatchArgs:
     input: Path
     """Folder of source clips (searched recursively with --glob)."""
     output: Path
-    """Output folder: <clip>_retargeted.npz and its .json sidecar per clip, failures.jsonl."""
+    """Output folder: <clip>_retargeted.npz and its .json quality report per clip, failures.jsonl."""
     robot_config: Path | None = None
     """Robot profile JSON (default: the shipped Unitree G1 profile)."""
     robot_model: Path | None = None
@@ -78,6 +78,7 @@ def batch_main(argv: list[str]) -> int:
     from ..batch import run_batch
     from ..data_sources import create_data_source
     from ..export import remove_stale_temporaries, write_atomic_text, write_seed_npz
+    from ..metrics import evaluator_from_profile
     from ..retargeter import from_profile
     from ..robot.profile import load_robot_config
 
@@ -91,7 +92,9 @@ def batch_main(argv: list[str]) -> int:
             else dataset.find_clips(args.input, args.glob)
         )
         clips = dataset.shard(clips, args.num_shards, args.shard_index)
-        retargeter = from_profile(load_robot_config(args.robot_config, robot_model=args.robot_model))
+        profile = load_robot_config(args.robot_config, robot_model=args.robot_model)
+        retargeter = from_profile(profile)
+        evaluator = evaluator_from_profile(retargeter, profile)
     except (ValueError, FileNotFoundError, json.JSONDecodeError) as error:
         print(f"omniretarget-jax batch: error: {error}", file=sys.stderr)
         return 2
@@ -118,8 +121,7 @@ def batch_main(argv: list[str]) -> int:
     runnable = [i for i, job in enumerate(jobs) if job is not None]
     progress = Progress(len(runnable))
     started = time.perf_counter()
-    frames = 0
-    lower, upper = retargeter.joints.lower, retargeter.joints.upper
+    frames, rejected, evaluating = 0, 0, 0.0
     for item in run_batch(retargeter, [jobs[i] for i in runnable], workers=args.workers, max_batch=args.max_batch):
         clip = todo[runnable[item.index]]
         if item.error is not None:
@@ -131,8 +133,11 @@ def batch_main(argv: list[str]) -> int:
         result = item.result
         npz = dataset.output_path(args.output, clip)
         write_seed_npz(npz, result.qpos, result.joint_names, result.framerate)
-        figures = {"source": str(clip), **dataset.quality_figures(result, lower, upper)}
-        write_atomic_text(dataset.sidecar_path(npz), json.dumps(figures, indent=2) + "\n")
+        evaluated = time.perf_counter()
+        report = evaluator.evaluate(result, clip=str(clip))
+        evaluating += time.perf_counter() - evaluated
+        rejected += not report.accepted
+        write_atomic_text(dataset.sidecar_path(npz), report.to_json(per_frame=False))
         frames += len(result.qpos)
         progress.update(len(result.qpos))
     elapsed = time.perf_counter() - started
@@ -141,6 +146,12 @@ def batch_main(argv: list[str]) -> int:
         f"done: {converted} clips converted, {skipped} skipped, {failed} failed; "
         f"{frames} frames in {elapsed:.1f} s ({frames / max(elapsed, 1e-9):,.0f} frames/s)"
     )
+    if converted:
+        print(
+            f"quality: {rejected} of {converted} clips fail the profile's quality thresholds "
+            f"(reports: {evaluating / converted * 1e3:.0f} ms per clip; "
+            f"summary: omniretarget-jax eval {args.output})"
+        )
     if failed:
         print(f"failures: {failures_path}")
     return 1 if failed else 0
