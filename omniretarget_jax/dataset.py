@@ -15,9 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .export import SUFFIX
-
-NPZ_KEYS = ("framerate", "joint_names", "joint_pos", "base_pos_w", "base_quat_w")
+from .export import SEED_KEYS, SUFFIX
 
 
 def find_clips(input_dir: str | os.PathLike, pattern: str) -> list[Path]:
@@ -72,7 +70,7 @@ def is_complete(npz_path: Path) -> bool:
         return False
     try:
         with np.load(npz_path) as data:
-            return all(key in data.files for key in NPZ_KEYS) and len(data["joint_pos"]) > 0
+            return all(key in data.files for key in SEED_KEYS) and len(data["joint_pos"]) > 0
     except Exception:  # noqa: BLE001 - any unreadable file is incomplete
         return False
 

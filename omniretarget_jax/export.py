@@ -90,3 +90,37 @@ def write_seed_npz(path, qpos: np.ndarray, joint_names, framerate: float) -> Pat
         base_pos_w=qpos[:, :3],
         base_quat_w=qpos[:, 3:7],
     )
+
+
+SEED_KEYS = ("framerate", "joint_names", "joint_pos", "base_pos_w", "base_quat_w")
+
+
+def read_seed_npz(path: str | os.PathLike) -> tuple[np.ndarray, tuple[str, ...], float]:
+    """(qpos (T, 7 + DOF), joint names (DOF,), framerate) of a seed-schema npz.
+
+    Raises FileNotFoundError for a missing file and ValueError naming the file and the key for
+    an unreadable file, a missing key or arrays of the wrong shape.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"result file not found: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {key: data[key] for key in data.files}
+    except Exception as error:  # noqa: BLE001 - any unreadable file gets the same message
+        raise ValueError(f"{path}: not a readable .npz file ({type(error).__name__}: {error})") from None
+    missing = [key for key in SEED_KEYS if key not in arrays]
+    if missing:
+        raise ValueError(f"{path}: missing key(s) {missing} of the seed schema (has: {sorted(arrays)})")
+    joints, base, quat = arrays["joint_pos"], arrays["base_pos_w"], arrays["base_quat_w"]
+    frames = len(joints)
+    expected = {"joint_pos": (frames, len(arrays["joint_names"])), "base_pos_w": (frames, 3), "base_quat_w": (frames, 4)}
+    for key, shape in expected.items():
+        if np.shape(arrays[key]) != shape:
+            raise ValueError(f"{path}: key {key!r} has shape {np.shape(arrays[key])}, expected {shape}")
+    if np.shape(arrays["framerate"]) != () or not float(arrays["framerate"]) > 0:
+        raise ValueError(f"{path}: key 'framerate' must be one positive number, got {arrays['framerate']!r}")
+    qpos = np.concatenate([base, quat, joints], axis=1).astype(np.float64)
+    if not np.all(np.isfinite(qpos)):
+        raise ValueError(f"{path}: non-finite values in joint_pos, base_pos_w or base_quat_w")
+    return qpos, tuple(str(n) for n in arrays["joint_names"]), float(arrays["framerate"])

@@ -1,6 +1,6 @@
 """The omniretarget-jax command line: `omniretarget-jax [SUBCOMMAND] FLAGS`.
 
-Subcommands: retarget (the default when the first argument is a flag or absent), batch,
+Subcommands: retarget (the default when the first argument is a flag or absent), batch, eval,
 make-profile.
 """
 
@@ -9,10 +9,16 @@ from __future__ import annotations
 import sys
 
 from .batch import batch_main
+from .eval import eval_main
 from .make_profile import make_profile_main
 from .retarget import retarget_main
 
-SUBCOMMANDS = {"retarget": retarget_main, "batch": batch_main, "make-profile": make_profile_main}
+SUBCOMMANDS = {
+    "retarget": retarget_main,
+    "batch": batch_main,
+    "eval": eval_main,
+    "make-profile": make_profile_main,
+}
 
 
 def main(argv: list[str] | None = None) -> int:

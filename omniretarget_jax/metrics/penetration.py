@@ -42,7 +42,7 @@ def penetration(signed_distance: np.ndarray, tolerance: float = PENETRATION_TOLE
         raise ValueError(f"signed_distance must have shape (T, N) with T, N >= 1, got {distance.shape}")
     if tolerance < 0:
         raise ValueError(f"tolerance must be >= 0, got {tolerance}")
-    depth = np.maximum(0.0, -distance.min(axis=1))
+    depth = np.maximum(0.0, -distance.min(axis=1)) + 0.0  # + 0.0: no -0.0
     frames = int(np.count_nonzero(depth > tolerance))
     return Penetration(
         duration=frames / len(depth),
