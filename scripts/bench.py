@@ -3,6 +3,7 @@
     python scripts/bench.py core  [--output benchmarks/core_cpu.json] [--repeats 5]
     python scripts/bench.py batch [--output benchmarks/batch_cpu.json] [--clips 64] [--frames 300]
                                   [--sweep 1,4,16,64] [--topology-interval 1] [--grid 10]
+    python scripts/bench.py quality [--output benchmarks/quality_cpu.json] [--repeats 5]
 
 core measures the one-clip retargeter on the demo clip, in one run:
 - compile time: the first retarget() with an empty compilation cache (a fresh temporary one);
@@ -15,6 +16,11 @@ core measures the one-clip retargeter on the demo clip, in one run:
 batch measures the dataset converter end to end (files in, files out) on --clips clips of
 --frames frames against a one-clip loop over the same files in the same run, then the frames/s
 of the device solve alone for each batch size of --sweep, with the peak device memory.
+
+quality measures the quality report of the demo clip (300 frames, G1, flat ground, the profile's
+limits and thresholds) as the batch converter computes it for its sidecars: the one-time
+Evaluator set-up, the report per clip (median of --repeats) against retarget() of the same clip,
+and the clip's figures.
 """
 
 from __future__ import annotations
@@ -213,9 +219,39 @@ def batch(args) -> dict:
     }
 
 
+def quality(args) -> dict:
+    """The quality-report figures (see the module docstring)."""
+    from omniretarget_jax import demo_motion, from_profile, load_robot_config
+    from omniretarget_jax.metrics import evaluator_from_profile
+
+    profile = load_robot_config()
+    retargeter = from_profile(profile)
+    motion = demo_motion()
+    retargeter.retarget(motion)  # compile
+    retarget_s, report_s = [], []
+    started = time.perf_counter()
+    evaluator = evaluator_from_profile(retargeter, profile)
+    setup = time.perf_counter() - started
+    for _ in range(args.repeats):
+        started = time.perf_counter()
+        result = retargeter.retarget(motion)
+        retarget_s.append(time.perf_counter() - started)
+        started = time.perf_counter()
+        report = evaluator.evaluate(result, clip="demo")
+        report_s.append(time.perf_counter() - started)
+    return {
+        "machine": machine(),
+        "clip": f"demo clip, {report.frames} frames at {report.framerate:g} frames/s, G1, flat ground",
+        "evaluator_setup_s (once per dataset)": round(setup, 3),
+        "report_s_per_clip (median)": round(statistics.median(report_s), 4),
+        "retarget_s_per_clip (median, end to end)": round(statistics.median(retarget_s), 3),
+        "report": report.to_dict(per_frame=False),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("mode", choices=["core", "batch"])
+    parser.add_argument("mode", choices=["core", "batch", "quality"])
     parser.add_argument("--output", type=Path, default=None)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--clips", type=int, default=64)
@@ -224,7 +260,7 @@ def main() -> None:
     parser.add_argument("--topology-interval", type=int, default=None, help="default: the profile's")
     parser.add_argument("--grid", type=int, default=None, help="default: the profile's")
     args = parser.parse_args()
-    figures = core(args) if args.mode == "core" else batch(args)
+    figures = {"core": core, "batch": batch, "quality": quality}[args.mode](args)
     import jax
 
     output = args.output or Path(f"benchmarks/{args.mode}_{jax.default_backend()}.json")
