@@ -1,6 +1,7 @@
 """omniretarget-jax: interaction-preserving humanoid motion retargeting in JAX."""
 
 from .demo import demo_motion
+from .metrics import Evaluator, QualityReport, evaluate, evaluator_from_profile
 from .motion import MotionData
 from .retargeter import OmniRetargeter, RetargetResult, from_profile
 from .robot.make_profile import make_profile, write_profile
@@ -8,11 +9,15 @@ from .robot.profile import load_robot_config
 from .solve.problem import SolverConfig
 
 __all__ = [
+    "Evaluator",
     "MotionData",
     "OmniRetargeter",
+    "QualityReport",
     "RetargetResult",
     "SolverConfig",
     "demo_motion",
+    "evaluate",
+    "evaluator_from_profile",
     "from_profile",
     "load_robot_config",
     "make_profile",
