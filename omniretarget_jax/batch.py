@@ -59,10 +59,22 @@ class Preparer:
         )
 
 
-def host_worker_init() -> None:
-    """Worker-process initialiser: JAX work in host preparation (the SMPL-X skeleton) stays on
-    the CPU, so workers never claim accelerator memory."""
+# The finishing step of this worker process (set once by host_worker_init; None in the lead).
+_worker_finish = None
+
+
+def host_worker_init(finish=None) -> None:
+    """Worker-process initialiser: JAX work on the host (the SMPL-X skeleton, a finishing
+    step) stays on the CPU, so workers never claim accelerator memory; sets up `finish` once."""
+    global _worker_finish
     jax.config.update("jax_platforms", "cpu")
+    if finish is not None:
+        finish.setup()
+    _worker_finish = finish
+
+
+def _finish_in_worker(index: int, result):
+    return _worker_finish(index, result)
 
 
 def default_max_batch() -> int:
@@ -122,11 +134,13 @@ def _is_out_of_memory(error: Exception) -> bool:
 
 @dataclass
 class BatchItem:
-    """One clip's outcome: index into the jobs, and a result or the error that stopped it."""
+    """One clip's outcome: index into the jobs, and a result (or, with a finishing step, what
+    that step returned) or the error that stopped it."""
 
     index: int
     result: object | None = None
     error: Exception | None = None
+    finished: object | None = None
 
 
 def run_batch(
@@ -136,9 +150,14 @@ def run_batch(
     workers: int | None = None,
     max_batch: int | None = None,
     on_result: Callable[[BatchItem], None] | None = None,
+    finish=None,
 ) -> Iterator[BatchItem]:
     """Retarget every job (a MotionData, DataSource, array or .npy path); yield BatchItems as
     clips finish, in no particular order. Failures are yielded, not raised.
+
+    finish: an optional picklable step run on each result in the worker processes (so that
+    writing outputs and quality reports does not hold up the device): finish.setup() once per
+    process, then finish(index, result) -> BatchItem.finished (BatchItem.result is then None).
     """
     jobs = list(jobs)
     preparer = retargeter.preparer()
@@ -188,40 +207,73 @@ def run_batch(
         if len(group) >= max_batch:
             launch(pending.pop(length), length)
 
-    def finish(item: BatchItem) -> BatchItem:
+    def report(item: BatchItem) -> BatchItem:
         if on_result:
             on_result(item)
         return item
 
+    def flush() -> None:
+        for length in sorted(pending):
+            launch(pending[length], length)
+        pending.clear()
+
     if workers <= 1 or len(jobs) <= 1:
+        if finish is not None:
+            finish.setup()
+
+        def finished(items: Iterable[BatchItem]) -> Iterator[BatchItem]:
+            for item in items:
+                if finish is not None and item.error is None:
+                    try:
+                        item = BatchItem(item.index, finished=finish(item.index, item.result))
+                    except Exception as error:  # noqa: BLE001
+                        item = BatchItem(item.index, error=error)
+                yield report(item)
+
         for index, job in enumerate(jobs):
             try:
                 add(index, preparer(job))
             except Exception as error:  # noqa: BLE001 - a bad clip is reported, the batch goes on
-                yield finish(BatchItem(index, error=error))
-            yield from map(finish, collect(keep_last=True))
-    else:
-        # Spawned workers, one mesh thread each: the processes already use every core.
-        single = dataclasses.replace(preparer, mesh_threads=1)
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=context, initializer=host_worker_init) as pool:
-            futures: dict[Future, int] = {
-                pool.submit(single, job): index for index, job in enumerate(jobs)
-            }
-            while futures:
-                done, _ = wait(futures, return_when=FIRST_COMPLETED)
-                for future in done:
-                    index = futures.pop(future)
+                yield report(BatchItem(index, error=error))
+            yield from finished(collect(keep_last=True))
+        flush()
+        yield from finished(collect())
+        return
+
+    # Spawned workers, one mesh thread each: the processes already use every core.
+    single = dataclasses.replace(preparer, mesh_threads=1)
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(workers, mp_context=context, initializer=host_worker_init, initargs=(finish,)) as pool:
+        preparing: dict[Future, int] = {pool.submit(single, job): index for index, job in enumerate(jobs)}
+        finishing: dict[Future, int] = {}
+
+        def hand_over(items: Iterable[BatchItem]) -> Iterator[BatchItem]:
+            """Solved clips go to a worker's finishing step; failures are reported now."""
+            for item in items:
+                if finish is None or item.error is not None:
+                    yield report(item)
+                else:
+                    finishing[pool.submit(_finish_in_worker, item.index, item.result)] = item.index
+
+        while preparing or finishing:
+            done, _ = wait([*preparing, *finishing], return_when=FIRST_COMPLETED)
+            for future in done:
+                if future in preparing:
+                    index = preparing.pop(future)
                     try:
                         add(index, future.result())
                     except Exception as error:  # noqa: BLE001
-                        yield finish(BatchItem(index, error=error))
-                # Keep the newest batch solving on the device while the host prepares more.
-                yield from map(finish, collect(keep_last=True))
-    for length in sorted(pending):
-        launch(pending[length], length)
-    pending.clear()
-    yield from map(finish, collect())
+                        yield report(BatchItem(index, error=error))
+                    if not preparing:
+                        flush()
+                else:
+                    index = finishing.pop(future)
+                    try:
+                        yield report(BatchItem(index, finished=future.result()))
+                    except Exception as error:  # noqa: BLE001
+                        yield report(BatchItem(index, error=error))
+            # Keep the newest batch solving on the device while the host prepares more.
+            yield from hand_over(collect(keep_last=bool(preparing)))
 
 
 def retarget_batch(retargeter, motions: Iterable, **options) -> list:

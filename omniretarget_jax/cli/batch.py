@@ -42,6 +42,47 @@ class BatchArgs:
     """Clips per device call (default: 64 on CPU, 4096 on accelerators)."""
 
 
+@dataclass
+class ClipWriter:
+    """The converter's finishing step, run in the batch workers: writes clip `index`'s npz and
+    its quality-report sidecar, returns {"frames", "accepted", "report_s"}.
+
+    Picklable without its Evaluator: setup() builds one per process from the profile (a
+    lead-process copy may be given one already).
+    """
+
+    output: Path
+    clips: list[Path]
+    robot_config: Path | None
+    robot_model: Path | None
+    evaluator: object = None
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "evaluator": None}
+
+    def setup(self) -> None:
+        if self.evaluator is None:
+            from ..metrics import evaluator_from_profile
+            from ..retargeter import from_profile
+            from ..robot.profile import load_robot_config
+
+            profile = load_robot_config(self.robot_config, robot_model=self.robot_model)
+            self.evaluator = evaluator_from_profile(from_profile(profile), profile)
+
+    def __call__(self, index: int, result) -> dict:
+        from .. import dataset
+        from ..export import write_atomic_text, write_seed_npz
+
+        clip = self.clips[index]
+        npz = dataset.output_path(self.output, clip)
+        write_seed_npz(npz, result.qpos, result.joint_names, result.framerate)
+        started = time.perf_counter()
+        report = self.evaluator.evaluate(result, clip=str(clip))
+        report_s = time.perf_counter() - started
+        write_atomic_text(dataset.sidecar_path(npz), report.to_json(per_frame=False))
+        return {"frames": len(result.qpos), "accepted": report.accepted, "report_s": report_s}
+
+
 class Progress:
     """A one-line progress report on stderr: clips done, frames/s, estimated time left."""
 
@@ -77,7 +118,7 @@ def batch_main(argv: list[str]) -> int:
     from .. import dataset
     from ..batch import run_batch
     from ..data_sources import create_data_source
-    from ..export import remove_stale_temporaries, write_atomic_text, write_seed_npz
+    from ..export import remove_stale_temporaries
     from ..metrics import evaluator_from_profile
     from ..retargeter import from_profile
     from ..robot.profile import load_robot_config
@@ -119,27 +160,25 @@ def batch_main(argv: list[str]) -> int:
             dataset.append_failure(failures_path, str(clip), error)
             failed += 1
     runnable = [i for i, job in enumerate(jobs) if job is not None]
+    writer = ClipWriter(args.output, [todo[i] for i in runnable], args.robot_config, args.robot_model, evaluator)
     progress = Progress(len(runnable))
     started = time.perf_counter()
     frames, rejected, evaluating = 0, 0, 0.0
-    for item in run_batch(retargeter, [jobs[i] for i in runnable], workers=args.workers, max_batch=args.max_batch):
-        clip = todo[runnable[item.index]]
+    items = run_batch(
+        retargeter, [jobs[i] for i in runnable], workers=args.workers, max_batch=args.max_batch, finish=writer
+    )
+    for item in items:
+        clip = writer.clips[item.index]
         if item.error is not None:
             dataset.append_failure(failures_path, str(clip), item.error)
             progress.note(f"failed: {clip}: {item.error}")
             failed += 1
             progress.update(0)
             continue
-        result = item.result
-        npz = dataset.output_path(args.output, clip)
-        write_seed_npz(npz, result.qpos, result.joint_names, result.framerate)
-        evaluated = time.perf_counter()
-        report = evaluator.evaluate(result, clip=str(clip))
-        evaluating += time.perf_counter() - evaluated
-        rejected += not report.accepted
-        write_atomic_text(dataset.sidecar_path(npz), report.to_json(per_frame=False))
-        frames += len(result.qpos)
-        progress.update(len(result.qpos))
+        frames += item.finished["frames"]
+        rejected += not item.finished["accepted"]
+        evaluating += item.finished["report_s"]
+        progress.update(item.finished["frames"])
     elapsed = time.perf_counter() - started
     converted = len(todo) - failed
     print(
