@@ -1,9 +1,11 @@
 """Dataset bookkeeping for the batch converter: finding clips, shards and job lists, output
 paths, completeness (for resuming), per-clip sidecars and the failures file.
 
-Output layout: a clip INPUT/a/b/clip.npz becomes OUTPUT/a/b/clip_retargeted.npz plus its
-sidecar OUTPUT/a/b/clip_retargeted.json (quality figures). A clip is complete when both exist
-and the npz reads back with every key; both are written under temporary names and renamed.
+Output layout: a clip INPUT/a/b/clip.npz has the output stem OUTPUT/a/b/clip_retargeted; each
+selected format adds its ending (export.FORMAT_SUFFIXES: clip_retargeted.npz,
+clip_retargeted_beyondmimic.npz, clip_retargeted.csv) and the sidecar of quality figures is
+clip_retargeted.json. A clip is complete when the sidecar exists and the file of every selected
+format reads back whole; all are written under temporary names and renamed.
 """
 
 from __future__ import annotations
@@ -14,9 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .export import SUFFIX
-
-NPZ_KEYS = ("framerate", "joint_names", "joint_pos", "base_pos_w", "base_quat_w")
+from .export import is_readable, output_paths
 
 
 def find_clips(input_dir: str | os.PathLike, pattern: str) -> list[Path]:
@@ -55,25 +55,21 @@ def read_job_list(path: str | os.PathLike, input_dir: str | os.PathLike) -> list
     return clips
 
 
-def output_path(output_dir: str | os.PathLike, clip: Path) -> Path:
-    """OUTPUT/<clip folder>/<clip stem>_retargeted.npz."""
-    return Path(output_dir) / clip.parent / (clip.stem + SUFFIX)
+def output_stem(output_dir: str | os.PathLike, clip: Path) -> Path:
+    """OUTPUT/<clip folder>/<clip stem>_retargeted, the common stem of a clip's outputs."""
+    return Path(output_dir) / clip.parent / (clip.stem + "_retargeted")
 
 
-def sidecar_path(npz_path: Path) -> Path:
-    """The quality sidecar beside an output npz: same name, .json."""
-    return npz_path.with_suffix(".json")
+def sidecar_path(stem: Path) -> Path:
+    """The quality sidecar of an output stem: <stem>.json."""
+    return stem.with_name(stem.name + ".json")
 
 
-def is_complete(npz_path: Path) -> bool:
-    """True when the output npz reads back with every key and its sidecar exists."""
-    if not (npz_path.is_file() and sidecar_path(npz_path).is_file()):
+def is_complete(stem: Path, formats=("seed",)) -> bool:
+    """True when the sidecar of stem exists and the file of every format reads back whole."""
+    if not sidecar_path(stem).is_file():
         return False
-    try:
-        with np.load(npz_path) as data:
-            return all(key in data.files for key in NPZ_KEYS) and len(data["joint_pos"]) > 0
-    except Exception:  # noqa: BLE001 - any unreadable file is incomplete
-        return False
+    return all(is_readable(path, fmt) for fmt, path in output_paths(stem, formats).items())
 
 
 def quality_figures(result, lower: np.ndarray, upper: np.ndarray) -> dict:

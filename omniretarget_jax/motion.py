@@ -267,22 +267,7 @@ def resample(motion: MotionData, framerate: float) -> MotionData:
         )
     if abs(framerate - motion.framerate) <= 1e-9:
         return motion
-
-    # Source sample coordinate u of each new frame; snap near-integers so aligned rates are exact.
-    ratio = motion.framerate / framerate
-    last = motion.num_frames - 1
-    count = int(np.floor(last / ratio + 1e-9)) + 1
-    if count < 2:
-        raise ValueError(
-            f"{motion.source}: clip of {motion.num_frames} frames at {motion.framerate} fps is too"
-            f" short to resample to {framerate} fps (needs at least 2 frames)"
-        )
-    u = np.arange(count) * ratio
-    nearest = np.round(u)
-    u = np.where(np.abs(u - nearest) < 1e-9, nearest, u)
-    u = np.minimum(u, last)
-    i0 = np.minimum(np.floor(u).astype(np.int64), last - 1)
-    w = u - i0
+    i0, w = resample_weights(motion.num_frames, motion.framerate, framerate, motion.source)
 
     def lerp(values: np.ndarray) -> np.ndarray:
         shape = (-1,) + (1,) * (values.ndim - 1)
@@ -300,6 +285,32 @@ def resample(motion: MotionData, framerate: float) -> MotionData:
         root_orientations=orientations,
         root_translations=translations,
     )
+
+
+def resample_weights(
+    num_frames: int, framerate: float, new_framerate: float, source: str = "motion"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Interpolation of T frames at framerate onto times 0, 1/f', 2/f', ... <= (T - 1) / f.
+
+    Returns (i0, w), both (T',): new frame n lies between old frames i0[n] and i0[n] + 1 at
+    fraction w[n] in [0, 1], i.e. x'_n = (1 - w_n) x_{i0_n} + w_n x_{i0_n + 1}. Sample
+    coordinates within 1e-9 of an integer are snapped to it, so aligned rates copy frames.
+    Raises ValueError (naming source) when fewer than 2 frames would remain.
+    """
+    ratio = float(framerate) / float(new_framerate)
+    last = int(num_frames) - 1
+    count = int(np.floor(last / ratio + 1e-9)) + 1
+    if count < 2:
+        raise ValueError(
+            f"{source}: clip of {num_frames} frames at {framerate} fps is too"
+            f" short to resample to {new_framerate} fps (needs at least 2 frames)"
+        )
+    u = np.arange(count) * ratio
+    nearest = np.round(u)
+    u = np.where(np.abs(u - nearest) < 1e-9, nearest, u)
+    u = np.minimum(u, last)
+    i0 = np.minimum(np.floor(u).astype(np.int64), last - 1)
+    return i0, u - i0
 
 
 def slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:

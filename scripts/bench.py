@@ -162,8 +162,9 @@ def batch(args) -> dict:
         started = time.perf_counter()
         for path in loop_clips:
             result = retargeter.retarget(path)
-            npz = write_seed_npz(Path(work) / "loop" / path.name, result.qpos, result.joint_names, result.framerate)
-            write_atomic_text(dataset.sidecar_path(npz), json.dumps(dataset.quality_figures(result, lower, upper)))
+            stem = dataset.output_stem(Path(work) / "loop", Path(path.name))
+            write_seed_npz(stem, result.qpos, result.joint_names, result.framerate)
+            write_atomic_text(dataset.sidecar_path(stem), json.dumps(dataset.quality_figures(result, lower, upper)))
         loop = time.perf_counter() - started
         loop_fps = len(loop_clips) * args.frames / loop
         print(f"one-clip loop: {loop_fps:.0f} frames/s", flush=True)

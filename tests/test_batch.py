@@ -108,10 +108,10 @@ def test_converter_converts_a_folder_and_reports_the_corrupt_clip(tmp_path, clip
     code = main(["batch", "--input", str(tmp_path / "in"), "--output", str(out), "--workers", "0"])
     assert code == 1  # one clip failed
     for i in range(len(clips)):
-        npz = out / ("walks" if i % 2 else "misc") / f"clip{i}_retargeted.npz"
-        assert dataset.is_complete(npz)
-        figures = json.loads(dataset.sidecar_path(npz).read_text())
-        assert figures["frames"] == len(np.load(npz)["joint_pos"])
+        stem = out / ("walks" if i % 2 else "misc") / f"clip{i}_retargeted"
+        assert dataset.is_complete(stem)
+        figures = json.loads(dataset.sidecar_path(stem).read_text())
+        assert figures["frames"] == len(np.load(f"{stem}.npz")["joint_pos"])
         assert figures["joint_limit_margin_min_rad"] >= 0.0
     failures = [json.loads(line) for line in (out / "failures.jsonl").read_text().splitlines()]
     assert [f["path"] for f in failures] == ["misc/corrupt.npy"]
@@ -134,16 +134,43 @@ def test_killed_run_restarts_without_redoing_clips_or_partial_files(tmp_path, cl
         time.sleep(0.05)
     process.send_signal(signal.SIGKILL)
     process.wait()
-    done_before = {p for p in out.rglob("*_retargeted.npz") if dataset.is_complete(p)}
+    stems = lambda: [p.with_suffix("") for p in out.rglob("*_retargeted.npz")]  # noqa: E731
+    done_before = {p for p in stems() if dataset.is_complete(p)}
     assert 0 < len(done_before) < 8, "the run should have been killed part way"
-    for npz in out.rglob("*_retargeted.npz"):  # every visible output is complete
-        assert dataset.is_complete(npz) or not dataset.sidecar_path(npz).exists()
+    for stem in stems():  # every visible output is complete
+        assert dataset.is_complete(stem) or not dataset.sidecar_path(stem).exists()
     (out / "misc" / f".clip0_retargeted.npz.{2**22 + 12345}.abc.tmp").write_bytes(b"partial")
     finished = subprocess.run(command, capture_output=True, text=True, check=True)
     assert f"{len(done_before)} already done" in finished.stdout
-    assert all(dataset.is_complete(p) for p in out.rglob("*_retargeted.npz"))
+    assert all(dataset.is_complete(p) for p in stems())
     assert len(list(out.rglob("*_retargeted.npz"))) == 8
     assert not list(out.rglob("*.tmp"))
+
+
+def test_resuming_checks_every_selected_format(tmp_path, clips):
+    write_folder(tmp_path / "in", clips[:2], corrupt=False)
+    out = tmp_path / "out"
+    flags = ["batch", "--input", str(tmp_path / "in"), "--output", str(out), "--workers", "0"]
+    assert main(flags) == 0
+    stem = out / "misc" / "clip0_retargeted"
+    assert not dataset.is_complete(stem, ("seed", "csv"))
+    both = [*flags, "--format", "seed", "csv"]
+    assert main(both) == 0
+    assert dataset.is_complete(stem, ("seed", "csv")) and dataset.is_complete(stem)
+    assert sorted(p.name for p in stem.parent.iterdir()) == [
+        "clip0_retargeted.csv", "clip0_retargeted.json", "clip0_retargeted.npz"
+    ]
+    (out / "walks" / "clip1_retargeted.csv").write_text("0.1,0.2\n")  # a damaged output
+    assert not dataset.is_complete(out / "walks" / "clip1_retargeted", ("csv",))
+    assert main([*flags, "--format", "csv", "beyondmimic"]) == 0
+    assert dataset.is_complete(out / "walks" / "clip1_retargeted", ("seed", "csv", "beyondmimic"))
+
+
+def test_bad_output_flags_are_refused(tmp_path, capsys):
+    (tmp_path / "in").mkdir()
+    flags = ["batch", "--input", str(tmp_path / "in"), "--output", str(tmp_path / "out")]
+    assert main([*flags, "--beyondmimic-fps", "0"]) == 2
+    assert "--beyondmimic-fps" in capsys.readouterr().err
 
 
 def test_remove_stale_temporaries_keeps_live_writers(tmp_path):

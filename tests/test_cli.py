@@ -8,7 +8,7 @@ import pytest
 
 from omniretarget_jax.cli import main
 from omniretarget_jax.demo import demo_motion
-from omniretarget_jax.export import retargeted_path, write_seed_npz
+from omniretarget_jax.export import read_csv, retargeted_path, write_seed_npz
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +47,27 @@ def test_cli_writes_the_seed_schema(clip_npy, tmp_path, capsys):
     assert data["base_quat_w"].shape == (60, 4)
     assert data["joint_names"].shape == (29,)
     np.testing.assert_allclose(np.linalg.norm(data["base_quat_w"], axis=1), 1.0, atol=1e-9)
+
+
+def test_cli_writes_every_selected_format(clip_npy, tmp_path, capsys):
+    flags = ["retarget", "--motion", str(clip_npy), "--output", str(tmp_path / "walk.npz")]
+    assert main([*flags, "--format", "beyondmimic", "csv", "--beyondmimic-fps", "60"]) == 0
+    printed = capsys.readouterr().out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["walk_retargeted.csv", "walk_retargeted_beyondmimic.npz"]
+    assert f"wrote: {tmp_path / 'walk_retargeted.csv'}" in printed
+    data = np.load(tmp_path / "walk_retargeted_beyondmimic.npz")
+    assert data["fps"].tolist() == [60] and data["joint_pos"].shape == (119, 29)  # 59 / 30 s at 60 frames/s
+    rows = read_csv(tmp_path / "walk_retargeted.csv")
+    np.testing.assert_allclose(data["body_pos_w"][::2, 0], rows[:, :3], atol=1e-12)  # root body = base
+    assert rows.shape == (60, 36)
+    np.testing.assert_allclose(data["joint_pos"][::2], rows[:, 7:], atol=1e-12)  # both from the 30 frames/s solve
+
+
+def test_cli_refuses_a_bad_output_rate(clip_npy, tmp_path, capsys):
+    flags = ["retarget", "--motion", str(clip_npy), "--output", str(tmp_path / "o.npz"), "--csv-fps", "-1"]
+    assert main(flags) == 1
+    assert "--csv-fps" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_module_entry_point_equals_the_subcommand(clip_npy, tmp_path):

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import tyro
 
+from .retarget import OutputFormat, check_output_flags
+
 
 @dataclass
 class BatchArgs:
@@ -18,7 +20,15 @@ class BatchArgs:
     input: Path
     """Folder of source clips (searched recursively with --glob)."""
     output: Path
-    """Output folder: <clip>_retargeted.npz and its .json sidecar per clip, failures.jsonl."""
+    """Output folder: per clip <clip>_retargeted + each format's ending (.npz,
+    _beyondmimic.npz, .csv) and the sidecar <clip>_retargeted.json; failures.jsonl."""
+    format: tuple[OutputFormat, ...] = ("seed",)
+    """Output formats, one or several: seed, beyondmimic, csv (a clip counts as done only when
+    the file of every selected format is there and whole)."""
+    beyondmimic_fps: int = 50
+    """Frame rate of the beyondmimic npz (resampled)."""
+    csv_fps: float = 30.0
+    """Frame rate of the csv (resampled)."""
     robot_config: Path | None = None
     """Robot profile JSON (default: the shipped Unitree G1 profile)."""
     robot_model: Path | None = None
@@ -77,11 +87,12 @@ def batch_main(argv: list[str]) -> int:
     from .. import dataset
     from ..batch import run_batch
     from ..data_sources import create_data_source
-    from ..export import remove_stale_temporaries, write_atomic_text, write_seed_npz
+    from ..export import remove_stale_temporaries, write_atomic_text, write_outputs
     from ..retargeter import from_profile
     from ..robot.profile import load_robot_config
 
     try:
+        check_output_flags(args.beyondmimic_fps, args.csv_fps)
         options = json.loads(args.source_options)
         if not isinstance(options, dict):
             raise ValueError("--source-options must be a JSON object")
@@ -104,7 +115,7 @@ def batch_main(argv: list[str]) -> int:
         stale = remove_stale_temporaries(args.output)
         if stale:
             print(f"removed {stale} temporary files of an interrupted run")
-    todo = [c for c in clips if not dataset.is_complete(dataset.output_path(args.output, c))]
+    todo = [c for c in clips if not dataset.is_complete(dataset.output_stem(args.output, c), args.format)]
     skipped = len(clips) - len(todo)
     print(f"{len(clips)} clips in shard {args.shard_index}/{args.num_shards}: {skipped} already done, {len(todo)} to convert")
     jobs, failed = [], 0
@@ -120,19 +131,31 @@ def batch_main(argv: list[str]) -> int:
     started = time.perf_counter()
     frames = 0
     lower, upper = retargeter.joints.lower, retargeter.joints.upper
+
+    def fail(clip: Path, error: BaseException) -> None:
+        nonlocal failed
+        dataset.append_failure(failures_path, str(clip), error)
+        progress.note(f"failed: {clip}: {error}")
+        failed += 1
+        progress.update(0)
+
     for item in run_batch(retargeter, [jobs[i] for i in runnable], workers=args.workers, max_batch=args.max_batch):
         clip = todo[runnable[item.index]]
         if item.error is not None:
-            dataset.append_failure(failures_path, str(clip), item.error)
-            progress.note(f"failed: {clip}: {item.error}")
-            failed += 1
-            progress.update(0)
+            fail(clip, item.error)
             continue
         result = item.result
-        npz = dataset.output_path(args.output, clip)
-        write_seed_npz(npz, result.qpos, result.joint_names, result.framerate)
+        stem = dataset.output_stem(args.output, clip)
+        try:
+            write_outputs(
+                stem, args.format, retargeter.model, result.qpos, result.framerate,
+                beyondmimic_fps=args.beyondmimic_fps, csv_fps=args.csv_fps,
+            )
+        except (ValueError, OSError) as error:
+            fail(clip, error)
+            continue
         figures = {"source": str(clip), **dataset.quality_figures(result, lower, upper)}
-        write_atomic_text(dataset.sidecar_path(npz), json.dumps(figures, indent=2) + "\n")
+        write_atomic_text(dataset.sidecar_path(stem), json.dumps(figures, indent=2) + "\n")
         frames += len(result.qpos)
         progress.update(len(result.qpos))
     elapsed = time.perf_counter() - started

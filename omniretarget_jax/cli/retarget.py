@@ -1,4 +1,4 @@
-"""`omniretarget-jax retarget`: one clip in, one seed-schema .npz out."""
+"""`omniretarget-jax retarget`: one clip in, its outputs (seed npz, beyondmimic npz, csv) out."""
 
 from __future__ import annotations
 
@@ -9,9 +9,11 @@ import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import tyro
+
+OutputFormat = Literal["seed", "beyondmimic", "csv"]  # export.FORMATS
 
 
 
@@ -41,7 +43,15 @@ class RetargetArgs:
     entry for the joint mapping, terrain, framerate (templates in configs/). Default: the
     built-in demo clip."""
     output: Path | None = None
-    """Output .npz (renamed to end in _retargeted.npz). Default: <motion name>_retargeted.npz."""
+    """Output path; its name is normalised to <name>_retargeted and each format adds its ending
+    (.npz, _beyondmimic.npz, .csv). Default: <motion name>_retargeted.npz."""
+    format: tuple[OutputFormat, ...] = ("seed",)
+    """Output formats, one or several: seed (the seed's npz), beyondmimic (npz for
+    whole-body-tracking trainers), csv (Unitree-style rows, no header)."""
+    beyondmimic_fps: int = 50
+    """Frame rate of the beyondmimic npz (resampled)."""
+    csv_fps: float = 30.0
+    """Frame rate of the csv (resampled)."""
     framerate: float | None = None
     """Frame rate of the source clip, overriding what the file or source config says."""
     motion: Path | None = None
@@ -58,6 +68,14 @@ class RetargetArgs:
     """Deprecated alias of --motion."""
     smplx_model_dir: Annotated[Path | None, tyro.conf.arg(aliases=("--smplx_model_dir",))] = None
     """Deprecated alias of --model-dir."""
+
+
+def check_output_flags(beyondmimic_fps: int, csv_fps: float) -> None:
+    """ValueError naming the flag when an output frame rate is not > 0."""
+    if beyondmimic_fps <= 0:
+        raise ValueError(f"--beyondmimic-fps must be > 0, got {beyondmimic_fps}")
+    if not csv_fps > 0:
+        raise ValueError(f"--csv-fps must be > 0, got {csv_fps}")
 
 
 # Legacy flag (RetargetArgs field) -> (spelling, replacement named in its DeprecationWarning).
@@ -184,11 +202,12 @@ def retarget_main(argv: list[str]) -> int:
     """Parse the flags, retarget, write the .npz and print a summary."""
     args = tyro.cli(RetargetArgs, args=argv, prog="omniretarget-jax retarget")
     from .. import demo
-    from ..export import write_seed_npz
+    from ..export import write_outputs
     from ..retargeter import from_profile
     from ..robot.profile import load_robot_config
 
     try:
+        check_output_flags(args.beyondmimic_fps, args.csv_fps)
         config, profile_source = resolve_source(args)
         profile = load_robot_config(args.robot_config, source=profile_source, robot_model=args.robot_model)
         if config is None:
@@ -200,9 +219,12 @@ def retarget_main(argv: list[str]) -> int:
             source_target_names=target_names_for(profile, motion, profile_source),
             terrain_mesh_path=None if config is None or config.terrain is None else str(config.terrain),
         )
-        output = args.output or Path(f"{name}_retargeted.npz")
+        output = args.output or Path(name)
         result = retargeter.retarget(motion, framerate=args.framerate)
-        path = write_seed_npz(output, result.qpos, result.joint_names, result.framerate)
+        paths = write_outputs(
+            output, args.format, retargeter.model, result.qpos, result.framerate,
+            beyondmimic_fps=args.beyondmimic_fps, csv_fps=args.csv_fps,
+        )
     except (ValueError, FileNotFoundError, KeyError) as error:
         print(f"omniretarget-jax retarget: error: {error}", file=sys.stderr)
         return 1
@@ -214,5 +236,6 @@ def retarget_main(argv: list[str]) -> int:
     ready = seconds_since_process_start() - (time.perf_counter() - timings["solve_started"])
     print(f"ready to solve after: {ready:.2f} s (process start-up, preparation, compilation)")
     print(f"solve: {timings['solve']:.2f} s ({frames / timings['solve']:.0f} frames/s)")
-    print(f"wrote: {path}")
+    for path in paths.values():
+        print(f"wrote: {path}")
     return 0
