@@ -28,6 +28,7 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -95,19 +96,30 @@ def _temporary_prefix(path: Path) -> str:
     return f".{path.name}.{os.getpid()}."
 
 
-def write_atomic(path: str | os.PathLike, write) -> Path:
-    """Call write(stream) on a temporary file beside path (binary), then rename it onto path."""
+def write_atomic_file(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
+    """Call write(temporary) to fill a temporary file beside path (hidden, ending in .tmp),
+    then rename it onto path; the temporary is removed if write fails."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=_temporary_prefix(path), suffix=".tmp")
+    os.close(handle)
     try:
-        with os.fdopen(handle, "wb") as stream:
-            write(stream)
+        write(Path(temporary))
         os.replace(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
         raise
     return path
+
+
+def write_atomic(path: str | os.PathLike, write) -> Path:
+    """Call write(stream) on a temporary file beside path (binary), then rename it onto path."""
+
+    def fill(temporary: Path) -> None:
+        with open(temporary, "wb") as stream:
+            write(stream)
+
+    return write_atomic_file(path, fill)
 
 
 def write_atomic_npz(path: str | os.PathLike, **arrays) -> Path:

@@ -52,6 +52,9 @@ class RetargetArgs:
     """Frame rate of the beyondmimic npz (resampled)."""
     csv_fps: float = 30.0
     """Frame rate of the csv (resampled)."""
+    save_video: Path | None = None
+    """Render the robot, the ground and the scaled source keypoints to this mp4 (offscreen
+    MuJoCo; MUJOCO_GL selects egl (default) or osmesa; needs imageio-ffmpeg)."""
     framerate: float | None = None
     """Frame rate of the source clip, overriding what the file or source config says."""
     motion: Path | None = None
@@ -238,4 +241,17 @@ def retarget_main(argv: list[str]) -> int:
     print(f"solve: {timings['solve']:.2f} s ({frames / timings['solve']:.0f} frames/s)")
     for path in paths.values():
         print(f"wrote: {path}")
+    if args.save_video is not None:
+        from ..viz.video import save_video
+
+        started = time.perf_counter()
+        try:
+            video = save_video(
+                args.save_video, retargeter.robot_path, result.qpos, result.framerate,
+                keypoints=result.prepared.motion.positions,
+            )
+        except (RuntimeError, ValueError, OSError) as error:
+            print(f"omniretarget-jax retarget: error: --save-video {args.save_video}: {error}", file=sys.stderr)
+            return 1
+        print(f"video: {video} ({frames} frames in {time.perf_counter() - started:.1f} s)")
     return 0

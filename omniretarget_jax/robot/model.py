@@ -63,6 +63,19 @@ def load_robot_model(
     Raises FileNotFoundError for a missing file, ValueError (naming the file) for an unreadable
     or invalid one, a model with several root bodies, or a joint that is not free/hinge/slide.
     """
+    spec = load_robot_spec(path, replace_cylinders_with_capsules=replace_cylinders_with_capsules)
+    path = Path(path).expanduser().resolve()
+    model = _compile(spec, path)
+    _check_joints(model, path)
+    return model
+
+
+def load_robot_spec(
+    path: str | Path, *, replace_cylinders_with_capsules: bool = False
+) -> mujoco.MjSpec:
+    """The MjSpec of a URDF or MJCF file with the free base added, not compiled: what
+    load_robot_model compiles, for callers that add to the model (a floor and lights for
+    rendering). Same arguments and errors as load_robot_model."""
     path = Path(path).expanduser().resolve()
     if not path.is_file():
         raise FileNotFoundError(f"robot model file not found: {path}")
@@ -90,9 +103,7 @@ def load_robot_model(
                 geom.type = mujoco.mjtGeom.mjGEOM_CAPSULE
 
     _add_free_base(spec, path)
-    model = _compile(spec, path)
-    _check_joints(model, path)
-    return model
+    return spec
 
 
 def joint_info(model: mujoco.MjModel) -> JointInfo:
