@@ -276,7 +276,8 @@ class OmniRetargeter:
 
         base_orientations (T, 4) wxyz and base_translations (T, 3) are attached to the motion
         as its root orientations and translations. On flat ground enable_terrain_scaling has
-        nothing to scale. visualize_trajectory needs the viewer, which this version lacks.
+        nothing to scale. visualize_trajectory only warns: the viewer is
+        omniretarget_jax.viz.viewer.MotionViewer.from_result(self, self.retarget(motion)).
         """
         motion = as_motion_data(motion, target_names=self.source_target_names, framerate=framerate)
         if base_orientations is not None or base_translations is not None:
@@ -286,7 +287,11 @@ class OmniRetargeter:
                 root_translations=base_translations if base_translations is not None else motion.root_translations,
             )
         if visualize_trajectory:
-            warnings.warn("visualize_trajectory: no viewer in this version; nothing is shown", stacklevel=2)
+            warnings.warn(
+                "visualize_trajectory: retarget_motion shows nothing; view a result with "
+                "omniretarget_jax.viz.viewer.MotionViewer.from_result(retargeter, result) or the CLI's --vis",
+                stacklevel=2,
+            )
         result = self.retarget(motion)
         return result.scale, result.qpos
 

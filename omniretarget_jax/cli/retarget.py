@@ -55,6 +55,11 @@ class RetargetArgs:
     save_video: Path | None = None
     """Render the robot, the ground and the scaled source keypoints to this mp4 (offscreen
     MuJoCo; MUJOCO_GL selects egl (default) or osmesa; needs imageio-ffmpeg)."""
+    vis: bool = False
+    """After writing, serve an interactive viewer in the browser (viser): timeline, robot,
+    ground, source keypoints and interaction mesh; Ctrl-C ends it. Needs viser."""
+    vis_port: int = 8080
+    """Port of the --vis viewer (on this machine, http://localhost:PORT)."""
     framerate: float | None = None
     """Frame rate of the source clip, overriding what the file or source config says."""
     motion: Path | None = None
@@ -254,4 +259,19 @@ def retarget_main(argv: list[str]) -> int:
             print(f"omniretarget-jax retarget: error: --save-video {args.save_video}: {error}", file=sys.stderr)
             return 1
         print(f"video: {video} ({frames} frames in {time.perf_counter() - started:.1f} s)")
+    if args.vis:
+        from ..viz.viewer import MotionViewer
+
+        try:
+            viewer = MotionViewer.from_result(retargeter, result, port=args.vis_port)
+        except (RuntimeError, OSError) as error:
+            print(f"omniretarget-jax retarget: error: --vis: {error}", file=sys.stderr)
+            return 1
+        try:
+            print(f"viewer: {viewer.url} (Ctrl-C to stop)", flush=True)
+            viewer.run()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            viewer.stop()
     return 0
