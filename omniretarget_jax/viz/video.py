@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import warnings
 from pathlib import Path
 from typing import Iterable, Iterator
 
@@ -174,7 +175,10 @@ def write_mp4(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: float)
             str(temporary), (width, height), fps=float(fps), codec="libx264", pix_fmt_out="yuv420p",
             macro_block_size=2, output_params=["-f", "mp4"],
         )
-        writer.send(None)
+        with warnings.catch_warnings():
+            # JAX warns on every fork; subprocess's fork runs no Python before exec'ing ffmpeg.
+            warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
+            writer.send(None)  # starts ffmpeg
         try:
             writer.send(np.ascontiguousarray(first))
             for frame in frames:
