@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .export import is_readable, output_paths
+from . import export
 
 
 def find_clips(input_dir: str | os.PathLike, pattern: str) -> list[Path]:
@@ -60,16 +60,19 @@ def output_stem(output_dir: str | os.PathLike, clip: Path) -> Path:
     return Path(output_dir) / clip.parent / (clip.stem + "_retargeted")
 
 
-def sidecar_path(stem: Path) -> Path:
-    """The quality sidecar of an output stem: <stem>.json."""
+def sidecar_path(output: Path) -> Path:
+    """The quality sidecar of a clip's outputs, given their stem or any of their files:
+    export.output_stem(output) + .json (clip_retargeted.npz -> clip_retargeted.json)."""
+    stem = export.output_stem(output)
     return stem.with_name(stem.name + ".json")
 
 
-def is_complete(stem: Path, formats=("seed",)) -> bool:
-    """True when the sidecar of stem exists and the file of every format reads back whole."""
-    if not sidecar_path(stem).is_file():
+def is_complete(output: Path, formats=("seed",)) -> bool:
+    """True when the sidecar of output (a stem or one of its files) exists and the file of
+    every format reads back whole."""
+    if not sidecar_path(output).is_file():
         return False
-    return all(is_readable(path, fmt) for fmt, path in output_paths(stem, formats).items())
+    return all(export.is_readable(path, fmt) for fmt, path in export.output_paths(output, formats).items())
 
 
 def quality_figures(result, lower: np.ndarray, upper: np.ndarray) -> dict:

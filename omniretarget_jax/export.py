@@ -37,7 +37,7 @@ from .motion import resample_weights, slerp
 from .robot.bodies import body_poses
 from .robot.model import body_names, joint_info
 
-SUFFIX = "_retargeted.npz"
+SUFFIX = "_retargeted.npz"  # the seed file's ending, by which result folders are searched
 FORMATS = ("seed", "beyondmimic", "csv")
 # File name endings after <name>_retargeted, per format.
 FORMAT_SUFFIXES = {"seed": ".npz", "beyondmimic": "_beyondmimic.npz", "csv": ".csv"}

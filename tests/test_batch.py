@@ -157,6 +157,7 @@ def test_resuming_checks_every_selected_format(tmp_path, clips):
     both = [*flags, "--format", "seed", "csv"]
     assert main(both) == 0
     assert dataset.is_complete(stem, ("seed", "csv")) and dataset.is_complete(stem)
+    assert dataset.sidecar_path(out / "misc" / "clip0_retargeted.csv") == dataset.sidecar_path(stem)
     assert sorted(p.name for p in stem.parent.iterdir()) == [
         "clip0_retargeted.csv", "clip0_retargeted.json", "clip0_retargeted.npz"
     ]
