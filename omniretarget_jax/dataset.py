@@ -1,10 +1,12 @@
 """Dataset bookkeeping for the batch converter: finding clips, shards and job lists, output
 paths, completeness (for resuming), per-clip sidecars and the failures file.
 
-Output layout: a clip INPUT/a/b/clip.npz becomes OUTPUT/a/b/clip_retargeted.npz plus its
-sidecar OUTPUT/a/b/clip_retargeted.json (its quality report, metrics.QualityReport without the
-per-frame arrays). A clip is complete when both exist
-and the npz reads back with every key; both are written under temporary names and renamed.
+Output layout: a clip INPUT/a/b/clip.npz has the output stem OUTPUT/a/b/clip_retargeted; each
+selected format adds its ending (export.FORMAT_SUFFIXES: clip_retargeted.npz,
+clip_retargeted_beyondmimic.npz, clip_retargeted.csv) and the sidecar of quality figures is
+clip_retargeted.json (its quality report, metrics.QualityReport without the per-frame arrays).
+A clip is complete when the sidecar exists and the file of every selected format reads back
+whole; all are written under temporary names and renamed.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .export import SEED_KEYS, SUFFIX
+from . import export
 
 
 def find_clips(input_dir: str | os.PathLike, pattern: str) -> list[Path]:
@@ -54,25 +56,24 @@ def read_job_list(path: str | os.PathLike, input_dir: str | os.PathLike) -> list
     return clips
 
 
-def output_path(output_dir: str | os.PathLike, clip: Path) -> Path:
-    """OUTPUT/<clip folder>/<clip stem>_retargeted.npz."""
-    return Path(output_dir) / clip.parent / (clip.stem + SUFFIX)
+def output_stem(output_dir: str | os.PathLike, clip: Path) -> Path:
+    """OUTPUT/<clip folder>/<clip stem>_retargeted, the common stem of a clip's outputs."""
+    return Path(output_dir) / clip.parent / (clip.stem + "_retargeted")
 
 
-def sidecar_path(npz_path: Path) -> Path:
-    """The quality report sidecar beside an output npz: same name, .json."""
-    return npz_path.with_suffix(".json")
+def sidecar_path(output: Path) -> Path:
+    """The quality sidecar of a clip's outputs, given their stem or any of their files:
+    export.output_stem(output) + .json (clip_retargeted.npz -> clip_retargeted.json)."""
+    stem = export.output_stem(output)
+    return stem.with_name(stem.name + ".json")
 
 
-def is_complete(npz_path: Path) -> bool:
-    """True when the output npz reads back with every key and its sidecar exists."""
-    if not (npz_path.is_file() and sidecar_path(npz_path).is_file()):
+def is_complete(output: Path, formats=("seed",)) -> bool:
+    """True when the sidecar of output (a stem or one of its files) exists and the file of
+    every format reads back whole."""
+    if not sidecar_path(output).is_file():
         return False
-    try:
-        with np.load(npz_path) as data:
-            return all(key in data.files for key in SEED_KEYS) and len(data["joint_pos"]) > 0
-    except Exception:  # noqa: BLE001 - any unreadable file is incomplete
-        return False
+    return all(export.is_readable(path, fmt) for fmt, path in export.output_paths(output, formats).items())
 
 
 def append_failure(failures_path: Path, clip: str, error: BaseException) -> None:

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import tyro
 
+from .retarget import OutputFormat, check_output_flags
+
 
 @dataclass
 class BatchArgs:
@@ -18,7 +20,15 @@ class BatchArgs:
     input: Path
     """Folder of source clips (searched recursively with --glob)."""
     output: Path
-    """Output folder: <clip>_retargeted.npz and its .json quality report per clip, failures.jsonl."""
+    """Output folder: per clip <clip>_retargeted + each format's ending (.npz,
+    _beyondmimic.npz, .csv) and the sidecar <clip>_retargeted.json; failures.jsonl."""
+    format: tuple[OutputFormat, ...] = ("seed",)
+    """Output formats, one or several: seed, beyondmimic, csv (a clip counts as done only when
+    the file of every selected format is there and whole)."""
+    beyondmimic_fps: int = 50
+    """Frame rate of the beyondmimic npz (resampled)."""
+    csv_fps: float = 30.0
+    """Frame rate of the csv (resampled)."""
     robot_config: Path | None = None
     """Robot profile JSON (default: the shipped Unitree G1 profile)."""
     robot_model: Path | None = None
@@ -44,8 +54,9 @@ class BatchArgs:
 
 @dataclass
 class ClipWriter:
-    """The converter's finishing step, run in the batch workers: writes clip `index`'s npz and
-    its quality-report sidecar, returns {"frames", "accepted", "report_s"}.
+    """The converter's finishing step, run in the batch workers: writes clip `index`'s outputs
+    in every selected format and its quality-report sidecar, returns {"frames", "accepted",
+    "report_s"}.
 
     Picklable without its Evaluator: setup() builds one per process from the profile (a
     lead-process copy may be given one already).
@@ -55,6 +66,9 @@ class ClipWriter:
     clips: list[Path]
     robot_config: Path | None
     robot_model: Path | None
+    formats: tuple[str, ...] = ("seed",)
+    beyondmimic_fps: int = 50
+    csv_fps: float = 30.0
     evaluator: object = None
 
     def __getstate__(self) -> dict:
@@ -71,15 +85,18 @@ class ClipWriter:
 
     def __call__(self, index: int, result) -> dict:
         from .. import dataset
-        from ..export import write_atomic_text, write_seed_npz
+        from ..export import write_atomic_text, write_outputs
 
         clip = self.clips[index]
-        npz = dataset.output_path(self.output, clip)
-        write_seed_npz(npz, result.qpos, result.joint_names, result.framerate)
+        stem = dataset.output_stem(self.output, clip)
+        write_outputs(
+            stem, self.formats, self.evaluator.model, result.qpos, result.framerate,
+            beyondmimic_fps=self.beyondmimic_fps, csv_fps=self.csv_fps,
+        )
         started = time.perf_counter()
         report = self.evaluator.evaluate(result, clip=str(clip))
         report_s = time.perf_counter() - started
-        write_atomic_text(dataset.sidecar_path(npz), report.to_json(per_frame=False))
+        write_atomic_text(dataset.sidecar_path(stem), report.to_json(per_frame=False))
         return {"frames": len(result.qpos), "accepted": report.accepted, "report_s": report_s}
 
 
@@ -124,6 +141,7 @@ def batch_main(argv: list[str]) -> int:
     from ..robot.profile import load_robot_config
 
     try:
+        check_output_flags(args.beyondmimic_fps, args.csv_fps)
         options = json.loads(args.source_options)
         if not isinstance(options, dict):
             raise ValueError("--source-options must be a JSON object")
@@ -148,7 +166,7 @@ def batch_main(argv: list[str]) -> int:
         stale = remove_stale_temporaries(args.output)
         if stale:
             print(f"removed {stale} temporary files of an interrupted run")
-    todo = [c for c in clips if not dataset.is_complete(dataset.output_path(args.output, c))]
+    todo = [c for c in clips if not dataset.is_complete(dataset.output_stem(args.output, c), args.format)]
     skipped = len(clips) - len(todo)
     print(f"{len(clips)} clips in shard {args.shard_index}/{args.num_shards}: {skipped} already done, {len(todo)} to convert")
     jobs, failed = [], 0
@@ -160,20 +178,28 @@ def batch_main(argv: list[str]) -> int:
             dataset.append_failure(failures_path, str(clip), error)
             failed += 1
     runnable = [i for i, job in enumerate(jobs) if job is not None]
-    writer = ClipWriter(args.output, [todo[i] for i in runnable], args.robot_config, args.robot_model, evaluator)
+    writer = ClipWriter(
+        args.output, [todo[i] for i in runnable], args.robot_config, args.robot_model,
+        args.format, args.beyondmimic_fps, args.csv_fps, evaluator,
+    )
     progress = Progress(len(runnable))
     started = time.perf_counter()
     frames, rejected, evaluating = 0, 0, 0.0
+
+    def fail(clip: Path, error: BaseException) -> None:
+        nonlocal failed
+        dataset.append_failure(failures_path, str(clip), error)
+        progress.note(f"failed: {clip}: {error}")
+        failed += 1
+        progress.update(0)
+
     items = run_batch(
         retargeter, [jobs[i] for i in runnable], workers=args.workers, max_batch=args.max_batch, finish=writer
     )
     for item in items:
         clip = writer.clips[item.index]
         if item.error is not None:
-            dataset.append_failure(failures_path, str(clip), item.error)
-            progress.note(f"failed: {clip}: {item.error}")
-            failed += 1
-            progress.update(0)
+            fail(clip, item.error)
             continue
         frames += item.finished["frames"]
         rejected += not item.finished["accepted"]
