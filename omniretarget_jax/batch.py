@@ -83,9 +83,11 @@ def default_max_batch() -> int:
 
 
 def batch_sizes_for(count: int, max_batch: int, num_devices: int) -> int:
-    """Padded batch size for count clips: a power of two, at least MIN_LANES and num_devices,
-    at most max_batch (unless that is below those)."""
-    size = max(num_devices, MIN_LANES)
+    """Padded batch size for count clips: num_devices * MIN_LANES times a power of two (a power of
+    two on 1, 2, 4, 8 devices), at least MIN_LANES lanes on each of
+    num_devices devices (so every device runs the program a one-clip solve runs, see
+    solve.clip.MIN_LANES), at most max_batch (unless that is below this)."""
+    size = num_devices * MIN_LANES
     while size < min(count, max_batch):
         size *= 2
     return size

@@ -87,8 +87,9 @@ def test_batch_sizes_are_powers_of_two():
     assert batch_sizes_for(1, 64, 1) == 2  # never one lane (solve.clip.MIN_LANES)
     assert batch_sizes_for(3, 64, 1) == 4
     assert batch_sizes_for(64, 64, 1) == 64
-    assert batch_sizes_for(5, 64, 4) == 8
-    assert batch_sizes_for(1, 64, 8) == 8
+    assert batch_sizes_for(5, 64, 4) == 8  # at least two lanes per device
+    assert batch_sizes_for(1, 64, 4) == 8
+    assert batch_sizes_for(1, 64, 8) == 16
 
 
 def test_shards_cover_every_clip_exactly_once(tmp_path):
