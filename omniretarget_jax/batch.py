@@ -43,6 +43,9 @@ class Preparer:
     height_estimation: dict | None
     base_orientation: dict | None
     mesh_threads: int | None = None
+    terrain: object = None  # trimesh.Trimesh of the terrain, None for flat ground
+    ground_plane: bool = True
+    terrain_scaling: bool = False
 
     def __call__(self, motion) -> PreparedClip:
         """Load (if it is a file or a DataSource) and prepare one clip."""
@@ -56,6 +59,9 @@ class Preparer:
             height_estimation=self.height_estimation,
             base_orientation=self.base_orientation,
             mesh_threads=self.mesh_threads,
+            terrain=self.terrain,
+            ground_plane=self.ground_plane,
+            terrain_scaling=self.terrain_scaling,
         )
 
 
@@ -136,12 +142,14 @@ def run_batch(
     workers: int | None = None,
     max_batch: int | None = None,
     on_result: Callable[[BatchItem], None] | None = None,
+    enable_terrain_scaling: bool = False,
 ) -> Iterator[BatchItem]:
     """Retarget every job (a MotionData, DataSource, array or .npy path); yield BatchItems as
     clips finish, in no particular order. Failures are yielded, not raised.
+    enable_terrain_scaling: scale the retargeter's terrain by each clip's source-to-robot scale.
     """
     jobs = list(jobs)
-    preparer = retargeter.preparer()
+    preparer = retargeter.preparer(enable_terrain_scaling)
     solver = BatchSolver(retargeter.keypoints, retargeter.params, retargeter.scene, model_digest(retargeter.model))
     max_batch = max_batch or default_max_batch()
     num_devices = len(solver.devices)

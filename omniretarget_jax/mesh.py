@@ -92,8 +92,13 @@ def clip_laplacian_sqrt(
     grid_margin: float,
     workers: int | None = None,
     topology_interval: int = 1,
+    scene_points: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Per-frame C (T, K, K) for keypoints (T, K, 3) over flat ground at z = 0.
+    """Per-frame C (T, K, K) for keypoints (T, K, 3) and the scene's points.
+
+    scene_points: (T, S, 3) per-frame scene points (terrain samples, scene/samples.py), or
+    None for flat ground at z = 0, whose scene points are the ground_grid(grid_size,
+    grid_margin) under each frame's keypoints.
 
     With uniform weights C depends only on the mesh topology, so topology_interval = n
     tetrahedralises every n-th frame and keeps its C for the n - 1 frames after it (1: every
@@ -103,7 +108,15 @@ def clip_laplacian_sqrt(
     if topology_interval < 1:
         raise ValueError(f"topology_interval must be >= 1, got {topology_interval}")
     sampled = keypoints[::topology_interval]  # (T', K, 3)
-    vertices = np.concatenate([sampled, ground_grid(sampled, grid_size, grid_margin)], axis=1)
+    if scene_points is None:
+        scene = ground_grid(sampled, grid_size, grid_margin)
+    else:
+        if np.shape(scene_points)[:1] != np.shape(keypoints)[:1] or np.shape(scene_points)[-1:] != (3,):
+            raise ValueError(
+                f"scene_points must have shape ({len(keypoints)}, S, 3), got {np.shape(scene_points)}"
+            )
+        scene = np.asarray(scene_points, dtype=float)[::topology_interval]
+    vertices = np.concatenate([sampled, scene], axis=1)
     workers = workers or os.cpu_count() or 1
     if workers == 1 or len(vertices) < 8:
         edges = [delaunay_edges(frame) for frame in vertices]

@@ -320,16 +320,22 @@ def slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
     return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
-def ground(motion: MotionData, foot_names: Sequence[str]) -> tuple[MotionData, float]:
-    """Shift the clip down so the lowest z of the named foot targets over all frames is 0.
+def ground(
+    motion: MotionData, foot_names: Sequence[str], height_above=None
+) -> tuple[MotionData, float]:
+    """Shift the clip down so that the lowest height of the named foot targets over all frames
+    is 0: their z (flat ground), or height_above(points (N, 3)) -> (N,) (a terrain's signed
+    distance).
 
-    Returns (shifted motion, offset), the offset being the lowest z that was subtracted from
+    Returns (shifted motion, offset), the offset being the lowest height, subtracted from
     every z of positions and root translations.
     """
     indices = motion.indices_of(foot_names)
     if indices.size == 0:
         raise ValueError(f"{motion.source}: ground needs at least one foot target name")
-    offset = float(motion.positions[:, indices, 2].min())
+    feet = motion.positions[:, indices]
+    heights = feet[..., 2] if height_above is None else height_above(feet.reshape(-1, 3))
+    offset = float(np.min(heights))
     positions = motion.positions.copy()
     positions[..., 2] -= offset
     translations = None

@@ -1,7 +1,12 @@
 """Host preparation of one clip: resample, scale, ground, interaction mesh, initial guess.
 
     MotionData --resample--> solver rate --scale s = h_robot / h_source--> robot size
-               --ground--> lowest foot at z = 0 --Delaunay per frame--> C (T, K, K)
+               --ground--> lowest foot on the ground --Delaunay per frame--> C (T, K, K)
+
+On a terrain mesh the terrain is scaled by s too when terrain scaling is on (else it is taken
+as robot-sized already), the lowest foot is put on the terrain (its smallest signed distance
+becomes 0) and the scene points of the interaction mesh are terrain samples near each frame's
+keypoints instead of the flat-ground grid.
 """
 
 from __future__ import annotations
@@ -11,9 +16,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+import trimesh
+
 from . import mesh
 from .motion import MotionData, estimate_source_height, ground, resample, scale
 from .robot.mapping import KeypointMapping
+from .scene.samples import terrain_samples_per_frame
+from .scene.terrain import scale_terrain, terrain_distance
 from .solve.problem import ClipProblem, SolverConfig
 
 DEFAULT_HEIGHT_ESTIMATION = {"head": "Head", "feet": ["L_Foot", "R_Foot"], "head_top_offset": 0.12}
@@ -24,7 +33,9 @@ DEFAULT_BASE_ORIENTATION = {"pelvis": "Pelvis", "left_hip": "L_Hip", "right_hip"
 class PreparedClip:
     """A clip ready for the solver, and what preparing it found.
 
-    problem: unpadded ClipProblem (numpy); motion: the resampled, scaled, grounded source.
+    problem: unpadded ClipProblem (numpy); motion: the resampled, scaled, grounded source;
+    terrain: the terrain mesh as solved against (scaled by problem.terrain_scale), None on flat
+    ground; scene_points: (T, S, 3) the interaction mesh's scene points on a terrain, else None.
     """
 
     problem: ClipProblem
@@ -32,6 +43,8 @@ class PreparedClip:
     scale: float
     source_height: float
     ground_offset: float
+    terrain: trimesh.Trimesh | None = None
+    scene_points: np.ndarray | None = None
 
 
 def base_orientation_targets(
@@ -76,10 +89,15 @@ def prepare_clip(
     height_estimation: dict | None = None,
     base_orientation: dict | None = None,
     mesh_threads: int | None = None,
+    terrain: trimesh.Trimesh | None = None,
+    ground_plane: bool = True,
+    terrain_scaling: bool = False,
 ) -> PreparedClip:
     """Everything the solver needs for one clip, as numpy arrays (see ClipProblem).
 
     mesh_threads: threads for the per-frame Delaunay (default: one per core).
+    terrain: the terrain mesh (None: flat ground z = 0), with the floor z <= 0 added when
+    ground_plane; terrain_scaling: scale it by the source-to-robot factor about the origin.
     """
     height_cfg = {**DEFAULT_HEIGHT_ESTIMATION, **(height_estimation or {})}
     base_cfg = {**DEFAULT_BASE_ORIENTATION, **(base_orientation or {})}
@@ -88,9 +106,26 @@ def prepare_clip(
         motion, height_cfg["head"], height_cfg["feet"], height_cfg.get("head_top_offset", 0.12)
     )
     factor = float(robot_height) / float(source_height)
-    motion, offset = ground(scale(motion, factor), height_cfg["feet"])
+    terrain_scale = factor if terrain is not None and terrain_scaling else 1.0
+    if terrain is None:
+        motion, offset = ground(scale(motion, factor), height_cfg["feet"])
+        scene_points = None
+    else:
+        terrain = scale_terrain(terrain, terrain_scale) if terrain_scale != 1.0 else terrain
+        motion, offset = ground(
+            scale(motion, factor), height_cfg["feet"], lambda p: terrain_distance(terrain, p, ground_plane)
+        )
     keypoint_index = [motion.index_of(name) for name in mapping.target_names]
     keypoints = motion.positions[:, keypoint_index]  # (T, K, 3)
+    if terrain is not None:
+        scene_points = terrain_samples_per_frame(
+            terrain,
+            keypoints,
+            config.terrain_sample_points,
+            radius=config.terrain_sample_radius,
+            seed=0,
+            ground_plane=ground_plane,
+        )
     laplacian_sqrt = mesh.clip_laplacian_sqrt(
         keypoints,
         config.laplacian_weight,
@@ -98,6 +133,7 @@ def prepare_clip(
         config.ground_grid_margin,
         workers=mesh_threads,
         topology_interval=config.topology_interval,
+        scene_points=scene_points,
     )
     base_targets = base_orientation_targets(
         motion.positions, *(motion.index_of(base_cfg[k]) for k in ("pelvis", "left_hip", "right_hip", "spine"))
@@ -111,5 +147,6 @@ def prepare_clip(
         stance=stance_flags(motion, list(height_cfg["feet"]), config.stance_speed),
         valid=np.ones(motion.num_frames, bool),
         q_init=q_init,
+        terrain_scale=np.float64(terrain_scale),
     )
-    return PreparedClip(problem, motion, factor, float(source_height), float(offset))
+    return PreparedClip(problem, motion, factor, float(source_height), float(offset), terrain, scene_points)

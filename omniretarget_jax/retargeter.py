@@ -1,7 +1,9 @@
-"""The public retargeter: a robot, a scene (flat ground) and solver settings, over many clips.
+"""The public retargeter: a robot, a scene (flat ground or a terrain mesh) and solver
+settings, over many clips.
 
     OmniRetargeter(robot, mapping, ...).retarget(motion)
         = prepare_clip (host, numpy) -> pad to a bucket -> solve_clip (device, one jit per bucket)
+          [-> xyz_nudge (host) when penetration_resolver is "xyz_nudge"]
 """
 
 from __future__ import annotations
@@ -22,19 +24,23 @@ import numpy as np
 from .body.names import SMPLX_BODY_JOINTS
 from .motion import as_motion_data, resample
 from .batch import Preparer, retarget_batch
+from .post import FootStabilization, sole_probe_positions, xyz_nudge
 from .prepare import PreparedClip
 from .robot.kinematics import KeypointModel, make_keypoint_model
 from .robot.mapping import KeypointMapping, build_mapping
 from .robot.model import detect_robot_height, joint_info, load_robot_model, neutral_joint_pose
+from .scene.sdf import scaled_grid
+from .scene.terrain import Terrain, load_terrain, scale_terrain, terrain_grid
 from .solve.buckets import bucket_length, pad_problem, stack_problems, to_device
 from .solve.clip import MIN_LANES, initial_states, solve_clips, solve_frames
 from .solve.frame import FrameData
 from .solve.problem import ClipProblem, Scene, SolverConfig, solver_params
 from .solve.programs import cached_compile, model_digest
 
-# Profile "retargeting" keys that belong to later stages (terrain, contact), accepted here.
+# Profile "retargeting" keys that are not SolverConfig fields: the robot model and contact
+# model options, the xyz_nudge block, and the seed's collision_detection_threshold (candidate
+# margin of its convex programs; this solver has no such margin, so it is accepted and unused).
 SCENE_KEYS = {
-    "terrain_sample_points",
     "collision_detection_threshold",
     "replace_cylinders_with_capsules",
     "foot_stabilization",
@@ -91,8 +97,10 @@ class RetargetResult:
 class OmniRetargeter:
     """Retargets source motion onto one robot with the interaction-mesh objective.
 
-    robot_urdf_path: URDF or MJCF. terrain_mesh_path: None for flat ground at z = 0.
-    joint_mapping: source target name -> robot body name. robot_height: metres, detected from
+    robot_urdf_path: URDF or MJCF. terrain_mesh_path: a terrain mesh (.obj, .stl, .ply, .gltf,
+    .glb; metres, +Z up, in the source motion's world frame), None for flat ground at z = 0. A
+    closed (watertight) mesh is taken as solids standing on the floor z = 0, an open one as the
+    floor itself. joint_mapping: source target name -> robot body name. robot_height: metres, detected from
     the default pose when None. retargeting: solver settings (SolverConfig fields) and scene
     settings. link_offset_config: {body: [dx, dy, dz]} body-frame offsets of mapped points.
     """
@@ -109,15 +117,14 @@ class OmniRetargeter:
         retargeting=None,
         link_offset_config=None,
     ):
-        if terrain_mesh_path is not None:
-            raise ValueError(
-                f"terrain mesh {terrain_mesh_path}: only flat ground (terrain_mesh_path=None) "
-                "is supported in this version"
-            )
         if not joint_mapping:
             raise ValueError("joint_mapping is required: source target name -> robot body name")
         retargeting = dict(retargeting or {})
         self.config = solver_config_from(retargeting)
+        self.foot_stabilization = FootStabilization.from_dict(retargeting.get("foot_stabilization"))
+        self.terrain_path = None if terrain_mesh_path is None else str(terrain_mesh_path)
+        self.terrain = None if terrain_mesh_path is None else load_terrain(terrain_mesh_path)
+        self.ground_plane = True if self.terrain is None else bool(self.terrain.is_watertight)
         self.model = load_robot_model(
             robot_urdf_path,
             replace_cylinders_with_capsules=bool(retargeting.get("replace_cylinders_with_capsules", False)),
@@ -137,19 +144,28 @@ class OmniRetargeter:
         self.base_orientation = base_orientation
         self.neutral_joints = neutral_joint_pose(self.model)
         self.contact = None
-        if self.config.penetration_resolver == "hard_constraint":
+        if self.config.penetration_resolver in ("hard_constraint", "xyz_nudge"):
             from .robot.contact import build_contact_model
 
             self.contact = build_contact_model(self.model, retargeting.get("foot_bodies"))
+        hard = self.config.penetration_resolver == "hard_constraint"
         self.keypoints: KeypointModel = make_keypoint_model(
             self.model,
             list(self.mapping.body_names),
             self.mapping.offsets,
-            spheres=self.contact.spheres if self.contact else None,
-            probes=self.contact.probes if self.contact else None,
-            self_pairs=self.contact.self_pairs if self.contact else None,
+            spheres=self.contact.spheres if hard else None,
+            probes=self.contact.probes if hard else None,
+            self_pairs=self.contact.self_pairs if hard else None,
         )
-        self.scene = Scene()
+        self.grid = None
+        if self.terrain is not None:
+            self.grid = terrain_grid(
+                self.terrain,
+                self.ground_plane,
+                self.config.terrain_grid_spacing,
+                max_nodes=self.config.terrain_grid_max_nodes,
+            )
+        self.scene = Scene(grid=None if self.grid is None else jax.tree.map(jnp.asarray, self.grid))
         self.params = jax.tree.map(jnp.asarray, solver_params(self.config, self.joints.names))
         self._solvers = {}
         enable_compilation_cache()
@@ -175,8 +191,9 @@ class OmniRetargeter:
         return problems
 
     # -- retargeting -------------------------------------------------------------------------
-    def preparer(self) -> Preparer:
-        """The host-preparation step of this retargeter, as a picklable callable."""
+    def preparer(self, enable_terrain_scaling: bool = False) -> Preparer:
+        """The host-preparation step of this retargeter, as a picklable callable;
+        enable_terrain_scaling: the terrain is scaled by each clip's source-to-robot scale."""
         return Preparer(
             mapping=self.mapping,
             robot_height=self.robot_height,
@@ -185,11 +202,22 @@ class OmniRetargeter:
             source_target_names=self.source_target_names,
             height_estimation=self.height_estimation,
             base_orientation=self.base_orientation,
+            terrain=self.terrain,
+            ground_plane=self.ground_plane,
+            terrain_scaling=bool(enable_terrain_scaling),
         )
 
-    def prepare(self, motion, framerate: float | None = None) -> PreparedClip:
+    def prepare(self, motion, framerate: float | None = None, enable_terrain_scaling: bool = False) -> PreparedClip:
         """Host preparation of one clip (see prepare.prepare_clip)."""
-        return self.preparer()(as_motion_data(motion, target_names=self.source_target_names, framerate=framerate))
+        motion = as_motion_data(motion, target_names=self.source_target_names, framerate=framerate)
+        return self.preparer(enable_terrain_scaling)(motion)
+
+    def scaled_terrain(self, scale: float):
+        """The terrain mesh scaled by scale about the origin (a RetargetResult's scale when it
+        was retargeted with terrain scaling). Raises ValueError on flat ground."""
+        if self.terrain is None:
+            raise ValueError("no terrain mesh to scale: this retargeter is on flat ground")
+        return scale_terrain(self.terrain, scale)
 
     def clip_solver(self, num_frames: int):
         """The compiled solver of MIN_LANES clips of num_frames' bucket:
@@ -208,6 +236,7 @@ class OmniRetargeter:
                 stance=jax.ShapeDtypeStruct((lanes, length, 2), jnp.float32),
                 valid=jax.ShapeDtypeStruct((lanes, length), jnp.bool_),
                 q_init=jax.ShapeDtypeStruct((lanes, self.model.nq), jnp.float32),
+                terrain_scale=jax.ShapeDtypeStruct((lanes,), jnp.float32),
             )
             programs = Path(jax.config.jax_compilation_cache_dir) / "programs"
             args = (self.keypoints, self.params, self.scene, problem)
@@ -216,9 +245,13 @@ class OmniRetargeter:
             )
         return self._solvers[length]
 
-    def retarget(self, motion, framerate: float | None = None) -> RetargetResult:
+    def retarget(
+        self, motion, framerate: float | None = None, enable_terrain_scaling: bool = False
+    ) -> RetargetResult:
         """Retarget one clip: a MotionData, a DataSource, a (T, J, 3) array or a .npy path.
 
+        enable_terrain_scaling: scale the terrain mesh by the source-to-robot scale about the
+        origin, as the motion is (scaled_terrain(result.scale) is the mesh solved against).
         The host preparation runs in a thread while the solver for its length compiles.
         """
         started = time.perf_counter()
@@ -226,7 +259,7 @@ class OmniRetargeter:
         motion = resample(motion, self.config.framerate)  # prepare_clip keeps it as it is
         num_frames = motion.num_frames
         with ThreadPoolExecutor(1) as pool:
-            preparing = pool.submit(self.prepare, motion)
+            preparing = pool.submit(self.prepare, motion, None, enable_terrain_scaling)
             solver = self.clip_solver(num_frames)
             prepared = preparing.result()
         padded = pad_problem(prepared.problem, bucket_length(num_frames))
@@ -245,9 +278,13 @@ class OmniRetargeter:
         return retarget_batch(self, motions, **options)
 
     def result_from(self, qpos, diagnostics: dict, prepared: PreparedClip, timings: dict | None = None) -> RetargetResult:
-        """A RetargetResult from solver output rows (T, nq) of one clip."""
+        """A RetargetResult from solver output rows (T, nq) of one clip (after the xyz_nudge
+        post-process when that is the penetration resolver)."""
+        qpos = self._finish(np.asarray(qpos, dtype=np.float64))
+        if self.config.penetration_resolver == "xyz_nudge":
+            qpos = self.nudge(qpos, prepared)
         return RetargetResult(
-            qpos=self._finish(np.asarray(qpos, dtype=np.float64)),
+            qpos=qpos,
             framerate=self.config.framerate,
             scale=prepared.scale,
             joint_names=self.joints.names,
@@ -255,6 +292,18 @@ class OmniRetargeter:
             prepared=prepared,
             timings=dict(timings or {}),
         )
+
+    def nudge(self, qpos: np.ndarray, prepared: PreparedClip) -> np.ndarray:
+        """post.xyz_nudge of a solved clip (T, nq) on the terrain it was solved against, with
+        the profile's foot_stabilization settings: only the base translation moves."""
+        terrain = None
+        if self.grid is not None:
+            scale = float(prepared.problem.terrain_scale)
+            terrain = Terrain(prepared.terrain, scaled_grid(self.grid, scale), self.ground_plane)
+        probes = {name: points for name, _, points in self.contact.probes}
+        soles = sole_probe_positions(self.model, qpos, probes)
+        nudged, _ = xyz_nudge(qpos, soles, terrain, self.foot_stabilization, self.config.framerate)
+        return nudged
 
     def _finish(self, qpos: np.ndarray) -> np.ndarray:
         """Unit quaternions and joint limits exactly, in float64 (the device works in float32)."""
@@ -275,8 +324,9 @@ class OmniRetargeter:
         """The seed's API: (source_to_robot_scale, (T, 7 + DOF)) at the solver framerate.
 
         base_orientations (T, 4) wxyz and base_translations (T, 3) are attached to the motion
-        as its root orientations and translations. On flat ground enable_terrain_scaling has
-        nothing to scale. visualize_trajectory needs the viewer, which this version lacks.
+        as its root orientations and translations. enable_terrain_scaling scales the terrain
+        mesh with the motion (flat ground has nothing to scale). visualize_trajectory needs the
+        viewer, which this version lacks.
         """
         motion = as_motion_data(motion, target_names=self.source_target_names, framerate=framerate)
         if base_orientations is not None or base_translations is not None:
@@ -287,18 +337,26 @@ class OmniRetargeter:
             )
         if visualize_trajectory:
             warnings.warn("visualize_trajectory: no viewer in this version; nothing is shown", stacklevel=2)
-        result = self.retarget(motion)
+        result = self.retarget(motion, enable_terrain_scaling=enable_terrain_scaling)
         return result.scale, result.qpos
 
-    def retarget_stream(self, motion, framerate: float | None = None) -> Iterator[np.ndarray]:
+    def retarget_stream(
+        self, motion, framerate: float | None = None, enable_terrain_scaling: bool = False
+    ) -> Iterator[np.ndarray]:
         """Yield the solved configuration (7 + DOF,) of each frame as soon as it is solved.
 
         The clip is prepared whole first (scale and grounding need every frame); the frames are
-        then solved one jitted call each, with the same per-frame solve as retarget().
+        then solved one jitted call each, with the same per-frame solve as retarget(). The
+        xyz_nudge post-process needs the whole clip, so with that resolver the frames come out
+        after the last one is solved.
         """
-        prepared = self.prepare(motion, framerate)
+        if self.config.penetration_resolver == "xyz_nudge":
+            yield from self.retarget(motion, framerate, enable_terrain_scaling).qpos
+            return
+        prepared = self.prepare(motion, framerate, enable_terrain_scaling)
         problem = to_device(prepared.problem)
         params = self.params
+        scene = Scene(grid=self.scene.grid, scale=problem.terrain_scale)
         lanes = lambda a: jnp.stack([a] * MIN_LANES)  # noqa: E731 - see solve.clip.MIN_LANES
         states = initial_states(self.keypoints, lanes(problem.q_init))
         for t in range(prepared.problem.num_frames):
@@ -312,7 +370,7 @@ class OmniRetargeter:
             states, _ = solve_frames(
                 self.keypoints,
                 params,
-                self.scene,
+                scene,
                 frame,
                 states,
                 jnp.where(first, 0.0, params.smoothness).astype(jnp.float32),

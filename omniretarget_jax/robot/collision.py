@@ -424,33 +424,46 @@ def foot_sole_probes(
 # self-collision
 
 
-def adjacent_body_pairs(model: mujoco.MjModel) -> set[tuple[int, int]]:
+def adjacent_body_pairs(model: mujoco.MjModel, joints: int = 1) -> set[tuple[int, int]]:
     """Pairs (a, b), a < b, of robot bodies that may not be tested for self-collision: bodies
-    welded together (no joint between them) and bodies whose welded groups are parent and
-    child (one joint between them)."""
+    welded together (no joint between them) and bodies whose welded groups are at most `joints`
+    joints apart along the kinematic chain (1: parent and child; 2: also grandparent and
+    grandchild, e.g. the G1's pelvis and hip-roll link, whose motor housings touch whenever the
+    hip pitches)."""
     root = [_rigid_root(model, b) if b else 0 for b in range(model.nbody)]
+
+    def ancestors(group: int) -> list[int]:
+        """The welded group itself, then its parent group, ..., `joints` groups up."""
+        chain = [group]
+        for _ in range(joints):
+            parent = model.body_parentid[chain[-1]]
+            if not parent:
+                break
+            chain.append(root[parent])
+        return chain
+
+    up = {group: ancestors(group) for group in set(root[1:])}
     pairs = set()
     for a in range(1, model.nbody):
         for b in range(a + 1, model.nbody):
             ra, rb = root[a], root[b]
-            parent_a = root[model.body_parentid[ra]] if model.body_parentid[ra] else 0
-            parent_b = root[model.body_parentid[rb]] if model.body_parentid[rb] else 0
-            if ra == rb or parent_a == rb or parent_b == ra:
+            if ra in up[rb] or rb in up[ra]:
                 pairs.add((a, b))
     return pairs
 
 
 def self_collision_pairs(
-    spheres: RobotSpheres, model: mujoco.MjModel, margin: float = 0.0
+    spheres: RobotSpheres, model: mujoco.MjModel, margin: float = 0.0, joints: int = 2
 ) -> np.ndarray:
-    """(M, 2) int32 sphere index pairs (i < j) on non-adjacent bodies whose spheres are
-    separated by more than margin at the default pose (pairs overlapping at rest are left out).
+    """(M, 2) int32 sphere index pairs (i < j) on bodies that are not adjacent_body_pairs(model,
+    joints) and whose spheres are separated by more than margin at the default pose (pairs
+    overlapping at rest are left out).
     """
     data = default_pose_data(model)
     centers = sphere_world_centers(data, spheres)
     radii = np.asarray(spheres.radii)
     body = np.asarray(spheres.body_ids)
-    adjacent = adjacent_body_pairs(model)
+    adjacent = adjacent_body_pairs(model, joints)
     i, j = np.triu_indices(len(radii), k=1)
     gap = np.linalg.norm(centers[i] - centers[j], axis=-1) - radii[i] - radii[j]
     lo, hi = np.minimum(body[i], body[j]), np.maximum(body[i], body[j])

@@ -7,6 +7,8 @@ from omniretarget_jax.scene.sdf import (
     flat_ground_lookup,
     mesh_signed_distance,
     region_of_interest,
+    scaled_grid,
+    scaled_sdf_lookup,
     sdf_lookup,
 )
 from omniretarget_jax.scene.terrain import (
@@ -14,6 +16,8 @@ from omniretarget_jax.scene.terrain import (
     Terrain,
     load_terrain,
     scale_terrain,
+    terrain_distance,
+    terrain_grid,
     write_terrain,
 )
 
@@ -27,7 +31,11 @@ __all__ = [
     "mesh_signed_distance",
     "region_of_interest",
     "scale_terrain",
+    "scaled_grid",
+    "scaled_sdf_lookup",
     "sdf_lookup",
+    "terrain_distance",
+    "terrain_grid",
     "terrain_samples",
     "terrain_samples_per_frame",
     "write_terrain",

@@ -187,6 +187,31 @@ def sdf_lookup(grid: SdfGrid, points: jax.Array) -> tuple[jax.Array, jax.Array]:
     return distance, normal
 
 
+def scaled_sdf_lookup(grid: SdfGrid, points: jax.Array, scale) -> tuple[jax.Array, jax.Array]:
+    """Signed distance (...,) and unit normal (..., 3) of the grid's terrain scaled by scale
+    (> 0) about the world origin, at points (..., 3).
+
+    Scaling a solid by s scales its distances by s: sdf_s(p) = s * sdf(p / s), with normal
+    n_s(p) = n(p / s). The trilinear field and its extrapolation scale the same way, so this is
+    exactly sdf_lookup(scaled_grid(grid, s), p) (up to float rounding) without a copy of the
+    values: one grid serves every scale, and the scale can be traced data.
+    """
+    scale = jnp.asarray(scale, dtype=jnp.asarray(grid.values).dtype)
+    distance, normal = sdf_lookup(grid, jnp.asarray(points) / scale)
+    return scale * distance, normal
+
+
+def scaled_grid(grid: SdfGrid, scale: float) -> SdfGrid:
+    """The grid of the terrain scaled by scale (> 0) about the origin: origin, spacing and
+    values times scale (host arrays)."""
+    scale = np.float32(scale)
+    return SdfGrid(
+        origin=np.asarray(grid.origin, np.float32) * scale,
+        spacing=np.asarray(np.asarray(grid.spacing, np.float32) * scale),
+        values=np.asarray(grid.values, np.float32) * scale,
+    )
+
+
 def flat_ground_lookup(points: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Flat ground z = 0: signed distance z (...,) and normal (0, 0, 1) (..., 3)."""
     points = jnp.asarray(points)

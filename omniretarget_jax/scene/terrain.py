@@ -15,7 +15,14 @@ import jax
 import numpy as np
 import trimesh
 
-from .sdf import SdfGrid, build_sdf_grid, flat_ground_lookup, region_of_interest, sdf_lookup
+from .sdf import (
+    SdfGrid,
+    build_sdf_grid,
+    flat_ground_lookup,
+    mesh_signed_distance,
+    region_of_interest,
+    sdf_lookup,
+)
 
 TERRAIN_SUFFIXES = (".obj", ".stl", ".ply", ".gltf", ".glb")
 
@@ -92,6 +99,47 @@ def write_terrain(mesh: trimesh.Trimesh, path: str | Path) -> Path:
             os.unlink(tmp)
         raise
     return path
+
+
+def terrain_distance(mesh: trimesh.Trimesh | None, points: np.ndarray, ground_plane: bool) -> np.ndarray:
+    """Exact signed distance (N,) of points (..., 3) above a terrain (host, libigl): mesh None
+    is flat ground (z); ground_plane adds the floor z <= 0 to the mesh (min(sdf, z))."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if mesh is None:
+        return points[:, 2].copy()
+    distance, _ = mesh_signed_distance(mesh, points)
+    return np.minimum(distance, points[:, 2]) if ground_plane else distance
+
+
+def terrain_grid(
+    mesh: trimesh.Trimesh,
+    ground_plane: bool,
+    spacing: float = 0.02,
+    margin: float = 0.3,
+    max_nodes: int = 8_000_000,
+) -> SdfGrid:
+    """One SDF grid of a whole terrain: its bounding box (with the floor z = 0 when
+    ground_plane) grown by margin, at spacing h, coarsened to h' = h * c when the box would
+    need more than max_nodes nodes (c the smallest factor that fits, node count ~ V / h'^3).
+
+    Interpolation error inside the box: at most h' * sqrt(3) / 2 (at edges and corners; exact
+    on planar parts, see sdf.py), 1.73 cm at h' = 2 cm, 0.87 cm at 1 cm. Outside the box the
+    lookup extrapolates along the normal at the box face, which is exact for the floor that
+    continues around the terrain (margin > 0 keeps the terrain's edges off the box faces).
+    """
+    if not (spacing > 0 and margin >= 0 and max_nodes >= 8):
+        raise ValueError(
+            f"terrain grid needs spacing > 0, margin >= 0, max_nodes >= 8; got {spacing}, {margin}, {max_nodes}"
+        )
+    lower, upper = np.array(mesh.bounds[0], float), np.array(mesh.bounds[1], float)
+    if ground_plane:
+        lower[2], upper[2] = min(lower[2], 0.0), max(upper[2], 0.0)
+    lower, upper = lower - margin, upper + margin
+    h = float(spacing)
+    while np.prod(np.ceil((upper - lower) / h) + 1) > max_nodes:
+        h *= 1.05
+    lower, upper = region_of_interest(np.stack([lower, upper]), 0.0, h)
+    return build_sdf_grid(mesh, lower, upper, h, ground_plane=ground_plane)
 
 
 @dataclass(frozen=True, eq=False)

@@ -41,6 +41,7 @@ def pad_problem(problem: ClipProblem, length: int) -> ClipProblem:
         stance=pad(problem.stance),
         valid=np.concatenate([np.asarray(problem.valid), np.zeros(length - num_frames, bool)]),
         q_init=np.asarray(problem.q_init),
+        terrain_scale=np.asarray(problem.terrain_scale),
     )
 
 

@@ -34,6 +34,7 @@ def solve_clip(km: KeypointModel, params: SolverParams, scene: Scene, problem: C
 
     Padded frames (valid False) repeat the previous configuration and report zeros.
     """
+    scene = Scene(grid=scene.grid, scale=problem.terrain_scale)
     smoothness, iterations = frame_settings(params, problem.targets.shape[0], problem.q_init.dtype)
     stance = problem.stance * (jnp.arange(problem.targets.shape[0]) > 0)[:, None]
 

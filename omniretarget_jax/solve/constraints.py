@@ -1,11 +1,14 @@
 """Inequality constraints g(q) >= 0 of one frame and their augmented-Lagrangian terms.
 
-Constraints (each switched by a 0/1 weight in SolverParams):
+Constraints (each family switched by a 0/1 weight in SolverParams):
 - non-penetration, one per collision sphere s:  g = sdf(c_s) - r_s + tol_pen;
 - foot sticking, four per sole probe p of a foot in stance:  tol_stick -+ (xy_p - xy_p,prev);
-- self-collision, one per sphere pair (i, j) on non-adjacent bodies:
-  g = |c_i - c_j| - r_i - r_j + tol_self; only the `SELF_CANDIDATES` closest pairs of a frame
-  get Jacobian rows (the others are far from touching).
+- self-collision, one per candidate sphere pair (i, j) on non-adjacent bodies:
+  g = |c_i - c_j| - r_i - r_j + tol_self. The C = `SELF_CANDIDATES` candidates of a frame are
+  the pairs with the smallest gaps at the previous frame's solution (`self_candidates`): one
+  top-k over all Q pairs per frame instead of one per iteration (G1: Q = 5310 pairs of 114
+  spheres). A pair is missed only when C other pairs are closer than it at the previous frame
+  and it closes that gap within one frame (1/30 s).
 
 Augmented Lagrangian for g >= 0 with multipliers mu >= 0 and penalty rho (method of multipliers):
 
@@ -21,38 +24,62 @@ import jax
 import jax.numpy as jnp
 
 from ..robot.kinematics import KeypointModel
+from ..scene.sdf import scaled_sdf_lookup
 from .problem import Scene, SolverParams
 
-SELF_CANDIDATES = 24
+SELF_CANDIDATES = 32
 
 
 def scene_distance(scene: Scene, points: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Signed distance (...,) above the scene and its unit normal (..., 3) at points (..., 3)."""
+    """Signed distance (...,) above the scene and its unit normal (..., 3) at points (..., 3):
+    flat ground analytically (z, (0, 0, 1)), a terrain by its grid scaled by scene.scale."""
     if scene.grid is None:
         up = jnp.broadcast_to(jnp.asarray([0.0, 0.0, 1.0], points.dtype), points.shape)
         return points[..., 2], up
-    from ..scene.sdf import sdf_lookup
+    return scaled_sdf_lookup(scene.grid, points, scene.scale)
 
-    return sdf_lookup(scene.grid, points)
+
+def num_candidates(km: KeypointModel) -> int:
+    """C: self-collision pairs constrained per frame."""
+    return min(SELF_CANDIDATES, km.self_pairs.shape[0])
 
 
 def num_constraints(km: KeypointModel) -> int:
-    """M: spheres + 4 per probe + self-collision pairs."""
-    return km.num_spheres + 4 * km.probe_foot.shape[0] + km.self_pairs.shape[0]
+    """M: spheres + 4 per probe + self-collision candidates."""
+    return km.num_spheres + 4 * km.probe_foot.shape[0] + num_candidates(km)
 
 
-def evaluate(km: KeypointModel, params: SolverParams, scene: Scene, points, jac, probe_prev, stance):
-    """All constraint values g (M,), their switches (M,) and the Jacobian rows G (R, nv) of the
-    rows that can be active, with their indices (R,) into the M constraints.
+def self_candidates(km: KeypointModel, points: jax.Array) -> jax.Array:
+    """(C,) int32 indices into km.self_pairs of the pairs with the smallest gaps at points (N, 3)."""
+    k, s = km.num_keypoints, km.num_spheres
+    centres = points[k : k + s]
+    i, j = km.self_pairs[:, 0], km.self_pairs[:, 1]
+    gap = jnp.linalg.norm(centres[i] - centres[j], axis=-1) - km.sphere_radii[i] - km.sphere_radii[j]
+    return jax.lax.top_k(-gap, num_candidates(km))[1].astype(jnp.int32)
+
+
+def carried_multipliers(km: KeypointModel, multipliers, old, new) -> jax.Array:
+    """Multipliers (M,) for the candidate pairs new (C,), taken over from those of old (C,):
+    a pair keeps its multiplier while it stays a candidate, a new candidate starts at 0."""
+    c = num_candidates(km)
+    head, tail = multipliers[: multipliers.shape[0] - c], multipliers[multipliers.shape[0] - c :]
+    same = (new[:, None] == old[None, :]).astype(multipliers.dtype)  # (C, C)
+    return jnp.concatenate([head, same @ tail])
+
+
+def evaluate(km: KeypointModel, params: SolverParams, scene: Scene, points, jac, probe_prev, stance, candidates):
+    """All constraint values g (M,), their switches (M,) and Jacobian G (M, nv).
 
     points (N, 3), jac (N, 3, nv): all tracked points; probe_prev (P, 2) the sole probes' xy on
-    the previous frame; stance (2,) 1.0 for a foot in stance.
+    the previous frame; stance (2,) 1.0 for a foot in stance; candidates (C,) the self-collision
+    pairs of this frame (self_candidates). Row Jacobians are multiply-and-sum rather than
+    batched dot products, which XLA's CPU backend runs one tiny product at a time.
     """
     k, s = km.num_keypoints, km.num_spheres
     centres, centre_jac = points[k : k + s], jac[k : k + s]
     distance, normal = scene_distance(scene, centres)
     g_pen = distance - km.sphere_radii + params.penetration_tolerance
-    jac_pen = jnp.einsum("si,siv->sv", normal, centre_jac)
+    jac_pen = jnp.sum(normal[:, :, None] * centre_jac, axis=1)  # (S, nv)
 
     probes, probe_jac = points[k + s :, :2], jac[k + s :, :2]
     delta = probes - probe_prev  # (P, 2)
@@ -60,14 +87,13 @@ def evaluate(km: KeypointModel, params: SolverParams, scene: Scene, points, jac,
     jac_stick = jnp.concatenate([-probe_jac, probe_jac]).reshape(-1, jac.shape[-1])
     on_stick = jnp.tile(jnp.repeat(stance[km.probe_foot], 2), 2) * params.use_sticking  # as g_stick
 
-    i, j = km.self_pairs[:, 0], km.self_pairs[:, 1]
+    pairs = km.self_pairs[candidates]  # (C, 2)
+    i, j = pairs[:, 0], pairs[:, 1]
     between = centres[i] - centres[j]
     gap = jnp.linalg.norm(between, axis=-1)
     g_self = gap - km.sphere_radii[i] - km.sphere_radii[j] + params.self_collision_tolerance
-    count = min(SELF_CANDIDATES, g_self.shape[0])
-    _, nearest = jax.lax.top_k(-g_self, count)
-    direction = between[nearest] / jnp.maximum(gap[nearest], 1e-9)[:, None]
-    jac_self = jnp.einsum("qi,qiv->qv", direction, centre_jac[i[nearest]] - centre_jac[j[nearest]])
+    direction = between / jnp.maximum(gap, 1e-9)[:, None]
+    jac_self = jnp.sum(direction[:, :, None] * (centre_jac[i] - centre_jac[j]), axis=1)  # (C, nv)
 
     g = jnp.concatenate([g_pen, g_stick, g_self])
     switches = jnp.concatenate([
@@ -75,9 +101,7 @@ def evaluate(km: KeypointModel, params: SolverParams, scene: Scene, points, jac,
         on_stick,
         jnp.full(g_self.shape, params.use_self_collision),
     ]).astype(g.dtype)
-    rows = jnp.concatenate([jnp.arange(s + g_stick.shape[0]), s + g_stick.shape[0] + nearest])
-    jac_rows = jnp.concatenate([jac_pen, jac_stick, jac_self])
-    return g, switches, rows, jac_rows
+    return g, switches, jnp.concatenate([jac_pen, jac_stick, jac_self])
 
 
 def penalty(g, switches, multipliers, rho):

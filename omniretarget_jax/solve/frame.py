@@ -12,7 +12,8 @@ the joints into their limits and keeps the step only if the merit fell by a rela
 (more than float32 round-off); lambda grows tenfold after a rejected step and shrinks tenfold
 after a kept one, never below `damping`. Then the multipliers take their update
 mu <- max(0, mu - rho g). With every constraint switched off the merit is E, which never
-increases.
+increases. After the last iteration the self-collision candidates of the next frame are picked
+at the solution (constraints.self_candidates) and the multipliers carried over to them.
 """
 
 from __future__ import annotations
@@ -43,12 +44,13 @@ class FrameData:
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class FrameState:
-    """What one frame hands the next: q (nq,), the sole probes' xy (P, 2) at q, and the
-    constraint multipliers (M,)."""
+    """What one frame hands the next: q (nq,), the sole probes' xy (P, 2) at q, the
+    constraint multipliers (M,) and the self-collision candidate pairs (C,) for the next frame."""
 
     q: jax.Array
     probes: jax.Array
     multipliers: jax.Array
+    candidates: jax.Array
 
 
 def retract(q: jax.Array, dq: jax.Array) -> jax.Array:
@@ -73,10 +75,12 @@ def frame_energy(points, q, q_prev, targets, laplacian_sqrt, base_quat_target, p
 
 
 def initial_state(km: KeypointModel, q: jax.Array) -> FrameState:
-    """The state before the first frame: q, its sole probes, zero multipliers."""
+    """The state before the first frame: q, its sole probes, zero multipliers, the
+    self-collision candidates at q."""
     points, _ = forward_points(km, q)
     probes = points[km.num_keypoints + km.num_spheres :, :2]
-    return FrameState(q, probes, jnp.zeros(constraints.num_constraints(km), q.dtype))
+    multipliers = jnp.zeros(constraints.num_constraints(km), q.dtype)
+    return FrameState(q, probes, multipliers, constraints.self_candidates(km, points))
 
 
 def solve_frame(
@@ -100,27 +104,27 @@ def solve_frame(
         objective = frame_energy(
             points[:k], q, q_prev, frame.targets, frame.laplacian_sqrt, frame.base_quat_target, params, smoothness
         )
-        g, switches, rows, jac_rows = constraints.evaluate(
-            km, params, scene, points, jac, state.probes, frame.stance
+        g, switches, jac_g = constraints.evaluate(
+            km, params, scene, points, jac, state.probes, frame.stance, state.candidates
         )
         merit = objective + constraints.penalty(g, switches, multipliers, rho)
-        return objective, merit, (g, switches, rows, jac_rows)
+        return objective, merit, (g, switches, jac_g)
 
     nv = q_prev.shape[0] - 1
 
     def step(i, carry):
         q, points, jac, objective, merit, cons, multipliers, lam, accepted, e_initial = carry
-        g, switches, rows, jac_rows = cons
+        g, switches, jac_g = cons
         jl = jnp.einsum("kl,ldv->kdv", frame.laplacian_sqrt, jac[:k]).reshape(-1, nv)
         rl = (frame.laplacian_sqrt @ (points[:k] - frame.targets)).reshape(-1)
         diff = difference(q, q_prev)
         orient = quat_log(quat_multiply(q[3:7], quat_conjugate(frame.base_quat_target)))
         diag = smoothness * jnp.ones(nv)
         diag = diag.at[3:6].add(params.orientation).at[6:].add(params.joint_prior)
-        excess = switches[rows] * jnp.maximum(0.0, multipliers[rows] - rho * g[rows])
+        excess = switches * jnp.maximum(0.0, multipliers - rho * g)
         active = (excess > 0).astype(q.dtype)
-        a = jl.T @ jl + jnp.diag(diag) + 0.5 * rho * (jac_rows.T * active) @ jac_rows
-        b = jl.T @ rl + smoothness * diff - 0.5 * jac_rows.T @ excess
+        a = jl.T @ jl + jnp.diag(diag) + 0.5 * rho * (jac_g.T * active) @ jac_g
+        b = jl.T @ rl + smoothness * diff - 0.5 * jac_g.T @ excess
         b = b.at[3:6].add(params.orientation * orient).at[6:].add(params.joint_prior * q[7:])
         theta = q[7:]
         held = ((theta <= km.lower) & (b[6:] > 0)) | ((theta >= km.upper) & (b[6:] < 0))
@@ -138,7 +142,7 @@ def solve_frame(
         q, points, jac, objective, cons = pick(
             (q_new, points_new, jac_new, objective_new, cons_new), (q, points, jac, objective, cons)
         )
-        g, switches, _, _ = cons
+        g, switches, _ = cons
         multipliers = constraints.updated_multipliers(g, switches, multipliers, rho)
         merit = objective + constraints.penalty(g, switches, multipliers, rho)
         return (
@@ -168,12 +172,14 @@ def solve_frame(
     q, points, _, objective, _, cons, multipliers, _, accepted, e_initial = jax.lax.fori_loop(
         0, iterations + 1, step, carry
     )
-    g, switches, _, _ = cons
+    g, switches, _ = cons
     probes = points[k + km.num_spheres :, :2]
+    candidates = constraints.self_candidates(km, points)
+    multipliers = constraints.carried_multipliers(km, multipliers, state.candidates, candidates)
     diagnostics = {
         "energy_initial": e_initial,
         "energy": objective,
         "accepted": accepted,
         "violation": constraints.violation(g, switches),
     }
-    return FrameState(q, probes, multipliers), diagnostics
+    return FrameState(q, probes, multipliers, candidates), diagnostics

@@ -23,6 +23,8 @@ class ClipProblem:
                       on the frame before), else 0.0.
     valid:            (T,) bool, False on padded frames.
     q_init:           (nq,) first-frame initial guess.
+    terrain_scale:    () the factor s the scene's terrain is scaled by about the origin for
+                      this clip (1.0 unless terrain scaling is on; flat ground ignores it).
     """
 
     targets: jax.Array | np.ndarray
@@ -31,6 +33,7 @@ class ClipProblem:
     stance: jax.Array | np.ndarray
     valid: jax.Array | np.ndarray
     q_init: jax.Array | np.ndarray
+    terrain_scale: jax.Array | np.ndarray
 
     @property
     def num_frames(self) -> int:
@@ -72,10 +75,17 @@ class SolverParams:
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class Scene:
-    """What the robot stands on: grid None for flat ground at z = 0, else a terrain's
-    scene.sdf.SdfGrid."""
+    """What the robot stands on: grid None for flat ground at z = 0, else the SdfGrid of the
+    unscaled terrain (scene.terrain.terrain_grid), looked up as the terrain scaled by scale
+    about the origin (scene.sdf.scaled_sdf_lookup): one grid, so one compiled program, serves
+    every clip on a terrain whatever its scale. solve_clip sets scale from the clip's
+    ClipProblem.terrain_scale."""
 
     grid: object = None
+    scale: jax.Array | np.ndarray = np.float32(1.0)
+
+
+PENETRATION_RESOLVERS = ("none", "hard_constraint", "xyz_nudge")
 
 
 @dataclass(frozen=True)
@@ -84,10 +94,16 @@ class SolverConfig:
 
     laplacian_weight is w_i for every interaction-mesh vertex; joint_prior_weights maps joint
     names to prior weights toward 0 (names absent from the robot are ignored).
-    penetration_resolver: "none" (the interaction-mesh objective and joint limits only) or
+    penetration_resolver: "none" (the interaction-mesh objective and joint limits only),
     "hard_constraint" (non-penetration, foot sticking and self-collision constraints in the
-    solve, through an augmented Lagrangian; still being tuned, see the README).
+    solve, through an augmented Lagrangian) or "xyz_nudge" (the solve of "none", then the
+    base-translation post-process of post.py).
     stance_speed: a source toe slower than this (m/s) is in stance.
+    terrain_sample_points: scene points of the interaction mesh on a terrain mesh (reference:
+    100), seeded area-weighted samples within terrain_sample_radius (m, horizontal) of a
+    frame's keypoints (scene/samples.py); flat ground uses the ground grid instead.
+    terrain_grid_spacing, terrain_grid_max_nodes: the terrain's SDF grid (scene.terrain.
+    terrain_grid): node spacing (m), coarsened so that the grid has at most this many nodes.
     """
 
     laplacian_weight: float = 10.0
@@ -109,15 +125,21 @@ class SolverConfig:
     sticking_tolerance: float = 0.001
     self_collision_tolerance: float = 0.005
     self_collision: bool = True
+    foot_sticking: bool = True
     stance_speed: float = 0.3
     constraint_penalty: float = 1000.0
+    terrain_sample_points: int = 100
+    terrain_sample_radius: float = 0.5
+    terrain_grid_spacing: float = 0.01
+    terrain_grid_max_nodes: int = 8_000_000
 
 
 def solver_params(config: SolverConfig, joint_names: tuple[str, ...]) -> SolverParams:
     """SolverParams (float32, int32) for a robot with these joints from a SolverConfig."""
-    if config.penetration_resolver not in ("none", "hard_constraint"):
+    if config.penetration_resolver not in PENETRATION_RESOLVERS:
         raise ValueError(
-            f"penetration_resolver must be 'none' or 'hard_constraint', got {config.penetration_resolver!r}"
+            f"penetration_resolver must be one of {', '.join(PENETRATION_RESOLVERS)}, "
+            f"got {config.penetration_resolver!r}"
         )
     hard = config.penetration_resolver == "hard_constraint"
     prior = np.zeros(len(joint_names), np.float32)
@@ -133,7 +155,7 @@ def solver_params(config: SolverConfig, joint_names: tuple[str, ...]) -> SolverP
         iterations=np.int32(config.iterations),
         first_frame_iterations=np.int32(config.first_frame_iterations),
         use_penetration=np.float32(hard),
-        use_sticking=np.float32(hard),
+        use_sticking=np.float32(hard and config.foot_sticking),
         use_self_collision=np.float32(hard and config.self_collision),
         penetration_tolerance=np.float32(config.penetration_tolerance),
         sticking_tolerance=np.float32(config.sticking_tolerance),
