@@ -31,12 +31,19 @@ SELF_CANDIDATES = 32
 
 
 def scene_distance(scene: Scene, points: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Signed distance (...,) above the scene and its unit normal (..., 3) at points (..., 3):
-    flat ground analytically (z, (0, 0, 1)), a terrain by its grid scaled by scene.scale."""
+    """Signed distance (S,) above the scene and its gradient (S, 3) at points (S, 3): flat
+    ground analytically (z, (0, 0, 1)), a terrain by its grid scaled by scene.scale.
+
+    The gradient is the exact derivative of the interpolated distance (not its normalised
+    direction): near the terrain's edges the trilinear field's gradient is shorter than 1 and
+    turns from cell to cell, and a Gauss-Newton model built on the unit normal there predicts
+    decreases that the merit does not show, so every step would be rejected.
+    """
     if scene.grid is None:
         up = jnp.broadcast_to(jnp.asarray([0.0, 0.0, 1.0], points.dtype), points.shape)
         return points[..., 2], up
-    return scaled_sdf_lookup(scene.grid, points, scene.scale)
+    distance = lambda p: scaled_sdf_lookup(scene.grid, p, scene.scale)[0]  # noqa: E731
+    return jax.vmap(jax.value_and_grad(distance))(points)
 
 
 def num_candidates(km: KeypointModel) -> int:
@@ -77,9 +84,9 @@ def evaluate(km: KeypointModel, params: SolverParams, scene: Scene, points, jac,
     """
     k, s = km.num_keypoints, km.num_spheres
     centres, centre_jac = points[k : k + s], jac[k : k + s]
-    distance, normal = scene_distance(scene, centres)
+    distance, gradient = scene_distance(scene, centres)
     g_pen = distance - km.sphere_radii + params.penetration_tolerance
-    jac_pen = jnp.sum(normal[:, :, None] * centre_jac, axis=1)  # (S, nv)
+    jac_pen = jnp.sum(gradient[:, :, None] * centre_jac, axis=1)  # (S, nv)
 
     probes, probe_jac = points[k + s :, :2], jac[k + s :, :2]
     delta = probes - probe_prev  # (P, 2)

@@ -6,11 +6,17 @@ Objective of configuration q at one frame (mesh.py gives C, S):
     E(q) = |C (P(q) - S)|^2 + w_s |q - q_prev|^2 + w_o |log(R(q) R_t^T)|^2 + sum_j w_j theta_j^2
 
 and the merit function E(q) + psi(g(q), mu). Each iteration linearises the tracked points,
-P(q + dq) ~ P(q) + J dq, solves (A + lambda I) dq = -b over the free coordinates (a joint at a
-limit whose gradient pushes outward is held), scales dq to |dq| <= max_step, retracts, clips
+P(q + dq) ~ P(q) + J dq, and the constraints, g(q + dq) ~ g + G dq, solves (A + lambda I) dq = -b
+over the free coordinates (a joint at a limit whose gradient pushes outward is held), scales dq
+to |dq| <= max_step, retracts, clips
 the joints into their limits and keeps the step only if the merit fell by a relative 1e-5
 (more than float32 round-off); lambda grows tenfold after a rejected step and shrinks tenfold
-after a kept one, never below `damping`. Then the multipliers take their update
+after a kept one, never below `damping`. psi is piecewise quadratic: constraint i enters A and
+b only where mu_i - rho g_i(q + dq) > 0. The system is solved twice, first with the constraints
+active at q, then with those the first step makes active: a constraint that is satisfied but
+would be crossed (a stance foot's 1 mm band, a sphere just above the ground) is then in the
+model, and the step stops at it instead of overshooting and being rejected. The multipliers
+take their update
 mu <- max(0, mu - rho g). With every constraint switched off the merit is E, which never
 increases. After the last iteration the self-collision candidates of the next frame are picked
 at the solution (constraints.self_candidates) and the multipliers carried over to them.
@@ -121,18 +127,26 @@ def solve_frame(
         orient = quat_log(quat_multiply(q[3:7], quat_conjugate(frame.base_quat_target)))
         diag = smoothness * jnp.ones(nv)
         diag = diag.at[3:6].add(params.orientation).at[6:].add(params.joint_prior)
-        excess = switches * jnp.maximum(0.0, multipliers - rho * g)
-        active = (excess > 0).astype(q.dtype)
-        a = jl.T @ jl + jnp.diag(diag) + 0.5 * rho * (jac_g.T * active) @ jac_g
-        b = jl.T @ rl + smoothness * diff - 0.5 * jac_g.T @ excess
+        a = jl.T @ jl + jnp.diag(diag)
+        b = jl.T @ rl + smoothness * diff
         b = b.at[3:6].add(params.orientation * orient).at[6:].add(params.joint_prior * q[7:])
-        theta = q[7:]
-        held = ((theta <= km.lower) & (b[6:] > 0)) | ((theta >= km.upper) & (b[6:] < 0))
-        free = jnp.concatenate([jnp.ones(6, bool), ~held]).astype(a.dtype)
-        a_free = a * free[:, None] * free[None, :] + jnp.diag(1.0 - free) + lam * jnp.eye(nv)
-        dq = -jnp.linalg.solve(a_free, b * free)
-        norm = jnp.linalg.norm(dq)
-        dq = dq * jnp.minimum(1.0, params.max_step / jnp.maximum(norm, 1e-12)) * (i > 0)
+        pull = multipliers - rho * g  # psi's force on each constraint, where it is active
+
+        def bounded_step(active):
+            """The damped step of the model with these constraints (M,) active, |dq| bounded."""
+            a_c = a + 0.5 * rho * (jac_g.T * active) @ jac_g
+            b_c = b - 0.5 * jac_g.T @ (active * pull)
+            theta = q[7:]
+            held = ((theta <= km.lower) & (b_c[6:] > 0)) | ((theta >= km.upper) & (b_c[6:] < 0))
+            free = jnp.concatenate([jnp.ones(6, bool), ~held]).astype(a.dtype)
+            a_free = a_c * free[:, None] * free[None, :] + jnp.diag(1.0 - free) + lam * jnp.eye(nv)
+            dq = -jnp.linalg.solve(a_free, b_c * free)
+            norm = jnp.linalg.norm(dq)
+            return dq * jnp.minimum(1.0, params.max_step / jnp.maximum(norm, 1e-12)) * (i > 0)
+
+        dq = bounded_step(switches * (pull > 0))
+        if g.shape[0]:  # active set of the linearised step, then its step (see the docstring)
+            dq = bounded_step(switches * (pull - rho * (jac_g @ dq) > 0))
         q_new = retract(q, dq)
         q_new = q_new.at[7:].set(jnp.clip(q_new[7:], km.lower, km.upper))
         points_new, jac_new = forward_points(km, q_new)
@@ -143,7 +157,9 @@ def solve_frame(
             (q_new, points_new, jac_new, objective_new, cons_new), (q, points, jac, objective, cons)
         )
         g, switches, _ = cons
-        multipliers = constraints.updated_multipliers(g, switches, multipliers, rho)
+        update = (i > 0) & (i < iterations) & (i % params.multiplier_interval == 0)
+        updated = constraints.updated_multipliers(g, switches, multipliers, rho)
+        multipliers = jnp.where(update, updated, multipliers)
         merit = objective + constraints.penalty(g, switches, multipliers, rho)
         return (
             q,
@@ -173,6 +189,7 @@ def solve_frame(
         0, iterations + 1, step, carry
     )
     g, switches, _ = cons
+    multipliers = constraints.updated_multipliers(g, switches, multipliers, rho)
     probes = points[k + km.num_spheres :, :2]
     candidates = constraints.self_candidates(km, points)
     multipliers = constraints.carried_multipliers(km, multipliers, state.candidates, candidates)

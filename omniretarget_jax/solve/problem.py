@@ -54,6 +54,8 @@ class SolverParams:
     use_penetration, use_sticking, use_self_collision: 1.0 switches a constraint family on.
     penetration_tolerance, sticking_tolerance, self_collision_tolerance: metres.
     constraint_penalty: rho of the augmented Lagrangian.
+    multiplier_interval: the multipliers are updated every this many iterations within a
+    frame, and after its last iteration.
     """
 
     smoothness: jax.Array
@@ -70,6 +72,7 @@ class SolverParams:
     sticking_tolerance: jax.Array
     self_collision_tolerance: jax.Array
     constraint_penalty: jax.Array
+    multiplier_interval: jax.Array
 
 
 @jax.tree_util.register_dataclass
@@ -128,6 +131,7 @@ class SolverConfig:
     foot_sticking: bool = True
     stance_speed: float = 0.3
     constraint_penalty: float = 1000.0
+    multiplier_interval: int = 1000
     terrain_sample_points: int = 100
     terrain_sample_radius: float = 0.5
     terrain_grid_spacing: float = 0.01
@@ -161,4 +165,5 @@ def solver_params(config: SolverConfig, joint_names: tuple[str, ...]) -> SolverP
         sticking_tolerance=np.float32(config.sticking_tolerance),
         self_collision_tolerance=np.float32(config.self_collision_tolerance),
         constraint_penalty=np.float32(config.constraint_penalty),
+        multiplier_interval=np.int32(config.multiplier_interval),
     )
