@@ -358,7 +358,7 @@ class OmniRetargeter:
         params = self.params
         scene = Scene(grid=self.scene.grid, scale=problem.terrain_scale)
         lanes = lambda a: jnp.stack([a] * MIN_LANES)  # noqa: E731 - see solve.clip.MIN_LANES
-        states = initial_states(self.keypoints, lanes(problem.q_init))
+        states = initial_states(self.keypoints, scene, lanes(problem.q_init))
         for t in range(prepared.problem.num_frames):
             first = t == 0
             frame = FrameData(

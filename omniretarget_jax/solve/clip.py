@@ -48,7 +48,7 @@ def solve_clip(km: KeypointModel, params: SolverParams, scene: Scene, problem: C
 
     frames = FrameData(problem.targets, problem.laplacian_sqrt, problem.base_quat_target, stance)
     inputs = (frames, problem.valid, smoothness, iterations)
-    _, (trajectory, diagnostics) = jax.lax.scan(body, initial_state(km, problem.q_init), inputs)
+    _, (trajectory, diagnostics) = jax.lax.scan(body, initial_state(km, scene, problem.q_init), inputs)
     return trajectory, diagnostics
 
 
@@ -67,6 +67,6 @@ def solve_frames(km: KeypointModel, params: SolverParams, scene: Scene, frames: 
 
 
 @jax.jit
-def initial_states(km: KeypointModel, q_init: jax.Array) -> FrameState:
+def initial_states(km: KeypointModel, scene: Scene, q_init: jax.Array) -> FrameState:
     """initial_state over a leading lane axis of q_init (B, nq)."""
-    return jax.vmap(initial_state, in_axes=(None, 0))(km, q_init)
+    return jax.vmap(initial_state, in_axes=(None, None, 0))(km, scene, q_init)

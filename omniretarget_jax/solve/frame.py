@@ -80,9 +80,26 @@ def frame_energy(points, q, q_prev, targets, laplacian_sqrt, base_quat_target, p
     return laplacian + smoothness * smooth + params.orientation * orientation + prior
 
 
-def initial_state(km: KeypointModel, q: jax.Array) -> FrameState:
-    """The state before the first frame: q, its sole probes, zero multipliers, the
-    self-collision candidates at q."""
+def lifted_out(km: KeypointModel, scene: Scene, q: jax.Array, steps: int = 3) -> jax.Array:
+    """q (nq,) with the base raised until no collision sphere is below the scene: z += the
+    deepest sphere's depth, a few fixed-point steps (one is exact on flat ground and flat
+    tops). A first-frame guess inside a terrain (the source standing on a box, the robot's
+    straight legs reaching into it) would otherwise start the solve where the distance's
+    gradient points sideways out of the box, and the first frame could settle inside it."""
+    if km.num_spheres == 0:
+        return q
+    k = km.num_keypoints
+    for _ in range(steps):
+        points, _ = forward_points(km, q)
+        distance, _ = constraints.scene_distance(scene, points[k : k + km.num_spheres])
+        q = q.at[2].add(jnp.maximum(0.0, -jnp.min(distance - km.sphere_radii)))
+    return q
+
+
+def initial_state(km: KeypointModel, scene: Scene, q: jax.Array) -> FrameState:
+    """The state before the first frame: q lifted out of the scene (lifted_out), its sole
+    probes, zero multipliers, the self-collision candidates at q."""
+    q = lifted_out(km, scene, q)
     points, _ = forward_points(km, q)
     probes = points[km.num_keypoints + km.num_spheres :, :2]
     multipliers = jnp.zeros(constraints.num_constraints(km), q.dtype)
