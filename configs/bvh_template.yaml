@@ -13,5 +13,5 @@ strip_prefix: true
 source: bvh
 # Optional: the clip's frame rate, overriding 1 / Frame Time.
 framerate: null
-# Optional: terrain mesh (flat ground when null; only flat ground is supported for now).
+# Optional: terrain mesh (.obj, .stl, .ply, .gltf, .glb; flat ground when null).
 terrain: null

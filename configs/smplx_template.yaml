@@ -14,5 +14,5 @@ betas: null
 source: smplx
 # Optional: the clip's frame rate, overriding the file's.
 framerate: null
-# Optional: terrain mesh (flat ground when null; only flat ground is supported for now).
+# Optional: terrain mesh (.obj, .stl, .ply, .gltf, .glb; flat ground when null).
 terrain: null

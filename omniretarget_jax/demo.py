@@ -9,6 +9,8 @@ starts at the origin facing +X, with their left on +Y.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -477,3 +479,53 @@ def _wxyz(rot: Rotation) -> np.ndarray:
     """Quaternions (T, 4) wxyz of a rotation stack."""
     xyzw = rot.as_quat()
     return np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
+
+
+def on_terrain(motion: MotionData, mesh, stance_speed: float = 0.3) -> MotionData:
+    """A flat-ground clip in SMPL-X order (demo_motion, standing) walked over a terrain mesh
+    (scene.generate): each foot rests on the terrain's top under it, the body follows.
+
+    Per foot (toe L_Foot / R_Foot, ankle L_Ankle / R_Ankle): stance frames are those where the
+    toe moves slower than stance_speed (m/s); on a stance run the foot is raised by h, the
+    highest terrain top under its toe and ankle during the run; between runs h goes to the next
+    run's value over the first third of the swing (smoothstep), so that the swing foot clears a
+    riser. Toe and ankle z += h_foot, knee z += (h_foot + h_body) / 2, every other joint (and the
+    root translation) z += h_body = (h_left + h_right) / 2.
+    """
+    from .scene.generate import height
+
+    positions = motion.positions.copy()
+    num_frames = motion.num_frames
+    index = {name: i for i, name in enumerate(motion.target_names)}
+    lifts = {}
+    for side in "LR":
+        toe, ankle = positions[:, index[f"{side}_Foot"]], positions[:, index[f"{side}_Ankle"]]
+        speed = np.r_[0.0, np.linalg.norm(np.diff(toe, axis=0), axis=-1) * motion.framerate]
+        top = np.maximum(height(mesh, toe[:, :2]), height(mesh, ankle[:, :2]))
+        stance = np.r_[speed < stance_speed, False]
+        starts = np.flatnonzero(stance[1:] & ~stance[:-1]) + 1
+        starts = np.r_[0, starts] if stance[0] else starts
+        stops = np.flatnonzero(stance[:-1] & ~stance[1:]) + 1
+        runs = list(zip(starts, stops))
+        lift = np.full(num_frames, top.max() if not runs else 0.0)
+        levels = [top[a:b].max() for a, b in runs]
+        for (a, b), level in zip(runs, levels):
+            lift[a:b] = level
+        if runs:
+            lift[: runs[0][0]] = levels[0]
+            lift[runs[-1][1] :] = levels[-1]
+        for (_, b), (a, _), before, after in zip(runs[:-1], runs[1:], levels[:-1], levels[1:]):
+            s = (np.arange(b, a) - b + 1) / (a - b + 1)
+            lift[b:a] = before + (after - before) * _smoothstep(np.minimum(1.0, 3.0 * s))
+        lifts[side] = lift
+    body = 0.5 * (lifts["L"] + lifts["R"])
+    raised = np.repeat(body[:, None], motion.num_targets, axis=1)
+    for side in "LR":
+        raised[:, index[f"{side}_Foot"]] = raised[:, index[f"{side}_Ankle"]] = lifts[side]
+        raised[:, index[f"{side}_Knee"]] = 0.5 * (lifts[side] + body)
+    positions[..., 2] += raised
+    translations = None
+    if motion.root_translations is not None:
+        translations = motion.root_translations.copy()
+        translations[:, 2] += body
+    return dataclasses.replace(motion, positions=positions, root_translations=translations)

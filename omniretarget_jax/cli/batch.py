@@ -7,6 +7,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import tyro
 
@@ -40,6 +41,14 @@ class BatchArgs:
     """Host preparation processes (default: one per core)."""
     max_batch: int | None = None
     """Clips per device call (default: 64 on CPU, 4096 on accelerators)."""
+    terrain: Path | None = None
+    """One terrain mesh for every clip (.obj, .stl, .ply, .gltf, .glb). Default: flat ground."""
+    scale_terrain: bool = False
+    """Scale the terrain with each clip (its source-to-robot scale, about the origin)."""
+    penetration_resolver: Literal["hard_constraint", "xyz_nudge", "none"] | None = None
+    """Contact handling, overriding the profile's retargeting.penetration_resolver."""
+    replace_cylinders_with_capsules: bool = False
+    """Swap the robot's cylinder collision geoms for capsules before its sphere model is built."""
 
 
 class Progress:
@@ -80,6 +89,7 @@ def batch_main(argv: list[str]) -> int:
     from ..export import remove_stale_temporaries, write_atomic_text, write_seed_npz
     from ..retargeter import from_profile
     from ..robot.profile import load_robot_config
+    from .retarget import with_contact_flags
 
     try:
         options = json.loads(args.source_options)
@@ -91,7 +101,15 @@ def batch_main(argv: list[str]) -> int:
             else dataset.find_clips(args.input, args.glob)
         )
         clips = dataset.shard(clips, args.num_shards, args.shard_index)
-        retargeter = from_profile(load_robot_config(args.robot_config, robot_model=args.robot_model))
+        if args.scale_terrain and args.terrain is None:
+            raise ValueError("--scale-terrain needs --terrain")
+        profile = with_contact_flags(
+            load_robot_config(args.robot_config, robot_model=args.robot_model),
+            args.penetration_resolver,
+            args.replace_cylinders_with_capsules,
+        )
+        terrain = None if args.terrain is None else str(args.terrain)
+        retargeter = from_profile(profile, terrain_mesh_path=terrain)
     except (ValueError, FileNotFoundError, json.JSONDecodeError) as error:
         print(f"omniretarget-jax batch: error: {error}", file=sys.stderr)
         return 2
@@ -120,7 +138,13 @@ def batch_main(argv: list[str]) -> int:
     started = time.perf_counter()
     frames = 0
     lower, upper = retargeter.joints.lower, retargeter.joints.upper
-    for item in run_batch(retargeter, [jobs[i] for i in runnable], workers=args.workers, max_batch=args.max_batch):
+    for item in run_batch(
+        retargeter,
+        [jobs[i] for i in runnable],
+        workers=args.workers,
+        max_batch=args.max_batch,
+        enable_terrain_scaling=args.scale_terrain,
+    ):
         clip = todo[runnable[item.index]]
         if item.error is not None:
             dataset.append_failure(failures_path, str(clip), item.error)

@@ -9,7 +9,7 @@ import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import tyro
 
@@ -29,7 +29,7 @@ _LOADED = time.perf_counter()
 
 @dataclass
 class RetargetArgs:
-    """Retarget one clip onto a robot on flat ground."""
+    """Retarget one clip onto a robot, on flat ground or a terrain mesh."""
 
     robot_config: Path | None = None
     """Robot profile JSON (default: the shipped Unitree G1 profile)."""
@@ -44,6 +44,19 @@ class RetargetArgs:
     """Output .npz (renamed to end in _retargeted.npz). Default: <motion name>_retargeted.npz."""
     framerate: float | None = None
     """Frame rate of the source clip, overriding what the file or source config says."""
+    terrain: Path | None = None
+    """Terrain mesh (.obj, .stl, .ply, .gltf, .glb; metres, +Z up, the motion's world frame),
+    overriding the source config's `terrain`. Default: flat ground at z = 0."""
+    output_scaled_terrain: Path | None = None
+    """Scale the terrain with the motion (source-to-robot scale, about the origin), solve on
+    it, and write the scaled mesh here (format from the suffix). Needs a terrain."""
+    penetration_resolver: Literal["hard_constraint", "xyz_nudge", "none"] | None = None
+    """Contact handling, overriding the profile's retargeting.penetration_resolver:
+    hard_constraint (non-penetration, foot sticking, self-collision in the solve), xyz_nudge
+    (base-translation post-process), none."""
+    replace_cylinders_with_capsules: bool = False
+    """Swap the robot's cylinder collision geoms for capsules before its sphere model is built
+    (IsaacLab/PhysX convention)."""
     motion: Path | None = None
     """Deprecated, use --source-config: the source clip (.npy/.npz read as SMPL-X, .bvh as BVH,
     unless --source says otherwise)."""
@@ -180,6 +193,17 @@ def target_names_for(profile: dict, motion, profile_source: str | None) -> tuple
     return names
 
 
+def with_contact_flags(profile: dict, resolver: str | None, capsules: bool) -> dict:
+    """The profile with --penetration-resolver and --replace-cylinders-with-capsules applied to
+    its retargeting settings (the flags win over the profile)."""
+    retargeting = dict(profile["retargeting"])
+    if resolver is not None:
+        retargeting["penetration_resolver"] = resolver
+    if capsules:
+        retargeting["replace_cylinders_with_capsules"] = True
+    return {**profile, "retargeting": retargeting}
+
+
 def retarget_main(argv: list[str]) -> int:
     """Parse the flags, retarget, write the .npz and print a summary."""
     args = tyro.cli(RetargetArgs, args=argv, prog="omniretarget-jax retarget")
@@ -187,22 +211,33 @@ def retarget_main(argv: list[str]) -> int:
     from ..export import write_seed_npz
     from ..retargeter import from_profile
     from ..robot.profile import load_robot_config
+    from ..scene.terrain import write_terrain
 
     try:
         config, profile_source = resolve_source(args)
-        profile = load_robot_config(args.robot_config, source=profile_source, robot_model=args.robot_model)
+        profile = with_contact_flags(
+            load_robot_config(args.robot_config, source=profile_source, robot_model=args.robot_model),
+            args.penetration_resolver,
+            args.replace_cylinders_with_capsules,
+        )
         if config is None:
             motion, name = demo.demo_motion(), "demo"
         else:
             motion, name = config.load(), config.motion.stem
+        terrain = args.terrain or (config.terrain if config is not None else None)
+        if args.output_scaled_terrain is not None and terrain is None:
+            raise ValueError("--output-scaled-terrain needs a terrain mesh (--terrain or the source config's terrain)")
         retargeter = from_profile(
             profile,
             source_target_names=target_names_for(profile, motion, profile_source),
-            terrain_mesh_path=None if config is None or config.terrain is None else str(config.terrain),
+            terrain_mesh_path=None if terrain is None else str(terrain),
         )
         output = args.output or Path(f"{name}_retargeted.npz")
-        result = retargeter.retarget(motion, framerate=args.framerate)
+        scaling = args.output_scaled_terrain is not None
+        result = retargeter.retarget(motion, framerate=args.framerate, enable_terrain_scaling=scaling)
         path = write_seed_npz(output, result.qpos, result.joint_names, result.framerate)
+        if scaling:
+            terrain_path = write_terrain(retargeter.scaled_terrain(result.scale), args.output_scaled_terrain)
     except (ValueError, FileNotFoundError, KeyError) as error:
         print(f"omniretarget-jax retarget: error: {error}", file=sys.stderr)
         return 1
@@ -215,4 +250,6 @@ def retarget_main(argv: list[str]) -> int:
     print(f"ready to solve after: {ready:.2f} s (process start-up, preparation, compilation)")
     print(f"solve: {timings['solve']:.2f} s ({frames / timings['solve']:.0f} frames/s)")
     print(f"wrote: {path}")
+    if scaling:
+        print(f"wrote scaled terrain: {terrain_path}")
     return 0

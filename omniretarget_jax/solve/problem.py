@@ -124,7 +124,7 @@ class SolverConfig:
     topology_interval: int = 4
     framerate: float = 30.0
     penetration_resolver: str = "none"
-    penetration_tolerance: float = 0.001
+    penetration_tolerance: float = 0.0
     sticking_tolerance: float = 0.001
     self_collision_tolerance: float = 0.005
     self_collision: bool = True
