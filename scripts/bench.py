@@ -1,6 +1,7 @@
-"""Benchmarks: G1, flat ground, clips at 30 frames/s. Results are written as JSON and printed.
+"""Benchmarks: G1, clips at 30 frames/s. Results are written as JSON and printed.
 
-    python scripts/bench.py core  [--output benchmarks/core_cpu.json] [--repeats 5]
+    python scripts/bench.py core    [--output benchmarks/core_cpu.json] [--repeats 5]
+    python scripts/bench.py terrain [--output benchmarks/terrain_cpu.json] [--repeats 3]
     python scripts/bench.py batch [--output benchmarks/batch_cpu.json] [--clips 64] [--frames 300]
                                   [--sweep 1,4,16,64] [--topology-interval 1] [--grid 10]
 
@@ -11,6 +12,22 @@ core measures the one-clip retargeter on the demo clip, in one run:
 - the CLI started twice as a subprocess sharing one compilation cache: seconds before its solve
   starts ("ready to solve after"), the second run being the one that loads cached programs;
 - peak resident memory of this process.
+
+terrain measures contact quality with penetration_resolver "hard_constraint" against "none"
+(the same clips, the same run) on the climbing clips (../shared/data/mocap_climb/seq_0 and
+seq_1, whole, their boxes scaled with the motion) and on the demo walk carried over generated
+stairs, slope and step terrains (scene/generate.py, scaled with the motion), with the figures of
+shared/METHOD.md section 4 computed here on the host in float64 (exact libigl distances to the
+terrain mesh, MuJoCo kinematics):
+- penetration duration: fraction of frames where a collision sphere is deeper than 1 cm in the
+  terrain; max depth: the deepest sphere over the clip;
+- foot-sliding duration: among the frames where a source toe moved <= 1 cm since the previous
+  frame, the fraction where the robot's toe (the midpoint of its foot's two front sole probes)
+  moved more than 1 cm horizontally;
+- self-penetration: frames where two spheres of the self-collision pairs overlap by more than
+  1 cm, and the deepest overlap;
+and the speed of the flat-ground demo clip (the core benchmark's clip) with every constraint on
+against "none": frames/s end to end (retarget(): host preparation + solve) and of the solve.
 
 batch measures the dataset converter end to end (files in, files out) on --clips clips of
 --frames frames against a one-clip loop over the same files in the same run, then the frames/s
@@ -213,9 +230,141 @@ def batch(args) -> dict:
     }
 
 
+def contact_figures(retargeter, contact, result, source_toes) -> dict:
+    """METHOD.md section 4 figures of one result (see the module docstring); contact: the
+    retargeter's robot.contact.ContactModel; source_toes (T, 2, 3) the source's toe targets."""
+    import mujoco
+    import numpy as np
+
+    from omniretarget_jax.robot.collision import sphere_world_centers
+    from omniretarget_jax.scene.terrain import terrain_distance
+
+    model, data = retargeter.model, mujoco.MjData(retargeter.model)
+    feet = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name) for name, _, _ in contact.probes]
+    toes_local = [local[np.argsort(-local[:, 0])[:2]].mean(axis=0) for _, _, local in contact.probes]
+    centres, toes = [], []
+    for q in result.qpos:
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        centres.append(sphere_world_centers(data, contact.spheres))
+        toes.append([data.xpos[b] + data.xmat[b].reshape(3, 3) @ o for b, o in zip(feet, toes_local)])
+    centres, toes = np.asarray(centres), np.asarray(toes)  # (T, S, 3), (T, 2, 3)
+    radii = np.asarray(contact.spheres.radii)
+    frames, spheres = centres.shape[:2]
+    clearance = terrain_distance(result.prepared.terrain, centres.reshape(-1, 3), retargeter.ground_plane)
+    depth = np.maximum(0.0, -(clearance.reshape(frames, spheres) - radii).min(axis=1))  # (T,)
+    source_step = np.linalg.norm(np.diff(source_toes, axis=0), axis=-1)  # (T-1, 2)
+    robot_step = np.linalg.norm(np.diff(toes[..., :2], axis=0), axis=-1)
+    contact_frames = source_step <= 0.01
+    i, j = contact.self_pairs[:, 0], contact.self_pairs[:, 1]
+    overlap = np.maximum(0.0, -(np.linalg.norm(centres[:, i] - centres[:, j], axis=-1) - radii[i] - radii[j]).min(axis=1))
+    return {
+        "frames": int(frames),
+        "penetration_duration": round(float(np.mean(depth > 0.01)), 4),
+        "max_penetration_depth_mm": round(1000 * float(depth.max()), 2),
+        "foot_sliding_duration": round(float((contact_frames & (robot_step > 0.01)).sum() / max(contact_frames.sum(), 1)), 4),
+        "largest_stance_toe_step_mm": round(1000 * float(robot_step[contact_frames].max(initial=0.0)), 2),
+        "self_penetration_frames": int((overlap > 0.01).sum()),
+        "max_self_penetration_mm": round(1000 * float(overlap.max()), 2),
+        "energy_mean": round(float(np.mean(result.diagnostics["energy"])), 4),
+    }
+
+
+def terrain_cases(work: Path) -> list:
+    """(name, terrain path, motion, profile source entry, source toe names) of the benchmark."""
+    import trimesh  # noqa: F401 - generate needs it
+
+    from omniretarget_jax.data_sources import create_data_source
+    from omniretarget_jax.demo import demo_motion, on_terrain
+    from omniretarget_jax.scene import generate, write_terrain
+
+    cases = []
+    climb = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mocap_climb"
+    for seq in ("seq_0", "seq_1"):
+        if (climb / seq).is_dir():
+            motion = create_data_source("joint_positions", climb / seq / "joints_120fps.npy").load()
+            cases.append((f"climb {seq}", climb / seq / "terrain.obj", motion, "mocap", ("LeftToeBase", "RightToeBase")))
+        else:
+            print(f"skipped climb {seq}: {climb / seq} is absent", flush=True)
+    walk = demo_motion(4.5)
+    for name, mesh in (("stairs", generate.stairs()), ("slope", generate.slope()), ("step", generate.step())):
+        path = write_terrain(mesh, work / f"{name}.obj")
+        cases.append((f"demo walk over {name}", path, on_terrain(walk, mesh), "smplx", ("L_Foot", "R_Foot")))
+    return cases
+
+
+def terrain(args) -> dict:
+    """Contact quality on terrains and the constraint cost on flat ground (module docstring)."""
+    with tempfile.TemporaryDirectory() as work:
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = f"{work}/cache"
+        import numpy as np
+
+        from omniretarget_jax import demo_motion, from_profile, load_robot_config
+        from omniretarget_jax.robot.contact import build_contact_model
+
+        clips = {}
+        for name, terrain_path, motion, source, toe_names in terrain_cases(Path(work)):
+            profile = load_robot_config(source=source)
+            figures = {}
+            for resolver in ("none", "hard_constraint"):
+                profile["retargeting"] = {**profile["retargeting"], "penetration_resolver": resolver}
+                retargeter = from_profile(profile, source_target_names=motion.target_names, terrain_mesh_path=str(terrain_path))
+                result = retargeter.retarget(motion, enable_terrain_scaling=True)
+                contact = retargeter.contact or build_contact_model(retargeter.model, profile["retargeting"].get("foot_bodies"))
+                clip = result.prepared.motion
+                toes = clip.positions[:, [clip.index_of(n) for n in toe_names]]
+                figures[resolver] = contact_figures(retargeter, contact, result, toes)
+                figures[resolver]["solve_s"] = round(result.timings["solve"], 2)
+            grid = retargeter.grid
+            figures["terrain"] = {
+                "grid_nodes": list(np.shape(grid.values)),
+                "grid_spacing_mm (unscaled terrain)": round(1000 * float(grid.spacing), 2),
+                "source_to_robot_scale": round(result.scale, 4),
+            }
+            clips[name] = figures
+            print(name, json.dumps(figures), flush=True)
+
+        speed = {}
+        motion = demo_motion()
+        for resolver in ("none", "hard_constraint"):
+            profile = load_robot_config()
+            profile["retargeting"] = {**profile["retargeting"], "penetration_resolver": resolver}
+            retargeter = from_profile(profile)
+            retargeter.retarget(motion)  # compile
+            end_to_end, solve_only = [], []
+            for _ in range(args.repeats):
+                started = time.perf_counter()
+                result = retargeter.retarget(motion)
+                end_to_end.append(time.perf_counter() - started)
+                solve_only.append(result.timings["solve"])
+            frames = len(result.qpos)
+            speed[resolver] = {
+                "frames_per_s_end_to_end (median)": round(frames / statistics.median(end_to_end), 1),
+                "frames_per_s_solve_only (median)": round(frames / statistics.median(solve_only), 1),
+            }
+        ratio = {
+            key: round(speed["none"][key] / speed["hard_constraint"][key], 2) for key in speed["none"]
+        }
+    targets = {
+        "penetration_duration == 0": all(c["hard_constraint"]["penetration_duration"] == 0 for c in clips.values()),
+        "max_penetration_depth_mm <= 5": all(c["hard_constraint"]["max_penetration_depth_mm"] <= 5 for c in clips.values()),
+        "foot_sliding_duration == 0": all(c["hard_constraint"]["foot_sliding_duration"] == 0 for c in clips.values()),
+        "self_penetration_frames == 0": all(c["hard_constraint"]["self_penetration_frames"] == 0 for c in clips.values()),
+        "slowdown (end to end) <= 2x": ratio["frames_per_s_end_to_end (median)"] <= 2.0,
+        "slowdown (solve only) <= 2x": ratio["frames_per_s_solve_only (median)"] <= 2.0,
+    }
+    return {
+        "machine": machine(),
+        "clips (G1, hard_constraint against none, terrain scaled with the motion)": clips,
+        "flat ground speed (demo clip, 300 frames)": {**speed, "slowdown (none / hard_constraint)": ratio},
+        "targets met": targets,
+        "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("mode", choices=["core", "batch"])
+    parser.add_argument("mode", choices=["core", "batch", "terrain"])
     parser.add_argument("--output", type=Path, default=None)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--clips", type=int, default=64)
@@ -224,7 +373,7 @@ def main() -> None:
     parser.add_argument("--topology-interval", type=int, default=None, help="default: the profile's")
     parser.add_argument("--grid", type=int, default=None, help="default: the profile's")
     args = parser.parse_args()
-    figures = core(args) if args.mode == "core" else batch(args)
+    figures = {"core": core, "batch": batch, "terrain": terrain}[args.mode](args)
     import jax
 
     output = args.output or Path(f"benchmarks/{args.mode}_{jax.default_backend()}.json")
