@@ -1,0 +1,249 @@
+"""Retargeting on terrain meshes: loading errors through the API and the CLI, the scaled terrain
+written by --output-scaled-terrain, the scaled SDF lookup, terrain samples in the interaction
+mesh, the hard constraints on a step and on stairs, xyz_nudge through the retargeter, and a
+climbing clip (skipped without ../shared/data).
+
+Compiles are few: the stairs clips are 96 frames (one bucket) and each retargeter is built
+once per module; sphere depths are measured with exact libigl distances on the host.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+import pytest
+from conftest import shared_path
+
+from omniretarget_jax import mesh
+from omniretarget_jax.cli import main
+from omniretarget_jax.demo import demo_motion, on_terrain, standing
+from omniretarget_jax.retargeter import from_profile
+from omniretarget_jax.robot import load_robot_config
+from omniretarget_jax.robot.collision import sphere_world_centers
+from omniretarget_jax.robot.contact import build_contact_model
+from omniretarget_jax.scene import (
+    generate,
+    load_terrain,
+    scaled_grid,
+    scaled_sdf_lookup,
+    sdf_lookup,
+    terrain_distance,
+    terrain_grid,
+    write_terrain,
+)
+
+FRAMES = 96  # 3.2 s at 30 frames/s
+STAIRS = dict(rise=0.12, run=0.3, steps=3, start=0.3)
+
+
+def retargeter_for(terrain, resolver, source=None, names=None):
+    profile = load_robot_config(source=source)
+    profile["retargeting"] = {**profile["retargeting"], "penetration_resolver": resolver}
+    return from_profile(profile, terrain_mesh_path=None if terrain is None else str(terrain), source_target_names=names)
+
+
+@pytest.fixture(scope="module")
+def stairs_path(tmp_path_factory):
+    return write_terrain(generate.stairs(**STAIRS), tmp_path_factory.mktemp("terrain") / "stairs.obj")
+
+
+@pytest.fixture(scope="module")
+def hard(stairs_path):
+    return retargeter_for(stairs_path, "hard_constraint")
+
+
+def sphere_clearance(retargeter, contact, result) -> np.ndarray:
+    """(T, S) exact signed distance of every collision sphere's surface to the terrain."""
+    data = mujoco.MjData(retargeter.model)
+    centres = []
+    for q in result.qpos:
+        data.qpos[:] = q
+        mujoco.mj_kinematics(retargeter.model, data)
+        centres.append(sphere_world_centers(data, contact.spheres))
+    centres = np.asarray(centres)
+    distance = terrain_distance(result.prepared.terrain, centres.reshape(-1, 3), retargeter.ground_plane)
+    return distance.reshape(centres.shape[:2]) - np.asarray(contact.spheres.radii)
+
+
+def sole_toes(retargeter, contact, result) -> np.ndarray:
+    """(T, 2, 3) robot toes: the midpoint of each foot's two front sole probes."""
+    data = mujoco.MjData(retargeter.model)
+    out = []
+    for q in result.qpos:
+        data.qpos[:] = q
+        mujoco.mj_kinematics(retargeter.model, data)
+        row = []
+        for name, _, local in contact.probes:
+            body = mujoco.mj_name2id(retargeter.model, mujoco.mjtObj.mjOBJ_BODY, name)
+            toe = local[np.argsort(-local[:, 0])[:2]].mean(axis=0)
+            row.append(data.xpos[body] + data.xmat[body].reshape(3, 3) @ toe)
+        out.append(row)
+    return np.asarray(out)
+
+
+# -- loading errors -------------------------------------------------------------------------
+
+
+def test_terrain_errors_through_the_retargeter(tmp_path):
+    profile = load_robot_config()
+    missing = tmp_path / "none.obj"
+    with pytest.raises(FileNotFoundError, match=str(missing)):
+        from_profile(profile, terrain_mesh_path=str(missing))
+    empty = tmp_path / "empty.obj"
+    empty.write_text("# nothing\n")
+    with pytest.raises(ValueError, match=str(empty)):
+        from_profile(profile, terrain_mesh_path=str(empty))
+    faceless = tmp_path / "points.obj"
+    faceless.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\n")
+    with pytest.raises(ValueError, match=str(faceless)):
+        from_profile(profile, terrain_mesh_path=str(faceless))
+    unknown = tmp_path / "terrain.dae"
+    unknown.write_text("<xml/>")
+    with pytest.raises(ValueError, match="unsupported file type"):
+        from_profile(profile, terrain_mesh_path=str(unknown))
+
+
+def test_cli_reports_a_bad_terrain_and_writes_nothing(tmp_path, capsys):
+    clip = tmp_path / "clip.npy"
+    np.save(clip, demo_motion(duration=1.0).positions)
+    broken = tmp_path / "broken.stl"
+    broken.write_bytes(b"solid x\nthis is not an stl\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    code = main(["retarget", "--motion", str(clip), "--terrain", str(broken), "--output", str(out / "o.npz")])
+    assert code == 1 and str(broken) in capsys.readouterr().err
+    code = main(["retarget", "--motion", str(clip), "--output-scaled-terrain", str(out / "t.obj"), "--output", str(out / "o.npz")])
+    assert code == 1 and "needs a terrain" in capsys.readouterr().err
+    assert list(out.iterdir()) == []
+
+
+def test_cli_writes_the_scaled_terrain(tmp_path, capsys):
+    clip = tmp_path / "walk.npy"
+    np.save(clip, demo_motion(duration=2.0).positions)
+    step = write_terrain(generate.step(), tmp_path / "step.ply")
+    scaled = tmp_path / "scaled" / "step_scaled.glb"
+    argv = ["retarget", "--motion", str(clip), "--terrain", str(step), "--output-scaled-terrain", str(scaled),
+            "--penetration-resolver", "none", "--output", str(tmp_path / "out.npz")]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    scale = float(printed.split("source-to-robot scale: ")[1].split()[0])
+    assert f"wrote scaled terrain: {scaled}" in printed and 0.6 < scale < 0.9
+    np.testing.assert_allclose(load_terrain(scaled).bounds, load_terrain(step).bounds * scale, atol=1e-4)
+    assert np.load(tmp_path / "out_retargeted.npz")["joint_pos"].shape == (60, 29)
+
+
+# -- scaled lookup, grid, scene points ----------------------------------------------------------
+
+
+def test_scaled_lookup_is_the_scaled_terrain():
+    stairs = generate.stairs(**STAIRS)
+    grid = terrain_grid(stairs, ground_plane=True, spacing=0.02)
+    unit = np.random.default_rng(0).uniform(size=(500, 3))
+    for s in (0.7, 1.3):
+        points = s * (grid.origin + unit * (grid.upper - grid.origin))  # inside the scaled grid
+        d, n = scaled_sdf_lookup(grid, points, s)
+        d_ref, n_ref = sdf_lookup(scaled_grid(grid, s), points)
+        np.testing.assert_allclose(d, d_ref, atol=2e-6)
+        np.testing.assert_allclose(n, n_ref, atol=1e-4)
+        exact = terrain_distance(generate.stairs(**STAIRS).apply_scale(s), points, True)
+        assert np.abs(np.asarray(d) - exact).max() <= s * float(grid.spacing) * np.sqrt(3) / 2 + 1e-5
+
+
+def test_terrain_grid_caps_its_nodes():
+    floor = generate.step(height=0.1, depth=10.0, width=10.0, start=-5.0)
+    grid = terrain_grid(floor, ground_plane=True, spacing=0.01, max_nodes=500_000)
+    assert np.prod(np.shape(grid.values)) <= 1.1 * 500_000 and float(grid.spacing) > 0.01
+    lower, upper = grid.origin, grid.upper
+    assert np.all(lower <= np.array([-5.3, -5.3, -0.3]) + 1e-6) and np.all(upper >= np.array([5.3, 5.3, 0.4]) - 1e-6)
+
+
+def test_scene_points_enter_the_interaction_mesh():
+    keypoints = demo_motion(duration=1.0).positions[:, :14]
+    flat = mesh.clip_laplacian_sqrt(keypoints, 10.0, 6, 0.3, workers=1, topology_interval=4)
+    grid_points = mesh.ground_grid(keypoints, 6, 0.3)
+    same = mesh.clip_laplacian_sqrt(keypoints, 10.0, 6, 0.3, workers=1, topology_interval=4, scene_points=grid_points)
+    np.testing.assert_array_equal(flat, same)  # the flat-ground grid is one choice of scene points
+    raised = grid_points + [0.0, 0.0, 0.3]
+    other = mesh.clip_laplacian_sqrt(keypoints, 10.0, 6, 0.3, workers=1, topology_interval=4, scene_points=raised)
+    assert np.abs(other - flat).max() > 1e-3
+    np.testing.assert_array_equal(other[1:4], np.repeat(other[:1], 3, axis=0))  # topology every 4th frame
+    with pytest.raises(ValueError, match="scene_points must have shape"):
+        mesh.clip_laplacian_sqrt(keypoints, 10.0, 6, 0.3, scene_points=raised[:-1])
+
+
+# -- constraints on generated terrains ----------------------------------------------------------
+
+
+def test_standing_on_a_step_keeps_every_sphere_above_it(hard):
+    """On the stairs' top landing (a 0.36 m step, 1 m deep), away from its edges: there the SDF
+    grid is exact and no sphere may be below the surface (at edges the grid can be up to
+    h sqrt(3) / 2 off, see docs/TERRAIN.md)."""
+    x = 1.6
+    tread = generate.height(generate.stairs(**STAIRS), np.array([[x, 0.0]]))[0]
+    still = standing(num_frames=FRAMES)
+    positions = still.positions + [x - still.positions[0, 0, 0], 0.0, tread]
+    result = hard.retarget(dataclasses.replace(still, positions=positions), enable_terrain_scaling=True)
+    clearance = sphere_clearance(hard, hard.contact, result)
+    print(f"standing on a {tread:.2f} m step: lowest sphere {clearance.min() * 1000:.2f} mm")
+    assert clearance[-1].min() >= -0.001 and clearance.min() >= -0.002
+    feet = result.prepared.motion.positions[:, [result.prepared.motion.index_of(n) for n in ("L_Foot", "R_Foot")], 2]
+    assert feet.min() > 0.25  # the source really stands on the step (scaled by ~0.78)
+
+
+def test_walking_up_stairs_does_not_slide_a_stance_foot(hard):
+    walk = on_terrain(demo_motion(duration=FRAMES / 30.0), generate.stairs(**STAIRS))
+    result = hard.retarget(walk, enable_terrain_scaling=True)
+    source = result.prepared.motion
+    source_toes = source.positions[:, [source.index_of("L_Foot"), source.index_of("R_Foot")]]
+    assert source_toes[-1, :, 2].max() > 0.15  # the clip climbs
+    stance = np.linalg.norm(np.diff(source_toes, axis=0), axis=-1) <= 0.01  # METHOD.md section 4
+    moved = np.linalg.norm(np.diff(sole_toes(hard, hard.contact, result)[..., :2], axis=0), axis=-1)
+    print(f"stairs: largest stance-toe step {moved[stance].max() * 1000:.2f} mm over {stance.sum()} stance frames")
+    assert stance.sum() > 50 and moved[stance].max() <= 0.01
+    assert sphere_clearance(hard, hard.contact, result).min() >= -0.005
+
+
+def test_xyz_nudge_moves_only_the_base_and_lifts_the_feet(stairs_path):
+    walk = on_terrain(demo_motion(duration=FRAMES / 30.0), generate.stairs(**STAIRS))
+    plain = retargeter_for(stairs_path, "none").retarget(walk, enable_terrain_scaling=True)
+    nudger = retargeter_for(stairs_path, "xyz_nudge")
+    nudged = nudger.retarget(walk, enable_terrain_scaling=True)
+    np.testing.assert_array_equal(nudged.qpos[:, 3:], plain.qpos[:, 3:])
+    contact = nudger.contact
+    probes = {name: local for name, _, local in contact.probes}
+    from omniretarget_jax.post import sole_probe_positions
+
+    def lowest(result):
+        soles = np.concatenate(list(sole_probe_positions(nudger.model, result.qpos, probes).values()), axis=1)
+        return terrain_distance(result.prepared.terrain, soles.reshape(-1, 3), True).reshape(soles.shape[:2]).min(axis=1)
+
+    before, after = lowest(plain), lowest(nudged)
+    settings = nudger.foot_stabilization
+    reachable = settings.clearance - before <= settings.max_correction - 0.005  # the lift is capped
+    print(f"xyz_nudge: lowest sole probe {before.min() * 1000:.1f} mm -> {after.min() * 1000:.1f} mm")
+    assert before.min() < 0.0  # the plain solve sinks a foot
+    assert reachable.mean() > 0.5 and after[reachable].min() >= 0.0  # lifted out (the xy anchoring on
+    # stairs can move a foot over a lower tread, so the 1 cm clearance itself is not guaranteed)
+    assert np.all(after >= before - 1e-9)
+
+
+# -- the climbing clips -------------------------------------------------------------------------
+
+
+def test_climbing_onto_boxes_without_penetration_or_sliding():
+    from omniretarget_jax.data_sources import create_data_source
+
+    folder = shared_path("mocap_climb", "seq_0")
+    motion = create_data_source("joint_positions", folder / "joints_120fps.npy").load()
+    motion = dataclasses.replace(motion, positions=motion.positions[: 4 * 120 + 1])  # the first 4 s
+    retargeter = retargeter_for(folder / "terrain.obj", "hard_constraint", source="mocap", names=motion.target_names)
+    result = retargeter.retarget(motion, enable_terrain_scaling=True)
+    clearance = sphere_clearance(retargeter, retargeter.contact, result)
+    source = result.prepared.motion
+    toes = source.positions[:, [source.index_of("LeftToeBase"), source.index_of("RightToeBase")]]
+    stance = np.linalg.norm(np.diff(toes, axis=0), axis=-1) <= 0.01
+    moved = np.linalg.norm(np.diff(sole_toes(retargeter, retargeter.contact, result)[..., :2], axis=0), axis=-1)
+    print(f"climb seq_0, 4 s: lowest sphere {clearance.min() * 1000:.2f} mm, largest stance-toe step {moved[stance].max() * 1000:.2f} mm")
+    assert clearance.min() >= -0.005 and moved[stance].max() <= 0.01
