@@ -8,18 +8,20 @@ Objective of configuration q at one frame (mesh.py gives C, S):
 and the merit function E(q) + psi(g(q), mu). Each iteration linearises the tracked points,
 P(q + dq) ~ P(q) + J dq, and the constraints, g(q + dq) ~ g + G dq, solves (A + lambda I) dq = -b
 over the free coordinates (a joint at a limit whose gradient pushes outward is held), scales dq
-to |dq| <= max_step, retracts, clips
-the joints into their limits and keeps the step only if the merit fell by a relative 1e-5
-(more than float32 round-off); lambda grows tenfold after a rejected step and shrinks tenfold
-after a kept one, never below `damping`. psi is piecewise quadratic: constraint i enters A and
-b only where mu_i - rho g_i(q + dq) > 0. The system is solved twice, first with the constraints
-active at q, then with those the first step makes active: a constraint that is satisfied but
-would be crossed (a stance foot's 1 mm band, a sphere just above the ground) is then in the
-model, and the step stops at it instead of overshooting and being rejected. The multipliers
-take their update
-mu <- max(0, mu - rho g). With every constraint switched off the merit is E, which never
-increases. After the last iteration the self-collision candidates of the next frame are picked
-at the solution (constraints.self_candidates) and the multipliers carried over to them.
+to |dq| <= max_step, retracts, clips the joints into their limits and keeps the step only if the
+merit fell by a relative 1e-5 (more than float32 round-off); lambda grows tenfold after a
+rejected step and shrinks tenfold after a kept one, never below `damping`.
+
+psi is piecewise quadratic: constraint i enters A and b only where mu_i - rho g_i(q + dq) > 0.
+The system is solved twice, first with the constraints active at q, then with those the first
+step makes active: a constraint that is satisfied but would be crossed (a stance foot's 1 mm
+band, a sphere just above the ground) is then in the model, and the step stops at it instead of
+overshooting and being rejected. The multipliers take their update mu <- max(0, mu - rho g)
+every `multiplier_interval` iterations and after the last one (by default once per frame, the
+method of multipliers with one inner solve per frame, warm-started from the previous frame).
+With every constraint switched off the merit is E, which never increases. After the last
+iteration the self-collision candidates of the next frame are picked at the solution
+(constraints.self_candidates) and the multipliers carried over to them.
 """
 
 from __future__ import annotations
