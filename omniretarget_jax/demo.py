@@ -10,10 +10,12 @@ starts at the origin facing +X, with their left on +Y.
 from __future__ import annotations
 
 import numpy as np
+import trimesh
 from scipy.spatial.transform import Rotation
 
 from omniretarget_jax.body.names import SMPLX_BODY_JOINTS, SMPLX_BODY_PARENTS
 from omniretarget_jax.motion import MotionData
+from omniretarget_jax.scene.objects import ObjectTrack, sample_object_points
 
 # Rest offsets of each joint from its parent, in the parent's frame (22, 3), metres.
 # The rest pose is a T-pose: legs straight down, arms straight out sideways.
@@ -127,6 +129,76 @@ def standing(num_frames: int = 30, framerate: float = 30.0) -> MotionData:
     elbows = np.full(num_frames, 0.25)
     _set_arms(local, zeros, zeros, zeros, zeros, elbows, elbows)
     return _static_clip(local, num_frames, framerate, "standing")
+
+
+# The carry pose: arms forward, elbows bent, wrists CARRY_HAND_GAP outside the box's sides.
+_CARRY_ARMS = {"swing": 0.5, "raise": 0.0, "elbow": 1.2}  # radians, see _set_arms
+CARRY_BOX_DEPTH = 0.32  # m, along the carrier's forward axis
+CARRY_BOX_HEIGHT = 0.30
+CARRY_HAND_GAP = 0.03  # m, wrist joint to the box side it holds
+CARRY_MAX_DURATION = 5.6  # s: the choreography's squat starts at 5.7 s
+
+
+def carry_box(duration: float = 4.0, framerate: float = 30.0, object_points: int = 40) -> MotionData:
+    """A person carrying a box in front of the chest, (T, 22, 3) SMPL-X body joints plus the box.
+
+    The legs, pelvis and heading follow demo_motion's choreography (stand 1 s, walk 2.1 m
+    forward along +X, from 4.15 s the left turn); the arms hold a fixed carry pose in the
+    thorax frame (Spine3), so the wrists keep their place on the box's sides. The box
+    (CARRY_BOX_DEPTH x width x CARRY_BOX_HEIGHT m, the width such that each wrist joint is
+    CARRY_HAND_GAP outside its side) is rigid in the thorax frame: R_t = the thorax's world
+    rotation, p_t = thorax + R_t c with c the wrists' midpoint in that frame. Its mesh is
+    centred on its own origin; object_points seeded surface samples ride with it.
+    duration: at most CARRY_MAX_DURATION seconds.
+    """
+    if not np.isfinite(framerate) or framerate <= 0.0:
+        raise ValueError(f"carry_box: framerate must be finite and > 0, got {framerate}")
+    if not 0.0 < duration <= CARRY_MAX_DURATION:
+        raise ValueError(f"carry_box: duration must be in (0, {CARRY_MAX_DURATION}] s, got {duration}")
+    num_frames = int(round(duration * framerate))
+    if num_frames < 2:
+        raise ValueError(f"carry_box: {duration} s at {framerate} frames/s is fewer than 2 frames")
+    t = np.arange(num_frames) / framerate
+    joints = {name: i for i, name in enumerate(SMPLX_BODY_JOINTS)}
+    plan = _plan(t)
+    pelvis_pos = np.concatenate([plan["pelvis_xy"], _pelvis_height(t)[:, None]], axis=1)
+    pelvis_rot = plan["pelvis_rot"]
+    local = [Rotation.identity(num_frames) for _ in SMPLX_BODY_JOINTS]
+    for side, prefix in ((1, "L"), (-1, "R")):
+        hip, knee, ankle = _leg_ik(pelvis_pos, pelvis_rot, plan["left"] if side > 0 else plan["right"], side)
+        local[joints[f"{prefix}_Hip"]] = hip
+        local[joints[f"{prefix}_Knee"]] = knee
+        local[joints[f"{prefix}_Ankle"]] = ankle
+    for name in ("Spine1", "Spine2", "Spine3"):  # the thorax counter-rotates the pelvis twist
+        local[joints[name]] = _axis_rotation("z", -0.5 * plan["twist"])
+    arms = [np.full(num_frames, _CARRY_ARMS[key]) for key in ("swing", "swing", "raise", "raise", "elbow", "elbow")]
+    _set_arms(local, *arms)
+    positions = forward_kinematics(pelvis_pos, pelvis_rot, local)
+
+    thorax_rot = pelvis_rot * local[joints["Spine1"]] * local[joints["Spine2"]] * local[joints["Spine3"]]
+    thorax = positions[:, joints["Spine3"]]
+    wrists = thorax_rot[:1].inv().apply(positions[0, [joints["L_Wrist"], joints["R_Wrist"]]] - thorax[0])
+    width = float(wrists[0, 1] - wrists[1, 1]) - 2.0 * CARRY_HAND_GAP
+    box = trimesh.creation.box(extents=(CARRY_BOX_DEPTH, width, CARRY_BOX_HEIGHT))
+    rotations = thorax_rot.as_matrix()
+    track = ObjectTrack(
+        name="box",
+        mesh=box,
+        rotations=rotations,
+        translations=thorax + np.einsum("tij,j->ti", rotations, wrists.mean(axis=0)),
+        source="carry_box",
+    )
+    return MotionData(
+        positions=positions,
+        target_names=SMPLX_BODY_JOINTS,
+        framerate=framerate,
+        root_orientations=_wxyz(pelvis_rot),
+        root_translations=pelvis_pos,
+        human_height=STANDING_HEIGHT,
+        metadata={"source": "demo", "pose": "carry_box", "box_extents": [CARRY_BOX_DEPTH, width, CARRY_BOX_HEIGHT]},
+        object_points=track.to_world(sample_object_points(box, object_points, seed=0)),
+        object_track=track,
+    )
 
 
 def _static_clip(local: list, num_frames: int, framerate: float, pose: str) -> MotionData:

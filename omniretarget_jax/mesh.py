@@ -1,6 +1,7 @@
 """The interaction mesh and its Laplacian energy, prepared on the host.
 
-Per frame, the mesh vertices are the K mapped source keypoints followed by S scene points.
+Per frame, the mesh vertices are the K mapped source keypoints followed by S scene points
+(the ground grid, then the points of a moving object when the clip has one).
 Their topology is the Delaunay tetrahedralisation (scipy); the graph is the union of the six
 edges of every tetrahedron. With uniform weights the Laplacian coordinate of vertex i is
 
@@ -92,8 +93,12 @@ def clip_laplacian_sqrt(
     grid_margin: float,
     workers: int | None = None,
     topology_interval: int = 1,
+    object_points: np.ndarray | None = None,
 ) -> np.ndarray:
     """Per-frame C (T, K, K) for keypoints (T, K, 3) over flat ground at z = 0.
+
+    object_points: (T, N, 3) points of a moving object, appended to each frame's vertices
+    after the ground grid (vertices = keypoints + grid + object points), or None.
 
     With uniform weights C depends only on the mesh topology, so topology_interval = n
     tetrahedralises every n-th frame and keeps its C for the n - 1 frames after it (1: every
@@ -103,7 +108,14 @@ def clip_laplacian_sqrt(
     if topology_interval < 1:
         raise ValueError(f"topology_interval must be >= 1, got {topology_interval}")
     sampled = keypoints[::topology_interval]  # (T', K, 3)
-    vertices = np.concatenate([sampled, ground_grid(sampled, grid_size, grid_margin)], axis=1)
+    scene = [ground_grid(sampled, grid_size, grid_margin)]
+    if object_points is not None:
+        if np.shape(object_points)[:1] != np.shape(keypoints)[:1] or np.shape(object_points)[-1:] != (3,):
+            raise ValueError(
+                f"object_points must have shape ({len(keypoints)}, N, 3), got {np.shape(object_points)}"
+            )
+        scene.append(np.asarray(object_points, dtype=float)[::topology_interval])
+    vertices = np.concatenate([sampled, *scene], axis=1)
     workers = workers or os.cpu_count() or 1
     if workers == 1 or len(vertices) < 8:
         edges = [delaunay_edges(frame) for frame in vertices]

@@ -13,8 +13,10 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from omniretarget_jax.body.names import SMPLX_BODY_JOINTS
+from omniretarget_jax.scene.objects import ObjectTrack
 
 
 @dataclass(frozen=True, eq=False)
@@ -29,6 +31,11 @@ class MotionData:
     human_height: source height in metres when known (from a body model), or None.
     metadata: free-form information about the clip.
     source_path: the file the clip came from, used in error messages.
+    object_points: (T, N, 3) world points of a moving object (samples of its surface), or
+    None. They join the interaction mesh as scene points, so the hands keep their relation to
+    the object.
+    object_track: the object's mesh and per-frame pose (scene.objects.ObjectTrack, T frames),
+    or None (points only); needs object_points.
     """
 
     positions: np.ndarray
@@ -39,6 +46,8 @@ class MotionData:
     human_height: float | None = None
     metadata: dict = field(default_factory=dict)
     source_path: str | None = None
+    object_points: np.ndarray | None = None
+    object_track: ObjectTrack | None = None
 
     def __post_init__(self) -> None:
         source_path = None if self.source_path is None else str(self.source_path)
@@ -102,7 +111,36 @@ class MotionData:
             if not np.isfinite(human_height) or human_height <= 0.0:
                 raise ValueError(f"{src}: human_height must be finite and > 0, got {human_height}")
 
+        object_points = None
+        if self.object_points is not None:
+            try:
+                object_points = np.array(self.object_points, dtype=np.float64)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"{src}: object_points is not a numeric array: {exc}") from None
+            if object_points.ndim != 3 or object_points.shape[0] != num_frames or object_points.shape[2] != 3:
+                raise ValueError(
+                    f"{src}: object_points must have shape ({num_frames}, N, 3), got {object_points.shape}"
+                )
+            if object_points.shape[1] < 1:
+                raise ValueError(f"{src}: object_points must hold at least 1 point per frame, got 0")
+            bad = ~np.isfinite(object_points)
+            if bad.any():
+                frame = int(np.argwhere(bad)[0][0])
+                raise ValueError(f"{src}: non-finite object_points at frame {frame}")
+        if self.object_track is not None:
+            if not isinstance(self.object_track, ObjectTrack):
+                raise ValueError(
+                    f"{src}: object_track must be a scene.objects.ObjectTrack, got {type(self.object_track).__name__}"
+                )
+            if object_points is None:
+                raise ValueError(f"{src}: object_track needs object_points (samples of the object)")
+            if self.object_track.num_frames != num_frames:
+                raise ValueError(
+                    f"{src}: object_track has {self.object_track.num_frames} frames, positions {num_frames}"
+                )
+
         object.__setattr__(self, "positions", positions)
+        object.__setattr__(self, "object_points", object_points)
         object.__setattr__(self, "target_names", names)
         object.__setattr__(self, "framerate", framerate)
         object.__setattr__(self, "root_orientations", root_orientations)
@@ -118,6 +156,11 @@ class MotionData:
     @property
     def num_frames(self) -> int:
         return int(self.positions.shape[0])
+
+    @property
+    def has_object(self) -> bool:
+        """Whether the clip carries object points."""
+        return self.object_points is not None
 
     @property
     def num_targets(self) -> int:
@@ -257,8 +300,9 @@ def _load_npy(path: Path) -> np.ndarray:
 def resample(motion: MotionData, framerate: float) -> MotionData:
     """Resample to a new rate at times 0, 1/f, 2/f, ... <= the last frame's time.
 
-    Positions and root translations are interpolated linearly, root orientations by
-    shortest-path slerp. The same object is returned when the rate already matches.
+    Positions, root translations, object points and the object's translations and scales are
+    interpolated linearly, root orientations and object rotations by shortest-path slerp. The
+    same MotionData is returned when the rate already matches.
     """
     framerate = float(framerate)
     if not np.isfinite(framerate) or framerate <= 0.0:
@@ -278,12 +322,26 @@ def resample(motion: MotionData, framerate: float) -> MotionData:
         q = motion.root_orientations
         orientations = slerp(q[i0], q[i0 + 1], w)
     translations = None if motion.root_translations is None else lerp(motion.root_translations)
+    object_points = None if motion.object_points is None else lerp(motion.object_points)
+    track = motion.object_track
+    if track is not None:
+        xyzw = Rotation.from_matrix(track.rotations).as_quat()
+        wxyz = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
+        q = slerp(wxyz[i0], wxyz[i0 + 1], w)
+        track = dataclasses.replace(
+            track,
+            rotations=Rotation.from_quat(np.concatenate([q[:, 1:], q[:, :1]], axis=1)).as_matrix(),
+            translations=lerp(track.translations),
+            scales=lerp(track.scales),
+        )
     return dataclasses.replace(
         motion,
         positions=lerp(motion.positions),
         framerate=framerate,
         root_orientations=orientations,
         root_translations=translations,
+        object_points=object_points,
+        object_track=track,
     )
 
 
@@ -335,7 +393,7 @@ def ground(motion: MotionData, foot_names: Sequence[str]) -> tuple[MotionData, f
     """Shift the clip down so the lowest z of the named foot targets over all frames is 0.
 
     Returns (shifted motion, offset), the offset being the lowest z that was subtracted from
-    every z of positions and root translations.
+    every z of positions, root translations, object points and object translations.
     """
     indices = motion.indices_of(foot_names)
     if indices.size == 0:
@@ -347,22 +405,38 @@ def ground(motion: MotionData, foot_names: Sequence[str]) -> tuple[MotionData, f
     if motion.root_translations is not None:
         translations = motion.root_translations.copy()
         translations[:, 2] -= offset
-    shifted = dataclasses.replace(motion, positions=positions, root_translations=translations)
+    object_points = None
+    if motion.object_points is not None:
+        object_points = motion.object_points.copy()
+        object_points[..., 2] -= offset
+    track = None if motion.object_track is None else motion.object_track.shifted([0.0, 0.0, -offset])
+    shifted = dataclasses.replace(
+        motion,
+        positions=positions,
+        root_translations=translations,
+        object_points=object_points,
+        object_track=track,
+    )
     return shifted, offset
 
 
 def scale(motion: MotionData, factor: float) -> MotionData:
-    """Scale positions, root translations and human_height by factor (> 0) about the origin."""
+    """Scale positions, root translations, human_height, object points and the object's
+    translations and scales by factor (> 0) about the origin (the object mesh is unchanged)."""
     factor = float(factor)
     if not np.isfinite(factor) or factor <= 0.0:
         raise ValueError(f"{motion.source}: scale factor must be finite and > 0, got {factor}")
     translations = None if motion.root_translations is None else motion.root_translations * factor
     height = None if motion.human_height is None else motion.human_height * factor
+    object_points = None if motion.object_points is None else motion.object_points * factor
+    track = None if motion.object_track is None else motion.object_track.scaled(factor)
     return dataclasses.replace(
         motion,
         positions=motion.positions * factor,
         root_translations=translations,
         human_height=height,
+        object_points=object_points,
+        object_track=track,
     )
 
 

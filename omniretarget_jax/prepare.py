@@ -2,6 +2,9 @@
 
     MotionData --resample--> solver rate --scale s = h_robot / h_source--> robot size
                --ground--> lowest foot at z = 0 --Delaunay per frame--> C (T, K, K)
+
+A clip's object (MotionData.object_points, object_track) is resampled, scaled and grounded
+with the body; its points join every frame's interaction mesh as scene points.
 """
 
 from __future__ import annotations
@@ -98,6 +101,7 @@ def prepare_clip(
         config.ground_grid_margin,
         workers=mesh_threads,
         topology_interval=config.topology_interval,
+        object_points=motion.object_points,
     )
     base_targets = base_orientation_targets(
         motion.positions, *(motion.index_of(base_cfg[k]) for k in ("pelvis", "left_hip", "right_hip", "spine"))
