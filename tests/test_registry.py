@@ -13,6 +13,7 @@ import pytest
 from omniretarget_jax.data_sources import DataSource, create_data_source, register, registered_sources
 from omniretarget_jax.demo import demo_motion
 from omniretarget_jax.motion import MotionData
+from omomo_synthetic import write_omomo
 
 
 def write_smplx(folder: Path) -> tuple[Path, dict]:
@@ -42,7 +43,14 @@ def write_bvh(folder: Path) -> tuple[Path, dict]:
     return path, {}
 
 
+def write_omomo_sample(folder: Path) -> tuple[Path, dict]:
+    """OMOMO: a joblib dump of one sequence dict, its box mesh and a synthetic SMPL-X model."""
+    path, models = write_omomo(folder, num_frames=4)
+    return path, {"model_directory": str(models)}
+
+
 WRITERS = {
+    "omomo": write_omomo_sample,
     "smplx": write_smplx,
     "joint_positions": write_joint_positions,
     "bvh": write_bvh,
@@ -72,7 +80,7 @@ def test_registered_adapter_loads_its_sample(name, tmp_path):
 
 
 def test_the_shipped_adapters_are_registered():
-    assert {"smplx", "joint_positions", "bvh"} <= set(registered_sources())
+    assert {"smplx", "joint_positions", "bvh", "omomo"} <= set(registered_sources())
 
 
 def test_unknown_type_lists_the_known_ones():

@@ -106,7 +106,7 @@ def test_other_bad_content(tmp_path):
 
 def test_templates_parse_and_name_real_options():
     templates = sorted(CONFIGS.glob("*_template.yaml"))
-    assert {t.name for t in templates} >= {"smplx_template.yaml", "joint_positions_template.yaml", "bvh_template.yaml"}
+    assert {t.name for t in templates} >= {"smplx_template.yaml", "joint_positions_template.yaml", "bvh_template.yaml", "omomo_template.yaml"}
     for template in templates:
         config = load_source_config(template)
         assert config.type in registered_sources()

@@ -5,5 +5,6 @@ from .registry import create_data_source, register, registered_sources
 from . import smplx  # noqa: F401  registers "smplx"
 from . import joint_positions  # noqa: F401  registers "joint_positions"
 from . import bvh  # noqa: F401  registers "bvh"
+from . import omomo  # noqa: F401  registers "omomo"
 
 __all__ = ["DataSource", "create_data_source", "register", "registered_sources"]
