@@ -21,10 +21,17 @@ finite differences at dt = 1/fps: central in the interior, one-sided at the two 
     v_t = (x_{t+1} - x_{t-1}) / (2 dt),     w_t = log(r_{t+1} r_{t-1}^-1) / (2 dt),
 
 with log the rotation vector of a quaternion, so w is the angular velocity in the world frame.
+
+Scaled objects (write_scaled_object, the CLI's --scaled-objects DIR): for a clip's object,
+DIR/<object>.obj, its mesh in its own frame multiplied by the first frame's scale c_0 (the
+object at robot size), and DIR/<object>_poses.json, per frame the translation p_t (3,), the
+rotation matrix R_t (3, 3) and the scale c_t / c_0, such that a vertex v of the .obj lies at
+(c_t / c_0) R_t v + p_t in the retargeted motion's world (robot-sized, grounded).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -309,6 +316,31 @@ def write_outputs(
         "csv": lambda p: write_csv(p, qpos, framerate, csv_fps),
     }
     return {f: writers[f](p) for f, p in paths.items()}
+
+
+def write_scaled_object(directory, track, framerate: float, source_scale: float) -> tuple[Path, Path]:
+    """Write a scene.objects.ObjectTrack as it was retargeted (robot-sized, grounded: a
+    PreparedClip's motion.object_track) to directory/<name>.obj and <name>_poses.json (see
+    the module docstring); source_scale: the source-to-robot scale, recorded in the JSON.
+    Returns (mesh path, poses path); the poses are written last."""
+    directory = Path(directory)
+    mesh = track.mesh.copy()
+    first = float(track.scales[0])
+    mesh.vertices = np.asarray(track.mesh.vertices, dtype=np.float64) * first
+    poses = {
+        "object": track.name,
+        "mesh": f"{track.name}.obj",
+        "convention": "world = scale[t] * rotation[t] @ v + translation[t], v a vertex of the mesh",
+        "framerate": float(framerate),
+        "frames": track.num_frames,
+        "source_to_robot_scale": float(source_scale),
+        "translation": track.translations.tolist(),
+        "rotation": track.rotations.tolist(),
+        "scale": (track.scales / first).tolist(),
+    }
+    mesh_path = write_atomic_text(directory / f"{track.name}.obj", mesh.export(file_type="obj"))
+    poses_path = write_atomic_text(directory / f"{track.name}_poses.json", json.dumps(poses, indent=1))
+    return mesh_path, poses_path
 
 
 def is_readable(path: Path, fmt: str) -> bool:

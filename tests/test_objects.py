@@ -4,6 +4,7 @@ ground, object points in the interaction mesh, the carry-a-box clip."""
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -12,8 +13,15 @@ from scipy.spatial.transform import Rotation
 
 from omniretarget_jax import mesh
 from omniretarget_jax.demo import CARRY_HAND_GAP, carry_box, demo_motion
+from omniretarget_jax.export import write_scaled_object
+from omniretarget_jax.metrics import evaluate
+from omniretarget_jax.metrics.geometry import body_points, body_poses, collision_surface
+from omniretarget_jax.metrics.objects import body_object_distance, object_relation
 from omniretarget_jax.motion import MotionData, ground, resample, scale
 from omniretarget_jax.scene.objects import ObjectTrack, load_object_mesh, sample_object_points
+from robot_tracking import ROBOT_MODELS, retargeter
+
+G1 = ROBOT_MODELS / "unitree_g1" / "unitree_g1.json"
 
 
 def spinning_box(num_frames: int = 5) -> ObjectTrack:
@@ -157,3 +165,75 @@ def test_load_object_mesh_errors_name_the_file(tmp_path):
     path = tmp_path / "box.obj"
     trimesh.creation.box().export(path)
     assert len(load_object_mesh(path).faces) == 12
+
+
+# -- metrics ---------------------------------------------------------------------------------
+
+
+def test_object_relation_and_its_shape_errors():
+    source = np.zeros((3, 2, 3))
+    robot = source.copy()
+    robot[1, 0] = [0.03, 0.04, 0.0]  # 5 cm off on a contact frame
+    robot[2, 1] = [1.0, 0.0, 0.0]  # off contact: not counted
+    contact = np.array([[True, True], [True, False], [False, False]])
+    relation = object_relation(source, robot, contact)
+    assert relation.max == pytest.approx(0.05) and relation.mean == pytest.approx(0.05 / 3)
+    assert np.isnan(relation.error[2]).all()
+    assert object_relation(source, robot, np.zeros((3, 2), bool)).mean is None
+    with pytest.raises(ValueError, match="contact"):
+        object_relation(source, robot, contact[:2])
+
+
+def test_body_object_distance_is_exact_inside_and_a_lower_bound_outside():
+    model = retargeter(str(G1)).model
+    surface = collision_surface(model, 0.02)
+    rng = np.random.default_rng(0)
+    qpos = np.tile(np.r_[0.0, 0.0, 0.75, 1.0, 0.0, 0.0, 0.0, np.zeros(model.nq - 7)], (4, 1))
+    qpos[:, 7:] = rng.uniform(-0.3, 0.3, (4, model.nq - 7))
+    xpos, xmat = body_poses(model, qpos)
+    box = ObjectTrack(  # a 0.4 m box through the right arm and hip, moving
+        name="box",
+        mesh=trimesh.creation.box(extents=(0.4, 0.4, 0.4)),
+        rotations=np.tile(np.eye(3), (4, 1, 1)),
+        translations=np.array([[0.0, -0.25, 0.8 + 0.05 * t] for t in range(4)]),
+    )
+    fast = body_object_distance(surface, xpos, xmat, box)
+    exact = np.stack(
+        [
+            (box.signed_distance(body_points(xpos, xmat, b, surface.points[surface.body_ids == b])) - surface.radii[surface.body_ids == b]).min(axis=1)
+            for b in surface.bodies
+        ],
+        axis=1,
+    )
+    assert (exact < 0).any() and (exact > 0.05).any()
+    np.testing.assert_allclose(fast[exact < 0], exact[exact < 0], atol=1e-9)
+    assert (fast <= exact + 1e-9).all()
+
+
+def test_scaled_object_files(tmp_path):
+    track = scale(motion_with_box(), 0.5).object_track  # scales 1.0
+    track = dataclasses.replace(track, scales=np.array([1.0, 1.0, 2.0, 1.0, 1.0]))
+    mesh_path, poses_path = write_scaled_object(tmp_path / "objects", track, 30.0, 0.5)
+    assert sorted(p.name for p in (tmp_path / "objects").iterdir()) == ["box.obj", "box_poses.json"]
+    poses = json.loads(poses_path.read_text())
+    assert poses["frames"] == 5 and poses["source_to_robot_scale"] == 0.5 and poses["mesh"] == "box.obj"
+    mesh = trimesh.load(mesh_path, force="mesh")
+    v = np.asarray(mesh.vertices)
+    for t in range(5):
+        world = poses["scale"][t] * v @ np.array(poses["rotation"][t]).T + poses["translation"][t]
+        expected = track.to_world(np.asarray(mesh.vertices) / track.scales[0])[t]
+        np.testing.assert_allclose(world, expected, atol=1e-5)  # .obj keeps ~6 digits
+
+
+def test_evaluator_reports_the_object_figures():
+    rt = retargeter(str(G1))
+    result = rt.retarget(carry_box(duration=3.0))  # 90 frames: the bucket of robot_tracking's clips
+    report = evaluate(rt, result)
+    figures = report.figures
+    assert figures["object_contact_frames"] == 180  # both wrists, every frame
+    assert figures["object_contact_preservation"] >= 0.95
+    assert figures["object_relation_error_max_m"] < 0.03
+    assert 0.0 <= figures["object_penetration_max_depth_m"] < 0.05
+    assert report.per_frame["object_penetration_depth_m"].shape == (90,)
+    plain = evaluate(rt, rt.retarget(demo_motion(duration=3.0)))
+    assert plain.figures["object_contact_preservation"] is None and plain.figures["object_penetration_duration"] is None

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import json
 import pickle
 
 import joblib
 import numpy as np
 import pytest
+import trimesh
 from scipy.spatial.transform import Rotation
 
 from omniretarget_jax.body.names import SMPLX_BODY_JOINTS
+from omniretarget_jax.cli import main
 from omniretarget_jax.data_sources import create_data_source
 from omniretarget_jax.data_sources.config import load_source_config
 from omomo_synthetic import CARRY_GAP, OBJECT_SCALE, UPRIGHT, carry_sequence, write_omomo
@@ -132,3 +135,26 @@ def test_bad_files_are_refused(omomo, tmp_path):
         load(path, models, object_sample_points=0)
     with pytest.raises(ValueError, match="unknown gender"):
         load(path, models, gender="other")
+
+
+def test_cli_retargets_an_omomo_sequence_and_writes_the_scaled_object(tmp_path, capsys):
+    path, models = write_omomo(tmp_path, num_frames=30)
+    config = tmp_path / "omomo.yaml"
+    config.write_text(f"type: omomo\nmotion: {path}\nmodel_directory: {models}\n")
+    objects = tmp_path / "objects"
+    flags = ["retarget", "--source-config", str(config), "--output", str(tmp_path / "out.npz")]
+    assert main([*flags, "--scaled-objects", str(objects)]) == 0
+    printed = capsys.readouterr().out
+    assert f"wrote: {objects / 'box_poses.json'}" in printed
+    assert sorted(p.name for p in objects.iterdir()) == ["box.obj", "box_poses.json"]
+    poses = json.loads((objects / "box_poses.json").read_text())
+    scale = poses["source_to_robot_scale"]
+    assert poses["frames"] == 30 and 0.5 < scale < 1.0 and poses["scale"] == [1.0] * 30
+    box = trimesh.load(objects / "box.obj", force="mesh")
+    # the mesh is at robot size: the source box's extents (half-size mesh times obj_scale) times s
+    source_box = trimesh.load(path.parent / "captured_objects" / "box_cleaned_simplified.obj", force="mesh")
+    np.testing.assert_allclose(box.extents, source_box.extents * OBJECT_SCALE * scale, rtol=1e-5)
+
+    assert main(["retarget", "--output", str(tmp_path / "demo.npz"), "--scaled-objects", str(tmp_path / "none")]) == 1
+    assert "--scaled-objects: the source motion has no object mesh" in capsys.readouterr().err
+    assert not (tmp_path / "none").exists() and not list(tmp_path.glob("demo*"))

@@ -60,6 +60,10 @@ class RetargetArgs:
     ground, source keypoints and interaction mesh; Ctrl-C ends it. Needs viser."""
     vis_port: int = 8080
     """Port of the --vis viewer (on this machine, http://localhost:PORT)."""
+    scaled_objects: Path | None = None
+    """Write the clip's object as retargeted (scaled with the motion, grounded) into this
+    folder: <object>.obj (the mesh at robot size) and <object>_poses.json (per-frame
+    translation, rotation matrix, scale). Needs a source with an object mesh (e.g. omomo)."""
     framerate: float | None = None
     """Frame rate of the source clip, overriding what the file or source config says."""
     motion: Path | None = None
@@ -210,7 +214,7 @@ def retarget_main(argv: list[str]) -> int:
     """Parse the flags, retarget, write the .npz and print a summary."""
     args = tyro.cli(RetargetArgs, args=argv, prog="omniretarget-jax retarget")
     from .. import demo
-    from ..export import write_outputs
+    from ..export import write_outputs, write_scaled_object
     from ..retargeter import from_profile
     from ..robot.profile import load_robot_config
 
@@ -222,6 +226,8 @@ def retarget_main(argv: list[str]) -> int:
             motion, name = demo.demo_motion(), "demo"
         else:
             motion, name = config.load(), config.motion.stem
+        if args.scaled_objects is not None and motion.object_track is None:
+            raise ValueError(f"--scaled-objects: the source {motion.source} has no object mesh and pose (an omomo source has)")
         retargeter = from_profile(
             profile,
             source_target_names=target_names_for(profile, motion, profile_source),
@@ -233,6 +239,10 @@ def retarget_main(argv: list[str]) -> int:
             output, args.format, retargeter.model, result.qpos, result.framerate,
             beyondmimic_fps=args.beyondmimic_fps, csv_fps=args.csv_fps,
         )
+        if args.scaled_objects is not None:
+            paths.update(zip(("object mesh", "object poses"), write_scaled_object(
+                args.scaled_objects, result.prepared.motion.object_track, result.framerate, result.scale,
+            )))
     except (ValueError, FileNotFoundError, KeyError) as error:
         print(f"omniretarget-jax retarget: error: {error}", file=sys.stderr)
         return 1

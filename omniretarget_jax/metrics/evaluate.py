@@ -12,7 +12,10 @@ PreparedClip (scaled, grounded source; targets S (T, K, 3); Laplacian square roo
 - joints: joint_limits() and joint_rates() of qpos[:, 7:];
 - with the source: foot_sliding() of the robot feet's sole centres against the source's foot
   targets (the profile's height_estimation feet), contact_preservation() of the mapped robot
-  points against S, tracking_error() and interaction_energy() of the mapped points against S.
+  points against S, tracking_error() and interaction_energy() of the mapped points against S;
+- with a source object (objects.py): penetration() of each body's least distance to the posed
+  object (when its mesh is known), contact_preservation() and object_relation() of the mapped
+  hand points (HAND_TARGETS) against the source's hands.
 
 The terrain must be in the robot-sized world of the result (for a scaled source, the scaled
 terrain); None is flat ground z = 0.
@@ -32,6 +35,7 @@ from ..scene.terrain import Terrain
 from . import geometry
 from .contact import CONTACT_DISTANCE, CONTACT_STEP, SLIDE_STEP, contact_preservation, foot_sliding
 from .joints import joint_limits, joint_rates
+from .objects import HAND_TARGETS, OBJECT_CONTACT_DISTANCE, body_object_distance, hand_object_distance, object_relation
 from .penetration import PENETRATION_TOLERANCE, penetration
 from .report import FIGURES, QualityReport
 from .self_collision import self_collision_model, self_contact_distance
@@ -44,13 +48,15 @@ class EvalSettings:
     """penetration_tolerance: depth (m) that counts as penetration (terrain and self);
     contact_distance: terrain distance (m) of a contact; contact_step, slide_step: metres per
     frame at 30 frames/s of a source foot in contact and of a sliding robot foot;
-    surface_spacing: spacing (m) of collision-surface samples on a terrain mesh."""
+    surface_spacing: spacing (m) of collision-surface samples on a terrain mesh and for an
+    object; object_contact_distance: hand-object distance (m) of a contact."""
 
     penetration_tolerance: float = PENETRATION_TOLERANCE
     contact_distance: float = CONTACT_DISTANCE
     contact_step: float = CONTACT_STEP
     slide_step: float = SLIDE_STEP
     surface_spacing: float = 0.01
+    object_contact_distance: float = OBJECT_CONTACT_DISTANCE
 
 
 class Evaluator:
@@ -216,6 +222,8 @@ class Evaluator:
             per_frame["tracking_error_max_m"] = tracking.error.max(axis=1)
             per_frame["laplacian_energy"] = energy
             figures["tracking_error_per_point_m"] = dict(zip(self.mapping.target_names, tracking.per_point.tolist()))
+            if motion.has_object:
+                self._object_figures(motion, xpos, xmat, points, targets, figures, per_frame)
 
         report_settings = {
             **asdict(settings),
@@ -239,6 +247,37 @@ class Evaluator:
             settings=report_settings,
             rejected=tuple(self.thresholds.reasons(figures)),
         )
+
+
+    def _object_figures(self, motion, xpos, xmat, points, targets, figures: dict, per_frame: dict) -> None:
+        """Object penetration, hand contact and relation figures (objects.py) into figures and
+        per_frame; points, targets: the mapped robot points and source targets (T, K, 3)."""
+        settings = self.settings
+        track = motion.object_track
+        if track is not None:
+            distance = body_object_distance(self.sampled, xpos, xmat, track)
+            object_pen = penetration(distance, settings.penetration_tolerance)
+            figures["object_penetration_duration"] = object_pen.duration
+            figures["object_penetration_max_depth_m"] = object_pen.max_depth
+            worst = self.sampled.bodies[object_pen.worst[int(np.argmax(object_pen.depth))]]
+            figures["object_penetration_worst_body"] = self._body_name(worst)
+            per_frame["object_penetration_depth_m"] = object_pen.depth
+        hands = [k for k, name in enumerate(self.mapping.target_names) if name in HAND_TARGETS]
+        if not hands:
+            return
+        source_hands, robot_hands = targets[:, hands], points[:, hands]
+        contact = contact_preservation(
+            hand_object_distance(source_hands, track, motion.object_points),
+            hand_object_distance(robot_hands, track, motion.object_points),
+            settings.object_contact_distance,
+        )
+        relation = object_relation(source_hands, robot_hands, contact.source_contact)
+        figures["object_contact_preservation"] = contact.preservation
+        figures["object_contact_frames"] = contact.contacts
+        figures["object_relation_error_mean_m"] = relation.mean
+        figures["object_relation_error_max_m"] = relation.max
+        per_frame["object_hand_contact"] = contact.source_contact
+        per_frame["object_relation_error_m"] = relation.error
 
 
 def evaluator_from_profile(retargeter, profile: dict, settings: EvalSettings | None = None) -> Evaluator:

@@ -30,6 +30,8 @@ class QualityThresholds:
     max_self_penetration_max_depth_m: float | None = 0.02
     max_foot_sliding_duration: float | None = 0.10
     min_contact_preservation: float | None = 0.80
+    max_object_penetration_max_depth_m: float | None = 0.05
+    min_object_contact_preservation: float | None = 0.80
     max_joint_limit_worst_violation_rad: float | None = 0.01
     max_joint_speed_peak_ratio: float | None = 1.0
     max_joint_acceleration_peak_ratio: float | None = 1.0

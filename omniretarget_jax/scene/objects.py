@@ -98,9 +98,17 @@ class ObjectTrack:
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         """Exact signed distance (T, N) of world points (T, N, 3) to the posed object (host,
         libigl; positive outside): c_t * sdf_mesh(R_t^T (x - p_t) / c_t)."""
-        local = self.to_object(points)
-        distance, _ = mesh_signed_distance(self.mesh, local.reshape(-1, 3))
-        return distance.reshape(local.shape[:2]) * self.scales[:, None]
+        points = np.asarray(points, dtype=np.float64)
+        frames = np.repeat(np.arange(self.num_frames), points.shape[1])
+        return self.distance_at(points.reshape(-1, 3), frames).reshape(points.shape[:2])
+
+    def distance_at(self, points: np.ndarray, frames: np.ndarray) -> np.ndarray:
+        """Signed distance (M,) of world points (M, 3), point m taken at frame frames[m]."""
+        frames = np.asarray(frames)
+        world = np.asarray(points, dtype=np.float64) - self.translations[frames]
+        local = np.einsum("mji,mj->mi", self.rotations[frames], world) / self.scales[frames, None]
+        distance, _ = mesh_signed_distance(self.mesh, local)
+        return distance * self.scales[frames]
 
 
 def sample_object_points(mesh: trimesh.Trimesh, count: int, seed: int = 0) -> np.ndarray:
