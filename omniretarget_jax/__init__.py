@@ -1,20 +1,23 @@
 """omniretarget-jax: interaction-preserving humanoid motion retargeting in JAX."""
 
-from .demo import demo_motion
+from .demo import carry_box, demo_motion
 from .metrics import Evaluator, QualityReport, evaluate, evaluator_from_profile
 from .motion import MotionData
 from .retargeter import OmniRetargeter, RetargetResult, from_profile
 from .robot.make_profile import make_profile, write_profile
 from .robot.profile import load_robot_config
+from .scene.objects import ObjectTrack
 from .solve.problem import SolverConfig
 
 __all__ = [
     "Evaluator",
     "MotionData",
+    "ObjectTrack",
     "OmniRetargeter",
     "QualityReport",
     "RetargetResult",
     "SolverConfig",
+    "carry_box",
     "demo_motion",
     "evaluate",
     "evaluator_from_profile",

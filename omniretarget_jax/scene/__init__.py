@@ -1,4 +1,7 @@
-"""The scene: terrain meshes, their signed-distance grids and interaction-mesh samples."""
+"""The scene: terrain meshes, their signed-distance grids and interaction-mesh samples, and
+moving objects."""
+
+from omniretarget_jax.scene.objects import ObjectTrack, load_object_mesh, sample_object_points
 
 from omniretarget_jax.scene.samples import terrain_samples, terrain_samples_per_frame
 from omniretarget_jax.scene.sdf import (
@@ -18,14 +21,17 @@ from omniretarget_jax.scene.terrain import (
 )
 
 __all__ = [
+    "ObjectTrack",
     "SdfGrid",
     "TERRAIN_SUFFIXES",
     "Terrain",
     "build_sdf_grid",
     "flat_ground_lookup",
+    "load_object_mesh",
     "load_terrain",
     "mesh_signed_distance",
     "region_of_interest",
+    "sample_object_points",
     "scale_terrain",
     "sdf_lookup",
     "terrain_samples",
