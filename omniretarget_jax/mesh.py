@@ -93,12 +93,18 @@ def clip_laplacian_sqrt(
     grid_margin: float,
     workers: int | None = None,
     topology_interval: int = 1,
+    scene_points: np.ndarray | None = None,
     object_points: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Per-frame C (T, K, K) for keypoints (T, K, 3) over flat ground at z = 0.
+    """Per-frame C (T, K, K) for keypoints (T, K, 3) and the scene's points.
+
+    scene_points: (T, S, 3) per-frame scene points (terrain samples, scene/samples.py), or
+    None for flat ground at z = 0, whose scene points are the ground_grid(grid_size,
+    grid_margin) under each frame's keypoints.
 
     object_points: (T, N, 3) points of a moving object, appended to each frame's vertices
-    after the ground grid (vertices = keypoints + grid + object points), or None.
+    after those scene points (vertices = keypoints + grid or terrain samples + object
+    points), or None.
 
     With uniform weights C depends only on the mesh topology, so topology_interval = n
     tetrahedralises every n-th frame and keeps its C for the n - 1 frames after it (1: every
@@ -108,7 +114,14 @@ def clip_laplacian_sqrt(
     if topology_interval < 1:
         raise ValueError(f"topology_interval must be >= 1, got {topology_interval}")
     sampled = keypoints[::topology_interval]  # (T', K, 3)
-    scene = [ground_grid(sampled, grid_size, grid_margin)]
+    if scene_points is None:
+        scene = [ground_grid(sampled, grid_size, grid_margin)]
+    else:
+        if np.shape(scene_points)[:1] != np.shape(keypoints)[:1] or np.shape(scene_points)[-1:] != (3,):
+            raise ValueError(
+                f"scene_points must have shape ({len(keypoints)}, S, 3), got {np.shape(scene_points)}"
+            )
+        scene = [np.asarray(scene_points, dtype=float)[::topology_interval]]
     if object_points is not None:
         if np.shape(object_points)[:1] != np.shape(keypoints)[:1] or np.shape(object_points)[-1:] != (3,):
             raise ValueError(

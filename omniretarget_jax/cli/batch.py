@@ -7,6 +7,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import tyro
 
@@ -50,6 +51,14 @@ class BatchArgs:
     """Host preparation processes (default: one per core)."""
     max_batch: int | None = None
     """Clips per device call (default: 64 on CPU, 4096 on accelerators)."""
+    terrain: Path | None = None
+    """One terrain mesh for every clip (.obj, .stl, .ply, .gltf, .glb). Default: flat ground."""
+    scale_terrain: bool = False
+    """Scale the terrain with each clip (its source-to-robot scale, about the origin)."""
+    penetration_resolver: Literal["hard_constraint", "xyz_nudge", "none"] | None = None
+    """Contact handling, overriding the profile's retargeting.penetration_resolver."""
+    replace_cylinders_with_capsules: bool = False
+    """Swap the robot's cylinder collision geoms for capsules before its sphere model is built."""
 
 
 @dataclass
@@ -58,30 +67,31 @@ class ClipWriter:
     in every selected format and its quality-report sidecar, returns {"frames", "accepted",
     "report_s"}.
 
-    Picklable without its Evaluator: setup() builds one per process from the profile (a
-    lead-process copy may be given one already).
+    Picklable without its retargeter and Evaluator: setup() builds them once per process from
+    the profile (load_robot_config() dict) and terrain path (a lead-process copy may be given
+    them already). The report is scored on the terrain each clip was solved against.
     """
 
     output: Path
     clips: list[Path]
-    robot_config: Path | None
-    robot_model: Path | None
+    profile: dict
+    terrain: str | None = None
     formats: tuple[str, ...] = ("seed",)
     beyondmimic_fps: int = 50
     csv_fps: float = 30.0
+    retargeter: object = None
     evaluator: object = None
 
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "evaluator": None}
+        return {**self.__dict__, "retargeter": None, "evaluator": None}
 
     def setup(self) -> None:
         if self.evaluator is None:
             from ..metrics import evaluator_from_profile
             from ..retargeter import from_profile
-            from ..robot.profile import load_robot_config
 
-            profile = load_robot_config(self.robot_config, robot_model=self.robot_model)
-            self.evaluator = evaluator_from_profile(from_profile(profile), profile)
+            self.retargeter = from_profile(self.profile, terrain_mesh_path=self.terrain)
+            self.evaluator = evaluator_from_profile(self.retargeter, self.profile)
 
     def __call__(self, index: int, result) -> dict:
         from .. import dataset
@@ -94,7 +104,8 @@ class ClipWriter:
             beyondmimic_fps=self.beyondmimic_fps, csv_fps=self.csv_fps,
         )
         started = time.perf_counter()
-        report = self.evaluator.evaluate(result, clip=str(clip))
+        terrain = self.retargeter.solved_terrain(result.prepared)
+        report = self.evaluator.evaluate(result, terrain, clip=str(clip))
         report_s = time.perf_counter() - started
         write_atomic_text(dataset.sidecar_path(stem), report.to_json(per_frame=False))
         return {"frames": len(result.qpos), "accepted": report.accepted, "report_s": report_s}
@@ -139,6 +150,7 @@ def batch_main(argv: list[str]) -> int:
     from ..metrics import evaluator_from_profile
     from ..retargeter import from_profile
     from ..robot.profile import load_robot_config
+    from .retarget import with_contact_flags
 
     try:
         check_output_flags(args.beyondmimic_fps, args.csv_fps)
@@ -151,8 +163,15 @@ def batch_main(argv: list[str]) -> int:
             else dataset.find_clips(args.input, args.glob)
         )
         clips = dataset.shard(clips, args.num_shards, args.shard_index)
-        profile = load_robot_config(args.robot_config, robot_model=args.robot_model)
-        retargeter = from_profile(profile)
+        if args.scale_terrain and args.terrain is None:
+            raise ValueError("--scale-terrain needs --terrain")
+        profile = with_contact_flags(
+            load_robot_config(args.robot_config, robot_model=args.robot_model),
+            args.penetration_resolver,
+            args.replace_cylinders_with_capsules,
+        )
+        terrain = None if args.terrain is None else str(args.terrain)
+        retargeter = from_profile(profile, terrain_mesh_path=terrain)
         evaluator = evaluator_from_profile(retargeter, profile)
     except (ValueError, FileNotFoundError, json.JSONDecodeError) as error:
         print(f"omniretarget-jax batch: error: {error}", file=sys.stderr)
@@ -179,8 +198,8 @@ def batch_main(argv: list[str]) -> int:
             failed += 1
     runnable = [i for i, job in enumerate(jobs) if job is not None]
     writer = ClipWriter(
-        args.output, [todo[i] for i in runnable], args.robot_config, args.robot_model,
-        args.format, args.beyondmimic_fps, args.csv_fps, evaluator,
+        args.output, [todo[i] for i in runnable], profile, terrain,
+        args.format, args.beyondmimic_fps, args.csv_fps, retargeter, evaluator,
     )
     progress = Progress(len(runnable))
     started = time.perf_counter()
@@ -194,7 +213,12 @@ def batch_main(argv: list[str]) -> int:
         progress.update(0)
 
     items = run_batch(
-        retargeter, [jobs[i] for i in runnable], workers=args.workers, max_batch=args.max_batch, finish=writer
+        retargeter,
+        [jobs[i] for i in runnable],
+        workers=args.workers,
+        max_batch=args.max_batch,
+        enable_terrain_scaling=args.scale_terrain,
+        finish=writer,
     )
     for item in items:
         clip = writer.clips[item.index]

@@ -31,7 +31,7 @@ _LOADED = time.perf_counter()
 
 @dataclass
 class RetargetArgs:
-    """Retarget one clip onto a robot on flat ground."""
+    """Retarget one clip onto a robot, on flat ground or a terrain mesh."""
 
     robot_config: Path | None = None
     """Robot profile JSON (default: the shipped Unitree G1 profile)."""
@@ -66,6 +66,19 @@ class RetargetArgs:
     translation, rotation matrix, scale). Needs a source with an object mesh (e.g. omomo)."""
     framerate: float | None = None
     """Frame rate of the source clip, overriding what the file or source config says."""
+    terrain: Path | None = None
+    """Terrain mesh (.obj, .stl, .ply, .gltf, .glb; metres, +Z up, the motion's world frame),
+    overriding the source config's `terrain`. Default: flat ground at z = 0."""
+    output_scaled_terrain: Path | None = None
+    """Scale the terrain with the motion (source-to-robot scale, about the origin), solve on
+    it, and write the scaled mesh here (format from the suffix). Needs a terrain."""
+    penetration_resolver: Literal["hard_constraint", "xyz_nudge", "none"] | None = None
+    """Contact handling, overriding the profile's retargeting.penetration_resolver:
+    hard_constraint (non-penetration, foot sticking, self-collision in the solve), xyz_nudge
+    (base-translation post-process), none."""
+    replace_cylinders_with_capsules: bool = False
+    """Swap the robot's cylinder collision geoms for capsules before its sphere model is built
+    (IsaacLab/PhysX convention)."""
     motion: Path | None = None
     """Deprecated, use --source-config: the source clip (.npy/.npz read as SMPL-X, .bvh as BVH,
     unless --source says otherwise)."""
@@ -210,6 +223,17 @@ def target_names_for(profile: dict, motion, profile_source: str | None) -> tuple
     return names
 
 
+def with_contact_flags(profile: dict, resolver: str | None, capsules: bool) -> dict:
+    """The profile with --penetration-resolver and --replace-cylinders-with-capsules applied to
+    its retargeting settings (the flags win over the profile)."""
+    retargeting = dict(profile["retargeting"])
+    if resolver is not None:
+        retargeting["penetration_resolver"] = resolver
+    if capsules:
+        retargeting["replace_cylinders_with_capsules"] = True
+    return {**profile, "retargeting": retargeting}
+
+
 def retarget_main(argv: list[str]) -> int:
     """Parse the flags, retarget, write the .npz and print a summary."""
     args = tyro.cli(RetargetArgs, args=argv, prog="omniretarget-jax retarget")
@@ -217,24 +241,33 @@ def retarget_main(argv: list[str]) -> int:
     from ..export import write_outputs, write_scaled_object
     from ..retargeter import from_profile
     from ..robot.profile import load_robot_config
+    from ..scene.terrain import write_terrain
 
     try:
         check_output_flags(args.beyondmimic_fps, args.csv_fps)
         config, profile_source = resolve_source(args)
-        profile = load_robot_config(args.robot_config, source=profile_source, robot_model=args.robot_model)
+        profile = with_contact_flags(
+            load_robot_config(args.robot_config, source=profile_source, robot_model=args.robot_model),
+            args.penetration_resolver,
+            args.replace_cylinders_with_capsules,
+        )
         if config is None:
             motion, name = demo.demo_motion(), "demo"
         else:
             motion, name = config.load(), config.motion.stem
         if args.scaled_objects is not None and motion.object_track is None:
             raise ValueError(f"--scaled-objects: the source {motion.source} has no object mesh and pose (an omomo source has)")
+        terrain = args.terrain or (config.terrain if config is not None else None)
+        if args.output_scaled_terrain is not None and terrain is None:
+            raise ValueError("--output-scaled-terrain needs a terrain mesh (--terrain or the source config's terrain)")
         retargeter = from_profile(
             profile,
             source_target_names=target_names_for(profile, motion, profile_source),
-            terrain_mesh_path=None if config is None or config.terrain is None else str(config.terrain),
+            terrain_mesh_path=None if terrain is None else str(terrain),
         )
         output = args.output or Path(name)
-        result = retargeter.retarget(motion, framerate=args.framerate)
+        scaling = args.output_scaled_terrain is not None
+        result = retargeter.retarget(motion, framerate=args.framerate, enable_terrain_scaling=scaling)
         paths = write_outputs(
             output, args.format, retargeter.model, result.qpos, result.framerate,
             beyondmimic_fps=args.beyondmimic_fps, csv_fps=args.csv_fps,
@@ -243,6 +276,8 @@ def retarget_main(argv: list[str]) -> int:
             paths.update(zip(("object mesh", "object poses"), write_scaled_object(
                 args.scaled_objects, result.prepared.motion.object_track, result.framerate, result.scale,
             )))
+        if scaling:
+            terrain_path = write_terrain(retargeter.scaled_terrain(result.scale), args.output_scaled_terrain)
     except (ValueError, FileNotFoundError, KeyError) as error:
         print(f"omniretarget-jax retarget: error: {error}", file=sys.stderr)
         return 1
@@ -256,6 +291,9 @@ def retarget_main(argv: list[str]) -> int:
     print(f"solve: {timings['solve']:.2f} s ({frames / timings['solve']:.0f} frames/s)")
     for path in paths.values():
         print(f"wrote: {path}")
+    if scaling:
+        print(f"wrote scaled terrain: {terrain_path}")
+    solved_terrain = result.prepared.terrain  # the mesh solved against (None: flat ground)
     if args.save_video is not None:
         from ..viz.video import save_video
 
@@ -263,7 +301,7 @@ def retarget_main(argv: list[str]) -> int:
         try:
             video = save_video(
                 args.save_video, retargeter.robot_path, result.qpos, result.framerate,
-                keypoints=result.prepared.motion.positions,
+                keypoints=result.prepared.motion.positions, terrain=solved_terrain,
             )
         except (RuntimeError, ValueError, OSError) as error:
             print(f"omniretarget-jax retarget: error: --save-video {args.save_video}: {error}", file=sys.stderr)
@@ -273,7 +311,7 @@ def retarget_main(argv: list[str]) -> int:
         from ..viz.viewer import MotionViewer
 
         try:
-            viewer = MotionViewer.from_result(retargeter, result, port=args.vis_port)
+            viewer = MotionViewer.from_result(retargeter, result, terrain=solved_terrain, port=args.vis_port)
         except (RuntimeError, OSError) as error:
             print(f"omniretarget-jax retarget: error: --vis: {error}", file=sys.stderr)
             return 1

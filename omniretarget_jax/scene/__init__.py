@@ -10,6 +10,8 @@ from omniretarget_jax.scene.sdf import (
     flat_ground_lookup,
     mesh_signed_distance,
     region_of_interest,
+    scaled_grid,
+    scaled_sdf_lookup,
     sdf_lookup,
 )
 from omniretarget_jax.scene.terrain import (
@@ -17,6 +19,8 @@ from omniretarget_jax.scene.terrain import (
     Terrain,
     load_terrain,
     scale_terrain,
+    terrain_distance,
+    terrain_grid,
     write_terrain,
 )
 
@@ -33,7 +37,11 @@ __all__ = [
     "region_of_interest",
     "sample_object_points",
     "scale_terrain",
+    "scaled_grid",
+    "scaled_sdf_lookup",
     "sdf_lookup",
+    "terrain_distance",
+    "terrain_grid",
     "terrain_samples",
     "terrain_samples_per_frame",
     "write_terrain",

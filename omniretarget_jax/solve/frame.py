@@ -6,13 +6,22 @@ Objective of configuration q at one frame (mesh.py gives C, S):
     E(q) = |C (P(q) - S)|^2 + w_s |q - q_prev|^2 + w_o |log(R(q) R_t^T)|^2 + sum_j w_j theta_j^2
 
 and the merit function E(q) + psi(g(q), mu). Each iteration linearises the tracked points,
-P(q + dq) ~ P(q) + J dq, solves (A + lambda I) dq = -b over the free coordinates (a joint at a
-limit whose gradient pushes outward is held), scales dq to |dq| <= max_step, retracts, clips
-the joints into their limits and keeps the step only if the merit fell by a relative 1e-5
-(more than float32 round-off); lambda grows tenfold after a rejected step and shrinks tenfold
-after a kept one, never below `damping`. Then the multipliers take their update
-mu <- max(0, mu - rho g). With every constraint switched off the merit is E, which never
-increases.
+P(q + dq) ~ P(q) + J dq, and the constraints, g(q + dq) ~ g + G dq, solves (A + lambda I) dq = -b
+over the free coordinates (a joint at a limit whose gradient pushes outward is held), scales dq
+to |dq| <= max_step, retracts, clips the joints into their limits and keeps the step only if the
+merit fell by a relative 1e-5 (more than float32 round-off); lambda grows tenfold after a
+rejected step and shrinks tenfold after a kept one, never below `damping`.
+
+psi is piecewise quadratic: constraint i enters A and b only where mu_i - rho g_i(q + dq) > 0.
+The system is solved twice, first with the constraints active at q, then with those the first
+step makes active: a constraint that is satisfied but would be crossed (a stance foot's 1 mm
+band, a sphere just above the ground) is then in the model, and the step stops at it instead of
+overshooting and being rejected. The multipliers take their update mu <- max(0, mu - rho g)
+every `multiplier_interval` iterations and after the last one (by default once per frame, the
+method of multipliers with one inner solve per frame, warm-started from the previous frame).
+With every constraint switched off the merit is E, which never increases. After the last
+iteration the self-collision candidates of the next frame are picked at the solution
+(constraints.self_candidates) and the multipliers carried over to them.
 """
 
 from __future__ import annotations
@@ -43,12 +52,13 @@ class FrameData:
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class FrameState:
-    """What one frame hands the next: q (nq,), the sole probes' xy (P, 2) at q, and the
-    constraint multipliers (M,)."""
+    """What one frame hands the next: q (nq,), the sole probes' xy (P, 2) at q, the
+    constraint multipliers (M,) and the self-collision candidate pairs (C,) for the next frame."""
 
     q: jax.Array
     probes: jax.Array
     multipliers: jax.Array
+    candidates: jax.Array
 
 
 def retract(q: jax.Array, dq: jax.Array) -> jax.Array:
@@ -72,11 +82,30 @@ def frame_energy(points, q, q_prev, targets, laplacian_sqrt, base_quat_target, p
     return laplacian + smoothness * smooth + params.orientation * orientation + prior
 
 
-def initial_state(km: KeypointModel, q: jax.Array) -> FrameState:
-    """The state before the first frame: q, its sole probes, zero multipliers."""
+def lifted_out(km: KeypointModel, scene: Scene, q: jax.Array, steps: int = 3) -> jax.Array:
+    """q (nq,) with the base raised until no collision sphere is below the scene: z += the
+    deepest sphere's depth, a few fixed-point steps (one is exact on flat ground and flat
+    tops). A first-frame guess inside a terrain (the source standing on a box, the robot's
+    straight legs reaching into it) would otherwise start the solve where the distance's
+    gradient points sideways out of the box, and the first frame could settle inside it."""
+    if km.num_spheres == 0:
+        return q
+    k = km.num_keypoints
+    for _ in range(steps):
+        points, _ = forward_points(km, q)
+        distance, _ = constraints.scene_distance(scene, points[k : k + km.num_spheres])
+        q = q.at[2].add(jnp.maximum(0.0, -jnp.min(distance - km.sphere_radii)))
+    return q
+
+
+def initial_state(km: KeypointModel, scene: Scene, q: jax.Array) -> FrameState:
+    """The state before the first frame: q lifted out of the scene (lifted_out), its sole
+    probes, zero multipliers, the self-collision candidates at q."""
+    q = lifted_out(km, scene, q)
     points, _ = forward_points(km, q)
     probes = points[km.num_keypoints + km.num_spheres :, :2]
-    return FrameState(q, probes, jnp.zeros(constraints.num_constraints(km), q.dtype))
+    multipliers = jnp.zeros(constraints.num_constraints(km), q.dtype)
+    return FrameState(q, probes, multipliers, constraints.self_candidates(km, points))
 
 
 def solve_frame(
@@ -100,35 +129,43 @@ def solve_frame(
         objective = frame_energy(
             points[:k], q, q_prev, frame.targets, frame.laplacian_sqrt, frame.base_quat_target, params, smoothness
         )
-        g, switches, rows, jac_rows = constraints.evaluate(
-            km, params, scene, points, jac, state.probes, frame.stance
+        g, switches, jac_g = constraints.evaluate(
+            km, params, scene, points, jac, state.probes, frame.stance, state.candidates
         )
         merit = objective + constraints.penalty(g, switches, multipliers, rho)
-        return objective, merit, (g, switches, rows, jac_rows)
+        return objective, merit, (g, switches, jac_g)
 
     nv = q_prev.shape[0] - 1
 
     def step(i, carry):
         q, points, jac, objective, merit, cons, multipliers, lam, accepted, e_initial = carry
-        g, switches, rows, jac_rows = cons
+        g, switches, jac_g = cons
         jl = jnp.einsum("kl,ldv->kdv", frame.laplacian_sqrt, jac[:k]).reshape(-1, nv)
         rl = (frame.laplacian_sqrt @ (points[:k] - frame.targets)).reshape(-1)
         diff = difference(q, q_prev)
         orient = quat_log(quat_multiply(q[3:7], quat_conjugate(frame.base_quat_target)))
         diag = smoothness * jnp.ones(nv)
         diag = diag.at[3:6].add(params.orientation).at[6:].add(params.joint_prior)
-        excess = switches[rows] * jnp.maximum(0.0, multipliers[rows] - rho * g[rows])
-        active = (excess > 0).astype(q.dtype)
-        a = jl.T @ jl + jnp.diag(diag) + 0.5 * rho * (jac_rows.T * active) @ jac_rows
-        b = jl.T @ rl + smoothness * diff - 0.5 * jac_rows.T @ excess
+        a = jl.T @ jl + jnp.diag(diag)
+        b = jl.T @ rl + smoothness * diff
         b = b.at[3:6].add(params.orientation * orient).at[6:].add(params.joint_prior * q[7:])
-        theta = q[7:]
-        held = ((theta <= km.lower) & (b[6:] > 0)) | ((theta >= km.upper) & (b[6:] < 0))
-        free = jnp.concatenate([jnp.ones(6, bool), ~held]).astype(a.dtype)
-        a_free = a * free[:, None] * free[None, :] + jnp.diag(1.0 - free) + lam * jnp.eye(nv)
-        dq = -jnp.linalg.solve(a_free, b * free)
-        norm = jnp.linalg.norm(dq)
-        dq = dq * jnp.minimum(1.0, params.max_step / jnp.maximum(norm, 1e-12)) * (i > 0)
+        pull = multipliers - rho * g  # psi's force on each constraint, where it is active
+
+        def bounded_step(active):
+            """The damped step of the model with these constraints (M,) active, |dq| bounded."""
+            a_c = a + 0.5 * rho * (jac_g.T * active) @ jac_g
+            b_c = b - 0.5 * jac_g.T @ (active * pull)
+            theta = q[7:]
+            held = ((theta <= km.lower) & (b_c[6:] > 0)) | ((theta >= km.upper) & (b_c[6:] < 0))
+            free = jnp.concatenate([jnp.ones(6, bool), ~held]).astype(a.dtype)
+            a_free = a_c * free[:, None] * free[None, :] + jnp.diag(1.0 - free) + lam * jnp.eye(nv)
+            dq = -jnp.linalg.solve(a_free, b_c * free)
+            norm = jnp.linalg.norm(dq)
+            return dq * jnp.minimum(1.0, params.max_step / jnp.maximum(norm, 1e-12)) * (i > 0)
+
+        dq = bounded_step(switches * (pull > 0))
+        if g.shape[0]:  # active set of the linearised step, then its step (see the docstring)
+            dq = bounded_step(switches * (pull - rho * (jac_g @ dq) > 0))
         q_new = retract(q, dq)
         q_new = q_new.at[7:].set(jnp.clip(q_new[7:], km.lower, km.upper))
         points_new, jac_new = forward_points(km, q_new)
@@ -138,8 +175,10 @@ def solve_frame(
         q, points, jac, objective, cons = pick(
             (q_new, points_new, jac_new, objective_new, cons_new), (q, points, jac, objective, cons)
         )
-        g, switches, _, _ = cons
-        multipliers = constraints.updated_multipliers(g, switches, multipliers, rho)
+        g, switches, _ = cons
+        update = (i > 0) & (i < iterations) & (i % params.multiplier_interval == 0)
+        updated = constraints.updated_multipliers(g, switches, multipliers, rho)
+        multipliers = jnp.where(update, updated, multipliers)
         merit = objective + constraints.penalty(g, switches, multipliers, rho)
         return (
             q,
@@ -168,12 +207,15 @@ def solve_frame(
     q, points, _, objective, _, cons, multipliers, _, accepted, e_initial = jax.lax.fori_loop(
         0, iterations + 1, step, carry
     )
-    g, switches, _, _ = cons
+    g, switches, _ = cons
+    multipliers = constraints.updated_multipliers(g, switches, multipliers, rho)
     probes = points[k + km.num_spheres :, :2]
+    candidates = constraints.self_candidates(km, points)
+    multipliers = constraints.carried_multipliers(km, multipliers, state.candidates, candidates)
     diagnostics = {
         "energy_initial": e_initial,
         "energy": objective,
         "accepted": accepted,
         "violation": constraints.violation(g, switches),
     }
-    return FrameState(q, probes, multipliers), diagnostics
+    return FrameState(q, probes, multipliers, candidates), diagnostics
