@@ -119,7 +119,7 @@ class BatchSolver:
         (solve/programs.py), on several the jitted solver shards the clip axis."""
         if len(self.devices) > 1 or not self.model_digest:
             return solve_clips
-        shape = stacked.targets.shape
+        shape = (stacked.targets.shape, stacked.object is not None)
         if shape not in self.programs:
             args = (self.keypoints, self.params, self.scene, stacked)
             directory = Path(jax.config.jax_compilation_cache_dir) / "programs" if jax.config.jax_compilation_cache_dir else None
@@ -211,11 +211,12 @@ def run_batch(
                 yield BatchItem(index, result=result)
 
     def add(index: int, prepared: PreparedClip):
-        length = bucket_length(prepared.problem.num_frames)
-        group = pending.setdefault(length, [])
+        # clips with an object problem stack only with each other (another pytree, program)
+        key = (bucket_length(prepared.problem.num_frames), prepared.problem.object is not None)
+        group = pending.setdefault(key, [])
         group.append((index, prepared))
         if len(group) >= max_batch:
-            launch(pending.pop(length), length)
+            launch(pending.pop(key), key[0])
 
     def report(item: BatchItem) -> BatchItem:
         if on_result:
@@ -223,8 +224,8 @@ def run_batch(
         return item
 
     def flush() -> None:
-        for length in sorted(pending):
-            launch(pending[length], length)
+        for key in sorted(pending):
+            launch(pending[key], key[0])
         pending.clear()
 
     if workers <= 1 or len(jobs) <= 1:

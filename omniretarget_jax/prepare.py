@@ -25,7 +25,8 @@ from .motion import MotionData, estimate_source_height, ground, resample, scale
 from .robot.mapping import KeypointMapping
 from .scene.samples import terrain_samples_per_frame
 from .scene.terrain import scale_terrain, terrain_distance
-from .solve.problem import ClipProblem, SolverConfig
+from .scene.objects import object_grid
+from .solve.problem import ClipProblem, ObjectPose, ObjectProblem, SolverConfig
 
 DEFAULT_HEIGHT_ESTIMATION = {"head": "Head", "feet": ["L_Foot", "R_Foot"], "head_top_offset": 0.12}
 DEFAULT_BASE_ORIENTATION = {"pelvis": "Pelvis", "left_hip": "L_Hip", "right_hip": "R_Hip", "spine": "Spine3"}
@@ -79,6 +80,24 @@ def yaw_only(quat_wxyz: np.ndarray) -> np.ndarray:
     forward = Rotation.from_quat(np.r_[quat_wxyz[1:], quat_wxyz[0]]).apply([1.0, 0.0, 0.0])
     yaw = np.arctan2(forward[1], forward[0])
     return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+def solves_object(motion: MotionData, config: SolverConfig) -> bool:
+    """Whether the solve keeps the robot out of the clip's object: the clip has an object mesh
+    and pose (MotionData.object_track) and the resolver is "hard_constraint"."""
+    return motion.object_track is not None and config.penetration_resolver == "hard_constraint"
+
+
+def object_problem(motion: MotionData, config: SolverConfig) -> ObjectProblem | None:
+    """The ObjectProblem of the (scaled, grounded) motion's object when solves_object: the grid
+    of its mesh in its own frame (config.object_grid_nodes per axis) and its pose per frame."""
+    if not solves_object(motion, config):
+        return None
+    track = motion.object_track
+    return ObjectProblem(
+        grid=object_grid(track.mesh, config.object_grid_nodes),
+        pose=ObjectPose(track.rotations, track.translations, track.scales),
+    )
 
 
 def prepare_clip(
@@ -151,5 +170,6 @@ def prepare_clip(
         valid=np.ones(motion.num_frames, bool),
         q_init=q_init,
         terrain_scale=np.float64(terrain_scale),
+        object=object_problem(motion, config),
     )
     return PreparedClip(problem, motion, factor, float(source_height), float(offset), terrain, scene_points)

@@ -25,16 +25,16 @@ from .body.names import SMPLX_BODY_JOINTS
 from .motion import as_motion_data, resample
 from .batch import Preparer, retarget_batch
 from .post import FootStabilization, sole_probe_positions, xyz_nudge
-from .prepare import PreparedClip
+from .prepare import PreparedClip, solves_object
 from .robot.kinematics import KeypointModel, make_keypoint_model
 from .robot.mapping import KeypointMapping, build_mapping
 from .robot.model import detect_robot_height, joint_info, load_robot_model, neutral_joint_pose
-from .scene.sdf import scaled_grid
+from .scene.sdf import SdfGrid, scaled_grid
 from .scene.terrain import Terrain, load_terrain, scale_terrain, terrain_grid
 from .solve.buckets import bucket_length, pad_problem, stack_problems, to_device
 from .solve.clip import MIN_LANES, initial_states, solve_clips, solve_frames
 from .solve.frame import FrameData
-from .solve.problem import ClipProblem, Scene, SolverConfig, solver_params
+from .solve.problem import ClipProblem, ObjectPose, ObjectProblem, Scene, SolverConfig, solver_params
 from .solve.programs import cached_compile, model_digest
 
 # Profile "retargeting" keys that are not SolverConfig fields: the robot model and contact
@@ -219,16 +219,26 @@ class OmniRetargeter:
             raise ValueError("no terrain mesh to scale: this retargeter is on flat ground")
         return scale_terrain(self.terrain, scale)
 
-    def clip_solver(self, num_frames: int):
+    def clip_solver(self, num_frames: int, with_object: bool = False):
         """The compiled solver of MIN_LANES clips of num_frames' bucket:
-        (km, params, scene, problems) -> (qpos, diagnostics).
+        (km, params, scene, problems) -> (qpos, diagnostics); with_object: the problems hold an
+        ObjectProblem (prepare.solves_object), a program of its own.
 
         Compiled ahead of time once per bucket length and kept; across processes the lowered
         program (solve/programs.py) and the compiled one (JAX's cache) are loaded from disk.
         """
         length = bucket_length(num_frames)
-        if length not in self._solvers:
+        key = (length, bool(with_object))
+        if key not in self._solvers:
             lanes, k = MIN_LANES, len(self.mapping.body_names)
+            objects = None
+            if with_object:
+                n = self.config.object_grid_nodes
+                shape = lambda *dims: jax.ShapeDtypeStruct((lanes, *dims), jnp.float32)  # noqa: E731
+                objects = ObjectProblem(
+                    grid=SdfGrid(origin=shape(3), spacing=shape(), values=shape(n, n, n)),
+                    pose=ObjectPose(rotation=shape(length, 3, 3), translation=shape(length, 3), scale=shape(length)),
+                )
             problem = ClipProblem(
                 targets=jax.ShapeDtypeStruct((lanes, length, k, 3), jnp.float32),
                 laplacian_sqrt=jax.ShapeDtypeStruct((lanes, length, k, k), jnp.float32),
@@ -237,13 +247,14 @@ class OmniRetargeter:
                 valid=jax.ShapeDtypeStruct((lanes, length), jnp.bool_),
                 q_init=jax.ShapeDtypeStruct((lanes, self.model.nq), jnp.float32),
                 terrain_scale=jax.ShapeDtypeStruct((lanes,), jnp.float32),
+                object=objects,
             )
             programs = Path(jax.config.jax_compilation_cache_dir) / "programs"
             args = (self.keypoints, self.params, self.scene, problem)
-            self._solvers[length] = cached_compile(
+            self._solvers[key] = cached_compile(
                 solve_clips, "solve_clips", args, programs, salt=model_digest(self.model)
             )
-        return self._solvers[length]
+        return self._solvers[key]
 
     def retarget(
         self, motion, framerate: float | None = None, enable_terrain_scaling: bool = False
@@ -260,7 +271,7 @@ class OmniRetargeter:
         num_frames = motion.num_frames
         with ThreadPoolExecutor(1) as pool:
             preparing = pool.submit(self.prepare, motion, None, enable_terrain_scaling)
-            solver = self.clip_solver(num_frames)
+            solver = self.clip_solver(num_frames, solves_object(motion, self.config))
             prepared = preparing.result()
         padded = pad_problem(prepared.problem, bucket_length(num_frames))
         lanes = stack_problems([padded] * MIN_LANES)  # see solve.clip.MIN_LANES
@@ -365,8 +376,13 @@ class OmniRetargeter:
         prepared = self.prepare(motion, framerate, enable_terrain_scaling)
         problem = to_device(prepared.problem)
         params = self.params
-        scene = Scene(grid=self.scene.grid, scale=problem.terrain_scale)
+        objects = problem.object
         lanes = lambda a: jnp.stack([a] * MIN_LANES)  # noqa: E731 - see solve.clip.MIN_LANES
+        scene = Scene(
+            grid=self.scene.grid,
+            scale=problem.terrain_scale,
+            object_grid=None if objects is None else jax.tree.map(lanes, objects.grid),  # per lane, see solve_frames
+        )
         states = initial_states(self.keypoints, scene, lanes(problem.q_init))
         for t in range(prepared.problem.num_frames):
             first = t == 0
@@ -375,6 +391,7 @@ class OmniRetargeter:
                 laplacian_sqrt=lanes(problem.laplacian_sqrt[t]),
                 base_quat_target=lanes(problem.base_quat_target[t]),
                 stance=lanes(problem.stance[t] * (not first)),
+                object_pose=None if objects is None else jax.tree.map(lambda a: lanes(a[t]), objects.pose),
             )
             states, _ = solve_frames(
                 self.keypoints,

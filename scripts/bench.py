@@ -5,6 +5,7 @@
     python scripts/bench.py batch [--output benchmarks/batch_cpu.json] [--clips 64] [--frames 300]
                                   [--sweep 1,4,16,64] [--loop-clips 64] [--topology-interval N] [--grid N]
     python scripts/bench.py quality [--output benchmarks/quality_cpu.json] [--repeats 5]
+    python scripts/bench.py objects [--output benchmarks/objects_cpu.json] [--repeats 3]
 
 core measures the one-clip retargeter on the demo clip, in one run:
 - compile time: the first retarget() with an empty compilation cache (a fresh temporary one);
@@ -38,6 +39,15 @@ quality measures the quality report of the demo clip (300 frames, G1, flat groun
 limits and thresholds) as the batch converter computes it for its sidecars: the one-time
 Evaluator set-up, the report per clip (median of --repeats) against retarget() of the same clip,
 and the clip's figures.
+
+objects measures the carry-a-box clip (demo.carry_box(), 4 s, 120 frames: stand, walk 2.1 m
+with a box held in front) with penetration_resolver "hard_constraint" (robot-object
+non-penetration through the object's SDF grid, with the terrain's constraints) against "none",
+in the same run: the quality report's object figures (penetration depth of the robot's
+collision geometry in the box, exact libigl distances; hand contact preservation; hand relation
+error), the terrain and self-penetration figures, the tracking error, and the seconds of
+retarget() after compilation (median of --repeats) and of the first call (compilation, with an
+empty temporary compilation cache).
 """
 
 from __future__ import annotations
@@ -401,9 +411,55 @@ def terrain(args) -> dict:
     }
 
 
+def objects(args) -> dict:
+    """The carry-a-box figures (see the module docstring)."""
+    from omniretarget_jax import carry_box, from_profile, load_robot_config
+    from omniretarget_jax.metrics import evaluator_from_profile
+
+    keys = (
+        "object_penetration_duration", "object_penetration_max_depth_m", "object_penetration_worst_body",
+        "object_contact_preservation", "object_contact_frames", "object_relation_error_mean_m",
+        "object_relation_error_max_m", "penetration_duration", "penetration_max_depth_m",
+        "self_penetration_max_depth_m", "foot_sliding_duration", "tracking_error_mean_m", "tracking_error_max_m",
+    )
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="bench-objects-")  # compile from scratch
+    motion = carry_box()
+    runs = {}
+    for resolver in ("none", "hard_constraint"):
+        profile = load_robot_config()
+        profile["retargeting"] = {**profile["retargeting"], "penetration_resolver": resolver}
+        retargeter = from_profile(profile)
+        started = time.perf_counter()
+        result = retargeter.retarget(motion)
+        first = time.perf_counter() - started
+        seconds = []
+        for _ in range(args.repeats):
+            started = time.perf_counter()
+            result = retargeter.retarget(motion)
+            seconds.append(time.perf_counter() - started)
+        report = evaluator_from_profile(retargeter, profile).evaluate(result, clip="carry_box")
+        runs[resolver] = {
+            "retarget_s (median, after compilation)": round(statistics.median(seconds), 3),
+            "first_retarget_s (compilation + solve)": round(first, 2),
+            **{key: report.figures[key] for key in keys},
+        }
+    hard = runs["hard_constraint"]
+    return {
+        "machine": machine(),
+        "clip": f"demo.carry_box(): {motion.num_frames} frames at {motion.framerate:g} frames/s, box"
+        f" {[round(x, 3) for x in motion.metadata['box_extents']]} m, G1, flat ground",
+        "targets (hard_constraint)": {
+            "object penetration <= 1 cm": hard["object_penetration_max_depth_m"] <= 0.01,
+            "object contact preservation >= 0.95": hard["object_contact_preservation"] >= 0.95,
+            "hands within 3 cm of their source relation": hard["object_relation_error_max_m"] <= 0.03,
+        },
+        **runs,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("mode", choices=["core", "batch", "terrain", "quality"])
+    parser.add_argument("mode", choices=["core", "batch", "terrain", "quality", "objects"])
     parser.add_argument("--output", type=Path, default=None)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--clips", type=int, default=64)
@@ -413,7 +469,8 @@ def main() -> None:
     parser.add_argument("--topology-interval", type=int, default=None, help="default: the profile's")
     parser.add_argument("--grid", type=int, default=None, help="default: the profile's")
     args = parser.parse_args()
-    figures = {"core": core, "batch": batch, "terrain": terrain, "quality": quality}[args.mode](args)
+    modes = {"core": core, "batch": batch, "terrain": terrain, "quality": quality, "objects": objects}
+    figures = modes[args.mode](args)
     import jax
 
     output = args.output or Path(f"benchmarks/{args.mode}_{jax.default_backend()}.json")

@@ -4,8 +4,11 @@ ground, object points in the interaction mesh, the carry-a-box clip."""
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
@@ -18,7 +21,11 @@ from omniretarget_jax.metrics import evaluate
 from omniretarget_jax.metrics.geometry import body_points, body_poses, collision_surface
 from omniretarget_jax.metrics.objects import body_object_distance, object_relation
 from omniretarget_jax.motion import MotionData, ground, resample, scale
-from omniretarget_jax.scene.objects import ObjectTrack, load_object_mesh, sample_object_points
+from omniretarget_jax.retargeter import from_profile
+from omniretarget_jax.robot.profile import load_robot_config
+from omniretarget_jax.scene.objects import ObjectTrack, load_object_mesh, object_grid, sample_object_points
+from omniretarget_jax.solve.constraints import object_distance
+from omniretarget_jax.solve.problem import ObjectPose
 from robot_tracking import ROBOT_MODELS, retargeter
 
 G1 = ROBOT_MODELS / "unitree_g1" / "unitree_g1.json"
@@ -237,3 +244,39 @@ def test_evaluator_reports_the_object_figures():
     assert report.per_frame["object_penetration_depth_m"].shape == (90,)
     plain = evaluate(rt, rt.retarget(demo_motion(duration=3.0)))
     assert plain.figures["object_contact_preservation"] is None and plain.figures["object_penetration_duration"] is None
+
+
+# -- the solver's robot-object constraint ----------------------------------------------------
+
+
+def test_object_distance_matches_the_posed_mesh_and_its_gradient():
+    track = spinning_box(3)
+    grid = object_grid(track.mesh, 48)
+    pose = ObjectPose(jnp.asarray(track.rotations[2], jnp.float32), jnp.asarray(track.translations[2], jnp.float32), jnp.float32(2.0))
+    local = np.array([[0.7, 0.1, 0.0], [0.1, -0.2, 0.75], [0.2, 0.1, 0.1], [0.0, 0.0, -0.6]])  # near faces, inside
+    world = track.to_world(local)[2]
+    distance, gradient = object_distance(jax.tree.map(jnp.asarray, grid), pose, jnp.asarray(world, jnp.float32))
+    np.testing.assert_allclose(distance, track.distance_at(world, np.full(4, 2)), atol=2e-3)
+    step = 1e-3
+    for axis in range(3):
+        shift = np.zeros(3)
+        shift[axis] = step
+        up, _ = object_distance(grid, pose, jnp.asarray(world + shift, jnp.float32))
+        down, _ = object_distance(grid, pose, jnp.asarray(world - shift, jnp.float32))
+        np.testing.assert_allclose(gradient[:, axis], (up - down) / (2 * step), atol=2e-2)
+
+
+def test_hard_constraint_keeps_the_robot_out_of_the_box():
+    profile = load_robot_config(G1)
+    profile["retargeting"] = {**profile["retargeting"], "penetration_resolver": "hard_constraint"}
+    rt = from_profile(profile)
+    motion = carry_box(duration=2.0)
+    result = rt.retarget(motion)
+    assert result.prepared.problem.object is not None
+    figures = evaluate(rt, result).figures
+    assert figures["object_penetration_max_depth_m"] < 0.01
+    assert figures["object_contact_preservation"] >= 0.95
+    assert figures["object_relation_error_max_m"] < 0.03
+    assert result.diagnostics["violation"].max() < 0.01
+    streamed = np.stack(list(itertools.islice(rt.retarget_stream(motion), 8)))
+    np.testing.assert_array_equal(streamed, result.qpos[:8])  # the same arithmetic, frame by frame

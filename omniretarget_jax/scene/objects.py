@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from .sdf import mesh_signed_distance
+from .sdf import SdfGrid, build_sdf_grid, mesh_signed_distance
 
 OBJECT_MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf")
 ROTATION_TOLERANCE = 1e-4  # |R^T R - I| and |det R - 1| allowed of a rotation matrix
@@ -109,6 +109,25 @@ class ObjectTrack:
         local = np.einsum("mji,mj->mi", self.rotations[frames], world) / self.scales[frames, None]
         distance, _ = mesh_signed_distance(self.mesh, local)
         return distance * self.scales[frames]
+
+
+def object_grid(mesh: trimesh.Trimesh, nodes: int = 48, margin: float = 0.25) -> SdfGrid:
+    """The SdfGrid of an object mesh in its own frame: a cube of nodes^3 nodes (the same shape
+    for every object, so one compiled solver serves them all) centred on the mesh's bounding
+    box, of side L = (1 + 2 margin) * its largest extent; spacing h = L / (nodes - 1).
+
+    Inside the cube the lookup is within h sqrt(3) / 2 of the exact distance (exact where the
+    surface is planar over a cell: a box's faces away from its edges); outside it extrapolates
+    along the normal at the cube face (scene/sdf.py), which only serves points more than
+    margin * extent away, where the constraint is inactive.
+    """
+    if nodes < 2:
+        raise ValueError(f"object grid needs at least 2 nodes per axis, got {nodes}")
+    low, high = np.asarray(mesh.bounds[0], float), np.asarray(mesh.bounds[1], float)
+    side = (1.0 + 2.0 * margin) * float(np.max(high - low))
+    spacing = side / (nodes - 1)
+    lower = 0.5 * (low + high) - 0.5 * side
+    return build_sdf_grid(mesh, lower, lower + side - 0.5 * spacing, spacing)
 
 
 def sample_object_points(mesh: trimesh.Trimesh, count: int, seed: int = 0) -> np.ndarray:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -42,6 +44,9 @@ def pad_problem(problem: ClipProblem, length: int) -> ClipProblem:
         valid=np.concatenate([np.asarray(problem.valid), np.zeros(length - num_frames, bool)]),
         q_init=np.asarray(problem.q_init),
         terrain_scale=np.asarray(problem.terrain_scale),
+        object=None if problem.object is None else dataclasses.replace(
+            problem.object, pose=jax.tree.map(pad, problem.object.pose)
+        ),
     )
 
 

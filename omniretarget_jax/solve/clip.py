@@ -34,7 +34,8 @@ def solve_clip(km: KeypointModel, params: SolverParams, scene: Scene, problem: C
 
     Padded frames (valid False) repeat the previous configuration and report zeros.
     """
-    scene = Scene(grid=scene.grid, scale=problem.terrain_scale)
+    objects = problem.object
+    scene = Scene(grid=scene.grid, scale=problem.terrain_scale, object_grid=None if objects is None else objects.grid)
     smoothness, iterations = frame_settings(params, problem.targets.shape[0], problem.q_init.dtype)
     stance = problem.stance * (jnp.arange(problem.targets.shape[0]) > 0)[:, None]
 
@@ -46,7 +47,9 @@ def solve_clip(km: KeypointModel, params: SolverParams, scene: Scene, problem: C
         diag = {k: jnp.where(valid, v, jnp.zeros_like(v)) for k, v in diag.items()}
         return new_state, (new_state.q, diag)
 
-    frames = FrameData(problem.targets, problem.laplacian_sqrt, problem.base_quat_target, stance)
+    frames = FrameData(
+        problem.targets, problem.laplacian_sqrt, problem.base_quat_target, stance, None if objects is None else objects.pose
+    )
     inputs = (frames, problem.valid, smoothness, iterations)
     _, (trajectory, diagnostics) = jax.lax.scan(body, initial_state(km, scene, problem.q_init), inputs)
     return trajectory, diagnostics
@@ -60,8 +63,11 @@ def solve_clips(km: KeypointModel, params: SolverParams, scene: Scene, problems:
 
 @jax.jit
 def solve_frames(km: KeypointModel, params: SolverParams, scene: Scene, frames: FrameData, states: FrameState, smoothness, iterations):
-    """solve_frame over a leading lane axis of frames and states (for streaming)."""
-    return jax.vmap(solve_frame, in_axes=(None, None, None, 0, 0, None, None))(
+    """solve_frame over a leading lane axis of frames and states (for streaming); a moving
+    object's grid (scene.object_grid) has the lane axis too, as in solve_clips, so that both
+    run the same arithmetic."""
+    scene_axes = Scene(grid=None, scale=None, object_grid=None if scene.object_grid is None else 0)
+    return jax.vmap(solve_frame, in_axes=(None, None, scene_axes, 0, 0, None, None))(
         km, params, scene, frames, states, smoothness, iterations
     )
 

@@ -2,6 +2,9 @@
 
 Constraints (each family switched by a 0/1 weight in SolverParams):
 - non-penetration, one per collision sphere s:  g = sdf(c_s) - r_s + tol_pen;
+- object non-penetration (a clip with a moving object), one per sphere:
+  g = c_t sdf_obj(R_t^T (c_s - p_t) / c_t) - r_s + tol_obj, with the object's grid in its own
+  frame and its pose (R_t, p_t, c_t) at the frame (use_penetration switches it too);
 - foot sticking, four per sole probe p of a foot in stance:  tol_stick -+ (xy_p - xy_p,prev);
 - self-collision, one per candidate sphere pair (i, j) on non-adjacent bodies:
   g = |c_i - c_j| - r_i - r_j + tol_self. The C = `SELF_CANDIDATES` candidates of a frame are
@@ -24,8 +27,8 @@ import jax
 import jax.numpy as jnp
 
 from ..robot.kinematics import KeypointModel
-from ..scene.sdf import scaled_sdf_lookup
-from .problem import Scene, SolverParams
+from ..scene.sdf import scaled_sdf_lookup, sdf_lookup
+from .problem import ObjectPose, Scene, SolverParams
 
 SELF_CANDIDATES = 32
 
@@ -46,14 +49,27 @@ def scene_distance(scene: Scene, points: jax.Array) -> tuple[jax.Array, jax.Arra
     return jax.vmap(jax.value_and_grad(distance))(points)
 
 
+def object_distance(grid, pose: ObjectPose, points: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Signed distance (S,) of points (S, 3) to the posed object and its gradient (S, 3):
+    d(x) = c sdf(R^T (x - p) / c) through the object's grid (exact derivative of the
+    interpolated field, as in scene_distance)."""
+
+    def distance(x):
+        local = pose.rotation.T @ (x - pose.translation) / pose.scale
+        return pose.scale * sdf_lookup(grid, local)[0]
+
+    return jax.vmap(jax.value_and_grad(distance))(points)
+
+
 def num_candidates(km: KeypointModel) -> int:
     """C: self-collision pairs constrained per frame."""
     return min(SELF_CANDIDATES, km.self_pairs.shape[0])
 
 
-def num_constraints(km: KeypointModel) -> int:
-    """M: spheres + 4 per probe + self-collision candidates."""
-    return km.num_spheres + 4 * km.probe_foot.shape[0] + num_candidates(km)
+def num_constraints(km: KeypointModel, scene: Scene) -> int:
+    """M: spheres (twice with a moving object) + 4 per probe + self-collision candidates."""
+    objects = km.num_spheres if scene.object_grid is not None else 0
+    return km.num_spheres + objects + 4 * km.probe_foot.shape[0] + num_candidates(km)
 
 
 def self_candidates(km: KeypointModel, points: jax.Array) -> jax.Array:
@@ -74,12 +90,13 @@ def carried_multipliers(km: KeypointModel, multipliers, old, new) -> jax.Array:
     return jnp.concatenate([head, same @ tail])
 
 
-def evaluate(km: KeypointModel, params: SolverParams, scene: Scene, points, jac, probe_prev, stance, candidates):
+def evaluate(km: KeypointModel, params: SolverParams, scene: Scene, points, jac, probe_prev, stance, candidates, object_pose=None):
     """All constraint values g (M,), their switches (M,) and Jacobian G (M, nv).
 
     points (N, 3), jac (N, 3, nv): all tracked points; probe_prev (P, 2) the sole probes' xy on
     the previous frame; stance (2,) 1.0 for a foot in stance; candidates (C,) the self-collision
-    pairs of this frame (self_candidates). Row Jacobians are multiply-and-sum rather than
+    pairs of this frame (self_candidates); object_pose: the moving object's ObjectPose at this
+    frame (with scene.object_grid), or None. Row Jacobians are multiply-and-sum rather than
     batched dot products, which XLA's CPU backend runs one tiny product at a time.
     """
     k, s = km.num_keypoints, km.num_spheres
@@ -87,6 +104,11 @@ def evaluate(km: KeypointModel, params: SolverParams, scene: Scene, points, jac,
     distance, gradient = scene_distance(scene, centres)
     g_pen = distance - km.sphere_radii + params.penetration_tolerance
     jac_pen = jnp.sum(gradient[:, :, None] * centre_jac, axis=1)  # (S, nv)
+    if scene.object_grid is not None:
+        distance, gradient = object_distance(scene.object_grid, object_pose, centres)
+        g_obj = distance - km.sphere_radii + params.object_penetration_tolerance
+        g_pen = jnp.concatenate([g_pen, g_obj])
+        jac_pen = jnp.concatenate([jac_pen, jnp.sum(gradient[:, :, None] * centre_jac, axis=1)])
 
     probes, probe_jac = points[k + s :, :2], jac[k + s :, :2]
     delta = probes - probe_prev  # (P, 2)

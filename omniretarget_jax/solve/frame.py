@@ -34,19 +34,21 @@ import jax.numpy as jnp
 from ..robot.kinematics import KeypointModel, forward_points
 from ..rotations import quat_conjugate, quat_exp, quat_log, quat_multiply, quat_normalize
 from . import constraints
-from .problem import Scene, SolverParams
+from .problem import ObjectPose, Scene, SolverParams
 
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class FrameData:
     """One frame of a ClipProblem: targets (K, 3), laplacian_sqrt (K, K),
-    base_quat_target (4,), stance (2,) feet in stance (left, right)."""
+    base_quat_target (4,), stance (2,) feet in stance (left, right), object_pose: the moving
+    object's ObjectPose at this frame, or None."""
 
     targets: jax.Array
     laplacian_sqrt: jax.Array
     base_quat_target: jax.Array
     stance: jax.Array
+    object_pose: ObjectPose | None = None
 
 
 @jax.tree_util.register_dataclass
@@ -104,7 +106,7 @@ def initial_state(km: KeypointModel, scene: Scene, q: jax.Array) -> FrameState:
     q = lifted_out(km, scene, q)
     points, _ = forward_points(km, q)
     probes = points[km.num_keypoints + km.num_spheres :, :2]
-    multipliers = jnp.zeros(constraints.num_constraints(km), q.dtype)
+    multipliers = jnp.zeros(constraints.num_constraints(km, scene), q.dtype)
     return FrameState(q, probes, multipliers, constraints.self_candidates(km, points))
 
 
@@ -130,7 +132,7 @@ def solve_frame(
             points[:k], q, q_prev, frame.targets, frame.laplacian_sqrt, frame.base_quat_target, params, smoothness
         )
         g, switches, jac_g = constraints.evaluate(
-            km, params, scene, points, jac, state.probes, frame.stance, state.candidates
+            km, params, scene, points, jac, state.probes, frame.stance, state.candidates, frame.object_pose
         )
         merit = objective + constraints.penalty(g, switches, multipliers, rho)
         return objective, merit, (g, switches, jac_g)

@@ -13,6 +13,29 @@ import numpy as np
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
+class ObjectPose:
+    """A moving object's pose: rotation R (..., 3, 3), translation p (..., 3), scale c (...,);
+    a point v of the object frame lies at c R v + p (scene/objects.py)."""
+
+    rotation: jax.Array | np.ndarray
+    translation: jax.Array | np.ndarray
+    scale: jax.Array | np.ndarray
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class ObjectProblem:
+    """A clip's moving object for the non-penetration constraint: grid, the SdfGrid of its
+    mesh in its own frame (scene.objects.object_grid, N x N x N nodes), and pose, its
+    ObjectPose per frame ((T, 3, 3), (T, 3), (T,)). A point x is at the signed distance
+    d_t(x) = c_t sdf(R_t^T (x - p_t) / c_t) from the object at frame t."""
+
+    grid: object
+    pose: ObjectPose
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
 class ClipProblem:
     """One clip, prepared on the host.
 
@@ -25,6 +48,7 @@ class ClipProblem:
     q_init:           (nq,) first-frame initial guess.
     terrain_scale:    () the factor s the scene's terrain is scaled by about the origin for
                       this clip (1.0 unless terrain scaling is on; flat ground ignores it).
+    object:           the clip's ObjectProblem (robot-object non-penetration), or None.
     """
 
     targets: jax.Array | np.ndarray
@@ -34,6 +58,7 @@ class ClipProblem:
     valid: jax.Array | np.ndarray
     q_init: jax.Array | np.ndarray
     terrain_scale: jax.Array | np.ndarray
+    object: ObjectProblem | None = None
 
     @property
     def num_frames(self) -> int:
@@ -52,7 +77,8 @@ class SolverParams:
     damping:     smallest Levenberg-Marquardt damping lambda.
     iterations, first_frame_iterations: Gauss-Newton iterations per frame.
     use_penetration, use_sticking, use_self_collision: 1.0 switches a constraint family on.
-    penetration_tolerance, sticking_tolerance, self_collision_tolerance: metres.
+    penetration_tolerance, object_penetration_tolerance, sticking_tolerance,
+    self_collision_tolerance: metres.
     constraint_penalty: rho of the augmented Lagrangian.
     multiplier_interval: the multipliers are updated every this many iterations within a
     frame, and after its last iteration.
@@ -69,6 +95,7 @@ class SolverParams:
     use_sticking: jax.Array
     use_self_collision: jax.Array
     penetration_tolerance: jax.Array
+    object_penetration_tolerance: jax.Array
     sticking_tolerance: jax.Array
     self_collision_tolerance: jax.Array
     constraint_penalty: jax.Array
@@ -82,10 +109,12 @@ class Scene:
     unscaled terrain (scene.terrain.terrain_grid), looked up as the terrain scaled by scale
     about the origin (scene.sdf.scaled_sdf_lookup): one grid, so one compiled program, serves
     every clip on a terrain whatever its scale. solve_clip sets scale from the clip's
-    ClipProblem.terrain_scale."""
+    ClipProblem.terrain_scale, and object_grid (the SdfGrid of a moving object in its own
+    frame, or None) from its ClipProblem.object."""
 
     grid: object = None
     scale: jax.Array | np.ndarray = np.float32(1.0)
+    object_grid: object = None
 
 
 PENETRATION_RESOLVERS = ("none", "hard_constraint", "xyz_nudge")
@@ -105,6 +134,10 @@ class SolverConfig:
     terrain_sample_points: scene points of the interaction mesh on a terrain mesh (reference:
     100), seeded area-weighted samples within terrain_sample_radius (m, horizontal) of a
     frame's keypoints (scene/samples.py); flat ground uses the ground grid instead.
+    object_grid_nodes: nodes per axis of a moving object's SDF grid (scene.objects.object_grid),
+    used by the robot-object non-penetration constraint of "hard_constraint";
+    object_penetration_tolerance: how deep (m) a collision sphere may press into the object
+    (a grip squeezes it a little; the hands keep closer to the source's grip).
     terrain_grid_spacing, terrain_grid_max_nodes: the terrain's SDF grid (scene.terrain.
     terrain_grid): node spacing (m), coarsened so that the grid has at most this many nodes.
     """
@@ -125,6 +158,7 @@ class SolverConfig:
     framerate: float = 30.0
     penetration_resolver: str = "none"
     penetration_tolerance: float = 0.0
+    object_penetration_tolerance: float = 0.005
     sticking_tolerance: float = 0.001
     self_collision_tolerance: float = 0.005
     self_collision: bool = True
@@ -136,6 +170,7 @@ class SolverConfig:
     terrain_sample_radius: float = 0.5
     terrain_grid_spacing: float = 0.01
     terrain_grid_max_nodes: int = 8_000_000
+    object_grid_nodes: int = 48
 
 
 def solver_params(config: SolverConfig, joint_names: tuple[str, ...]) -> SolverParams:
@@ -162,6 +197,7 @@ def solver_params(config: SolverConfig, joint_names: tuple[str, ...]) -> SolverP
         use_sticking=np.float32(hard and config.foot_sticking),
         use_self_collision=np.float32(hard and config.self_collision),
         penetration_tolerance=np.float32(config.penetration_tolerance),
+        object_penetration_tolerance=np.float32(config.object_penetration_tolerance),
         sticking_tolerance=np.float32(config.sticking_tolerance),
         self_collision_tolerance=np.float32(config.self_collision_tolerance),
         constraint_penalty=np.float32(config.constraint_penalty),
