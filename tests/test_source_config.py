@@ -149,11 +149,11 @@ def test_both_spellings_of_the_smplx_aliases_parse():
         assert args.smplx_motion == Path("m.npz") and args.smplx_model_dir == Path("models")
 
 
-def test_cli_rejects_a_terrain_for_now(tmp_path, short_clip, capsys):
+def test_cli_reports_a_missing_terrain_of_the_source_config(tmp_path, short_clip, capsys):
     config = write_yaml(tmp_path / "t.yaml", f"type: joint_positions\nmotion: {short_clip}\nsource: smplx\nterrain: boxes.obj\n")
     assert main(["retarget", "--source-config", str(config), "--output", str(tmp_path / "o.npz")]) == 1
     err = capsys.readouterr().err
-    assert "boxes.obj" in err and "flat ground" in err
+    assert "boxes.obj" in err and "not found" in err
     assert not (tmp_path / "o_retargeted.npz").exists()
 
 
