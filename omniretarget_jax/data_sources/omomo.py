@@ -37,10 +37,11 @@ import numpy as np
 
 from ..body.names import SMPLX_BODY_JOINTS
 from ..body.skeleton import forward_kinematics, skeleton_from_model
-from ..body.smplx_model import GENDERS, find_model_file, fit_length, load_smplx_model, rest_height
+from ..body.smplx_model import GENDERS, fit_length, load_smplx_model, rest_height
 from ..motion import MotionData
 from ..scene.objects import ObjectTrack, load_object_mesh, sample_object_points
 from .base import DataSource
+from .smplx import model_gender
 from .registry import register
 
 OMOMO_FRAMERATE = 30.0
@@ -120,7 +121,7 @@ class OmomoDataSource(DataSource):
         if not isinstance(gender, str):
             raise ValueError(f"{where}: 'gender' must be a string, got {gender!r}")
 
-        model = load_smplx_model(self.model_directory, self._model_gender(gender.lower()))
+        model = load_smplx_model(self.model_directory, model_gender(self.gender, gender.lower(), self.model_directory))
         betas = fit_length(betas, model.num_betas)
         pose = np.zeros((num_frames, 55, 3))
         pose[:, 0] = root_orient
@@ -192,16 +193,6 @@ class OmomoDataSource(DataSource):
                 return candidate
         raise FileNotFoundError(f"{where}: no mesh for object {object_name!r}; looked for {', '.join(map(str, candidates))}")
 
-    def _model_gender(self, file_gender: str) -> str:
-        if self.gender != "auto":
-            return self.gender
-        if file_gender in ("male", "female"):
-            try:
-                find_model_file(self.model_directory, file_gender)
-                return file_gender
-            except FileNotFoundError:
-                pass
-        return "neutral"
 
 
 def read_sequences(path: Path) -> list[dict]:

@@ -158,7 +158,7 @@ class SmplxDataSource(DataSource):
                 file_betas = file_betas[: int(_array(path, data, "num_betas", ()))]
         framerate = _framerate(path, data)
 
-        model = load_smplx_model(self.model_directory, self._model_gender(file_gender))
+        model = load_smplx_model(self.model_directory, model_gender(self.gender, file_gender, self.model_directory))
         if file_gender in ("male", "female") and model.gender != file_gender:
             warnings.warn(
                 f"{path}: fitted with the {file_gender} SMPL-X model, computed with"
@@ -190,17 +190,19 @@ class SmplxDataSource(DataSource):
             },
         }
 
-    def _model_gender(self, file_gender: str | None) -> str:
-        """The gender whose model file to load (see the module docstring)."""
-        if self.gender != "auto":
-            return self.gender
-        if file_gender in ("male", "female"):
-            try:
-                find_model_file(self.model_directory, file_gender)
-                return file_gender
-            except FileNotFoundError:
-                pass
-        return "neutral"
+
+def model_gender(requested: str, file_gender: str | None, model_directory) -> str:
+    """The gender whose model file to load: the requested one unless "auto"; for "auto" the
+    file's gender when its model file exists in model_directory, else "neutral"."""
+    if requested != "auto":
+        return requested
+    if file_gender in ("male", "female"):
+        try:
+            find_model_file(model_directory, file_gender)
+            return file_gender
+        except FileNotFoundError:
+            pass
+    return "neutral"
 
 
 def _load_npy(path: Path) -> dict:
