@@ -79,6 +79,17 @@ def cli_ready_seconds(cache_dir: str, output_dir: str) -> float:
     return float(match.group(1))
 
 
+def timed_retargets(retargeter, motion, repeats: int):
+    """(last result, end-to-end seconds, solve seconds) of `repeats` compiled retarget() calls."""
+    end_to_end, solve_only = [], []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        result = retargeter.retarget(motion)
+        end_to_end.append(time.perf_counter() - started)
+        solve_only.append(result.timings["solve"])
+    return result, end_to_end, solve_only
+
+
 def machine() -> str:
     import jax
 
@@ -100,12 +111,7 @@ def core(args) -> dict:
         first = retargeter.retarget(motion)
         first_call = time.perf_counter() - started
 
-        end_to_end, solve_only = [], []
-        for _ in range(args.repeats):
-            started = time.perf_counter()
-            result = retargeter.retarget(motion)
-            end_to_end.append(time.perf_counter() - started)
-            solve_only.append(result.timings["solve"])
+        result, end_to_end, solve_only = timed_retargets(retargeter, motion, args.repeats)
         frames = len(result.qpos)
 
         cli_cold = cli_ready_seconds(cache_dir + "/cli", out_dir)
@@ -380,12 +386,7 @@ def terrain(args) -> dict:
             profile["retargeting"] = {**profile["retargeting"], "penetration_resolver": resolver}
             retargeter = from_profile(profile)
             retargeter.retarget(motion)  # compile
-            end_to_end, solve_only = [], []
-            for _ in range(args.repeats):
-                started = time.perf_counter()
-                result = retargeter.retarget(motion)
-                end_to_end.append(time.perf_counter() - started)
-                solve_only.append(result.timings["solve"])
+            result, end_to_end, solve_only = timed_retargets(retargeter, motion, args.repeats)
             frames = len(result.qpos)
             speed[resolver] = {
                 "frames_per_s_end_to_end (median)": round(frames / statistics.median(end_to_end), 1),
