@@ -29,7 +29,7 @@ class KeypointModel:
     """What the solver needs of a robot: its MJX model and the points it tracks.
 
     The N body-fixed points are, in order: K mapped keypoints, S collision-sphere centres and
-    P foot-sole probes. Shapes: DOF joints, Q self-collision sphere pairs.
+    P foot-sole probes. Shapes: DOF joints.
     """
 
     mjx_model: mjx.Model
@@ -41,7 +41,7 @@ class KeypointModel:
     upper: jax.Array  # (DOF,) joint upper limits
     sphere_radii: jax.Array  # (S,) collision-sphere radii
     probe_foot: jax.Array  # (P,) int32 foot (0 left, 1 right) of each sole probe
-    self_pairs: jax.Array  # (Q, 2) int32 sphere index pairs tested for self-collision
+    self_pair_mask: jax.Array  # (S, S) 1.0 at (i, j), i < j, for the pairs tested for self-collision
     num_keypoints: int = field(metadata=dict(static=True), default=0)
     num_spheres: int = field(metadata=dict(static=True), default=0)
 
@@ -105,7 +105,10 @@ def make_keypoint_model(
     lower = np.where(limited, ranges[:, 0], -np.inf)
     upper = np.where(limited, ranges[:, 1], np.inf)
     kinematic = _kinematics_only(model)
-    pairs = np.zeros((0, 2), np.int32) if self_pairs is None else np.asarray(self_pairs, np.int32).reshape(-1, 2)
+    pair_mask = np.zeros((len(radii), len(radii)), np.float32)
+    if self_pairs is not None:
+        pairs = np.sort(np.asarray(self_pairs, np.int64).reshape(-1, 2), axis=1)
+        pair_mask[pairs[:, 0], pairs[:, 1]] = 1.0
     return KeypointModel(
         mjx_model=mjx.put_model(kinematic),
         body_ids=jnp.asarray(point_bodies, dtype=jnp.int32),
@@ -116,7 +119,7 @@ def make_keypoint_model(
         upper=jnp.asarray(upper),
         sphere_radii=jnp.asarray(radii),
         probe_foot=jnp.asarray(np.asarray(probe_foot, dtype=np.int32)),
-        self_pairs=jnp.asarray(pairs),
+        self_pair_mask=jnp.asarray(pair_mask),
         num_keypoints=len(body_ids),
         num_spheres=len(radii),
     )
@@ -130,24 +133,59 @@ def _kinematics_only(model: mujoco.MjModel) -> mujoco.MjModel:
     return kinematic
 
 
-def forward_points(km: KeypointModel, q: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """All N points (N, 3) and their Jacobian (N, 3, nv) at configuration q (nq,)."""
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class PointKinematics:
+    """All N points (N, 3) at a configuration, with what their Jacobians need: the base
+    position (3,), the world joint axes a_j (DOF, 3) and their moments about the base
+    m_j = a_j x (anchor_j - base) (DOF, 3)."""
+
+    points: jax.Array
+    base: jax.Array
+    axes: jax.Array
+    moments: jax.Array
+
+
+def point_kinematics(km: KeypointModel, q: jax.Array) -> PointKinematics:
+    """PointKinematics of all km's points at configuration q (nq,)."""
     data = mjx.kinematics(km.mjx_model, mjx.make_data(km.mjx_model).replace(qpos=q))
     points = data.xpos[km.body_ids] + jnp.einsum("kij,kj->ki", data.xmat[km.body_ids], km.offsets)
-    axis = data.xaxis[1:]  # (DOF, 3) world joint axes
-    anchor = data.xanchor[1:]  # (DOF, 3)
-    lever = points[:, None, :] - anchor[None, :, :]  # (N, DOF, 3)
-    hinge = jnp.cross(axis[None, :, :], lever)
-    joint_columns = km.ancestors[:, :, None] * jnp.where(
-        km.is_hinge[None, :, None] > 0, hinge, axis[None, :, :]
-    )  # (N, DOF, 3)
-    num_points = points.shape[0]
-    translation = jnp.broadcast_to(jnp.eye(3), (num_points, 3, 3))
-    rotation = -skew(points - q[:3])  # (N, 3, 3)
-    jacobian = jnp.concatenate(
-        [translation, rotation, jnp.swapaxes(joint_columns, 1, 2)], axis=2
-    )  # (N, 3, nv)
-    return points, jacobian
+    axes = data.xaxis[1:]  # (DOF, 3)
+    moments = jnp.cross(axes, data.xanchor[1:] - q[:3])
+    return PointKinematics(points, q[:3], axes, moments)
+
+
+def directional_jacobian(
+    km: KeypointModel, kin: PointKinematics, points: jax.Array, ancestors: jax.Array, directions: jax.Array
+) -> jax.Array:
+    """Rows n_r^T J(p_r) (R, nv) of the Jacobians of points p_r (R, 3) along directions n_r
+    (R, 3); ancestors (R, DOF) are the points' rows of km.ancestors. With r = p - base:
+
+        base translation: n;  base rotation: r x n;
+        hinge j: n . (a_j x (p - anchor_j)) = a_j . (r x n) - n . m_j;  slide j: n . a_j,
+
+    so the joint columns are one (R, 6) x (6, DOF) product: no (R, 3, nv) Jacobian is formed.
+    """
+    rotation = jnp.cross(points - kin.base, directions)
+    hinge = rotation @ kin.axes.T - directions @ kin.moments.T
+    slide = directions @ kin.axes.T
+    joints = ancestors * jnp.where(km.is_hinge > 0, hinge, slide)
+    return jnp.concatenate([directions, rotation, joints], axis=1)
+
+
+def point_jacobian(km: KeypointModel, kin: PointKinematics, points: jax.Array, ancestors: jax.Array) -> jax.Array:
+    """Jacobians (R, 3, nv) of points (R, 3) with ancestors (R, DOF): directional_jacobian
+    along the three world axes."""
+    r = points.shape[0]
+    directions = jnp.tile(jnp.eye(3, dtype=points.dtype), (r, 1))  # (3R, 3)
+    rows = directional_jacobian(km, kin, jnp.repeat(points, 3, axis=0), jnp.repeat(ancestors, 3, axis=0), directions)
+    return rows.reshape(r, 3, -1)
+
+
+def forward_points(km: KeypointModel, q: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """All N points (N, 3) and their Jacobian (N, 3, nv) at configuration q (nq,)."""
+    kin = point_kinematics(km, q)
+    return kin.points, point_jacobian(km, kin, kin.points, km.ancestors)
 
 
 def forward(km: KeypointModel, q: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -161,17 +199,3 @@ def positions(km: KeypointModel, q: jax.Array) -> jax.Array:
     data = mjx.kinematics(km.mjx_model, mjx.make_data(km.mjx_model).replace(qpos=q))
     ids, offsets = km.body_ids[: km.num_keypoints], km.offsets[: km.num_keypoints]
     return data.xpos[ids] + jnp.einsum("kij,kj->ki", data.xmat[ids], offsets)
-
-
-def skew(v: jax.Array) -> jax.Array:
-    """Cross-product matrices (..., 3, 3) of vectors (..., 3): skew(a) @ b = a x b."""
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    zero = jnp.zeros_like(x)
-    return jnp.stack(
-        [
-            jnp.stack([zero, -z, y], -1),
-            jnp.stack([z, zero, -x], -1),
-            jnp.stack([-y, x, zero], -1),
-        ],
-        -2,
-    )

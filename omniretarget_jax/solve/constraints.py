@@ -1,14 +1,20 @@
 """Inequality constraints g(q) >= 0 of one frame and their augmented-Lagrangian terms.
 
 Constraints (each family switched by a 0/1 weight in SolverParams):
-- non-penetration, one per collision sphere s:  g = sdf(c_s) - r_s + tol_pen;
+- non-penetration, one per candidate collision sphere s:  g = sdf(c_s) - r_s + tol_pen;
 - foot sticking, four per sole probe p of a foot in stance:  tol_stick -+ (xy_p - xy_p,prev);
 - self-collision, one per candidate sphere pair (i, j) on non-adjacent bodies:
-  g = |c_i - c_j| - r_i - r_j + tol_self. The C = `SELF_CANDIDATES` candidates of a frame are
-  the pairs with the smallest gaps at the previous frame's solution (`self_candidates`): one
-  top-k over all Q pairs per frame instead of one per iteration (G1: Q = 5310 pairs of 114
-  spheres). A pair is missed only when C other pairs are closer than it at the previous frame
-  and it closes that gap within one frame (1/30 s).
+  g = |c_i - c_j| - r_i - r_j + tol_self.
+
+Candidates are chosen once per frame, at the previous frame's solution, with one top-k each
+(`candidates`), so that the rows of every iteration are few and of static number:
+- the Cs = `SPHERE_CANDIDATES` spheres with the smallest clearance sdf(c_s) - r_s (of S; G1:
+  32 of 114). On flat ground the 32nd lowest G1 sphere of the demo clip is never closer than
+  20 cm, which no sphere crosses within one frame (1/30 s);
+- the Cp = `PAIR_CANDIDATES` tested pairs with the smallest gaps (G1: 32 of Q = 5310 pairs),
+  from the dense (S, S) gap matrix masked by KeypointModel.self_pair_mask.
+A constraint is missed only when its sphere (pair) was not among the Cs (Cp) closest at the
+previous frame and closes that gap within one frame.
 
 Augmented Lagrangian for g >= 0 with multipliers mu >= 0 and penalty rho (method of multipliers):
 
@@ -20,14 +26,27 @@ to the gradient, where G = dg/dq (M, nv) and active marks mu - rho g > 0.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import jax
 import jax.numpy as jnp
 
-from ..robot.kinematics import KeypointModel
+from ..robot.kinematics import KeypointModel, PointKinematics, directional_jacobian
 from ..scene.sdf import scaled_sdf_lookup
 from .problem import Scene, SolverParams
 
-SELF_CANDIDATES = 32
+SPHERE_CANDIDATES = 32
+PAIR_CANDIDATES = 32
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Candidates:
+    """The constrained spheres (Cs,) int32 sphere indices and pairs (Cp,) int32 flat indices
+    i S + j into the (S, S) pair matrix, of one frame."""
+
+    spheres: jax.Array
+    pairs: jax.Array
 
 
 def scene_distance(scene: Scene, points: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -46,69 +65,90 @@ def scene_distance(scene: Scene, points: jax.Array) -> tuple[jax.Array, jax.Arra
     return jax.vmap(jax.value_and_grad(distance))(points)
 
 
-def num_candidates(km: KeypointModel) -> int:
-    """C: self-collision pairs constrained per frame."""
-    return min(SELF_CANDIDATES, km.self_pairs.shape[0])
+def num_sphere_candidates(km: KeypointModel) -> int:
+    """Cs: spheres constrained per frame."""
+    return min(SPHERE_CANDIDATES, km.num_spheres)
+
+
+def num_pair_candidates(km: KeypointModel) -> int:
+    """Cp: sphere pairs constrained per frame (0 without tested pairs)."""
+    s = km.num_spheres
+    return min(PAIR_CANDIDATES, s * (s - 1) // 2)
 
 
 def num_constraints(km: KeypointModel) -> int:
-    """M: spheres + 4 per probe + self-collision candidates."""
-    return km.num_spheres + 4 * km.probe_foot.shape[0] + num_candidates(km)
+    """M: sphere candidates + 4 per probe + pair candidates."""
+    return num_sphere_candidates(km) + 4 * km.probe_foot.shape[0] + num_pair_candidates(km)
 
 
-def self_candidates(km: KeypointModel, points: jax.Array) -> jax.Array:
-    """(C,) int32 indices into km.self_pairs of the pairs with the smallest gaps at points (N, 3)."""
+def sphere_gaps(km: KeypointModel, centres: jax.Array) -> jax.Array:
+    """(S, S) gaps |c_i - c_j| - r_i - r_j of the sphere centres (S, 3), +inf where (i, j) is
+    not a tested pair. Written out per coordinate: one elementwise pass over S^2 entries,
+    cheaper on the CPU than gathering the Q pairs."""
+    d = centres[:, None, :] - centres[None, :, :]
+    distance = jnp.sqrt(jnp.square(d[..., 0]) + jnp.square(d[..., 1]) + jnp.square(d[..., 2]))
+    gap = distance - km.sphere_radii[:, None] - km.sphere_radii[None, :]
+    return jnp.where(km.self_pair_mask > 0, gap, jnp.inf)
+
+
+def candidates(km: KeypointModel, scene: Scene, points: jax.Array) -> Candidates:
+    """The spheres nearest the scene and the tested pairs with the smallest gaps at points (N, 3)."""
     k, s = km.num_keypoints, km.num_spheres
     centres = points[k : k + s]
-    i, j = km.self_pairs[:, 0], km.self_pairs[:, 1]
-    gap = jnp.linalg.norm(centres[i] - centres[j], axis=-1) - km.sphere_radii[i] - km.sphere_radii[j]
-    return jax.lax.top_k(-gap, num_candidates(km))[1].astype(jnp.int32)
+    spheres, pairs = jnp.zeros(0, jnp.int32), jnp.zeros(0, jnp.int32)
+    if num_sphere_candidates(km):
+        clearance = scene_distance(scene, centres)[0] - km.sphere_radii
+        spheres = jax.lax.top_k(-clearance, num_sphere_candidates(km))[1]
+    if num_pair_candidates(km):
+        pairs = jax.lax.top_k(-sphere_gaps(km, centres).reshape(-1), num_pair_candidates(km))[1]
+    return Candidates(spheres.astype(jnp.int32), pairs.astype(jnp.int32))
 
 
-def carried_multipliers(km: KeypointModel, multipliers, old, new) -> jax.Array:
-    """Multipliers (M,) for the candidate pairs new (C,), taken over from those of old (C,):
-    a pair keeps its multiplier while it stays a candidate, a new candidate starts at 0."""
-    c = num_candidates(km)
-    head, tail = multipliers[: multipliers.shape[0] - c], multipliers[multipliers.shape[0] - c :]
-    same = (new[:, None] == old[None, :]).astype(multipliers.dtype)  # (C, C)
-    return jnp.concatenate([head, same @ tail])
+def carried_multipliers(km: KeypointModel, multipliers, old: Candidates, new: Candidates) -> jax.Array:
+    """Multipliers (M,) for the candidates new, taken over from those of old: a sphere (pair)
+    keeps its multiplier while it stays a candidate, a new candidate starts at 0."""
+    cs, cp = num_sphere_candidates(km), num_pair_candidates(km)
+    spheres, sticking, pairs = jnp.split(multipliers, [cs, multipliers.shape[0] - cp])
+    keep = lambda n, o, mu: (n[:, None] == o[None, :]).astype(mu.dtype) @ mu  # noqa: E731
+    return jnp.concatenate([keep(new.spheres, old.spheres, spheres), sticking, keep(new.pairs, old.pairs, pairs)])
 
 
-def evaluate(km: KeypointModel, params: SolverParams, scene: Scene, points, jac, probe_prev, stance, candidates):
+def evaluate(km: KeypointModel, params: SolverParams, scene: Scene, kin: PointKinematics, probe_prev, stance, chosen: Candidates):
     """All constraint values g (M,), their switches (M,) and Jacobian G (M, nv).
 
-    points (N, 3), jac (N, 3, nv): all tracked points; probe_prev (P, 2) the sole probes' xy on
-    the previous frame; stance (2,) 1.0 for a foot in stance; candidates (C,) the self-collision
-    pairs of this frame (self_candidates). Row Jacobians are multiply-and-sum rather than
-    batched dot products, which XLA's CPU backend runs one tiny product at a time.
+    kin: the kinematics of all tracked points; probe_prev (P, 2) the sole probes' xy on the
+    previous frame; stance (2,) 1.0 for a foot in stance; chosen: this frame's candidates.
+    Every row is a point's Jacobian along one direction (kinematics.directional_jacobian),
+    all Cs + 2P + 2Cp of them in one product: the scene's gradient at a candidate sphere, the
+    x and y axes at a probe, the unit vector between a pair's centres at both of its spheres.
     """
     k, s = km.num_keypoints, km.num_spheres
-    centres, centre_jac = points[k : k + s], jac[k : k + s]
-    distance, gradient = scene_distance(scene, centres)
-    g_pen = distance - km.sphere_radii + params.penetration_tolerance
-    jac_pen = jnp.sum(gradient[:, :, None] * centre_jac, axis=1)  # (S, nv)
+    cs, num_probes = chosen.spheres.shape[0], km.probe_foot.shape[0]
+    centres = kin.points[k : k + s]
+    distance, gradient = scene_distance(scene, centres[chosen.spheres])
+    g_pen = distance - km.sphere_radii[chosen.spheres] + params.penetration_tolerance
 
-    probes, probe_jac = points[k + s :, :2], jac[k + s :, :2]
+    probes = kin.points[k + s :, :2]
     delta = probes - probe_prev  # (P, 2)
     g_stick = jnp.concatenate([params.sticking_tolerance - delta, params.sticking_tolerance + delta]).reshape(-1)
-    jac_stick = jnp.concatenate([-probe_jac, probe_jac]).reshape(-1, jac.shape[-1])
     on_stick = jnp.tile(jnp.repeat(stance[km.probe_foot], 2), 2) * params.use_sticking  # as g_stick
 
-    pairs = km.self_pairs[candidates]  # (C, 2)
-    i, j = pairs[:, 0], pairs[:, 1]
+    i, j = chosen.pairs // max(s, 1), chosen.pairs % max(s, 1)
     between = centres[i] - centres[j]
     gap = jnp.linalg.norm(between, axis=-1)
     g_self = gap - km.sphere_radii[i] - km.sphere_radii[j] + params.self_collision_tolerance
     direction = between / jnp.maximum(gap, 1e-9)[:, None]
-    jac_self = jnp.sum(direction[:, :, None] * (centre_jac[i] - centre_jac[j]), axis=1)  # (C, nv)
+    on_self = params.use_self_collision * km.self_pair_mask.reshape(-1)[chosen.pairs]  # untested pairs off
+
+    axes_xy = jnp.tile(jnp.eye(3, dtype=centres.dtype)[:2], (num_probes, 1))  # (2P, 3)
+    index = jnp.concatenate([k + chosen.spheres, jnp.repeat(jnp.arange(k + s, k + s + num_probes), 2), k + i, k + j])
+    directions = jnp.concatenate([gradient, axes_xy, direction, direction])
+    rows = directional_jacobian(km, kin, kin.points[index], km.ancestors[index], directions)
+    jac_pen, jac_probe, jac_i, jac_j = jnp.split(rows, [cs, cs + 2 * num_probes, cs + 2 * num_probes + i.shape[0]])
 
     g = jnp.concatenate([g_pen, g_stick, g_self])
-    switches = jnp.concatenate([
-        jnp.full(g_pen.shape, params.use_penetration),
-        on_stick,
-        jnp.full(g_self.shape, params.use_self_collision),
-    ]).astype(g.dtype)
-    return g, switches, jnp.concatenate([jac_pen, jac_stick, jac_self])
+    switches = jnp.concatenate([jnp.full(g_pen.shape, params.use_penetration), on_stick, on_self]).astype(g.dtype)
+    return g, switches, jnp.concatenate([jac_pen, -jac_probe, jac_probe, jac_i - jac_j])
 
 
 def penalty(g, switches, multipliers, rho):

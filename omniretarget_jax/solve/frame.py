@@ -20,8 +20,10 @@ overshooting and being rejected. The multipliers take their update mu <- max(0, 
 every `multiplier_interval` iterations and after the last one (by default once per frame, the
 method of multipliers with one inner solve per frame, warm-started from the previous frame).
 With every constraint switched off the merit is E, which never increases. After the last
-iteration the self-collision candidates of the next frame are picked at the solution
-(constraints.self_candidates) and the multipliers carried over to them.
+iteration the constrained spheres and sphere pairs of the next frame are picked at the
+solution (constraints.candidates) and the multipliers carried over to them. The normal
+equations are solved by Cholesky factorisation: the damped matrix is symmetric positive
+definite (lambda >= damping > 0), and XLA's LU solve runs a pivot loop of nv tiny steps.
 """
 
 from __future__ import annotations
@@ -30,8 +32,9 @@ from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg
 
-from ..robot.kinematics import KeypointModel, forward_points
+from ..robot.kinematics import KeypointModel, PointKinematics, point_jacobian, point_kinematics
 from ..rotations import quat_conjugate, quat_exp, quat_log, quat_multiply, quat_normalize
 from . import constraints
 from .problem import Scene, SolverParams
@@ -53,12 +56,12 @@ class FrameData:
 @dataclass(frozen=True)
 class FrameState:
     """What one frame hands the next: q (nq,), the sole probes' xy (P, 2) at q, the
-    constraint multipliers (M,) and the self-collision candidate pairs (C,) for the next frame."""
+    constraint multipliers (M,) and the candidate spheres and pairs for the next frame."""
 
     q: jax.Array
     probes: jax.Array
     multipliers: jax.Array
-    candidates: jax.Array
+    candidates: constraints.Candidates
 
 
 def retract(q: jax.Array, dq: jax.Array) -> jax.Array:
@@ -92,7 +95,7 @@ def lifted_out(km: KeypointModel, scene: Scene, q: jax.Array, steps: int = 3) ->
         return q
     k = km.num_keypoints
     for _ in range(steps):
-        points, _ = forward_points(km, q)
+        points = point_kinematics(km, q).points
         distance, _ = constraints.scene_distance(scene, points[k : k + km.num_spheres])
         q = q.at[2].add(jnp.maximum(0.0, -jnp.min(distance - km.sphere_radii)))
     return q
@@ -100,12 +103,12 @@ def lifted_out(km: KeypointModel, scene: Scene, q: jax.Array, steps: int = 3) ->
 
 def initial_state(km: KeypointModel, scene: Scene, q: jax.Array) -> FrameState:
     """The state before the first frame: q lifted out of the scene (lifted_out), its sole
-    probes, zero multipliers, the self-collision candidates at q."""
+    probes, zero multipliers, the candidates at q."""
     q = lifted_out(km, scene, q)
-    points, _ = forward_points(km, q)
+    points = point_kinematics(km, q).points
     probes = points[km.num_keypoints + km.num_spheres :, :2]
     multipliers = jnp.zeros(constraints.num_constraints(km), q.dtype)
-    return FrameState(q, probes, multipliers, constraints.self_candidates(km, points))
+    return FrameState(q, probes, multipliers, constraints.candidates(km, scene, points))
 
 
 def solve_frame(
@@ -125,13 +128,11 @@ def solve_frame(
     k = km.num_keypoints
     rho = params.constraint_penalty
 
-    def measure(q, points, jac, multipliers):
+    def measure(q, kin, multipliers):
         objective = frame_energy(
-            points[:k], q, q_prev, frame.targets, frame.laplacian_sqrt, frame.base_quat_target, params, smoothness
+            kin.points[:k], q, q_prev, frame.targets, frame.laplacian_sqrt, frame.base_quat_target, params, smoothness
         )
-        g, switches, jac_g = constraints.evaluate(
-            km, params, scene, points, jac, state.probes, frame.stance, state.candidates
-        )
+        g, switches, jac_g = constraints.evaluate(km, params, scene, kin, state.probes, frame.stance, state.candidates)
         merit = objective + constraints.penalty(g, switches, multipliers, rho)
         return objective, merit, (g, switches, jac_g)
 
@@ -140,7 +141,7 @@ def solve_frame(
     def step(i, carry):
         q, points, jac, objective, merit, cons, multipliers, lam, accepted, e_initial = carry
         g, switches, jac_g = cons
-        jl = jnp.einsum("kl,ldv->kdv", frame.laplacian_sqrt, jac[:k]).reshape(-1, nv)
+        jl = jnp.einsum("kl,ldv->kdv", frame.laplacian_sqrt, jac).reshape(-1, nv)
         rl = (frame.laplacian_sqrt @ (points[:k] - frame.targets)).reshape(-1)
         diff = difference(q, q_prev)
         orient = quat_log(quat_multiply(q[3:7], quat_conjugate(frame.base_quat_target)))
@@ -159,7 +160,7 @@ def solve_frame(
             held = ((theta <= km.lower) & (b_c[6:] > 0)) | ((theta >= km.upper) & (b_c[6:] < 0))
             free = jnp.concatenate([jnp.ones(6, bool), ~held]).astype(a.dtype)
             a_free = a_c * free[:, None] * free[None, :] + jnp.diag(1.0 - free) + lam * jnp.eye(nv)
-            dq = -jnp.linalg.solve(a_free, b_c * free)
+            dq = -jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(a_free), b_c * free)
             norm = jnp.linalg.norm(dq)
             return dq * jnp.minimum(1.0, params.max_step / jnp.maximum(norm, 1e-12)) * (i > 0)
 
@@ -168,8 +169,10 @@ def solve_frame(
             dq = bounded_step(switches * (pull - rho * (jac_g @ dq) > 0))
         q_new = retract(q, dq)
         q_new = q_new.at[7:].set(jnp.clip(q_new[7:], km.lower, km.upper))
-        points_new, jac_new = forward_points(km, q_new)
-        objective_new, merit_new, cons_new = measure(q_new, points_new, jac_new, multipliers)
+        kin = point_kinematics(km, q_new)
+        points_new = kin.points
+        jac_new = point_jacobian(km, kin, points_new[:k], km.ancestors[:k])
+        objective_new, merit_new, cons_new = measure(q_new, kin, multipliers)
         better = (merit_new < merit - 1e-5 * jnp.abs(merit)) | (i == 0)
         pick = lambda new, old: jax.tree.map(lambda n, o: jnp.where(better, n, o), new, old)  # noqa: E731
         q, points, jac, objective, cons = pick(
@@ -193,12 +196,13 @@ def solve_frame(
             jnp.where(i == 0, objective_new, e_initial),
         )
 
-    # Iteration 0 only evaluates the start (dq = 0), so forward_points() appears once.
+    # Iteration 0 only evaluates the start (dq = 0), so point_kinematics() appears once.
     dtype = q_prev.dtype
-    num_points = km.body_ids.shape[0]
+    num_points, dof = km.ancestors.shape
     zeros_points = jnp.zeros((num_points, 3), dtype)
-    zeros_jac = jnp.zeros((num_points, 3, nv), dtype)
-    _, _, cons0 = measure(q_prev, zeros_points, zeros_jac, state.multipliers)
+    zeros_jac = jnp.zeros((k, 3, nv), dtype)
+    zeros_kin = PointKinematics(zeros_points, jnp.zeros(3, dtype), jnp.zeros((dof, 3), dtype), jnp.zeros((dof, 3), dtype))
+    _, _, cons0 = measure(q_prev, zeros_kin, state.multipliers)
     inf = jnp.asarray(jnp.inf, dtype)
     carry = (
         q_prev, zeros_points, zeros_jac, inf, inf, cons0, state.multipliers,
@@ -210,7 +214,7 @@ def solve_frame(
     g, switches, _ = cons
     multipliers = constraints.updated_multipliers(g, switches, multipliers, rho)
     probes = points[k + km.num_spheres :, :2]
-    candidates = constraints.self_candidates(km, points)
+    candidates = constraints.candidates(km, scene, points)
     multipliers = constraints.carried_multipliers(km, multipliers, state.candidates, candidates)
     diagnostics = {
         "energy_initial": e_initial,
