@@ -41,7 +41,7 @@ class KeypointModel:
     upper: jax.Array  # (DOF,) joint upper limits
     sphere_radii: jax.Array  # (S,) collision-sphere radii
     probe_foot: jax.Array  # (P,) int32 foot (0 left, 1 right) of each sole probe
-    self_pair_mask: jax.Array  # (S, S) 1.0 at (i, j), i < j, for the pairs tested for self-collision
+    self_pairs: jax.Array  # (Q,) int32 flat indices i S + j (i < j) of the sphere pairs tested for self-collision
     num_keypoints: int = field(metadata=dict(static=True), default=0)
     num_spheres: int = field(metadata=dict(static=True), default=0)
 
@@ -105,10 +105,7 @@ def make_keypoint_model(
     lower = np.where(limited, ranges[:, 0], -np.inf)
     upper = np.where(limited, ranges[:, 1], np.inf)
     kinematic = _kinematics_only(model)
-    pair_mask = np.zeros((len(radii), len(radii)), np.float32)
-    if self_pairs is not None:
-        pairs = np.sort(np.asarray(self_pairs, np.int64).reshape(-1, 2), axis=1)
-        pair_mask[pairs[:, 0], pairs[:, 1]] = 1.0
+    pairs = np.sort(np.asarray(self_pairs if self_pairs is not None else [], np.int64).reshape(-1, 2), axis=1)
     return KeypointModel(
         mjx_model=mjx.put_model(kinematic),
         body_ids=jnp.asarray(point_bodies, dtype=jnp.int32),
@@ -119,7 +116,7 @@ def make_keypoint_model(
         upper=jnp.asarray(upper),
         sphere_radii=jnp.asarray(radii),
         probe_foot=jnp.asarray(np.asarray(probe_foot, dtype=np.int32)),
-        self_pair_mask=jnp.asarray(pair_mask),
+        self_pairs=jnp.asarray(pairs[:, 0] * len(radii) + pairs[:, 1], dtype=jnp.int32),
         num_keypoints=len(body_ids),
         num_spheres=len(radii),
     )

@@ -11,8 +11,8 @@ Candidates are chosen once per frame, at the previous frame's solution, with one
 - the Cs = `SPHERE_CANDIDATES` spheres with the smallest clearance sdf(c_s) - r_s (of S; G1:
   32 of 114). On flat ground the 32nd lowest G1 sphere of the demo clip is never closer than
   20 cm, which no sphere crosses within one frame (1/30 s);
-- the Cp = `PAIR_CANDIDATES` tested pairs with the smallest gaps (G1: 32 of Q = 5310 pairs),
-  from the dense (S, S) gap matrix masked by KeypointModel.self_pair_mask.
+- the Cp = `PAIR_CANDIDATES` tested pairs (KeypointModel.self_pairs) with the smallest gaps
+  (G1: 32 of Q = 5310 pairs), read from the dense (S, S) gap matrix.
 A constraint is missed only when its sphere (pair) was not among the Cs (Cp) closest at the
 previous frame and closes that gap within one frame.
 
@@ -71,9 +71,8 @@ def num_sphere_candidates(km: KeypointModel) -> int:
 
 
 def num_pair_candidates(km: KeypointModel) -> int:
-    """Cp: sphere pairs constrained per frame (0 without tested pairs)."""
-    s = km.num_spheres
-    return min(PAIR_CANDIDATES, s * (s - 1) // 2)
+    """Cp: sphere pairs constrained per frame."""
+    return min(PAIR_CANDIDATES, km.self_pairs.shape[0])
 
 
 def num_constraints(km: KeypointModel) -> int:
@@ -82,13 +81,12 @@ def num_constraints(km: KeypointModel) -> int:
 
 
 def sphere_gaps(km: KeypointModel, centres: jax.Array) -> jax.Array:
-    """(S, S) gaps |c_i - c_j| - r_i - r_j of the sphere centres (S, 3), +inf where (i, j) is
-    not a tested pair. Written out per coordinate: one elementwise pass over S^2 entries,
-    cheaper on the CPU than gathering the Q pairs."""
+    """(S, S) gaps |c_i - c_j| - r_i - r_j of the sphere centres (S, 3). Written out per
+    coordinate, one elementwise pass over S^2 entries: on the CPU much cheaper than gathering
+    the Q pairs' centres and reducing their differences."""
     d = centres[:, None, :] - centres[None, :, :]
     distance = jnp.sqrt(jnp.square(d[..., 0]) + jnp.square(d[..., 1]) + jnp.square(d[..., 2]))
-    gap = distance - km.sphere_radii[:, None] - km.sphere_radii[None, :]
-    return jnp.where(km.self_pair_mask > 0, gap, jnp.inf)
+    return distance - km.sphere_radii[:, None] - km.sphere_radii[None, :]
 
 
 def candidates(km: KeypointModel, scene: Scene, points: jax.Array) -> Candidates:
@@ -100,7 +98,8 @@ def candidates(km: KeypointModel, scene: Scene, points: jax.Array) -> Candidates
         clearance = scene_distance(scene, centres)[0] - km.sphere_radii
         spheres = jax.lax.top_k(-clearance, num_sphere_candidates(km))[1]
     if num_pair_candidates(km):
-        pairs = jax.lax.top_k(-sphere_gaps(km, centres).reshape(-1), num_pair_candidates(km))[1]
+        gaps = sphere_gaps(km, centres).reshape(-1)[km.self_pairs]  # (Q,)
+        pairs = km.self_pairs[jax.lax.top_k(-gaps, num_pair_candidates(km))[1]]
     return Candidates(spheres.astype(jnp.int32), pairs.astype(jnp.int32))
 
 
@@ -138,7 +137,6 @@ def evaluate(km: KeypointModel, params: SolverParams, scene: Scene, kin: PointKi
     gap = jnp.linalg.norm(between, axis=-1)
     g_self = gap - km.sphere_radii[i] - km.sphere_radii[j] + params.self_collision_tolerance
     direction = between / jnp.maximum(gap, 1e-9)[:, None]
-    on_self = params.use_self_collision * km.self_pair_mask.reshape(-1)[chosen.pairs]  # untested pairs off
 
     axes_xy = jnp.tile(jnp.eye(3, dtype=centres.dtype)[:2], (num_probes, 1))  # (2P, 3)
     index = jnp.concatenate([k + chosen.spheres, jnp.repeat(jnp.arange(k + s, k + s + num_probes), 2), k + i, k + j])
@@ -147,7 +145,11 @@ def evaluate(km: KeypointModel, params: SolverParams, scene: Scene, kin: PointKi
     jac_pen, jac_probe, jac_i, jac_j = jnp.split(rows, [cs, cs + 2 * num_probes, cs + 2 * num_probes + i.shape[0]])
 
     g = jnp.concatenate([g_pen, g_stick, g_self])
-    switches = jnp.concatenate([jnp.full(g_pen.shape, params.use_penetration), on_stick, on_self]).astype(g.dtype)
+    switches = jnp.concatenate([
+        jnp.full(g_pen.shape, params.use_penetration),
+        on_stick,
+        jnp.full(g_self.shape, params.use_self_collision),
+    ]).astype(g.dtype)
     return g, switches, jnp.concatenate([jac_pen, -jac_probe, jac_probe, jac_i - jac_j])
 
 
