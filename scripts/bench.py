@@ -28,7 +28,8 @@ terrain mesh, MuJoCo kinematics):
 - self-penetration: frames where two spheres of the self-collision pairs overlap by more than
   1 cm, and the deepest overlap;
 and the speed of the flat-ground demo clip (the core benchmark's clip) with every constraint on
-against "none": frames/s end to end (retarget(): host preparation + solve) and of the solve.
+against "none": frames/s end to end (retarget(): host preparation + solve) and of the solve,
+medians of --repeats runs alternating between the two.
 
 batch measures the dataset converter end to end (files in, files out) on --clips clips of
 --frames frames against a one-clip loop over the same files in the same run, then the frames/s
@@ -363,24 +364,28 @@ def terrain(args) -> dict:
             clips[name] = figures
             print(name, json.dumps(figures), flush=True)
 
-        speed = {}
         motion = demo_motion()
+        retargeters, end_to_end, solve_only = {}, {}, {}
         for resolver in ("none", "hard_constraint"):
             profile = load_robot_config()
             profile["retargeting"] = {**profile["retargeting"], "penetration_resolver": resolver}
-            retargeter = from_profile(profile)
-            retargeter.retarget(motion)  # compile
-            end_to_end, solve_only = [], []
-            for _ in range(args.repeats):
+            retargeters[resolver] = from_profile(profile)
+            retargeters[resolver].retarget(motion)  # compile
+            end_to_end[resolver], solve_only[resolver] = [], []
+        for _ in range(args.repeats):  # alternated, so that both see the same machine load
+            for resolver, retargeter in retargeters.items():
                 started = time.perf_counter()
                 result = retargeter.retarget(motion)
-                end_to_end.append(time.perf_counter() - started)
-                solve_only.append(result.timings["solve"])
-            frames = len(result.qpos)
-            speed[resolver] = {
-                "frames_per_s_end_to_end (median)": round(frames / statistics.median(end_to_end), 1),
-                "frames_per_s_solve_only (median)": round(frames / statistics.median(solve_only), 1),
+                end_to_end[resolver].append(time.perf_counter() - started)
+                solve_only[resolver].append(result.timings["solve"])
+        frames = len(result.qpos)
+        speed = {
+            resolver: {
+                "frames_per_s_end_to_end (median)": round(frames / statistics.median(end_to_end[resolver]), 1),
+                "frames_per_s_solve_only (median)": round(frames / statistics.median(solve_only[resolver]), 1),
             }
+            for resolver in retargeters
+        }
         ratio = {
             key: round(speed["none"][key] / speed["hard_constraint"][key], 2) for key in speed["none"]
         }

@@ -161,12 +161,13 @@ def directional_jacobian(
         base translation: n;  base rotation: r x n;
         hinge j: n . (a_j x (p - anchor_j)) = a_j . (r x n) - n . m_j;  slide j: n . a_j,
 
-    so the joint columns are one (R, 6) x (6, DOF) product: no (R, 3, nv) Jacobian is formed.
+    so the joint columns are one product [r x n, n] (R, 6) x W (6, DOF), W = [h a^T; (1 - h) a^T
+    - h m^T] with h the hinge flags: no (R, 3, nv) Jacobian is formed.
     """
     rotation = jnp.cross(points - kin.base, directions)
-    hinge = rotation @ kin.axes.T - directions @ kin.moments.T
-    slide = directions @ kin.axes.T
-    joints = ancestors * jnp.where(km.is_hinge > 0, hinge, slide)
+    hinge = km.is_hinge[:, None]
+    weights = jnp.concatenate([hinge * kin.axes, (1.0 - hinge) * kin.axes - hinge * kin.moments], axis=1)  # (DOF, 6)
+    joints = ancestors * (jnp.concatenate([rotation, directions], axis=1) @ weights.T)
     return jnp.concatenate([directions, rotation, joints], axis=1)
 
 
