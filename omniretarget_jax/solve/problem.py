@@ -101,6 +101,9 @@ class SolverConfig:
     "hard_constraint" (non-penetration, foot sticking and self-collision constraints in the
     solve, through an augmented Lagrangian) or "xyz_nudge" (the solve of "none", then the
     base-translation post-process of post.py).
+    penetration_tolerance: metres a sphere may reach into the terrain in the solver's SDF; the
+    default -0.002 keeps 2 mm of clearance, which absorbs the grid's over-estimate of the
+    distance at convex edges (climbing seq_1: 5.3 mm deep at a box edge with 0).
     stance_speed: a source toe slower than this (m/s) is in stance.
     terrain_sample_points: scene points of the interaction mesh on a terrain mesh (reference:
     100), seeded area-weighted samples within terrain_sample_radius (m, horizontal) of a
@@ -124,7 +127,7 @@ class SolverConfig:
     topology_interval: int = 4
     framerate: float = 30.0
     penetration_resolver: str = "none"
-    penetration_tolerance: float = 0.0
+    penetration_tolerance: float = -0.002
     sticking_tolerance: float = 0.001
     self_collision_tolerance: float = 0.005
     self_collision: bool = True
