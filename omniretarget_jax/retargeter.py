@@ -383,7 +383,8 @@ class OmniRetargeter:
             scale=problem.terrain_scale,
             object_grid=None if objects is None else jax.tree.map(lanes, objects.grid),  # per lane, see solve_frames
         )
-        states = initial_states(self.keypoints, scene, lanes(problem.q_init))
+        first_pose = None if objects is None else jax.tree.map(lambda a: lanes(a[0]), objects.pose)
+        states = initial_states(self.keypoints, scene, lanes(problem.q_init), first_pose)
         for t in range(prepared.problem.num_frames):
             first = t == 0
             frame = FrameData(

@@ -29,7 +29,8 @@ terrain mesh, MuJoCo kinematics):
 - self-penetration: frames where two spheres of the self-collision pairs overlap by more than
   1 cm, and the deepest overlap;
 and the speed of the flat-ground demo clip (the core benchmark's clip) with every constraint on
-against "none": frames/s end to end (retarget(): host preparation + solve) and of the solve.
+against "none": frames/s end to end (retarget(): host preparation + solve) and of the solve,
+medians of --repeats runs alternating between the two.
 
 batch measures the dataset converter end to end (files in, files out) on --clips clips of
 --frames frames against a one-clip loop over the same files in the same run, then the frames/s
@@ -79,15 +80,19 @@ def cli_ready_seconds(cache_dir: str, output_dir: str) -> float:
     return float(match.group(1))
 
 
-def timed_retargets(retargeter, motion, repeats: int):
-    """(last result, end-to-end seconds, solve seconds) of `repeats` compiled retarget() calls."""
-    end_to_end, solve_only = [], []
+def timed_retargets(retargeters: dict, motion, repeats: int) -> dict:
+    """{name: (last result, end-to-end seconds, solve seconds)} of `repeats` compiled
+    retarget() calls of each retargeter, alternated so that all see the same machine load."""
+    runs = {name: (None, [], []) for name in retargeters}
     for _ in range(repeats):
-        started = time.perf_counter()
-        result = retargeter.retarget(motion)
-        end_to_end.append(time.perf_counter() - started)
-        solve_only.append(result.timings["solve"])
-    return result, end_to_end, solve_only
+        for name, retargeter in retargeters.items():
+            started = time.perf_counter()
+            result = retargeter.retarget(motion)
+            _, end_to_end, solve_only = runs[name]
+            end_to_end.append(time.perf_counter() - started)
+            solve_only.append(result.timings["solve"])
+            runs[name] = (result, end_to_end, solve_only)
+    return runs
 
 
 def machine() -> str:
@@ -111,7 +116,7 @@ def core(args) -> dict:
         first = retargeter.retarget(motion)
         first_call = time.perf_counter() - started
 
-        result, end_to_end, solve_only = timed_retargets(retargeter, motion, args.repeats)
+        result, end_to_end, solve_only = timed_retargets({"core": retargeter}, motion, args.repeats)["core"]
         frames = len(result.qpos)
 
         cli_cold = cli_ready_seconds(cache_dir + "/cli", out_dir)
@@ -379,19 +384,22 @@ def terrain(args) -> dict:
             clips[name] = figures
             print(name, json.dumps(figures), flush=True)
 
-        speed = {}
         motion = demo_motion()
+        retargeters = {}
         for resolver in ("none", "hard_constraint"):
             profile = load_robot_config()
             profile["retargeting"] = {**profile["retargeting"], "penetration_resolver": resolver}
-            retargeter = from_profile(profile)
-            retargeter.retarget(motion)  # compile
-            result, end_to_end, solve_only = timed_retargets(retargeter, motion, args.repeats)
-            frames = len(result.qpos)
-            speed[resolver] = {
+            retargeters[resolver] = from_profile(profile)
+            retargeters[resolver].retarget(motion)  # compile
+        runs = timed_retargets(retargeters, motion, args.repeats)
+        frames = len(motion.positions)
+        speed = {
+            resolver: {
                 "frames_per_s_end_to_end (median)": round(frames / statistics.median(end_to_end), 1),
                 "frames_per_s_solve_only (median)": round(frames / statistics.median(solve_only), 1),
             }
+            for resolver, (_, end_to_end, solve_only) in runs.items()
+        }
         ratio = {
             key: round(speed["none"][key] / speed["hard_constraint"][key], 2) for key in speed["none"]
         }

@@ -51,7 +51,9 @@ def solve_clip(km: KeypointModel, params: SolverParams, scene: Scene, problem: C
         problem.targets, problem.laplacian_sqrt, problem.base_quat_target, stance, None if objects is None else objects.pose
     )
     inputs = (frames, problem.valid, smoothness, iterations)
-    _, (trajectory, diagnostics) = jax.lax.scan(body, initial_state(km, scene, problem.q_init), inputs)
+    first_pose = None if objects is None else jax.tree.map(lambda a: a[0], objects.pose)
+    start = initial_state(km, scene, problem.q_init, first_pose)
+    _, (trajectory, diagnostics) = jax.lax.scan(body, start, inputs)
     return trajectory, diagnostics
 
 
@@ -73,6 +75,8 @@ def solve_frames(km: KeypointModel, params: SolverParams, scene: Scene, frames: 
 
 
 @jax.jit
-def initial_states(km: KeypointModel, scene: Scene, q_init: jax.Array) -> FrameState:
-    """initial_state over a leading lane axis of q_init (B, nq)."""
-    return jax.vmap(initial_state, in_axes=(None, None, 0))(km, scene, q_init)
+def initial_states(km: KeypointModel, scene: Scene, q_init: jax.Array, object_pose=None) -> FrameState:
+    """initial_state over a leading lane axis of q_init (B, nq), of object_pose and of the
+    moving object's grid (as in solve_frames)."""
+    scene_axes = Scene(grid=None, scale=None, object_grid=None if scene.object_grid is None else 0)
+    return jax.vmap(initial_state, in_axes=(None, scene_axes, 0, 0))(km, scene, q_init, object_pose)

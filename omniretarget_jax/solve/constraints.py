@@ -1,17 +1,25 @@
 """Inequality constraints g(q) >= 0 of one frame and their augmented-Lagrangian terms.
 
 Constraints (each family switched by a 0/1 weight in SolverParams):
-- non-penetration, one per collision sphere s:  g = sdf(c_s) - r_s + tol_pen;
-- object non-penetration (a clip with a moving object), one per sphere:
+- non-penetration, one per candidate collision sphere s:  g = sdf(c_s) - r_s + tol_pen;
+- object non-penetration (a clip with a moving object), one per object candidate sphere s:
   g = c_t sdf_obj(R_t^T (c_s - p_t) / c_t) - r_s + tol_obj, with the object's grid in its own
   frame and its pose (R_t, p_t, c_t) at the frame (use_penetration switches it too);
 - foot sticking, four per sole probe p of a foot in stance:  tol_stick -+ (xy_p - xy_p,prev);
 - self-collision, one per candidate sphere pair (i, j) on non-adjacent bodies:
-  g = |c_i - c_j| - r_i - r_j + tol_self. The C = `SELF_CANDIDATES` candidates of a frame are
-  the pairs with the smallest gaps at the previous frame's solution (`self_candidates`): one
-  top-k over all Q pairs per frame instead of one per iteration (G1: Q = 5310 pairs of 114
-  spheres). A pair is missed only when C other pairs are closer than it at the previous frame
-  and it closes that gap within one frame (1/30 s).
+  g = |c_i - c_j| - r_i - r_j + tol_self.
+
+Candidates are chosen once per frame, at the previous frame's solution, with one top-k each
+(`candidates`), so that the rows of every iteration are few and of static number:
+- the Cs = `SPHERE_CANDIDATES` spheres with the smallest clearance sdf(c_s) - r_s (of S; G1:
+  32 of 114). On flat ground the 32nd lowest G1 sphere of the demo clip is never closer than
+  20 cm, which no sphere crosses within one frame (1/30 s);
+- with a moving object, the Co = `SPHERE_CANDIDATES` spheres nearest the object, at the pose
+  of the frame that picks them (the object moves a few millimetres per frame);
+- the Cp = `PAIR_CANDIDATES` tested pairs (KeypointModel.self_pairs) with the smallest gaps
+  (G1: 32 of Q = 5310 pairs), read from the dense (S, S) gap matrix.
+A constraint is missed only when its sphere (pair) was not among the Cs (Cp) closest at the
+previous frame and closes that gap within one frame.
 
 Augmented Lagrangian for g >= 0 with multipliers mu >= 0 and penalty rho (method of multipliers):
 
@@ -23,14 +31,29 @@ to the gradient, where G = dg/dq (M, nv) and active marks mu - rho g > 0.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import jax
 import jax.numpy as jnp
 
-from ..robot.kinematics import KeypointModel
+from ..robot.kinematics import KeypointModel, PointKinematics, directional_jacobian
 from ..scene.sdf import scaled_sdf_lookup, sdf_lookup
 from .problem import ObjectPose, Scene, SolverParams
 
-SELF_CANDIDATES = 32
+SPHERE_CANDIDATES = 32
+PAIR_CANDIDATES = 32
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Candidates:
+    """The constrained spheres of one frame: spheres (Cs,) and objects (Co,) int32 sphere
+    indices (nearest the scene, nearest the moving object; Co = 0 without one), pairs (Cp,)
+    int32 flat indices i S + j into the (S, S) pair matrix."""
+
+    spheres: jax.Array
+    objects: jax.Array
+    pairs: jax.Array
 
 
 def scene_distance(scene: Scene, points: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -61,68 +84,117 @@ def object_distance(grid, pose: ObjectPose, points: jax.Array) -> tuple[jax.Arra
     return jax.vmap(jax.value_and_grad(distance))(points)
 
 
-def num_candidates(km: KeypointModel) -> int:
-    """C: self-collision pairs constrained per frame."""
-    return min(SELF_CANDIDATES, km.self_pairs.shape[0])
+def num_sphere_candidates(km: KeypointModel) -> int:
+    """Cs: spheres constrained against the scene per frame."""
+    return min(SPHERE_CANDIDATES, km.num_spheres)
+
+
+def num_object_candidates(km: KeypointModel, scene: Scene) -> int:
+    """Co: spheres constrained against the moving object per frame (0 without one)."""
+    return num_sphere_candidates(km) if scene.object_grid is not None else 0
+
+
+def num_pair_candidates(km: KeypointModel) -> int:
+    """Cp: sphere pairs constrained per frame."""
+    return min(PAIR_CANDIDATES, km.self_pairs.shape[0])
 
 
 def num_constraints(km: KeypointModel, scene: Scene) -> int:
-    """M: spheres (twice with a moving object) + 4 per probe + self-collision candidates."""
-    objects = km.num_spheres if scene.object_grid is not None else 0
-    return km.num_spheres + objects + 4 * km.probe_foot.shape[0] + num_candidates(km)
+    """M: scene candidates + object candidates + 4 per probe + pair candidates."""
+    cs, co, cp = num_sphere_candidates(km), num_object_candidates(km, scene), num_pair_candidates(km)
+    return cs + co + 4 * km.probe_foot.shape[0] + cp
 
 
-def self_candidates(km: KeypointModel, points: jax.Array) -> jax.Array:
-    """(C,) int32 indices into km.self_pairs of the pairs with the smallest gaps at points (N, 3)."""
+def sphere_gaps(km: KeypointModel, centres: jax.Array) -> jax.Array:
+    """(S, S) gaps |c_i - c_j| - r_i - r_j of the sphere centres (S, 3). Written out per
+    coordinate, one elementwise pass over S^2 entries: on the CPU much cheaper than gathering
+    the Q pairs' centres and reducing their differences."""
+    d = centres[:, None, :] - centres[None, :, :]
+    distance = jnp.sqrt(jnp.square(d[..., 0]) + jnp.square(d[..., 1]) + jnp.square(d[..., 2]))
+    return distance - km.sphere_radii[:, None] - km.sphere_radii[None, :]
+
+
+def candidates(km: KeypointModel, scene: Scene, points: jax.Array, object_pose: ObjectPose | None = None) -> Candidates:
+    """The spheres nearest the scene, those nearest the moving object at object_pose (with
+    scene.object_grid), and the tested pairs with the smallest gaps, at points (N, 3)."""
     k, s = km.num_keypoints, km.num_spheres
     centres = points[k : k + s]
-    i, j = km.self_pairs[:, 0], km.self_pairs[:, 1]
-    gap = jnp.linalg.norm(centres[i] - centres[j], axis=-1) - km.sphere_radii[i] - km.sphere_radii[j]
-    return jax.lax.top_k(-gap, num_candidates(km))[1].astype(jnp.int32)
+    nearest = lambda clearance, n: jax.lax.top_k(-clearance, n)[1].astype(jnp.int32)  # noqa: E731
+    spheres = objects = pairs = jnp.zeros(0, jnp.int32)
+    if num_sphere_candidates(km):
+        spheres = nearest(scene_distance(scene, centres)[0] - km.sphere_radii, num_sphere_candidates(km))
+    if num_object_candidates(km, scene):
+        distance = object_distance(scene.object_grid, object_pose, centres)[0]
+        objects = nearest(distance - km.sphere_radii, num_object_candidates(km, scene))
+    if num_pair_candidates(km):
+        gaps = sphere_gaps(km, centres).reshape(-1)[km.self_pairs]  # (Q,)
+        pairs = km.self_pairs[nearest(gaps, num_pair_candidates(km))]
+    return Candidates(spheres, objects, pairs.astype(jnp.int32))
 
 
-def carried_multipliers(km: KeypointModel, multipliers, old, new) -> jax.Array:
-    """Multipliers (M,) for the candidate pairs new (C,), taken over from those of old (C,):
-    a pair keeps its multiplier while it stays a candidate, a new candidate starts at 0."""
-    c = num_candidates(km)
-    head, tail = multipliers[: multipliers.shape[0] - c], multipliers[multipliers.shape[0] - c :]
-    same = (new[:, None] == old[None, :]).astype(multipliers.dtype)  # (C, C)
-    return jnp.concatenate([head, same @ tail])
+def carried_multipliers(km: KeypointModel, multipliers, old: Candidates, new: Candidates) -> jax.Array:
+    """Multipliers (M,) for the candidates new, taken over from those of old: a sphere (pair)
+    keeps its multiplier while it stays a candidate, a new candidate starts at 0."""
+    cs, co, cp = old.spheres.shape[0], old.objects.shape[0], old.pairs.shape[0]
+    spheres, objects, sticking, pairs = jnp.split(multipliers, [cs, cs + co, multipliers.shape[0] - cp])
+    keep = lambda n, o, mu: (n[:, None] == o[None, :]).astype(mu.dtype) @ mu  # noqa: E731
+    return jnp.concatenate([
+        keep(new.spheres, old.spheres, spheres),
+        keep(new.objects, old.objects, objects),
+        sticking,
+        keep(new.pairs, old.pairs, pairs),
+    ])
 
 
-def evaluate(km: KeypointModel, params: SolverParams, scene: Scene, points, jac, probe_prev, stance, candidates, object_pose=None):
+def evaluate(
+    km: KeypointModel,
+    params: SolverParams,
+    scene: Scene,
+    kin: PointKinematics,
+    probe_prev,
+    stance,
+    chosen: Candidates,
+    object_pose: ObjectPose | None = None,
+):
     """All constraint values g (M,), their switches (M,) and Jacobian G (M, nv).
 
-    points (N, 3), jac (N, 3, nv): all tracked points; probe_prev (P, 2) the sole probes' xy on
-    the previous frame; stance (2,) 1.0 for a foot in stance; candidates (C,) the self-collision
-    pairs of this frame (self_candidates); object_pose: the moving object's ObjectPose at this
-    frame (with scene.object_grid), or None. Row Jacobians are multiply-and-sum rather than
-    batched dot products, which XLA's CPU backend runs one tiny product at a time.
+    kin: the kinematics of all tracked points; probe_prev (P, 2) the sole probes' xy on the
+    previous frame; stance (2,) 1.0 for a foot in stance; chosen: this frame's candidates;
+    object_pose: the moving object's pose at this frame (with scene.object_grid), or None.
+    Every row is a point's Jacobian along one direction (kinematics.directional_jacobian),
+    all Cs + Co + 2P + 2Cp of them in one product: the distance gradient at a candidate sphere
+    (scene, then object), the x and y axes at a probe, the unit vector between a pair's centres
+    at both of its spheres.
     """
     k, s = km.num_keypoints, km.num_spheres
-    centres, centre_jac = points[k : k + s], jac[k : k + s]
-    distance, gradient = scene_distance(scene, centres)
-    g_pen = distance - km.sphere_radii + params.penetration_tolerance
-    jac_pen = jnp.sum(gradient[:, :, None] * centre_jac, axis=1)  # (S, nv)
-    if scene.object_grid is not None:
-        distance, gradient = object_distance(scene.object_grid, object_pose, centres)
-        g_obj = distance - km.sphere_radii + params.object_penetration_tolerance
-        g_pen = jnp.concatenate([g_pen, g_obj])
-        jac_pen = jnp.concatenate([jac_pen, jnp.sum(gradient[:, :, None] * centre_jac, axis=1)])
+    num_probes = km.probe_foot.shape[0]
+    centres = kin.points[k : k + s]
+    distance, gradient = scene_distance(scene, centres[chosen.spheres])
+    g_pen = distance - km.sphere_radii[chosen.spheres] + params.penetration_tolerance
+    spheres = chosen.spheres
+    if chosen.objects.shape[0]:
+        distance, object_gradient = object_distance(scene.object_grid, object_pose, centres[chosen.objects])
+        g_obj = distance - km.sphere_radii[chosen.objects] + params.object_penetration_tolerance
+        g_pen, gradient = jnp.concatenate([g_pen, g_obj]), jnp.concatenate([gradient, object_gradient])
+        spheres = jnp.concatenate([spheres, chosen.objects])
+    cs = spheres.shape[0]
 
-    probes, probe_jac = points[k + s :, :2], jac[k + s :, :2]
+    probes = kin.points[k + s :, :2]
     delta = probes - probe_prev  # (P, 2)
     g_stick = jnp.concatenate([params.sticking_tolerance - delta, params.sticking_tolerance + delta]).reshape(-1)
-    jac_stick = jnp.concatenate([-probe_jac, probe_jac]).reshape(-1, jac.shape[-1])
     on_stick = jnp.tile(jnp.repeat(stance[km.probe_foot], 2), 2) * params.use_sticking  # as g_stick
 
-    pairs = km.self_pairs[candidates]  # (C, 2)
-    i, j = pairs[:, 0], pairs[:, 1]
+    i, j = chosen.pairs // max(s, 1), chosen.pairs % max(s, 1)
     between = centres[i] - centres[j]
     gap = jnp.linalg.norm(between, axis=-1)
     g_self = gap - km.sphere_radii[i] - km.sphere_radii[j] + params.self_collision_tolerance
     direction = between / jnp.maximum(gap, 1e-9)[:, None]
-    jac_self = jnp.sum(direction[:, :, None] * (centre_jac[i] - centre_jac[j]), axis=1)  # (C, nv)
+
+    axes_xy = jnp.tile(jnp.eye(3, dtype=centres.dtype)[:2], (num_probes, 1))  # (2P, 3)
+    index = jnp.concatenate([k + spheres, jnp.repeat(jnp.arange(k + s, k + s + num_probes), 2), k + i, k + j])
+    directions = jnp.concatenate([gradient, axes_xy, direction, direction])
+    rows = directional_jacobian(km, kin, kin.points[index], km.ancestors[index], directions)
+    jac_pen, jac_probe, jac_i, jac_j = jnp.split(rows, [cs, cs + 2 * num_probes, cs + 2 * num_probes + i.shape[0]])
 
     g = jnp.concatenate([g_pen, g_stick, g_self])
     switches = jnp.concatenate([
@@ -130,7 +202,7 @@ def evaluate(km: KeypointModel, params: SolverParams, scene: Scene, points, jac,
         on_stick,
         jnp.full(g_self.shape, params.use_self_collision),
     ]).astype(g.dtype)
-    return g, switches, jnp.concatenate([jac_pen, jac_stick, jac_self])
+    return g, switches, jnp.concatenate([jac_pen, -jac_probe, jac_probe, jac_i - jac_j])
 
 
 def penalty(g, switches, multipliers, rho):
