@@ -11,7 +11,8 @@ Constraints (each family switched by a 0/1 weight in SolverParams):
 
 Candidates are chosen once per frame, at the previous frame's solution, with one top-k each
 (`candidates`), so that the rows of every iteration are few and of static number:
-- the Cs = `SPHERE_CANDIDATES` spheres with the smallest clearance sdf(c_s) - r_s (of S; G1:
+- the Cs = `SPHERE_CANDIDATES` spheres with the smallest clearance sdf(c_s) - r_s, now or at
+  the centres extrapolated one frame ahead (of S; G1:
   32 of 114). On flat ground the 32nd lowest G1 sphere of the demo clip is never closer than
   20 cm, which no sphere crosses within one frame (1/30 s);
 - with a moving object, the Co = `SPHERE_CANDIDATES` spheres nearest the object, at the pose
@@ -114,20 +115,31 @@ def sphere_gaps(km: KeypointModel, centres: jax.Array) -> jax.Array:
     return distance - km.sphere_radii[:, None] - km.sphere_radii[None, :]
 
 
-def candidates(km: KeypointModel, scene: Scene, points: jax.Array, object_pose: ObjectPose | None = None) -> Candidates:
+def candidates(
+    km: KeypointModel, scene: Scene, points: jax.Array, previous: jax.Array, object_pose: ObjectPose | None = None
+) -> Candidates:
     """The spheres nearest the scene, those nearest the moving object at object_pose (with
-    scene.object_grid), and the tested pairs with the smallest gaps, at points (N, 3)."""
+    scene.object_grid), and the tested pairs with the smallest gaps, for the next frame.
+
+    points (N, 3): all tracked points at this frame's solution; previous (S, 3): the sphere
+    centres at the frame before. A sphere (pair) ranks by the smaller of its clearance (gap) now
+    and at the centres extrapolated one frame ahead, 2 c - c_prev: a pair closing fast is taken
+    before it is close.
+    """
     k, s = km.num_keypoints, km.num_spheres
-    centres = points[k : k + s]
+    now = points[k : k + s]
+    ahead = 2.0 * now - previous
     nearest = lambda clearance, n: jax.lax.top_k(-clearance, n)[1].astype(jnp.int32)  # noqa: E731
+    both = lambda measure: jnp.minimum(measure(now), measure(ahead))  # noqa: E731
     spheres = objects = pairs = jnp.zeros(0, jnp.int32)
     if num_sphere_candidates(km):
-        spheres = nearest(scene_distance(scene, centres)[0] - km.sphere_radii, num_sphere_candidates(km))
+        clearance = both(lambda c: scene_distance(scene, c)[0] - km.sphere_radii)
+        spheres = nearest(clearance, num_sphere_candidates(km))
     if num_object_candidates(km, scene):
-        distance = object_distance(scene.object_grid, object_pose, centres)[0]
-        objects = nearest(distance - km.sphere_radii, num_object_candidates(km, scene))
+        clearance = both(lambda c: object_distance(scene.object_grid, object_pose, c)[0] - km.sphere_radii)
+        objects = nearest(clearance, num_object_candidates(km, scene))
     if num_pair_candidates(km):
-        gaps = sphere_gaps(km, centres).reshape(-1)[km.self_pairs]  # (Q,)
+        gaps = both(lambda c: sphere_gaps(km, c).reshape(-1)[km.self_pairs])  # (Q,)
         pairs = km.self_pairs[nearest(gaps, num_pair_candidates(km))]
     return Candidates(spheres, objects, pairs.astype(jnp.int32))
 
