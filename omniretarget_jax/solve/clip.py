@@ -41,10 +41,9 @@ def solve_clip(km: KeypointModel, params: SolverParams, scene: Scene, problem: C
 
     def body(state: FrameState, inputs):
         frame, valid, frame_smoothness, frame_iterations = inputs
-        # every lane runs the same iterations (an unbatched loop counter, see solve_frame); a
-        # padded frame's result is dropped
-        new_state, diag = solve_frame(km, params, scene, frame, state, frame_smoothness, frame_iterations)
-        new_state = jax.tree.map(lambda new, old: jnp.where(valid, new, old), new_state, state)
+        new_state, diag = solve_frame(
+            km, params, scene, frame, state, frame_smoothness, jnp.where(valid, frame_iterations, 0)
+        )
         diag = {k: jnp.where(valid, v, jnp.zeros_like(v)) for k, v in diag.items()}
         return new_state, (new_state.q, diag)
 

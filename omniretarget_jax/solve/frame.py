@@ -13,15 +13,10 @@ merit fell by a relative 1e-5 (more than float32 round-off); lambda grows tenfol
 rejected step and shrinks tenfold after a kept one, never below `damping`.
 
 psi is piecewise quadratic: constraint i enters A and b only where mu_i - rho g_i(q + dq) > 0.
-On the first step of a frame (the large one, towards the frame's new targets) the system is
-solved twice, first with the constraints active at q, then with those the first step makes
-active: a constraint that is satisfied but would be crossed (a stance foot's 1 mm band, a sphere
-just above the ground) is then in the model, and the step stops at it instead of overshooting
-and being rejected. The later, small steps solve once, with the constraints active at q and
-those that the previous step's linearisation predicted to be crossed: on the demo clip the same
-energy and violation as two solves on every step, in 15% less time. The iteration counter is the same for every
-clip of a batch (padded frames iterate too and are masked), so that this choice is a branch,
-not a select that would run both. The multipliers take their update mu <- max(0, mu - rho g)
+The system is solved twice, first with the constraints active at q, then with those the first
+step makes active: a constraint that is satisfied but would be crossed (a stance foot's 1 mm
+band, a sphere just above the ground) is then in the model, and the step stops at it instead of
+overshooting and being rejected. The multipliers take their update mu <- max(0, mu - rho g)
 every `multiplier_interval` iterations and after the last one (by default once per frame, the
 method of multipliers with one inner solve per frame, warm-started from the previous frame).
 With every constraint switched off the merit is E, which never increases. After the last
@@ -152,7 +147,7 @@ def solve_frame(
     nv = q_prev.shape[0] - 1
 
     def step(i, carry):
-        q, points, jac, objective, merit, cons, multipliers, lam, accepted, e_initial, predicted = carry
+        q, points, jac, objective, merit, cons, multipliers, lam, accepted, e_initial = carry
         g, switches, jac_g = cons
         jl = jnp.einsum("kl,ldv->kdv", frame.laplacian_sqrt, jac).reshape(-1, nv)
         rl = (frame.laplacian_sqrt @ (points[:k] - frame.targets)).reshape(-1)
@@ -177,20 +172,19 @@ def solve_frame(
             norm = jnp.linalg.norm(dq)
             return dq * jnp.minimum(1.0, params.max_step / jnp.maximum(norm, 1e-12)) * (i > 0)
 
-        dq = bounded_step(switches * ((pull > 0) | (predicted > 0)))
-        if g.shape[0]:  # on the frame's first step: the active set of the linearised step, then its step
-            crossed = switches * (pull - rho * (jac_g @ dq) > 0)
-            dq = jax.lax.cond(i == 1, lambda: bounded_step(crossed), lambda: dq)
-        predicted = switches * (pull - rho * (jac_g @ dq) > 0) * (i > 0)
+        dq = bounded_step(switches * (pull > 0))
+        if g.shape[0]:  # active set of the linearised step, then its step (see the docstring)
+            dq = bounded_step(switches * (pull - rho * (jac_g @ dq) > 0))
         q_new = retract(q, dq)
         q_new = q_new.at[7:].set(jnp.clip(q_new[7:], km.lower, km.upper))
         kin = point_kinematics(km, q_new)
-        jac_new = point_jacobian(km, kin, kin.points[:k], km.ancestors[:k])
+        points_new = kin.points
+        jac_new = point_jacobian(km, kin, points_new[:k], km.ancestors[:k])
         objective_new, merit_new, cons_new = measure(q_new, kin, multipliers)
         better = (merit_new < merit - 1e-5 * jnp.abs(merit)) | (i == 0)
         pick = lambda new, old: jax.tree.map(lambda n, o: jnp.where(better, n, o), new, old)  # noqa: E731
         q, points, jac, objective, cons = pick(
-            (q_new, kin.points, jac_new, objective_new, cons_new), (q, points, jac, objective, cons)
+            (q_new, points_new, jac_new, objective_new, cons_new), (q, points, jac, objective, cons)
         )
         g, switches, _ = cons
         update = (i > 0) & (i < iterations) & (i % params.multiplier_interval == 0)
@@ -208,7 +202,6 @@ def solve_frame(
             jnp.where(better, jnp.maximum(lam * 0.1, params.damping), lam * 10.0),
             accepted + (better & (i > 0)).astype(jnp.int32),
             jnp.where(i == 0, objective_new, e_initial),
-            predicted,
         )
 
     # Iteration 0 only evaluates the start (dq = 0), so point_kinematics() appears once.
@@ -221,9 +214,9 @@ def solve_frame(
     inf = jnp.asarray(jnp.inf, dtype)
     carry = (
         q_prev, zeros_points, zeros_jac, inf, inf, cons0, state.multipliers,
-        jnp.asarray(params.damping, dtype), jnp.int32(0), jnp.asarray(0.0, dtype), jnp.zeros_like(state.multipliers),
+        jnp.asarray(params.damping, dtype), jnp.int32(0), jnp.asarray(0.0, dtype),
     )
-    q, points, _, objective, _, cons, multipliers, _, accepted, e_initial, _ = jax.lax.fori_loop(
+    q, points, _, objective, _, cons, multipliers, _, accepted, e_initial = jax.lax.fori_loop(
         0, iterations + 1, step, carry
     )
     g, switches, _ = cons
