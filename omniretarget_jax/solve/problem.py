@@ -159,7 +159,7 @@ class SolverConfig:
     ground_grid_margin: float = 0.3
     topology_interval: int = 4
     framerate: float = 30.0
-    penetration_resolver: str = "hard_constraint"
+    penetration_resolver: str = "none"
     penetration_tolerance: float = -0.002
     object_penetration_tolerance: float = 0.005
     sticking_tolerance: float = 0.001
