@@ -27,7 +27,8 @@ from omniretarget_jax.metrics import (
     summary_table,
     tracking_error,
 )
-from omniretarget_jax.metrics.geometry import body_poses
+from omniretarget_jax.metrics.geometry import body_points, body_poses, terrain_distance
+from omniretarget_jax.metrics.self_collision import poses_and_self_contact
 from omniretarget_jax.post import sole_probe_positions
 from omniretarget_jax.robot.profile import load_robot_config
 from omniretarget_jax.robot.collision import foot_sole_probes
@@ -261,6 +262,85 @@ def test_evaluate_a_retargeted_demo_clip(demo):
     energy = report.per_frame["laplacian_energy"]
     assert np.all(energy <= result.diagnostics["energy"] * (1 + 1e-4) + 1e-7)
     assert set(figures["tracking_error_per_point_m"]) == set(evaluator.mapping.target_names)
+
+
+def _per_frame_self_contact(checker, qpos):
+    """The per-frame reference: mj_kinematics + mj_collision on each frame, every contact read."""
+    data = mujoco.MjData(checker.model)
+    distance, pairs = np.zeros(len(qpos)), np.full((len(qpos), 2), -1)
+    for t, q in enumerate(qpos):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(checker.model, data)
+        mujoco.mj_collision(checker.model, data)
+        geoms = np.sort(np.asarray(data.contact.geom, dtype=np.int64).reshape(-1, 2), axis=1)
+        dist = np.asarray(data.contact.dist, dtype=np.float64).reshape(-1)
+        for (a, b), d in zip(geoms, dist):
+            if d < 0 and checker.allowed[a, b] and d < distance[t]:
+                distance[t], pairs[t] = d, (a, b)
+    return distance, pairs
+
+
+def _per_body_terrain_distance(surface, xpos, xmat, terrain, near, exact_bodies):
+    """The per-body reference of body_terrain_distance: every body's bound and points alone."""
+    out = np.empty((len(xpos), len(surface.bodies)))
+    for column, body in enumerate(surface.bodies):
+        mine = surface.body_ids == body
+        local, radii = surface.points[mine], surface.radii[mine]
+        centre = 0.5 * (local.min(axis=0) + local.max(axis=0))
+        reach = float(np.max(np.linalg.norm(local - centre, axis=1) + radii))
+        out[:, column] = terrain_distance(terrain, body_points(xpos, xmat, body, centre[None])[:, 0]) - reach
+        rows = np.arange(len(xpos)) if body in exact_bodies else np.flatnonzero(out[:, column] < near)
+        if len(rows):
+            z = terrain_distance(terrain, body_points(xpos[rows], xmat[rows], body, local))
+            out[rows, column] = (z - radii).min(axis=1)
+    return out
+
+
+def test_one_pass_figures_equal_the_per_frame_computation(demo):
+    """The report's one MuJoCo pass (poses and self-contacts) and its all-bodies terrain
+    distances give the figures of the per-frame, per-body computation, on the demo clip and on
+    random poses (many self-contacts), on flat ground and on a terrain mesh."""
+    from omniretarget_jax.scene import generate
+
+    evaluator, result, _, report = demo
+    model, checker = evaluator.model, evaluator.self_collision
+    rng = np.random.default_rng(0)
+    poses = np.tile(result.qpos[:1], (40, 1))
+    poses[:, 7:] = rng.uniform(evaluator.joints.lower, evaluator.joints.upper, size=(40, model.nq - 7))
+    qpos = np.concatenate([result.qpos, poses])
+    xpos, xmat, distance, pairs = poses_and_self_contact(checker, qpos)
+    reference_xpos, reference_xmat = body_poses(model, qpos)
+    np.testing.assert_array_equal(xpos, reference_xpos)
+    np.testing.assert_array_equal(xmat, reference_xmat)
+    reference_distance, reference_pairs = _per_frame_self_contact(checker, qpos)
+    assert (reference_distance < -1e-3).sum() >= 5  # the test sees self-penetration
+    np.testing.assert_array_equal(distance, reference_distance)
+    np.testing.assert_array_equal(pairs, reference_pairs)
+    np.testing.assert_array_equal(self_contact_distance(checker, qpos)[0], reference_distance)
+
+    feet = evaluator.foot_body_ids
+    flat = body_terrain_distance(evaluator.support, xpos, xmat, None, exact_bodies=feet)
+    reference = _per_body_terrain_distance(evaluator.support, xpos, xmat, None, 0.1, feet)
+    assert ((reference < 0.1) & ~np.isin(evaluator.support.bodies, feet)).sum() > 100  # exact rows
+    np.testing.assert_allclose(flat, reference, rtol=0, atol=1e-6)
+    stairs = generate.stairs(start=-0.3)
+    terrain = Terrain.from_mesh(stairs, points=xpos[:, 1], margin=0.5, spacing=0.02)
+    sampled = evaluator.sampled
+    mesh = body_terrain_distance(sampled, xpos[::4], xmat[::4], terrain, exact_bodies=feet)
+    reference = _per_body_terrain_distance(sampled, xpos[::4], xmat[::4], terrain, 0.1, feet)
+    assert (reference < 0.1).sum() > 50
+    np.testing.assert_allclose(mesh, reference, rtol=0, atol=1e-6)
+
+    # and the report of the clip: every figure as before (terrain, self-penetration)
+    figures = report.figures
+    clearance = np.stack(
+        [_per_body_terrain_distance(evaluator.support, *body_poses(model, result.qpos), None, 0.1, feet)[:, c].min(axis=1)
+         for c in evaluator.foot_columns], axis=1,
+    )
+    np.testing.assert_allclose(report.per_frame["foot_clearance_m"], clearance, rtol=0, atol=1e-6)
+    self_pen = penetration(_per_frame_self_contact(checker, result.qpos)[0][:, None], evaluator.settings.penetration_tolerance)
+    assert figures["self_penetration_max_depth_m"] == pytest.approx(self_pen.max_depth, abs=1e-6)
+    assert figures["self_penetration_duration"] == self_pen.duration
 
 
 def test_report_json_round_trip_and_thresholds(demo):

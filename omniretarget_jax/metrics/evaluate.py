@@ -8,7 +8,7 @@ PreparedClip (scaled, grounded source; targets S (T, K, 3); Laplacian square roo
 - penetration: penetration() of the least terrain distance of each body's collision geometry
   (geometry.body_terrain_distance, (T, B));
 - self-penetration: penetration() of the least self-contact distance (T, 1)
-  (self_collision.self_contact_distance);
+  (self_collision.self_contact_distance; its MuJoCo pass also gives the body poses);
 - joints: joint_limits() and joint_rates() of qpos[:, 7:];
 - with the source: foot_sliding() of the robot feet's sole centres against the source's foot
   targets (the profile's height_estimation feet), contact_preservation() of the mapped robot
@@ -38,7 +38,7 @@ from .joints import joint_limits, joint_rates
 from .objects import HAND_TARGETS, OBJECT_CONTACT_DISTANCE, body_object_distance, hand_object_distance, object_relation
 from .penetration import PENETRATION_TOLERANCE, penetration
 from .report import FIGURES, QualityReport
-from .self_collision import self_collision_model, self_contact_distance
+from .self_collision import poses_and_self_contact, self_collision_model
 from .thresholds import QualityThresholds, joint_limit_array
 from .tracking import interaction_energy, tracking_error
 
@@ -129,7 +129,8 @@ class Evaluator:
         settings = self.settings
         flat = terrain is None or terrain.is_flat
         surface = self.support if flat else self.sampled
-        xpos, xmat = geometry.body_poses(self.model, qpos)
+        # one MuJoCo pass: body poses and self-contacts (see self_collision.poses_and_self_contact)
+        xpos, xmat, self_distance, pairs = poses_and_self_contact(self.self_collision, qpos)
         figures: dict = {name: None for name in FIGURES}
         per_frame: dict = {}
 
@@ -146,7 +147,6 @@ class Evaluator:
         )
 
         # self-penetration
-        self_distance, pairs = self_contact_distance(self.self_collision, qpos)
         self_pen = penetration(self_distance[:, None], settings.penetration_tolerance)
         figures["self_penetration_duration"] = self_pen.duration
         figures["self_penetration_max_depth_m"] = self_pen.max_depth

@@ -28,6 +28,7 @@ most spacing * sqrt(3) / 2 near edges and corners; scene/sdf.py).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import jax
@@ -70,10 +71,24 @@ class CollisionSurface:
     geom_ids: np.ndarray
     spacing: float | None
 
-    @property
+    @functools.cached_property
     def bodies(self) -> np.ndarray:
         """(B,) sorted ids of the bodies that have points."""
         return np.unique(self.body_ids)
+
+    @functools.cached_property
+    def body_balls(self) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+        """Per body of `bodies`: the indices of its points, and the ball (centre (B, 3) in
+        the body frame, radius (B,)) that holds its points with their radii (the centre of
+        their bounding box); computed once per surface."""
+        indices = [np.flatnonzero(self.body_ids == body) for body in self.bodies]
+        centres, reaches = [], []
+        for mine in indices:
+            local, radii = self.points[mine], self.radii[mine]
+            centre = 0.5 * (local.min(axis=0) + local.max(axis=0))
+            centres.append(centre)
+            reaches.append(float(np.max(np.linalg.norm(local - centre, axis=1) + radii)))
+        return indices, np.array(centres).reshape(-1, 3), np.array(reaches)
 
 
 def _ring_count(radius: float) -> int:
@@ -205,25 +220,27 @@ def body_terrain_distance(
     bound of its distance (the terrain distance is 1-Lipschitz). Where that bound is at least
     `near` (m) the bound is returned (the body is at least that far from the terrain), else the
     least distance over the body's points; bodies in exact_bodies always get the latter.
+
+    The bounds of all bodies and frames come from one array expression (on a terrain mesh,
+    one SDF lookup); then each body's points are posed only in the frames that need them.
     """
     flat = terrain is None or terrain.is_flat
-    out = np.empty((len(xpos), len(surface.bodies)))
-    for column, body in enumerate(surface.bodies):
-        mine = surface.body_ids == body
-        local, radii = surface.points[mine], surface.radii[mine]
-        centre = 0.5 * (local.min(axis=0) + local.max(axis=0))
-        reach = float(np.max(np.linalg.norm(local - centre, axis=1) + radii))
-        bound = terrain_distance(terrain, body_points(xpos, xmat, body, centre[None])[:, 0]) - reach
-        rows = np.arange(len(xpos)) if body in exact_bodies else np.flatnonzero(bound < near)
-        out[:, column] = bound
-        if not len(rows):
-            continue
-        if flat:  # only heights: z = x_z + R[2, :] . p, without BLAS (small inner dimension)
-            r = xmat[rows, body, 2, :]
-            z = xpos[rows, body, 2, None] + r[:, 0:1] * local[:, 0] + r[:, 1:2] * local[:, 1] + r[:, 2:3] * local[:, 2]
+    bodies = surface.bodies
+    indices, centres, reaches = surface.body_balls
+    posed = xpos[:, bodies] + np.einsum("tbij,bj->tbi", xmat[:, bodies], centres)  # (T, B, 3)
+    out = terrain_distance(terrain, posed) - reaches
+    exact = np.isin(bodies, exact_bodies)
+    near_rows = exact[None, :] | (out < near)  # (T, B)
+    for column in np.flatnonzero(near_rows.any(axis=0)):
+        body = bodies[column]
+        rows = np.flatnonzero(near_rows[:, column])
+        local, radii = surface.points[indices[column]], surface.radii[indices[column]]
+        if flat:  # only heights: z = x_z + R[2, :] . p, one (M, 3) @ (3, R) product
+            lowest = (local @ xmat[rows, body, 2, :].T - radii[:, None]).min(axis=0)
+            out[rows, column] = xpos[rows, body, 2] + lowest
         else:
             z = terrain_distance(terrain, body_points(xpos[rows], xmat[rows], body, local))
-        out[rows, column] = (z - radii).min(axis=1)
+            out[rows, column] = (z - radii).min(axis=1)
     return out
 
 

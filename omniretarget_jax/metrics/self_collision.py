@@ -71,20 +71,39 @@ def self_collision_model(model: mujoco.MjModel) -> SelfCollisionModel:
 def self_contact_distance(checker: SelfCollisionModel, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per frame of qpos (T, nq): the least signed distance (T,) of the counted geom pairs
     (<= 0; 0 when none touches) and that pair's geom ids (T, 2) (-1 when none)."""
+    _, _, distance, pairs = poses_and_self_contact(checker, qpos)
+    return distance, pairs
+
+
+def poses_and_self_contact(
+    checker: SelfCollisionModel, qpos: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One pass of MuJoCo over qpos (T, nq), one mj_kinematics per frame serving both: the
+    world positions (T, nbody, 3) and rotation matrices (T, nbody, 3, 3) of every body (as
+    geometry.body_poses; the self-collision model's kinematics are the robot's) and
+    self_contact_distance's (T,) distances and (T, 2) geom pairs."""
     qpos = np.asarray(qpos, dtype=np.float64)
     model = checker.model
     if qpos.ndim != 2 or qpos.shape[1] != model.nq:
         raise ValueError(f"qpos must have shape (T, {model.nq}), got {qpos.shape}")
     data = mujoco.MjData(model)
-    distance = np.zeros(len(qpos))
-    pairs = np.full((len(qpos), 2), -1, dtype=np.int64)
-    for t, q in enumerate(qpos):
-        data.qpos[:] = q
+    frames = len(qpos)
+    xpos = np.empty((frames, model.nbody, 3))
+    xmat = np.empty((frames, model.nbody, 9))
+    distance = np.zeros(frames)
+    pairs = np.full((frames, 2), -1, dtype=np.int64)
+    allowed = checker.allowed
+    for t in range(frames):
+        data.qpos[:] = qpos[t]
         mujoco.mj_kinematics(model, data)
+        xpos[t] = data.xpos
+        xmat[t] = data.xmat
         mujoco.mj_collision(model, data)
+        if not data.ncon:  # most frames: no contact at all
+            continue
         geoms, dist = _contacts(data)
-        counted = checker.allowed[geoms[:, 0], geoms[:, 1]]
+        counted = allowed[geoms[:, 0], geoms[:, 1]]
         if counted.any():
             deepest = np.argmin(np.where(counted, dist, np.inf))
             distance[t], pairs[t] = dist[deepest], geoms[deepest]
-    return distance, pairs
+    return xpos, xmat.reshape(frames, model.nbody, 3, 3), distance, pairs
