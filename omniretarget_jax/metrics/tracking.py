@@ -30,8 +30,12 @@ class Tracking:
 
 
 def tracking_error(points: np.ndarray, targets: np.ndarray) -> Tracking:
-    """Tracking figures of robot points against targets, both (T, K, 3)."""
-    points, targets = np.asarray(points, dtype=np.float64), np.asarray(targets, dtype=np.float64)
+    """Tracking figures of robot points against targets, both (T, K, 3). The arrays are made
+    C-contiguous first: numpy's sums depend on the memory layout, and the same figures must come
+    out of a process that received the targets pickled (contiguous) and of one that holds them
+    as prepared (a fancy-indexed view)."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    targets = np.ascontiguousarray(targets, dtype=np.float64)
     if points.shape != targets.shape or points.ndim != 3 or points.shape[-1] != 3:
         raise ValueError(f"points and targets must both have shape (T, K, 3), got {points.shape} and {targets.shape}")
     error = np.linalg.norm(points - targets, axis=-1)
