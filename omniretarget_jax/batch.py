@@ -10,9 +10,12 @@ grouping the next ones. A batch that exhausts device memory is split in two and 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import multiprocessing
 import os
+import threading
+from collections import deque
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
@@ -65,27 +68,94 @@ class Preparer:
         )
 
 
-# The finishing step of this worker process (set once by host_worker_init; None in the lead).
+# This worker process's preparation and finishing steps (set once by host_worker_init; None
+# in the lead process).
+_worker_preparer = None
 _worker_finish = None
+_worker_finish_ready = False
+
+# Host workers run numpy single-threaded: they are one process per core already, and BLAS
+# thread pools of several processes on the same cores slow the preparation down by half.
+SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+# Imported once by the fork server, before it forks the workers.
+WORKER_MODULES = ["omniretarget_jax.batch", "omniretarget_jax.metrics", "omniretarget_jax.export"]
 
 
-def host_worker_init(finish=None) -> None:
+def host_worker_init(finish=None, preparer=None) -> None:
     """Worker-process initialiser: JAX work on the host (the SMPL-X skeleton, a finishing
-    step) stays on the CPU, so workers never claim accelerator memory; sets up `finish` once."""
-    global _worker_finish
+    step) stays on the CPU, so workers never claim accelerator memory; keeps `preparer` (run on
+    every job) and `finish` (set up on its first clip, so that preparation starts at once)."""
+    global _worker_preparer, _worker_finish, _worker_finish_ready
     jax.config.update("jax_platforms", "cpu")
-    if finish is not None:
-        finish.setup()
-    _worker_finish = finish
+    _worker_preparer, _worker_finish, _worker_finish_ready = preparer, finish, False
+
+
+def _prepare_in_worker(job) -> PreparedClip:
+    return _worker_preparer(job)
 
 
 def _finish_in_worker(index: int, result):
+    global _worker_finish_ready
+    if not _worker_finish_ready:
+        _worker_finish.setup()
+        _worker_finish_ready = True
     return _worker_finish(index, result)
 
 
+@contextlib.contextmanager
+def host_worker_pool(workers: int, preparer=None, finish=None, modules: Iterable[str] = ()):
+    """A ProcessPoolExecutor of `workers` host processes (initialised by host_worker_init).
+
+    Where the platform has it, the workers are forked from a fork server that has imported
+    this package (and `modules`, e.g. the module of `finish`) once, instead of each importing
+    it (seconds of CPU per worker); else they are spawned. Their numpy runs single-threaded
+    (SINGLE_THREADED, unless the environment sets those variables). A fork server started
+    here is stopped on exit, so that every run pays for its own workers.
+
+    Starting a worker blocks until the fork server has imported the modules: submit the first
+    jobs from a thread to overlap that with other work.
+    """
+    from multiprocessing import forkserver
+
+    environment = {k: v for k, v in SINGLE_THREADED.items() if k not in os.environ}
+    server = getattr(forkserver, "_forkserver", None)
+    use_server = "forkserver" in multiprocessing.get_all_start_methods() and server is not None
+    started_server = False
+    os.environ.update(environment)  # inherited by the fork server or the spawned workers
+    try:
+        if use_server:
+            context = multiprocessing.get_context("forkserver")
+            started_server = getattr(server, "_forkserver_pid", 0) is None
+            if started_server:
+                context.set_forkserver_preload(list(dict.fromkeys([*WORKER_MODULES, *modules])))
+                forkserver.ensure_running()
+        else:
+            context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=context, initializer=host_worker_init, initargs=(finish, preparer)) as pool:
+            yield pool
+    finally:
+        for key in environment:
+            os.environ.pop(key, None)
+        if started_server and hasattr(server, "_stop"):
+            server._stop()
+
+
 def default_max_batch() -> int:
-    """Clips per device call: 4096 on accelerators, 64 on the CPU."""
-    return 64 if jax.default_backend() == "cpu" else 4096
+    """Clips per device call: 4096 on accelerators, 32 on the CPU (where a batch of 32 solves
+    about as fast per clip as one of 64, and the next batch's preparation overlaps its solve)."""
+    return 32 if jax.default_backend() == "cpu" else 4096
+
+
+def default_workers(num_jobs: int) -> int:
+    """Host worker processes for num_jobs clips: one per core (at most one per clip), but none
+    on the CPU backend with two cores or fewer. There the solve runs on the same cores: the
+    lead process prepares and finishes the clips while XLA solves the launched batches (it
+    releases the GIL), which costs less than starting worker processes and passing every clip
+    through them."""
+    cores = os.cpu_count() or 1
+    if jax.default_backend() == "cpu" and cores <= 2:
+        return 0
+    return min(cores, num_jobs)
 
 
 def batch_sizes_for(count: int, max_batch: int, num_devices: int) -> int:
@@ -174,7 +244,7 @@ def run_batch(
     solver = BatchSolver(retargeter.keypoints, retargeter.params, retargeter.scene, model_digest(retargeter.model))
     max_batch = max_batch or default_max_batch()
     num_devices = len(solver.devices)
-    workers = workers if workers is not None else min(os.cpu_count() or 1, len(jobs))
+    workers = workers if workers is not None else default_workers(len(jobs))
 
     pending: dict[int, list[tuple[int, PreparedClip]]] = {}
     in_flight: list[tuple[list[tuple[int, PreparedClip]], int, int, object]] = []
@@ -187,9 +257,19 @@ def run_batch(
             outputs = error
         in_flight.append((group, length, batch, outputs))
 
-    def collect(keep_last: bool = False) -> Iterator[BatchItem]:
-        """Results of the launched batches (all but the newest one when keep_last)."""
-        while len(in_flight) > int(keep_last):
+    def solved(outputs) -> bool:
+        """Whether a launched batch is done (or failed), without waiting for it."""
+        if isinstance(outputs, Exception):
+            return True
+        try:
+            return all(leaf.is_ready() for leaf in jax.tree.leaves(outputs))
+        except Exception:  # noqa: BLE001 - a failed computation: device_get raises it
+            return True
+
+    def collect(keep_last: bool = False, ready_only: bool = False) -> Iterator[BatchItem]:
+        """Results of the launched batches, in launch order (all but the newest one when
+        keep_last; only those already solved when ready_only)."""
+        while len(in_flight) > int(keep_last) and (not ready_only or solved(in_flight[0][3])):
             group, length, batch, outputs = in_flight.pop(0)
             try:
                 if isinstance(outputs, Exception):
@@ -241,22 +321,46 @@ def run_batch(
                         item = BatchItem(item.index, error=error)
                 yield report(item)
 
+        # The lead prepares every clip; launched batches solve asynchronously (XLA releases
+        # the GIL), and each is finished as soon as it is solved, between two preparations.
+        # While a batch solves, the Delaunay calls run in the lead's thread alone.
+        single = dataclasses.replace(preparer, mesh_threads=1)
         for index, job in enumerate(jobs):
             try:
-                add(index, preparer(job))
+                add(index, (single if in_flight else preparer)(job))
             except Exception as error:  # noqa: BLE001 - a bad clip is reported, the batch goes on
                 yield report(BatchItem(index, error=error))
-            yield from finished(collect(keep_last=True))
+            yield from finished(collect(ready_only=True))
         flush()
         yield from finished(collect())
         return
 
-    # Spawned workers, one mesh thread each: the processes already use every core.
+    # Worker processes, one mesh thread each: the processes already use every core. While they
+    # start (the first submit blocks until the fork server has imported the package, so the
+    # first jobs are submitted from a thread), the lead prepares clips itself; once a worker has
+    # delivered, the lead only feeds the device and routes clips, keeping two preparations per
+    # worker queued so that finishing steps do not wait behind all the preparations.
     single = dataclasses.replace(preparer, mesh_threads=1)
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(workers, mp_context=context, initializer=host_worker_init, initargs=(finish,)) as pool:
-        preparing: dict[Future, int] = {pool.submit(single, job): index for index, job in enumerate(jobs)}
+    modules = [type(finish).__module__] if finish is not None else []
+    with host_worker_pool(workers, single, finish, modules) as pool:
+        todo = deque(enumerate(jobs))
+        preparing: dict[Future, int] = {}
         finishing: dict[Future, int] = {}
+        queue_depth = 2 * workers
+
+        def submit(function, *args) -> Future:
+            try:
+                return pool.submit(function, *args)
+            except Exception as error:  # noqa: BLE001 - a broken pool: the clip fails
+                future = Future()
+                future.set_exception(error)
+                return future
+
+        first = [todo.popleft() for _ in range(min(queue_depth, len(todo)))]
+        starting: list[Future] = []
+        starter = threading.Thread(target=lambda: starting.extend(submit(_prepare_in_worker, job) for _, job in first))
+        starter.start()
+        workers_up = False
 
         def hand_over(items: Iterable[BatchItem]) -> Iterator[BatchItem]:
             """Solved clips go to a worker's finishing step; failures are reported now."""
@@ -264,27 +368,59 @@ def run_batch(
                 if finish is None or item.error is not None:
                     yield report(item)
                 else:
-                    finishing[pool.submit(_finish_in_worker, item.index, item.result)] = item.index
+                    finishing[submit(_finish_in_worker, item.index, item.result)] = item.index
 
-        while preparing or finishing:
-            done, _ = wait([*preparing, *finishing], return_when=FIRST_COMPLETED)
+        while True:
+            started = not starter.is_alive()
+            if started and first:  # the first submissions are in
+                preparing.update({future: index for future, (index, _) in zip(starting, first)})
+                first = []
+            lead_prepares = bool(todo) and not (started and workers_up)
+            if lead_prepares:
+                index, job = todo.popleft()
+                try:
+                    add(index, single(job))
+                except Exception as error:  # noqa: BLE001 - a bad clip is reported, the batch goes on
+                    yield report(BatchItem(index, error=error))
+            elif started:
+                while todo and len(preparing) < queue_depth:
+                    index, job = todo.popleft()
+                    preparing[submit(_prepare_in_worker, job)] = index
+            all_prepared = started and not todo and not preparing
+            if all_prepared:
+                flush()
+            yield from hand_over(collect(ready_only=True))
+            if all_prepared and not finishing and not in_flight:
+                break
+            waiting = [*preparing, *finishing]
+            if not waiting:
+                if not started:
+                    if not lead_prepares:
+                        starter.join(0.01)
+                elif in_flight:  # nothing else to wait for: wait for the device
+                    yield from hand_over(collect())
+                continue
+            if lead_prepares:
+                timeout = 0.0
+            elif not started or in_flight:
+                timeout = 0.005  # keep polling the device and the starter
+            else:
+                timeout = None
+            done, _ = wait(waiting, timeout=timeout, return_when=FIRST_COMPLETED)
             for future in done:
                 if future in preparing:
                     index = preparing.pop(future)
+                    workers_up = True
                     try:
                         add(index, future.result())
                     except Exception as error:  # noqa: BLE001
                         yield report(BatchItem(index, error=error))
-                    if not preparing:
-                        flush()
                 else:
                     index = finishing.pop(future)
                     try:
                         yield report(BatchItem(index, finished=future.result()))
                     except Exception as error:  # noqa: BLE001
                         yield report(BatchItem(index, error=error))
-            # Keep the newest batch solving on the device while the host prepares more.
-            yield from hand_over(collect(keep_last=bool(preparing)))
 
 
 def retarget_batch(retargeter, motions: Iterable, **options) -> list:

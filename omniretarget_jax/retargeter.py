@@ -307,10 +307,7 @@ class OmniRetargeter:
     def solved_terrain(self, prepared: PreparedClip) -> Terrain | None:
         """The scene.Terrain a prepared clip is solved against (its terrain scaled by
         problem.terrain_scale, with that scaled SDF grid); None on flat ground."""
-        if self.grid is None:
-            return None
-        scale = float(prepared.problem.terrain_scale)
-        return Terrain(prepared.terrain, scaled_grid(self.grid, scale), self.ground_plane)
+        return solved_terrain(self.grid, self.ground_plane, prepared)
 
     def nudge(self, qpos: np.ndarray, prepared: PreparedClip) -> np.ndarray:
         """post.xyz_nudge of a solved clip (T, nq) on the terrain it was solved against, with
@@ -405,6 +402,15 @@ class OmniRetargeter:
             )
             yield self._finish(np.asarray(states.q[0], dtype=np.float64))
 
+
+
+def solved_terrain(grid: SdfGrid | None, ground_plane: bool, prepared: PreparedClip) -> Terrain | None:
+    """OmniRetargeter.solved_terrain of a retargeter whose terrain grid is `grid` (None: flat
+    ground) and whose ground_plane is `ground_plane`."""
+    if grid is None:
+        return None
+    scale = float(prepared.problem.terrain_scale)
+    return Terrain(prepared.terrain, scaled_grid(grid, scale), ground_plane)
 
 
 def from_profile(profile: dict, **overrides) -> OmniRetargeter:

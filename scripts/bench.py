@@ -162,8 +162,6 @@ def bench_clips(count: int, frames: int, seed: int = 0) -> list:
 def batch(args) -> dict:
     """The dataset-converter figures (see the module docstring)."""
     import dataclasses
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
 
     import numpy as np
 
@@ -174,7 +172,7 @@ def batch(args) -> dict:
 
         from omniretarget_jax import from_profile, load_robot_config
         from omniretarget_jax import dataset
-        from omniretarget_jax.batch import host_worker_init, run_batch
+        from omniretarget_jax.batch import host_worker_pool, run_batch
         from omniretarget_jax.cli.batch import batch_main
         from omniretarget_jax.export import write_atomic_text, write_seed_npz
         from omniretarget_jax.metrics import evaluator_from_profile
@@ -217,7 +215,7 @@ def batch(args) -> dict:
 
         workers = os.cpu_count() or 1
         files = sorted(inputs.iterdir())
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=host_worker_init) as pool:
+        with host_worker_pool(workers) as pool:  # the converter's worker processes
             list(pool.map(retargeter.preparer(), files[:workers]))  # start the workers
             started = time.perf_counter()
             list(pool.map(dataclasses.replace(retargeter.preparer(), mesh_threads=1), files, chunksize=4))

@@ -149,6 +149,28 @@ def test_converter_converts_a_folder_and_reports_the_corrupt_clip(tmp_path, clip
     assert "4 already done, 1 to convert" in capsys.readouterr().out
 
 
+def test_converter_in_worker_processes_writes_the_same_files(tmp_path, clips):
+    """Worker processes (forked from a fork server, the lead's model loaded from its binary
+    file, the reports scored there) write what the lead process alone writes; the fork server
+    is gone afterwards."""
+    from multiprocessing import forkserver
+
+    write_folder(tmp_path / "in", clips[:3], corrupt=False)
+    flags = ["batch", "--input", str(tmp_path / "in"), "--format", "seed", "beyondmimic"]
+    assert main([*flags, "--output", str(tmp_path / "lead"), "--workers", "0"]) == 0
+    assert main([*flags, "--output", str(tmp_path / "pool"), "--workers", "2", "--max-batch", "2"]) == 0
+    assert getattr(forkserver._forkserver, "_forkserver_pid", None) is None
+    for lead in sorted((tmp_path / "lead").rglob("*_retargeted*")):
+        pool = tmp_path / "pool" / lead.relative_to(tmp_path / "lead")
+        if lead.suffix == ".npz":
+            a, b = np.load(lead), np.load(pool)
+            assert sorted(a.files) == sorted(b.files)
+            for name in a.files:
+                np.testing.assert_array_equal(a[name], b[name])
+        else:
+            assert json.loads(lead.read_text()) == json.loads(pool.read_text())
+
+
 def test_killed_run_restarts_without_redoing_clips_or_partial_files(tmp_path, clips):
     write_folder(tmp_path / "in", clips * 2, corrupt=False)
     out = tmp_path / "out"

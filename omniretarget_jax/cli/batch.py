@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -48,9 +48,10 @@ class BatchArgs:
     job_list: Path | None = None
     """A file naming the clips to convert, one per line, instead of --glob."""
     workers: int | None = None
-    """Host preparation processes (default: one per core)."""
+    """Host preparation processes (default: one per core; none on the CPU backend with two
+    cores or fewer, where this process prepares the clips while XLA solves)."""
     max_batch: int | None = None
-    """Clips per device call (default: 64 on CPU, 4096 on accelerators)."""
+    """Clips per device call (default: 32 on CPU, 4096 on accelerators)."""
     terrain: Path | None = None
     """One terrain mesh for every clip (.obj, .stl, .ply, .gltf, .glb). Default: flat ground."""
     scale_terrain: bool = False
@@ -61,15 +62,31 @@ class BatchArgs:
     """Swap the robot's cylinder collision geoms for capsules before its sphere model is built."""
 
 
+@dataclass(frozen=True)
+class WorkerRobot:
+    """What the finishing step needs of the lead process's retargeter, for a worker process:
+    its compiled MuJoCo model as a binary file (mj_saveModel; loaded in a fraction of the time
+    that compiling the robot description takes, and without the solver's JAX set-up), what an
+    Evaluator reads (joints, mapping, height estimation) and the terrain's SDF grid."""
+
+    model_file: str
+    joints: object
+    mapping: object
+    height_estimation: dict | None
+    grid: object
+    ground_plane: bool
+
+
 @dataclass
 class ClipWriter:
     """The converter's finishing step, run in the batch workers: writes clip `index`'s outputs
     in every selected format and its quality-report sidecar, returns {"frames", "accepted",
     "report_s"}.
 
-    Picklable without its retargeter and Evaluator: setup() builds them once per process from
-    the profile (load_robot_config() dict) and terrain path (a lead-process copy may be given
-    them already). The report is scored on the terrain each clip was solved against.
+    Picklable without its retargeter and Evaluator: setup() builds the Evaluator once per
+    process, from the lead's model (a WorkerRobot, when the lead process had a retargeter) or
+    else from the profile (load_robot_config() dict) and terrain path. The report is scored on
+    the terrain each clip was solved against. close() removes the lead's model file.
     """
 
     output: Path
@@ -81,17 +98,60 @@ class ClipWriter:
     csv_fps: float = 30.0
     retargeter: object = None
     evaluator: object = None
+    robot: WorkerRobot | None = None
+    _shared: object = field(default=None, init=False, repr=False)  # robot.model_file's folder (lead)
 
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "retargeter": None, "evaluator": None}
+        if self.robot is None and self.retargeter is not None:
+            self.robot = self._worker_robot()
+        return {**self.__dict__, "retargeter": None, "evaluator": None, "_shared": None}
+
+    def _worker_robot(self) -> WorkerRobot:
+        import tempfile
+
+        import mujoco
+
+        retargeter = self.retargeter
+        self._shared = tempfile.TemporaryDirectory(prefix="omniretarget-robot-")
+        model_file = str(Path(self._shared.name) / "robot.mjb")
+        mujoco.mj_saveModel(retargeter.model, model_file, None)
+        return WorkerRobot(
+            model_file, retargeter.joints, retargeter.mapping, retargeter.height_estimation,
+            retargeter.grid, retargeter.ground_plane,
+        )
 
     def setup(self) -> None:
-        if self.evaluator is None:
-            from ..metrics import evaluator_from_profile
+        if self.evaluator is not None:
+            return
+        from ..metrics import evaluator_from_profile
+
+        if self.robot is not None:
+            from types import SimpleNamespace
+
+            import mujoco
+
+            robot = self.robot
+            model = mujoco.MjModel.from_binary_path(robot.model_file)
+            lead = SimpleNamespace(model=model, joints=robot.joints, mapping=robot.mapping, height_estimation=robot.height_estimation)
+            self.evaluator = evaluator_from_profile(lead, self.profile)
+        else:
             from ..retargeter import from_profile
 
             self.retargeter = from_profile(self.profile, terrain_mesh_path=self.terrain)
             self.evaluator = evaluator_from_profile(self.retargeter, self.profile)
+
+    def solved_terrain(self, prepared):
+        """The terrain a clip was solved against (OmniRetargeter.solved_terrain)."""
+        if self.retargeter is not None:
+            return self.retargeter.solved_terrain(prepared)
+        from ..retargeter import solved_terrain
+
+        return solved_terrain(self.robot.grid, self.robot.ground_plane, prepared)
+
+    def close(self) -> None:
+        if self._shared is not None:
+            self._shared.cleanup()
+            self._shared = None
 
     def __call__(self, index: int, result) -> dict:
         from .. import dataset
@@ -104,8 +164,7 @@ class ClipWriter:
             beyondmimic_fps=self.beyondmimic_fps, csv_fps=self.csv_fps,
         )
         started = time.perf_counter()
-        terrain = self.retargeter.solved_terrain(result.prepared)
-        report = self.evaluator.evaluate(result, terrain, clip=str(clip))
+        report = self.evaluator.evaluate(result, self.solved_terrain(result.prepared), clip=str(clip))
         report_s = time.perf_counter() - started
         write_atomic_text(dataset.sidecar_path(stem), report.to_json(per_frame=False))
         return {"frames": len(result.qpos), "accepted": report.accepted, "report_s": report_s}
@@ -220,15 +279,18 @@ def batch_main(argv: list[str]) -> int:
         enable_terrain_scaling=args.scale_terrain,
         finish=writer,
     )
-    for item in items:
-        clip = writer.clips[item.index]
-        if item.error is not None:
-            fail(clip, item.error)
-            continue
-        frames += item.finished["frames"]
-        rejected += not item.finished["accepted"]
-        evaluating += item.finished["report_s"]
-        progress.update(item.finished["frames"])
+    try:
+        for item in items:
+            clip = writer.clips[item.index]
+            if item.error is not None:
+                fail(clip, item.error)
+                continue
+            frames += item.finished["frames"]
+            rejected += not item.finished["accepted"]
+            evaluating += item.finished["report_s"]
+            progress.update(item.finished["frames"])
+    finally:
+        writer.close()
     elapsed = time.perf_counter() - started
     converted = len(todo) - failed
     print(
