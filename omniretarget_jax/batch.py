@@ -169,10 +169,26 @@ def batch_sizes_for(count: int, max_batch: int, num_devices: int) -> int:
     return size
 
 
-class BatchSolver:
-    """Device side: solves stacked problems of one bucket on every local device."""
+def problem_spec(problem, length: int, batch: int):
+    """The shapes and dtypes (ShapeDtypeStructs) of `batch` problems like `problem` padded to
+    `length` frames and stacked, as BatchSolver.launch puts them on the device."""
 
-    def __init__(self, keypoints, params, scene, model_digest: str = ""):
+    def spec(array):
+        array = np.asarray(array)
+        return jax.ShapeDtypeStruct((batch, *array.shape), np.float32 if array.dtype.kind == "f" else array.dtype)
+
+    return jax.tree.map(spec, pad_problem(problem, length))
+
+
+class BatchSolver:
+    """Device side: solves stacked problems of one bucket on every local device.
+
+    model_digest: solve.programs.model_digest of the robot model (or a callable that computes
+    it, called once, where it is first needed), the salt of the programs kept on disk; empty:
+    the programs are jitted, not kept.
+    """
+
+    def __init__(self, keypoints, params, scene, model_digest: str | Callable[[], str] = ""):
         self.keypoints = keypoints
         self.params = params
         self.scene = scene
@@ -181,20 +197,50 @@ class BatchSolver:
         if len(self.devices) > 1:  # robot, settings and scene replicated on every device
             replicated = NamedSharding(self.mesh, PartitionSpec())
             self.keypoints, self.params, self.scene = jax.device_put((keypoints, params, scene), replicated)
-        self.model_digest = model_digest
-        self.programs: dict = {}
+        self._digest = model_digest
+        self.programs: dict[tuple, Future] = {}
+        self._lock = threading.Lock()
+
+    @property
+    def model_digest(self) -> str:
+        if callable(self._digest):
+            self._digest = self._digest()
+        return self._digest
+
+    def _kept_on_disk(self) -> bool:
+        return len(self.devices) == 1 and bool(self._digest)
+
+    def _program(self, stacked) -> Future:
+        """The Future of the compiled program for stacked's shape: the first caller compiles
+        it (or loads it from disk), later ones wait for it."""
+        shape = (stacked.targets.shape, stacked.object is not None)
+        with self._lock:
+            future, owner = self.programs.get(shape), False
+            if future is None:
+                future = self.programs[shape] = Future()
+                owner = True
+        if owner:
+            try:
+                args = (self.keypoints, self.params, self.scene, stacked)
+                cache = jax.config.jax_compilation_cache_dir
+                directory = Path(cache) / "programs" if cache else None
+                future.set_result(cached_compile(solve_clips, "solve_clips", args, directory, salt=self.model_digest))
+            except BaseException as error:  # noqa: BLE001 - raised where the program is used
+                future.set_exception(error)
+        return future
 
     def program(self, stacked):
         """The compiled solver for this batch shape; on one device it is kept on disk
         (solve/programs.py), on several the jitted solver shards the clip axis."""
-        if len(self.devices) > 1 or not self.model_digest:
+        if not self._kept_on_disk():
             return solve_clips
-        shape = (stacked.targets.shape, stacked.object is not None)
-        if shape not in self.programs:
-            args = (self.keypoints, self.params, self.scene, stacked)
-            directory = Path(jax.config.jax_compilation_cache_dir) / "programs" if jax.config.jax_compilation_cache_dir else None
-            self.programs[shape] = cached_compile(solve_clips, "solve_clips", args, directory, salt=self.model_digest)
-        return self.programs[shape]
+        return self._program(stacked).result()
+
+    def warm_up(self, spec) -> None:
+        """Compile (or load from disk) the program for a batch of shape `spec` (problem_spec)
+        in a background thread, so that the host goes on preparing clips meanwhile."""
+        if self._kept_on_disk():
+            threading.Thread(target=self._program, args=(spec,), daemon=True).start()
 
     def launch(self, problems: list[PreparedClip], length: int, batch: int):
         """Start the solve of up to `batch` clips padded to `length` frames (asynchronous)."""
@@ -241,7 +287,9 @@ def run_batch(
     """
     jobs = list(jobs)
     preparer = retargeter.preparer(enable_terrain_scaling)
-    solver = BatchSolver(retargeter.keypoints, retargeter.params, retargeter.scene, model_digest(retargeter.model))
+    solver = BatchSolver(
+        retargeter.keypoints, retargeter.params, retargeter.scene, lambda: model_digest(retargeter.model)
+    )
     max_batch = max_batch or default_max_batch()
     num_devices = len(solver.devices)
     workers = workers if workers is not None else default_workers(len(jobs))
@@ -290,9 +338,14 @@ def run_batch(
                 )
                 yield BatchItem(index, result=result)
 
+    warmed = []
+
     def add(index: int, prepared: PreparedClip):
         # clips with an object problem stack only with each other (another pytree, program)
         key = (bucket_length(prepared.problem.num_frames), prepared.problem.object is not None)
+        if not warmed:  # the first batch's program, most likely: compiled while clips are prepared
+            warmed.append(key)
+            solver.warm_up(problem_spec(prepared.problem, key[0], batch_sizes_for(min(len(jobs), max_batch), max_batch, num_devices)))
         group = pending.setdefault(key, [])
         group.append((index, prepared))
         if len(group) >= max_batch:
