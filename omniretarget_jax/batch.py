@@ -314,10 +314,10 @@ def run_batch(
         except Exception:  # noqa: BLE001 - a failed computation: device_get raises it
             return True
 
-    def collect(keep_last: bool = False, ready_only: bool = False) -> Iterator[BatchItem]:
-        """Results of the launched batches, in launch order (all but the newest one when
-        keep_last; only those already solved when ready_only)."""
-        while len(in_flight) > int(keep_last) and (not ready_only or solved(in_flight[0][3])):
+    def collect(ready_only: bool = False) -> Iterator[BatchItem]:
+        """Results of the launched batches, in launch order (only those already solved when
+        ready_only)."""
+        while in_flight and (not ready_only or solved(in_flight[0][3])):
             group, length, batch, outputs = in_flight.pop(0)
             try:
                 if isinstance(outputs, Exception):

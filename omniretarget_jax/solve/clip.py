@@ -63,13 +63,18 @@ def solve_clips(km: KeypointModel, params: SolverParams, scene: Scene, problems:
     return jax.vmap(lambda p: solve_clip(km, params, scene, p))(problems)
 
 
+def lane_axes(scene: Scene) -> Scene:
+    """vmap axes of a streamed scene: the moving object's grid has the lane axis, the terrain
+    grid and scale do not."""
+    return Scene(grid=None, scale=None, object_grid=None if scene.object_grid is None else 0)
+
+
 @jax.jit
 def solve_frames(km: KeypointModel, params: SolverParams, scene: Scene, frames: FrameData, states: FrameState, smoothness, iterations):
     """solve_frame over a leading lane axis of frames and states (for streaming); a moving
     object's grid (scene.object_grid) has the lane axis too, as in solve_clips, so that both
     run the same arithmetic."""
-    scene_axes = Scene(grid=None, scale=None, object_grid=None if scene.object_grid is None else 0)
-    return jax.vmap(solve_frame, in_axes=(None, None, scene_axes, 0, 0, None, None))(
+    return jax.vmap(solve_frame, in_axes=(None, None, lane_axes(scene), 0, 0, None, None))(
         km, params, scene, frames, states, smoothness, iterations
     )
 
@@ -78,5 +83,4 @@ def solve_frames(km: KeypointModel, params: SolverParams, scene: Scene, frames: 
 def initial_states(km: KeypointModel, scene: Scene, q_init: jax.Array, object_pose=None) -> FrameState:
     """initial_state over a leading lane axis of q_init (B, nq), of object_pose and of the
     moving object's grid (as in solve_frames)."""
-    scene_axes = Scene(grid=None, scale=None, object_grid=None if scene.object_grid is None else 0)
-    return jax.vmap(initial_state, in_axes=(None, scene_axes, 0, 0))(km, scene, q_init, object_pose)
+    return jax.vmap(initial_state, in_axes=(None, lane_axes(scene), 0, 0))(km, scene, q_init, object_pose)

@@ -12,8 +12,7 @@ Constraints (each family switched by a 0/1 weight in SolverParams):
 Candidates are chosen once per frame, at the previous frame's solution, with one top-k each
 (`candidates`), so that the rows of every iteration are few and of static number:
 - the Cs = `SPHERE_CANDIDATES` spheres with the smallest clearance sdf(c_s) - r_s, now or at
-  the centres extrapolated one frame ahead (of S; G1:
-  32 of 114). On flat ground the 32nd lowest G1 sphere of the demo clip is never closer than
+  the centres extrapolated one frame ahead (of S; G1: 32 of 114). On flat ground the 32nd lowest G1 sphere of the demo clip is never closer than
   20 cm, which no sphere crosses within one frame (1/30 s);
 - with a moving object, the Co = `SPHERE_CANDIDATES` spheres nearest the object, at the pose
   of the frame that picks them (the object moves a few millimetres per frame);
