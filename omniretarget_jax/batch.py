@@ -141,21 +141,28 @@ def host_worker_pool(workers: int, preparer=None, finish=None, modules: Iterable
 
 
 def default_max_batch() -> int:
-    """Clips per device call: 4096 on accelerators, 32 on the CPU (where a batch of 32 solves
-    about as fast per clip as one of 64, and the next batch's preparation overlaps its solve)."""
-    return 32 if jax.default_backend() == "cpu" else 4096
+    """Clips per device call: 32 on the CPU (where a batch of 32 solves about as fast per clip
+    as one of 64, and the next batch's preparation overlaps its solve), 512 on accelerators (on
+    an H100 a batch of 512 solves 199k frames/s, 2,048 335k: 512 already outruns the host's
+    preparation, and a dataset then solves in several batches that overlap the preparation and
+    the finishing of the others instead of one batch after all the preparation)."""
+    return 32 if jax.default_backend() == "cpu" else 512
 
 
 def default_workers(num_jobs: int) -> int:
-    """Host worker processes for num_jobs clips: one per core (at most one per clip), but none
-    on the CPU backend with two cores or fewer. There the solve runs on the same cores: the
-    lead process prepares and finishes the clips while XLA solves the launched batches (it
-    releases the GIL), which costs less than starting worker processes and passing every clip
-    through them."""
+    """Host worker processes for num_jobs clips (at most one per clip): none on the CPU backend
+    with two cores or fewer, one per core on a larger CPU backend, one per core but one beside
+    an accelerator.
+
+    On two cores the solve runs on the same cores: the lead process prepares and finishes the
+    clips while XLA solves the launched batches (it releases the GIL), which costs less than
+    starting worker processes and passing every clip through them. Beside an accelerator the
+    lead keeps a core of its own: it receives every prepared clip, stacks and launches the
+    batches and hands the solved clips to the workers, and the device waits when it waits."""
     cores = os.cpu_count() or 1
-    if jax.default_backend() == "cpu" and cores <= 2:
-        return 0
-    return min(cores, num_jobs)
+    if jax.default_backend() == "cpu":
+        return 0 if cores <= 2 else min(cores, num_jobs)
+    return min(max(cores - 1, 1), num_jobs)
 
 
 def batch_sizes_for(count: int, max_batch: int, num_devices: int) -> int:

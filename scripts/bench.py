@@ -4,6 +4,7 @@
     python scripts/bench.py terrain [--output benchmarks/terrain_cpu.json] [--repeats 3]
     python scripts/bench.py batch [--output benchmarks/batch_cpu.json] [--clips 64] [--frames 300]
                                   [--sweep 1,4,16,64] [--loop-clips 64] [--topology-interval N] [--grid N]
+                                  [--resolver R] [--sweep-resolvers none,hard_constraint]
     python scripts/bench.py quality [--output benchmarks/quality_cpu.json] [--repeats 5]
     python scripts/bench.py objects [--output benchmarks/objects_cpu.json] [--repeats 3]
 
@@ -33,8 +34,11 @@ against "none": frames/s end to end (retarget(): host preparation + solve) and o
 medians of --repeats runs alternating between the two.
 
 batch measures the dataset converter end to end (files in, files out) on --clips clips of
---frames frames against a one-clip loop over the same files in the same run, then the frames/s
-of the device solve alone for each batch size of --sweep, with the peak device memory.
+--frames frames against a one-clip loop over the same files in the same run (with the lead
+process's CPU seconds: the rest ran in the worker processes), then the frames/s of the device
+solve alone for each batch size of --sweep, with the peak device memory, for the profile's
+penetration resolver (--resolver overrides it for the whole run) and for each of
+--sweep-resolvers.
 
 quality measures the quality report of the demo clip (300 frames, G1, flat ground, the profile's
 limits and thresholds) as the batch converter computes it for its sidecars: the one-time
@@ -183,7 +187,11 @@ def batch(args) -> dict:
             np.save(inputs / f"clip{i:05d}.npy", clip)
         profile = Path(work) / "profile.json"
         config = load_robot_config()
-        settings = {"topology_interval": args.topology_interval, "ground_grid_size": args.grid}
+        settings = {
+            "topology_interval": args.topology_interval,
+            "ground_grid_size": args.grid,
+            "penetration_resolver": args.resolver,
+        }
         config["retargeting"] = {**config["retargeting"], **{k: v for k, v in settings.items() if v is not None}}
         config["urdf_path"] = str(config["urdf_path"])
         profile.write_text(json.dumps(config))
@@ -193,9 +201,9 @@ def batch(args) -> dict:
         assert batch_main([*flags, "--output", f"{work}/out_cold"]) == 0
         cold = time.perf_counter() - started
         print(f"converter, first run: {frames / cold:.0f} frames/s", flush=True)
-        started = time.perf_counter()
+        started, lead_cpu = time.perf_counter(), time.process_time()
         assert batch_main([*flags, "--output", f"{work}/out_warm"]) == 0
-        warm = time.perf_counter() - started
+        warm, lead_cpu = time.perf_counter() - started, time.process_time() - lead_cpu
         print(f"converter, second run: {frames / warm:.0f} frames/s", flush=True)
 
         retargeter = from_profile(load_robot_config(profile))
@@ -223,36 +231,42 @@ def batch(args) -> dict:
         print(f"host preparation alone: {frames / prepare_only:.0f} frames/s on {workers} workers", flush=True)
 
         prepared = [item.result.prepared for item in run_batch(retargeter, [np.load(p) for p in sorted(inputs.iterdir())[: max(args.sweep)]])]
-        sweep = {}
         from omniretarget_jax.batch import BatchSolver
-
-        solver = BatchSolver(retargeter.keypoints, retargeter.params, retargeter.scene)
-        length = max(p.problem.num_frames for p in prepared)
         from omniretarget_jax.solve.buckets import bucket_length
 
-        length = bucket_length(length)
-        for size in args.sweep:
-            group = (prepared * (size // len(prepared) + 1))[:size]
-            jax.block_until_ready(solver.launch(group, length, size))  # compile
-            started = time.perf_counter()
-            jax.block_until_ready(solver.launch(group, length, size))
-            elapsed = time.perf_counter() - started
-            sweep[str(size)] = round(size * args.frames / elapsed, 1)
-            print(f"device solve, batch {size}: {sweep[str(size)]:.0f} frames/s", flush=True)
+        length = bucket_length(max(p.problem.num_frames for p in prepared))
+        resolver = retargeter.config.penetration_resolver
+        sweeps = {}
+        for name in dict.fromkeys([resolver, *args.sweep_resolvers]):
+            other = load_robot_config(profile)
+            other["retargeting"] = {**other["retargeting"], "penetration_resolver": name}
+            solving = retargeter if name == resolver else from_profile(other)
+            solver = BatchSolver(solving.keypoints, solving.params, solving.scene)
+            sweep = sweeps[name] = {}
+            for size in args.sweep:
+                group = (prepared * (size // len(prepared) + 1))[:size]
+                jax.block_until_ready(solver.launch(group, length, size))  # compile
+                started = time.perf_counter()
+                jax.block_until_ready(solver.launch(group, length, size))
+                elapsed = time.perf_counter() - started
+                sweep[str(size)] = round(size * args.frames / elapsed, 1)
+                print(f"device solve ({name}), batch {size}: {sweep[str(size)]:.0f} frames/s", flush=True)
         stats = jax.devices()[0].memory_stats() or {}
 
     return {
         "machine": machine(),
         "clips": f"{args.clips} clips x {args.frames} frames at 30 frames/s (demo windows), G1, flat ground",
-        "settings": {k: getattr(retargeter.config, k) for k in ("topology_interval", "ground_grid_size")},
+        "settings": {k: getattr(retargeter.config, k) for k in settings},
         "host_prepare_frames_per_s (worker processes alone, no device)": round(frames / prepare_only, 1),
         "host_workers": workers,
         "converter_frames_per_s (first run, compiling)": round(frames / cold, 1),
         "converter_frames_per_s (second run, compiled)": round(frames / warm, 1),
+        "converter_lead_process_cpu_s (second run)": round(lead_cpu, 1),
+        "converter_wall_s (second run)": round(warm, 1),
         "one_clip_loop_frames_per_s (same files, same run)": round(loop_fps, 1),
         "one_clip_loop_clips": len(loop_clips),
         "converter_speedup_over_loop": round(frames / warm / loop_fps, 2),
-        "device_solve_frames_per_s_by_batch_size": sweep,
+        "device_solve_frames_per_s_by_batch_size": sweeps,
         "peak_device_memory_mib": round(stats.get("peak_bytes_in_use", 0) / 2**20, 1) if stats else None,
         "peak_host_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
     }
@@ -475,6 +489,11 @@ def main() -> None:
     parser.add_argument("--sweep", type=lambda s: [int(x) for x in s.split(",")], default=[1, 4, 16, 64])
     parser.add_argument("--topology-interval", type=int, default=None, help="default: the profile's")
     parser.add_argument("--grid", type=int, default=None, help="default: the profile's")
+    parser.add_argument("--resolver", default=None, help="penetration resolver (default: the profile's)")
+    parser.add_argument(
+        "--sweep-resolvers", type=lambda s: [x for x in s.split(",") if x], default=[],
+        help="more penetration resolvers for the device-solve sweep",
+    )
     args = parser.parse_args()
     modes = {"core": core, "batch": batch, "terrain": terrain, "quality": quality, "objects": objects}
     figures = modes[args.mode](args)

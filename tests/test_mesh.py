@@ -20,7 +20,7 @@ from omniretarget_jax import mesh
 def _reference_laplacian(vertices: np.ndarray) -> np.ndarray:
     """Dense uniform Laplacian of the Delaunay graph, built from neighbour sets."""
     neighbours = [set() for _ in range(len(vertices))]
-    for simplex in Delaunay(vertices).simplices:
+    for simplex in Delaunay(vertices, qhull_options=mesh.QHULL_OPTIONS).simplices:
         for a, b in itertools.combinations(simplex, 2):
             neighbours[a].add(int(b))
             neighbours[b].add(int(a))
@@ -75,7 +75,7 @@ def test_delaunay_edges_of_one_tetrahedron():
 def test_delaunay_edges_are_the_six_edges_of_every_simplex():
     vertices = np.random.default_rng(1).normal(size=(30, 3))
     edges = mesh.delaunay_edges(vertices)
-    simplices = Delaunay(vertices).simplices
+    simplices = Delaunay(vertices, qhull_options=mesh.QHULL_OPTIONS).simplices
     assert edges.shape == (6 * len(simplices), 2)
     got = [frozenset(e) for e in edges.tolist()]
     expected = [frozenset(p) for s in simplices for p in itertools.combinations(s.tolist(), 2)]
@@ -163,3 +163,26 @@ def test_clip_laplacian_sqrt_same_with_threads():
         scene = mesh.ground_grid(keypoints[t], 10, 0.5)
         h = mesh.laplacian_energy_matrix(keypoints[t], scene, 10.0)
         np.testing.assert_allclose(serial[t].T @ serial[t], h, atol=1e-10)
+
+
+def test_joggled_delaunay_of_keypoints_over_a_flat_grid():
+    """On the degenerate input of every flat-ground frame (the coplanar ground grid), the
+    tetrahedra fill the convex hull and each has no vertex inside its circumsphere (the empty
+    sphere property, up to the joggle: 1e-9 of the squared radius)."""
+    from scipy.spatial import ConvexHull
+
+    keypoints, scene = _keypoints_and_scene(np.random.default_rng(7))
+    vertices = np.concatenate([keypoints, scene])
+    simplices = Delaunay(vertices, qhull_options=mesh.QHULL_OPTIONS).simplices
+    corners = vertices[simplices]  # (M, 4, 3)
+    edges = corners[:, 1:] - corners[:, :1]  # (M, 3, 3)
+    volumes = np.abs(np.linalg.det(edges)) / 6.0
+    np.testing.assert_allclose(volumes.sum(), ConvexHull(vertices).volume, rtol=1e-9)
+    solid = volumes > 1e-6  # circumspheres of the joggle's flat slivers are not meaningful
+    # circumcentre c: 2 (p_i - p_0) . c = |p_i|^2 - |p_0|^2
+    rhs = (corners[:, 1:] ** 2).sum(-1) - (corners[:, :1] ** 2).sum(-1)
+    centres = np.linalg.solve(2.0 * edges[solid], rhs[solid][..., None])[..., 0]  # (M', 3)
+    radii2 = ((corners[solid, 0] - centres) ** 2).sum(-1)
+    distances2 = ((vertices[None] - centres[:, None]) ** 2).sum(-1)  # (M', V)
+    assert np.all(distances2 >= radii2[:, None] * (1.0 - 1e-9))
+    assert solid.sum() >= len(keypoints)  # the keypoints' tetrahedra are not all slivers

@@ -48,10 +48,11 @@ class BatchArgs:
     job_list: Path | None = None
     """A file naming the clips to convert, one per line, instead of --glob."""
     workers: int | None = None
-    """Host preparation processes (default: one per core; none on the CPU backend with two
-    cores or fewer, where this process prepares the clips while XLA solves)."""
+    """Host preparation processes (default: one per core, one per core but one beside an
+    accelerator; none on the CPU backend with two cores or fewer, where this process prepares
+    the clips while XLA solves)."""
     max_batch: int | None = None
-    """Clips per device call (default: 32 on CPU, 4096 on accelerators)."""
+    """Clips per device call (default: 32 on CPU, 512 on accelerators)."""
     terrain: Path | None = None
     """One terrain mesh for every clip (.obj, .stl, .ply, .gltf, .glb). Default: flat ground."""
     scale_terrain: bool = False
