@@ -164,7 +164,9 @@ def prepare_clip(
     q_init = np.concatenate([pelvis, yaw_only(base_targets[0]), np.asarray(neutral_joints, float)])
     problem = ClipProblem(
         targets=keypoints,
-        laplacian_sqrt=laplacian_sqrt,
+        # float32, as the device solves it: the largest array of a prepared clip (300 frames of
+        # G1: 470 of 750 kB in float64), which batch workers send to the lead and back
+        laplacian_sqrt=laplacian_sqrt.astype(np.float32),
         base_quat_target=base_targets,
         stance=stance_flags(motion, list(height_cfg["feet"]), config.stance_speed),
         valid=np.ones(motion.num_frames, bool),
