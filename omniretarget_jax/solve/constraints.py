@@ -137,8 +137,8 @@ def candidates(
     if num_object_candidates(km, scene):
         clearance = both(lambda c: object_distance(scene.object_grid, object_pose, c)[0] - km.sphere_radii)
         objects = nearest(clearance, num_object_candidates(km, scene))
-    if num_pair_candidates(km):
-        gaps = both(lambda c: sphere_gaps(km, c).reshape(-1)[km.self_pairs])  # (Q,)
+    if num_pair_candidates(km):  # the smaller gap of the two (S, S) matrices, then the Q pairs'
+        gaps = jnp.minimum(sphere_gaps(km, now), sphere_gaps(km, ahead)).reshape(-1)[km.self_pairs]
         pairs = km.self_pairs[nearest(gaps, num_pair_candidates(km))]
     return Candidates(spheres, objects, pairs.astype(jnp.int32))
 
