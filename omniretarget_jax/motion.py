@@ -390,21 +390,26 @@ def slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 
 def ground(
-    motion: MotionData, foot_names: Sequence[str], height_above=None
+    motion: MotionData, foot_names: Sequence[str], height_above=None, foot_heights=None
 ) -> tuple[MotionData, float]:
-    """Shift the clip down so that the lowest height of the named foot targets over all frames
-    is 0: their z (flat ground), or height_above(points (N, 3)) -> (N,) (a terrain's signed
-    distance).
+    """Shift the clip vertically so that no named foot target f comes lower than its foot
+    height h_f above the ground, and the lowest one meets it:
 
-    Returns (shifted motion, offset), the offset being the lowest height, subtracted from
-    every z of positions, root translations, object points and object translations.
+        offset = min over frames t and feet f of (height(p_tf) - h_f),
+
+    height being z (flat ground) or height_above(points (N, 3)) -> (N,) (a terrain's signed
+    distance); foot_heights: (F,) h_f in metres, one per name (default 0: the lowest foot
+    target on the ground).
+
+    Returns (shifted motion, offset), the offset being subtracted from every z of positions,
+    root translations, object points and object translations.
     """
     indices = motion.indices_of(foot_names)
     if indices.size == 0:
         raise ValueError(f"{motion.source}: ground needs at least one foot target name")
-    feet = motion.positions[:, indices]
-    heights = feet[..., 2] if height_above is None else height_above(feet.reshape(-1, 3))
-    offset = float(np.min(heights))
+    feet = motion.positions[:, indices]  # (T, F, 3)
+    heights = feet[..., 2] if height_above is None else height_above(feet.reshape(-1, 3)).reshape(feet.shape[:2])
+    offset = float(np.min(heights - (0.0 if foot_heights is None else np.asarray(foot_heights, float))))
     positions = motion.positions.copy()
     positions[..., 2] -= offset
     translations = None

@@ -285,6 +285,25 @@ def test_ground():
         ground(m, ["L_Foot"])
 
 
+def test_ground_at_foot_heights():
+    """Each foot target f keeps at least its height h_f above the ground, the lowest meets it:
+    offset = min_t,f (z_tf - h_f); on a terrain, z is its signed distance."""
+    p = _positions(num_frames=5) + np.array([0.0, 0.0, 1.0])
+    m = MotionData(p, ("a", "b", "c"), 30.0)
+    heights = np.array([0.06, 0.01])
+    g, offset = ground(m, ["b", "c"], foot_heights=heights)
+    assert offset == pytest.approx(min(p[:, 1, 2].min() - 0.06, p[:, 2, 2].min() - 0.01))
+    clearance = g.positions[:, [1, 2], 2] - heights
+    assert clearance.min() == pytest.approx(0.0) and clearance.min(axis=0).max() > 1e-6
+    np.testing.assert_allclose(g.positions[..., 2], p[..., 2] - offset)
+
+    step = lambda points: points[:, 2] - np.where(points[:, 0] > 0.0, 0.3, 0.0)  # noqa: E731 a 0.3 m step at x > 0
+    on_step, offset = ground(m, ["b", "c"], step, heights)
+    feet = on_step.positions[:, [1, 2]]
+    assert (step(feet.reshape(-1, 3)).reshape(5, 2) - heights).min() == pytest.approx(0.0)
+    assert offset == pytest.approx(np.min(step(p[:, [1, 2]].reshape(-1, 3)).reshape(5, 2) - heights))
+
+
 def test_scale():
     m = _motion(root_translations=np.ones((4, 3)), human_height=1.7)
     s = scale(m, 0.5)
