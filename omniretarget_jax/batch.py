@@ -41,6 +41,7 @@ class Preparer:
     mapping: KeypointMapping
     robot_height: float
     neutral_joints: np.ndarray
+    foot_keypoint_heights: dict  # foot target name -> height (m) above the sole, see prepare_clip
     config: SolverConfig
     source_target_names: tuple[str, ...]
     height_estimation: dict | None
@@ -58,6 +59,7 @@ class Preparer:
             self.mapping,
             robot_height=self.robot_height,
             neutral_joints=self.neutral_joints,
+            foot_keypoint_heights=self.foot_keypoint_heights,
             config=self.config,
             height_estimation=self.height_estimation,
             base_orientation=self.base_orientation,

@@ -389,17 +389,24 @@ def slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
     return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
+GROUND_STEPS, GROUND_TOLERANCE = 20, 1e-6  # ground()'s search for the shift on a terrain (m)
+
+
 def ground(
     motion: MotionData, foot_names: Sequence[str], height_above=None, foot_heights=None
 ) -> tuple[MotionData, float]:
-    """Shift the clip vertically so that no named foot target f comes lower than its foot
+    """Shift the clip down by offset so that no named foot target f comes lower than its foot
     height h_f above the ground, and the lowest one meets it:
 
-        offset = min over frames t and feet f of (height(p_tf) - h_f),
+        min over frames t and feet f of (height(p_tf - offset e_z) - h_f) = 0,
 
-    height being z (flat ground) or height_above(points (N, 3)) -> (N,) (a terrain's signed
-    distance); foot_heights: (F,) h_f in metres, one per name (default 0: the lowest foot
-    target on the ground).
+    height being z (flat ground: offset = min (z_tf - h_f)) or height_above(points (N, 3)) ->
+    (N,), a terrain's signed distance. A foot target beside a terrain edge rises by less than
+    the shift, so on a terrain the offset is found by the steps offset += min(height(p - offset
+    e_z) - h_f) (GROUND_STEPS at most, until a step is below GROUND_TOLERANCE): the distance
+    is 1-Lipschitz and, for solids standing on a floor, non-decreasing in the shift, so the
+    steps approach the root from one side. foot_heights: (F,) h_f in metres, one per name
+    (default 0: the lowest foot target on the ground).
 
     Returns (shifted motion, offset), the offset being subtracted from every z of positions,
     root translations, object points and object translations.
@@ -408,8 +415,17 @@ def ground(
     if indices.size == 0:
         raise ValueError(f"{motion.source}: ground needs at least one foot target name")
     feet = motion.positions[:, indices]  # (T, F, 3)
-    heights = feet[..., 2] if height_above is None else height_above(feet.reshape(-1, 3)).reshape(feet.shape[:2])
-    offset = float(np.min(heights - (0.0 if foot_heights is None else np.asarray(foot_heights, float))))
+    lift = 0.0 if foot_heights is None else np.asarray(foot_heights, dtype=np.float64)
+    if height_above is None:
+        offset = float(np.min(feet[..., 2] - lift))
+    else:
+        offset = 0.0
+        for _ in range(GROUND_STEPS):
+            shifted = (feet - [0.0, 0.0, offset]).reshape(-1, 3)
+            step = float(np.min(height_above(shifted).reshape(feet.shape[:2]) - lift))
+            offset += step
+            if abs(step) < GROUND_TOLERANCE:
+                break
     positions = motion.positions.copy()
     positions[..., 2] -= offset
     translations = None

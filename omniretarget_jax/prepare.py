@@ -1,14 +1,25 @@
 """Host preparation of one clip: resample, scale, ground, interaction mesh, initial guess.
 
     MotionData --resample--> solver rate --scale s = h_robot / h_source--> robot size
-               --ground--> lowest foot on the ground --Delaunay per frame--> C (T, K, K)
+               --ground--> lowest foot target at its robot point's height above the sole
+               --Delaunay per frame--> C (T, K, K)
+
+Grounding: the foot targets are the source targets of the robot's points on its feet, each
+with h_k, the height of its robot point above the ground when the robot stands on that foot at
+its default pose (robot.contact.foot_keypoint_heights: above its lowest sole probe; with the
+hard constraints, above its lowest collision-sphere bottom, plus the spheres' clearance). The clip
+is shifted vertically so that no foot target comes closer than h_k to the ground and the
+lowest one meets it (motion.ground): a robot standing on its feet then reaches the lowest foot
+target. PreparedClip.ground_offset is that shift, subtracted from every z; on flat ground it is
+min over frames and foot targets of (z - h_k).
 
 On a terrain mesh the terrain is scaled by s too when terrain scaling is on (else it is taken
-as robot-sized already), the lowest foot is put on the terrain (its smallest signed distance
-becomes 0) and the scene points of the interaction mesh are terrain samples near each frame's
-keypoints instead of the flat-ground grid. A clip's object (MotionData.object_points,
-object_track) is resampled, scaled and grounded with the body; its points join every frame's
-interaction mesh as scene points, after the ground grid or the terrain samples.
+as robot-sized already), the heights are signed distances to the terrain (the lowest foot
+target comes to h_k from it) and the scene points of the interaction mesh are terrain samples
+near each frame's keypoints instead of the flat-ground grid. A clip's object
+(MotionData.object_points, object_track) is resampled, scaled and grounded with the body; its
+points join every frame's interaction mesh as scene points, after the ground grid or the
+terrain samples.
 """
 
 from __future__ import annotations
@@ -37,8 +48,10 @@ class PreparedClip:
     """A clip ready for the solver, and what preparing it found.
 
     problem: unpadded ClipProblem (numpy); motion: the resampled, scaled, grounded source;
-    terrain: the terrain mesh as solved against (scaled by problem.terrain_scale), None on flat
-    ground; scene_points: (T, S, 3) the interaction mesh's scene points on a terrain, else None.
+    ground_offset: metres subtracted from every z of the scaled source by the grounding (see
+    the module docstring); terrain: the terrain mesh as solved against (scaled by
+    problem.terrain_scale), None on flat ground; scene_points: (T, S, 3) the interaction
+    mesh's scene points on a terrain, else None.
     """
 
     problem: ClipProblem
@@ -106,6 +119,7 @@ def prepare_clip(
     *,
     robot_height: float,
     neutral_joints: np.ndarray,
+    foot_keypoint_heights: dict[str, float],
     config: SolverConfig,
     height_estimation: dict | None = None,
     base_orientation: dict | None = None,
@@ -116,6 +130,9 @@ def prepare_clip(
 ) -> PreparedClip:
     """Everything the solver needs for one clip, as numpy arrays (see ClipProblem).
 
+    foot_keypoint_heights: foot target name -> h_k (m), the height of its robot point above the
+    ground with the robot standing (robot.contact.foot_keypoint_heights), where grounding puts
+    the lowest foot target.
     mesh_threads: threads for the per-frame Delaunay (default: one per core).
     terrain: the terrain mesh (None: flat ground z = 0), with the floor z <= 0 added when
     ground_plane; terrain_scaling: scale it by the source-to-robot factor about the origin.
@@ -128,13 +145,14 @@ def prepare_clip(
     )
     factor = float(robot_height) / float(source_height)
     terrain_scale = factor if terrain is not None and terrain_scaling else 1.0
+    feet, foot_heights = list(foot_keypoint_heights), list(foot_keypoint_heights.values())
     if terrain is None:
-        motion, offset = ground(scale(motion, factor), height_cfg["feet"])
+        motion, offset = ground(scale(motion, factor), feet, foot_heights=foot_heights)
         scene_points = None
     else:
         terrain = scale_terrain(terrain, terrain_scale) if terrain_scale != 1.0 else terrain
         motion, offset = ground(
-            scale(motion, factor), height_cfg["feet"], lambda p: terrain_distance(terrain, p, ground_plane)
+            scale(motion, factor), feet, lambda p: terrain_distance(terrain, p, ground_plane), foot_heights
         )
     keypoint_index = [motion.index_of(name) for name in mapping.target_names]
     keypoints = motion.positions[:, keypoint_index]  # (T, K, 3)

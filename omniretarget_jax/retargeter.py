@@ -26,6 +26,7 @@ from .motion import as_motion_data, resample
 from .batch import Preparer, retarget_batch
 from .post import FootStabilization, sole_probe_positions, xyz_nudge
 from .prepare import PreparedClip, solves_object
+from .robot.contact import build_contact_model, foot_keypoint_heights
 from .robot.kinematics import KeypointModel, make_keypoint_model
 from .robot.mapping import KeypointMapping, build_mapping
 from .robot.model import detect_robot_height, joint_info, load_robot_model, neutral_joint_pose
@@ -143,12 +144,11 @@ class OmniRetargeter:
         self.height_estimation = height_estimation
         self.base_orientation = base_orientation
         self.neutral_joints = neutral_joint_pose(self.model)
-        self.contact = None
-        if self.config.penetration_resolver in ("hard_constraint", "xyz_nudge"):
-            from .robot.contact import build_contact_model
-
-            self.contact = build_contact_model(self.model, retargeting.get("foot_bodies"))
+        self.contact = build_contact_model(self.model, retargeting.get("foot_bodies"))
         hard = self.config.penetration_resolver == "hard_constraint"
+        self.foot_keypoint_heights = foot_keypoint_heights(
+            self.model, self.mapping, self.contact, -self.config.penetration_tolerance if hard else None
+        )
         self.keypoints: KeypointModel = make_keypoint_model(
             self.model,
             list(self.mapping.body_names),
@@ -198,6 +198,7 @@ class OmniRetargeter:
             mapping=self.mapping,
             robot_height=self.robot_height,
             neutral_joints=self.neutral_joints,
+            foot_keypoint_heights=self.foot_keypoint_heights,
             config=self.config,
             source_target_names=self.source_target_names,
             height_estimation=self.height_estimation,

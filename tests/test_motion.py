@@ -297,11 +297,26 @@ def test_ground_at_foot_heights():
     assert clearance.min() == pytest.approx(0.0) and clearance.min(axis=0).max() > 1e-6
     np.testing.assert_allclose(g.positions[..., 2], p[..., 2] - offset)
 
-    step = lambda points: points[:, 2] - np.where(points[:, 0] > 0.0, 0.3, 0.0)  # noqa: E731 a 0.3 m step at x > 0
-    on_step, offset = ground(m, ["b", "c"], step, heights)
-    feet = on_step.positions[:, [1, 2]]
-    assert (step(feet.reshape(-1, 3)).reshape(5, 2) - heights).min() == pytest.approx(0.0)
-    assert offset == pytest.approx(np.min(step(p[:, [1, 2]].reshape(-1, 3)).reshape(5, 2) - heights))
+
+def step_distance(points: np.ndarray) -> np.ndarray:
+    """Signed distance (N,) above the floor z = 0 with a 0.3 m step on it at x >= 0."""
+    x, z = points[:, 0], points[:, 2]
+    outside = np.hypot(np.maximum(-x, 0.0), np.maximum(z - 0.3, 0.0))
+    inside = -np.minimum(x, 0.3 - z)
+    return np.minimum(z, np.where((x >= 0.0) & (z <= 0.3), inside, outside))
+
+
+def test_ground_on_a_terrain_beside_an_edge():
+    """A foot target 2 cm in front of the step's riser, below its top: lifting it keeps that
+    distance until it clears the edge, so the shift is searched, not read off once."""
+    p = np.array([[[-2.0, 0.0, 1.0], [-0.02, 0.0, 0.25]], [[-2.0, 0.0, 1.0], [-0.5, 0.0, 0.4]]])
+    m = MotionData(p, ("a", "b"), 30.0)
+    g, offset = ground(m, ["b"], step_distance, [0.06])
+    assert step_distance(g.positions[:, 1]).min() == pytest.approx(0.06, abs=1e-6)
+    assert offset == pytest.approx(0.25 - (0.3 + np.sqrt(0.06**2 - 0.02**2)), abs=1e-6)
+    np.testing.assert_allclose(g.positions[..., 2], p[..., 2] - offset)
+    lowered, offset = ground(m, ["a"], step_distance, [0.06])  # over the floor: one step
+    assert offset == pytest.approx(1.0 - 0.06) and lowered.positions[:, 0, 2] == pytest.approx(0.06)
 
 
 def test_scale():
