@@ -14,10 +14,10 @@ import mujoco
 import numpy as np
 import pytest
 from humanoid_urdf import write_humanoid_urdf
-from robot_tracking import ROBOT_MODELS, clip_errors, retargeter
+from robot_tracking import DEMO_SECONDS, ROBOT_MODELS, STILL_FRAMES, clip_errors, retargeter
 
 from omniretarget_jax.body.names import SMPLX_BODY_JOINTS
-from omniretarget_jax.demo import carry_box, demo_motion, on_terrain
+from omniretarget_jax.demo import carry_box, demo_motion, on_terrain, t_pose
 from omniretarget_jax.motion import resample, scale
 from omniretarget_jax.post import sole_probe_positions
 from omniretarget_jax.retargeter import from_profile
@@ -112,3 +112,35 @@ def test_prepared_lowest_foot_target_at_its_height():
     np.testing.assert_allclose(
         carried.motion.object_track.translations[:, 2], scaled.object_track.translations[:, 2] - carried.ground_offset
     )
+
+
+@pytest.fixture(scope="module")
+def unconstrained():
+    """The G1 profile's retargeter with penetration_resolver "none"."""
+    profile = load_robot_config(G1)
+    assert profile["retargeting"]["penetration_resolver"] == "hard_constraint"  # the default
+    profile["retargeting"] = {**profile["retargeting"], "penetration_resolver": "none"}
+    return from_profile(profile)
+
+
+@pytest.mark.parametrize("clip", ["t_pose", "demo"])
+def test_g1_stands_on_its_soles(clip, unconstrained):
+    """Solved with the hard constraints, the G1's lowest sole probe is within a few mm of the
+    floor on every frame (its sole spheres keep 2 mm of clearance; measured 2.0 mm on the
+    T-pose, 1.7 to 2.4 mm on the demo) and its base is less than 1 cm above the unconstrained
+    solve's (3.6 mm; demo mean 6.4, max 8.5 mm). With the source's toes grounded at z = 0
+    instead, the T-pose's base was 1.7 cm higher: its ankle targets lay 1.3 cm below the
+    standing robot's ankle points."""
+    result, _ = clip_errors(G1, clip)
+    rt = retargeter(G1)
+    soles = sole_probe_positions(rt.model, result.qpos, {name: local for name, _, local in rt.contact.probes})
+    lowest = np.concatenate([points[..., 2] for points in soles.values()], axis=1).min(axis=1)  # (T,)
+    motion = demo_motion(duration=DEMO_SECONDS) if clip == "demo" else t_pose(num_frames=STILL_FRAMES)
+    lift = result.qpos[:, 2] - unconstrained.retarget(motion).qpos[:, 2]
+    print(
+        f"{clip}: lowest sole probe {lowest.min() * 1000:.1f} to {lowest.max() * 1000:.1f} mm, median "
+        f"{np.median(lowest) * 1000:.1f} mm; base lift over none: mean {lift.mean() * 1000:.1f} mm, "
+        f"max {lift.max() * 1000:.1f} mm"
+    )
+    assert lowest.min() > -0.001 and lowest.max() < 0.005
+    assert lift.max() < 0.01

@@ -92,7 +92,7 @@ def test_shipped_g1_profile():
     assert cfg["robot_height"] is None
     assert len(cfg["source_target_names"]) == 22 and cfg["source_target_names"][15] == "Head"
     assert set(cfg["joint_mapping"]) <= set(cfg["source_target_names"])
-    assert cfg["retargeting"]["penetration_resolver"] == "none"
+    assert cfg["retargeting"]["penetration_resolver"] == "hard_constraint"
     assert all(len(offset) == 3 for offset in cfg["link_offset_config"].values())
     model = load_robot_model(cfg["urdf_path"])
     bodies = set(body_names(model))

@@ -57,7 +57,8 @@ class BatchArgs:
     scale_terrain: bool = False
     """Scale the terrain with each clip (its source-to-robot scale, about the origin)."""
     penetration_resolver: Literal["hard_constraint", "xyz_nudge", "none"] | None = None
-    """Contact handling, overriding the profile's retargeting.penetration_resolver."""
+    """Contact handling, overriding the profile's retargeting.penetration_resolver (the shipped
+    profiles: hard_constraint)."""
     replace_cylinders_with_capsules: bool = False
     """Swap the robot's cylinder collision geoms for capsules before its sphere model is built."""
 

@@ -73,9 +73,9 @@ class RetargetArgs:
     """Scale the terrain with the motion (source-to-robot scale, about the origin), solve on
     it, and write the scaled mesh here (format from the suffix). Needs a terrain."""
     penetration_resolver: Literal["hard_constraint", "xyz_nudge", "none"] | None = None
-    """Contact handling, overriding the profile's retargeting.penetration_resolver:
-    hard_constraint (non-penetration, foot sticking, self-collision in the solve), xyz_nudge
-    (base-translation post-process), none."""
+    """Contact handling, overriding the profile's retargeting.penetration_resolver (the shipped
+    profiles: hard_constraint): hard_constraint (non-penetration, foot sticking, self-collision
+    in the solve), xyz_nudge (base-translation post-process), none (neither; about 3x faster)."""
     replace_cylinders_with_capsules: bool = False
     """Swap the robot's cylinder collision geoms for capsules before its sphere model is built
     (IsaacLab/PhysX convention)."""

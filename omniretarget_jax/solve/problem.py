@@ -126,10 +126,10 @@ class SolverConfig:
 
     laplacian_weight is w_i for every interaction-mesh vertex; joint_prior_weights maps joint
     names to prior weights toward 0 (names absent from the robot are ignored).
-    penetration_resolver: "none" (the interaction-mesh objective and joint limits only),
-    "hard_constraint" (non-penetration, foot sticking and self-collision constraints in the
-    solve, through an augmented Lagrangian) or "xyz_nudge" (the solve of "none", then the
-    base-translation post-process of post.py).
+    penetration_resolver: "hard_constraint" (the default: non-penetration, foot sticking and
+    self-collision constraints in the solve, through an augmented Lagrangian), "none" (the
+    interaction-mesh objective and joint limits only; about 3x faster) or "xyz_nudge" (the
+    solve of "none", then the base-translation post-process of post.py).
     penetration_tolerance: metres a sphere may reach into the terrain in the solver's SDF; the
     default -0.002 keeps 2 mm of clearance, which absorbs the grid's over-estimate of the
     distance at convex edges (climbing seq_1: 5.3 mm deep at a box edge with 0).
@@ -159,7 +159,7 @@ class SolverConfig:
     ground_grid_margin: float = 0.3
     topology_interval: int = 4
     framerate: float = 30.0
-    penetration_resolver: str = "none"
+    penetration_resolver: str = "hard_constraint"
     penetration_tolerance: float = -0.002
     object_penetration_tolerance: float = 0.005
     sticking_tolerance: float = 0.001
