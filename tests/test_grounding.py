@@ -8,9 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 import pytest
 from humanoid_urdf import write_humanoid_urdf
@@ -52,8 +50,9 @@ def test_humanoid_heights_above_the_sole(humanoid):
     assert on_spheres["R_Ankle"] - heights["R_Ankle"] == pytest.approx(lift)
     assert 0.002 < lift <= 0.002 + 0.02 + 1e-6  # bulge at most a quarter of the 8 cm middle extent
 
+    one_foot = build_mapping({"L_Ankle": "left_foot"}, SMPLX_BODY_JOINTS, model)
     with pytest.raises(ValueError, match="right_foot"):
-        foot_keypoint_heights(model, build_mapping({"L_Ankle": "left_foot"}, SMPLX_BODY_JOINTS, model), contact)
+        foot_keypoint_heights(model, one_foot, contact)
 
 
 def test_g1_ankle_heights_above_the_soles():
@@ -64,7 +63,8 @@ def test_g1_ankle_heights_above_the_soles():
     heights = foot_keypoint_heights(model, rt.mapping, contact)
     assert set(heights) == {"L_Ankle", "R_Ankle"}
     q = default_pose_data(model).qpos.copy()
-    points = np.asarray(positions(make_keypoint_model(model, list(rt.mapping.body_names), rt.mapping.offsets), jnp.asarray(q)))
+    keypoints = make_keypoint_model(model, list(rt.mapping.body_names), rt.mapping.offsets)
+    points = np.asarray(positions(keypoints, jnp.asarray(q)))
     soles = sole_probe_positions(model, q, {name: local for name, _, local in contact.probes})
     for target, foot in zip(("L_Ankle", "R_Ankle"), contact.feet):
         expected = points[rt.mapping.target_names.index(target), 2] - soles[foot][0, :, 2].min()
@@ -91,12 +91,14 @@ def test_prepared_lowest_foot_target_at_its_height():
     prepared = rt.prepare(motion)
     assert foot_clearance(prepared, heights).min() == pytest.approx(0.0, abs=1e-9)
     scaled = scale(resample(motion, rt.config.framerate), prepared.scale)
-    np.testing.assert_allclose(prepared.motion.positions[..., 2], scaled.positions[..., 2] - prepared.ground_offset)
+    shifted = scaled.positions[..., 2] - prepared.ground_offset
+    np.testing.assert_allclose(prepared.motion.positions[..., 2], shifted)
 
     # on a terrain scaled with the motion: the lowest foot target at h_f from it (its signed
     # distance); the step is deep, so the clip walks onto it and ends there, standing
     step = generate.step(height=0.2, depth=3.0, width=2.0, start=0.5)
-    on_step = dataclasses.replace(rt.preparer(enable_terrain_scaling=True), terrain=step)(on_terrain(motion, step))
+    preparer = dataclasses.replace(rt.preparer(enable_terrain_scaling=True), terrain=step)
+    on_step = preparer(on_terrain(motion, step))
     distance = lambda points: terrain_distance(on_step.terrain, points, True)  # noqa: E731
     clearance = foot_clearance(on_step, heights, distance)
     assert clearance.min() == pytest.approx(0.0, abs=1e-6)
@@ -108,10 +110,10 @@ def test_prepared_lowest_foot_target_at_its_height():
     carried = rt.prepare(box)
     assert foot_clearance(carried, heights).min() == pytest.approx(0.0, abs=1e-9)
     scaled = scale(resample(box, rt.config.framerate), carried.scale)
-    np.testing.assert_allclose(carried.motion.object_points[..., 2], scaled.object_points[..., 2] - carried.ground_offset)
-    np.testing.assert_allclose(
-        carried.motion.object_track.translations[:, 2], scaled.object_track.translations[:, 2] - carried.ground_offset
-    )
+    offset = carried.ground_offset
+    np.testing.assert_allclose(carried.motion.object_points[..., 2], scaled.object_points[..., 2] - offset)
+    translations = scaled.object_track.translations[:, 2] - offset
+    np.testing.assert_allclose(carried.motion.object_track.translations[:, 2], translations)
 
 
 @pytest.fixture(scope="module")

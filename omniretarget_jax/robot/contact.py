@@ -64,7 +64,10 @@ def build_contact_model(model: mujoco.MjModel, feet: tuple[str, str] | None = No
 
 
 def foot_keypoint_heights(
-    model: mujoco.MjModel, mapping: KeypointMapping, contact: ContactModel, sphere_clearance: float | None = None
+    model: mujoco.MjModel,
+    mapping: KeypointMapping,
+    contact: ContactModel,
+    sphere_clearance: float | None = None,
 ) -> dict[str, float]:
     """Source target name -> h_k (m) for every mapped point k on a foot (its body welded to one
     of contact.feet): its height above the ground when the robot stands on that foot at the
@@ -80,7 +83,7 @@ def foot_keypoint_heights(
     """
     data = default_pose_data(model)
     body_id = lambda name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)  # noqa: E731
-    points = [(target, body_id(name), offset) for target, name, offset in zip(mapping.target_names, mapping.body_names, mapping.offsets)]
+    points = list(zip(mapping.target_names, map(body_id, mapping.body_names), mapping.offsets))
     sphere_bottoms = sphere_world_centers(data, contact.spheres)[:, 2] - np.asarray(contact.spheres.radii)
     sphere_roots = np.array([_rigid_root(model, int(b)) for b in np.asarray(contact.spheres.body_ids)])
     heights = {}
