@@ -1,10 +1,11 @@
-"""The retargeting solver end to end on the shipped G1 profile: energy decrease, exact joint
-limits, unit quaternions, tracking of still poses, stream = batch, determinism, padding and
-vmap invariance, buckets, retarget_motion's scale, and clear errors for bad input.
+"""The retargeting solver end to end on the shipped G1 profile (its hard constraints): energy
+decrease (without the constraints), exact joint limits, unit quaternions, tracking of still
+poses, stream = batch, determinism, padding and vmap invariance, buckets, retarget_motion's
+scale, and clear errors for bad input.
 
 One module-scoped retargeter and a handful of 2 s clips keep the JIT compiles few: the 64-frame
-bucket (shared by every clip here), the stream's per-frame solves, one unpadded length and one
-vmapped batch. Robot points are recomputed on the host with mujoco.mj_kinematics (float64), an
+bucket (shared by every clip here; once more without the constraints), the stream's per-frame
+solves, one unpadded length and one vmapped batch. Robot points are recomputed on the host with mujoco.mj_kinematics (float64), an
 independent forward kinematics.
 """
 
@@ -49,6 +50,17 @@ def demo():
 @pytest.fixture(scope="module")
 def result(retargeter, demo):
     return retargeter.retarget(demo)
+
+
+@pytest.fixture(scope="module")
+def unconstrained(profile):
+    """The retargeter with penetration_resolver "none": its merit is the energy E alone."""
+    return from_profile(profile, retargeting={**profile["retargeting"], "penetration_resolver": "none"})
+
+
+@pytest.fixture(scope="module")
+def unconstrained_result(unconstrained, demo):
+    return unconstrained.retarget(demo)
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +129,10 @@ def device_problem(problem, length=None):
 # ---- energy and diagnostics ----------------------------------------------------------------
 
 
-def test_energy_never_increases(retargeter, result):
+def test_energy_never_increases(unconstrained, unconstrained_result):
+    """Without constraints a kept step lowers E (with the default hard constraints it lowers the
+    merit E + psi, and E may rise where a constraint pushes)."""
+    retargeter, result = unconstrained, unconstrained_result
     d = result.diagnostics
     num_frames = result.qpos.shape[0]
     assert num_frames == 60
@@ -267,10 +282,12 @@ def test_solve_clips_equals_per_clip(retargeter, result, still_results):
     assert np.abs(qs[0, :30] - qs[1, :30]).max() > 0.1
 
 
-def test_device_solver_holds_binding_joint_limits(retargeter, result):
+def test_device_solver_holds_binding_joint_limits(unconstrained, unconstrained_result):
     """With limits narrowed to +-0.15 rad (the same compiled program: the KeypointModel is a
     traced argument), many joints end at a limit, and every device output is inside the
-    float32 limits exactly, with the energy still never increasing."""
+    float32 limits exactly, with the energy still never increasing (without the constraints,
+    whose merit is the energy)."""
+    retargeter, result = unconstrained, unconstrained_result
     km = retargeter.keypoints
     lower = np.maximum(np.asarray(km.lower), np.float32(-0.15)).astype(np.float32)
     upper = np.minimum(np.asarray(km.upper), np.float32(0.15)).astype(np.float32)
