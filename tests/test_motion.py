@@ -285,6 +285,40 @@ def test_ground():
         ground(m, ["L_Foot"])
 
 
+def test_ground_at_foot_heights():
+    """Each foot target f keeps at least its height h_f above the ground, the lowest meets it:
+    offset = min_t,f (z_tf - h_f); on a terrain, z is its signed distance."""
+    p = _positions(num_frames=5) + np.array([0.0, 0.0, 1.0])
+    m = MotionData(p, ("a", "b", "c"), 30.0)
+    heights = np.array([0.06, 0.01])
+    g, offset = ground(m, ["b", "c"], foot_heights=heights)
+    assert offset == pytest.approx(min(p[:, 1, 2].min() - 0.06, p[:, 2, 2].min() - 0.01))
+    clearance = g.positions[:, [1, 2], 2] - heights
+    assert clearance.min() == pytest.approx(0.0) and clearance.min(axis=0).max() > 1e-6
+    np.testing.assert_allclose(g.positions[..., 2], p[..., 2] - offset)
+
+
+def step_distance(points: np.ndarray) -> np.ndarray:
+    """Signed distance (N,) above the floor z = 0 with a 0.3 m step on it at x >= 0."""
+    x, z = points[:, 0], points[:, 2]
+    outside = np.hypot(np.maximum(-x, 0.0), np.maximum(z - 0.3, 0.0))
+    inside = -np.minimum(x, 0.3 - z)
+    return np.minimum(z, np.where((x >= 0.0) & (z <= 0.3), inside, outside))
+
+
+def test_ground_on_a_terrain_beside_an_edge():
+    """A foot target 2 cm in front of the step's riser, below its top: lifting it keeps that
+    distance until it clears the edge, so the shift is searched, not read off once."""
+    p = np.array([[[-2.0, 0.0, 1.0], [-0.02, 0.0, 0.25]], [[-2.0, 0.0, 1.0], [-0.5, 0.0, 0.4]]])
+    m = MotionData(p, ("a", "b"), 30.0)
+    g, offset = ground(m, ["b"], step_distance, [0.06])
+    assert step_distance(g.positions[:, 1]).min() == pytest.approx(0.06, abs=1e-6)
+    assert offset == pytest.approx(0.25 - (0.3 + np.sqrt(0.06**2 - 0.02**2)), abs=1e-6)
+    np.testing.assert_allclose(g.positions[..., 2], p[..., 2] - offset)
+    lowered, offset = ground(m, ["a"], step_distance, [0.06])  # over the floor: one step
+    assert offset == pytest.approx(1.0 - 0.06) and lowered.positions[:, 0, 2] == pytest.approx(0.06)
+
+
 def test_scale():
     m = _motion(root_translations=np.ones((4, 3)), human_height=1.7)
     s = scale(m, 0.5)
