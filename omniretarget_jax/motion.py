@@ -396,17 +396,19 @@ def ground(
     motion: MotionData, foot_names: Sequence[str], height_above=None, foot_heights=None
 ) -> tuple[MotionData, float]:
     """Shift the clip down by offset so that no named foot target f comes lower than its foot
-    height h_f above the ground, and the lowest one meets it:
+    height h_f above the ground, and the lowest one meets it: with s_tf = p_tf - h_f e_z the
+    sole point under target f (where the sole is when the foot stands flat),
 
-        min over frames t and feet f of (height(p_tf - offset e_z) - h_f) = 0,
+        min over frames t and feet f of height(s_tf - offset e_z) = 0,
 
     height being z (flat ground: offset = min (z_tf - h_f)) or height_above(points (N, 3)) ->
-    (N,), a terrain's signed distance. A foot target beside a terrain edge rises by less than
-    the shift, so on a terrain the offset is found by the steps offset += min(height(p - offset
-    e_z) - h_f) (GROUND_STEPS at most, until a step is below GROUND_TOLERANCE): the distance
-    is 1-Lipschitz and, for solids standing on a floor, non-decreasing in the shift, so the
-    steps approach the root from one side. foot_heights: (F,) h_f in metres, one per name
-    (default 0: the lowest foot target on the ground).
+    (N,), a terrain's signed distance. A sole point whose nearest terrain point is not straight
+    below it (beside a riser, inside a box) rises by less than the shift, so on a terrain the
+    offset is found by the steps offset += min height(s - offset e_z) (GROUND_STEPS at most,
+    until a step is below GROUND_TOLERANCE): the distance is 1-Lipschitz and, for solids
+    standing on a floor, non-decreasing in the shift, so the steps approach the root from one
+    side. foot_heights: (F,) h_f in metres, one per name (default 0: the lowest foot target on
+    the ground).
 
     Returns (shifted motion, offset), the offset being subtracted from every z of positions,
     root translations, object points and object translations.
@@ -414,15 +416,14 @@ def ground(
     indices = motion.indices_of(foot_names)
     if indices.size == 0:
         raise ValueError(f"{motion.source}: ground needs at least one foot target name")
-    feet = motion.positions[:, indices]  # (T, F, 3)
-    lift = 0.0 if foot_heights is None else np.asarray(foot_heights, dtype=np.float64)
+    soles = motion.positions[:, indices].copy()  # (T, F, 3)
+    soles[..., 2] -= 0.0 if foot_heights is None else np.asarray(foot_heights, dtype=np.float64)
     if height_above is None:
-        offset = float(np.min(feet[..., 2] - lift))
+        offset = float(np.min(soles[..., 2]))
     else:
         offset = 0.0
         for _ in range(GROUND_STEPS):
-            shifted = (feet - [0.0, 0.0, offset]).reshape(-1, 3)
-            step = float(np.min(height_above(shifted).reshape(feet.shape[:2]) - lift))
+            step = float(np.min(height_above((soles - [0.0, 0.0, offset]).reshape(-1, 3))))
             offset += step
             if abs(step) < GROUND_TOLERANCE:
                 break

@@ -7,19 +7,18 @@
 Grounding: the foot targets are the source targets of the robot's points on its feet, each
 with h_k, the height of its robot point above the ground when the robot stands on that foot at
 its default pose (robot.contact.foot_keypoint_heights: above its lowest sole probe; with the
-hard constraints, above its lowest collision-sphere bottom, plus the spheres' clearance). The clip
-is shifted vertically so that no foot target comes closer than h_k to the ground and the
-lowest one meets it (motion.ground): a robot standing on its feet then reaches the lowest foot
-target. PreparedClip.ground_offset is that shift, subtracted from every z; on flat ground it is
-min over frames and foot targets of (z - h_k).
+hard constraints, above its lowest collision-sphere bottom, plus the spheres' clearance). The
+clip is shifted vertically so that no sole point (h_k under a foot target) is below the ground
+and the lowest one is on it (motion.ground): a robot standing on its feet then reaches the
+lowest foot target. PreparedClip.ground_offset is that shift, subtracted from every z; on flat
+ground it is min over frames and foot targets of (z - h_k).
 
 On a terrain mesh the terrain is scaled by s too when terrain scaling is on (else it is taken
-as robot-sized already), the heights are signed distances to the terrain (the lowest foot
-target comes to h_k from it) and the scene points of the interaction mesh are terrain samples
-near each frame's keypoints instead of the flat-ground grid. A clip's object
-(MotionData.object_points, object_track) is resampled, scaled and grounded with the body; its
-points join every frame's interaction mesh as scene points, after the ground grid or the
-terrain samples.
+as robot-sized already), the sole points' heights are their signed distances to the terrain,
+and the scene points of the interaction mesh are terrain samples near each frame's keypoints
+instead of the flat-ground grid. A clip's object (MotionData.object_points, object_track) is
+resampled, scaled and grounded with the body; its points join every frame's interaction mesh
+as scene points, after the ground grid or the terrain samples.
 """
 
 from __future__ import annotations

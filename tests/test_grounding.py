@@ -77,11 +77,11 @@ def test_g1_ankle_heights_above_the_soles():
 
 
 def foot_clearance(prepared, heights, distance=None) -> np.ndarray:
-    """(T, F) height of each foot target above the ground (or the terrain distance) less h_f."""
+    """(T, F) height above the ground (or the terrain distance) of the sole point h_f under
+    each foot target."""
     motion = prepared.motion
-    feet = motion.positions[:, motion.indices_of(list(heights))]
-    above = feet[..., 2] if distance is None else distance(feet.reshape(-1, 3)).reshape(feet.shape[:2])
-    return above - np.array(list(heights.values()))
+    soles = motion.positions[:, motion.indices_of(list(heights))] - np.outer(list(heights.values()), [0, 0, 1])
+    return soles[..., 2] if distance is None else distance(soles.reshape(-1, 3)).reshape(soles.shape[:2])
 
 
 def test_prepared_lowest_foot_target_at_its_height():
@@ -94,8 +94,8 @@ def test_prepared_lowest_foot_target_at_its_height():
     shifted = scaled.positions[..., 2] - prepared.ground_offset
     np.testing.assert_allclose(prepared.motion.positions[..., 2], shifted)
 
-    # on a terrain scaled with the motion: the lowest foot target at h_f from it (its signed
-    # distance); the step is deep, so the clip walks onto it and ends there, standing
+    # on a terrain scaled with the motion: the lowest sole point on it (its signed distance 0);
+    # the step is deep, so the clip walks onto it and ends there, standing
     step = generate.step(height=0.2, depth=3.0, width=2.0, start=0.5)
     preparer = dataclasses.replace(rt.preparer(enable_terrain_scaling=True), terrain=step)
     on_step = preparer(on_terrain(motion, step))

@@ -287,7 +287,7 @@ def test_ground():
 
 def test_ground_at_foot_heights():
     """Each foot target f keeps at least its height h_f above the ground, the lowest meets it:
-    offset = min_t,f (z_tf - h_f); on a terrain, z is its signed distance."""
+    offset = min_t,f (z_tf - h_f)."""
     p = _positions(num_frames=5) + np.array([0.0, 0.0, 1.0])
     m = MotionData(p, ("a", "b", "c"), 30.0)
     heights = np.array([0.06, 0.01])
@@ -307,13 +307,14 @@ def step_distance(points: np.ndarray) -> np.ndarray:
 
 
 def test_ground_on_a_terrain_beside_an_edge():
-    """A foot target 2 cm in front of the step's riser, below its top: lifting it keeps that
-    distance until it clears the edge, so the shift is searched, not read off once."""
-    p = np.array([[[-2.0, 0.0, 1.0], [-0.02, 0.0, 0.25]], [[-2.0, 0.0, 1.0], [-0.5, 0.0, 0.4]]])
+    """The sole point 6 cm under foot target b lies inside the step, 2 cm behind its riser and
+    5 cm below its top: lifting it keeps its distance (to the riser) until it nears the top, so
+    the shift is searched, not read off once; it ends on the step's top."""
+    p = np.array([[[-2.0, 0.0, 1.0], [0.02, 0.0, 0.31]], [[-2.0, 0.0, 1.0], [-0.5, 0.0, 0.4]]])
     m = MotionData(p, ("a", "b"), 30.0)
     g, offset = ground(m, ["b"], step_distance, [0.06])
-    assert step_distance(g.positions[:, 1]).min() == pytest.approx(0.06, abs=1e-6)
-    assert offset == pytest.approx(0.25 - (0.3 + np.sqrt(0.06**2 - 0.02**2)), abs=1e-6)
+    assert offset == pytest.approx(-0.05, abs=1e-6)
+    assert step_distance(g.positions[:, 1] - [0.0, 0.0, 0.06]).min() == pytest.approx(0.0, abs=1e-6)
     np.testing.assert_allclose(g.positions[..., 2], p[..., 2] - offset)
     lowered, offset = ground(m, ["a"], step_distance, [0.06])  # over the floor: one step
     assert offset == pytest.approx(1.0 - 0.06) and lowered.positions[:, 0, 2] == pytest.approx(0.06)
