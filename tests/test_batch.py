@@ -17,6 +17,11 @@ from omniretarget_jax.export import remove_stale_temporaries
 from omniretarget_jax.metrics import QualityReport
 
 
+# The converter tests of files and processes (not of the solve) run without the contact
+# constraints, about 3x faster.
+UNCONSTRAINED = ["--penetration-resolver", "none"]
+
+
 @pytest.fixture(scope="module")
 def retargeter():
     return from_profile(load_robot_config())
@@ -156,7 +161,7 @@ def test_converter_in_worker_processes_writes_the_same_files(tmp_path, clips):
     from multiprocessing import forkserver
 
     write_folder(tmp_path / "in", clips[:3], corrupt=False)
-    flags = ["batch", "--input", str(tmp_path / "in"), "--format", "seed", "beyondmimic"]
+    flags = ["batch", "--input", str(tmp_path / "in"), "--format", "seed", "beyondmimic", *UNCONSTRAINED]
     assert main([*flags, "--output", str(tmp_path / "lead"), "--workers", "0"]) == 0
     assert main([*flags, "--output", str(tmp_path / "pool"), "--workers", "2", "--max-batch", "2"]) == 0
     assert getattr(forkserver._forkserver, "_forkserver_pid", None) is None
@@ -175,7 +180,7 @@ def test_killed_run_restarts_without_redoing_clips_or_partial_files(tmp_path, cl
     write_folder(tmp_path / "in", clips * 2, corrupt=False)
     out = tmp_path / "out"
     command = [sys.executable, "-m", "omniretarget_jax", "batch", "--input", str(tmp_path / "in"),
-               "--output", str(out), "--workers", "0", "--max-batch", "2"]
+               "--output", str(out), "--workers", "0", "--max-batch", "2", *UNCONSTRAINED]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     deadline = time.time() + 120
     while time.time() < deadline and not list(out.rglob("*_retargeted.json")):
@@ -198,7 +203,7 @@ def test_killed_run_restarts_without_redoing_clips_or_partial_files(tmp_path, cl
 def test_resuming_checks_every_selected_format(tmp_path, clips):
     write_folder(tmp_path / "in", clips[:2], corrupt=False)
     out = tmp_path / "out"
-    flags = ["batch", "--input", str(tmp_path / "in"), "--output", str(out), "--workers", "0"]
+    flags = ["batch", "--input", str(tmp_path / "in"), "--output", str(out), "--workers", "0", *UNCONSTRAINED]
     assert main(flags) == 0
     stem = out / "misc" / "clip0_retargeted"
     assert not dataset.is_complete(stem, ("seed", "csv"))
