@@ -43,7 +43,7 @@ from ..robot.collision import (
     SPHERE,
     _geom_solid,
     _hull_solid,
-    _rigid_root,
+    rigid_root,
     _surface_samples,
     _unit_sphere_points,
     collision_geom_ids,
@@ -267,5 +267,5 @@ def welded_group(model: mujoco.MjModel, body_name: str) -> list[int]:
     body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body_name)
     if body < 0:
         raise ValueError(f"robot body {body_name!r} is not in the model")
-    root = _rigid_root(model, body)
-    return [b for b in range(1, model.nbody) if _rigid_root(model, b) == root]
+    root = rigid_root(model, body)
+    return [b for b in range(1, model.nbody) if rigid_root(model, b) == root]

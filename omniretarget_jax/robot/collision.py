@@ -361,7 +361,7 @@ def sphere_world_centers(data: mujoco.MjData, spheres: RobotSpheres) -> np.ndarr
 # sole probes
 
 
-def _rigid_root(model: mujoco.MjModel, body: int) -> int:
+def rigid_root(model: mujoco.MjModel, body: int) -> int:
     """The body that a body is welded to: itself if it has a joint or hangs from the world."""
     while model.body_jntnum[body] == 0 and model.body_parentid[body] != 0:
         body = int(model.body_parentid[body])
@@ -404,8 +404,8 @@ def foot_sole_probes(
         body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
         if body < 0:
             raise ValueError(f"foot body {name!r} is not in the model")
-        root = _rigid_root(model, body)
-        geoms = [g for g in colliding if _rigid_root(model, int(model.geom_bodyid[g])) == root]
+        root = rigid_root(model, body)
+        geoms = [g for g in colliding if rigid_root(model, int(model.geom_bodyid[g])) == root]
         if not geoms:
             raise ValueError(f"foot body {name!r} has no collision geoms to find its sole from")
         world = np.concatenate([_extreme_points(model, data, g) for g in geoms])
@@ -430,7 +430,7 @@ def adjacent_body_pairs(model: mujoco.MjModel, joints: int = 1) -> set[tuple[int
     joints apart along the kinematic chain (1: parent and child; 2: also grandparent and
     grandchild, e.g. the G1's pelvis and hip-roll link, whose motor housings touch whenever the
     hip pitches)."""
-    root = [_rigid_root(model, b) if b else 0 for b in range(model.nbody)]
+    root = [rigid_root(model, b) if b else 0 for b in range(model.nbody)]
 
     def ancestors(group: int) -> list[int]:
         """The welded group itself, then its parent group, ..., `joints` groups up."""

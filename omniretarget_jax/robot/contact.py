@@ -12,7 +12,7 @@ import numpy as np
 
 from .collision import (
     RobotSpheres,
-    _rigid_root,
+    rigid_root,
     default_pose_data,
     foot_sole_probes,
     robot_spheres,
@@ -85,16 +85,16 @@ def foot_keypoint_heights(
     body_id = lambda name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)  # noqa: E731
     points = list(zip(mapping.target_names, map(body_id, mapping.body_names), mapping.offsets))
     sphere_bottoms = sphere_world_centers(data, contact.spheres)[:, 2] - np.asarray(contact.spheres.radii)
-    sphere_roots = np.array([_rigid_root(model, int(b)) for b in np.asarray(contact.spheres.body_ids)])
+    sphere_roots = np.array([rigid_root(model, int(b)) for b in np.asarray(contact.spheres.body_ids)])
     heights = {}
     for foot, _, probes in contact.probes:
         body = body_id(foot)
-        root = _rigid_root(model, body)
+        root = rigid_root(model, body)
         if sphere_clearance is None:
             floor = float(np.min(data.xpos[body, 2] + probes @ data.xmat[body].reshape(3, 3)[2]))
         else:
             floor = float(np.min(sphere_bottoms[sphere_roots == root])) - sphere_clearance
-        on_foot = [(t, b, o) for t, b, o in points if _rigid_root(model, b) == root]
+        on_foot = [(t, b, o) for t, b, o in points if rigid_root(model, b) == root]
         if not on_foot:
             raise ValueError(
                 f"no source target is mapped to foot body {foot!r} (or a body welded to it): "
