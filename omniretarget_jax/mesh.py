@@ -36,11 +36,19 @@ from scipy.spatial import Delaunay
 QHULL_OPTIONS = "QJ"
 
 
+# The six edges (vertex pairs) of a tetrahedron.
+TETRAHEDRON_EDGES = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
+
+
+def delaunay_simplices(vertices: np.ndarray) -> np.ndarray:
+    """The M Delaunay tetrahedra (M, 4) (vertex indices) of (V, 3) vertices."""
+    options = QHULL_OPTIONS if len(vertices) > 4 else None
+    return Delaunay(vertices, qhull_options=options).simplices
+
+
 def delaunay_edges(vertices: np.ndarray) -> np.ndarray:
     """Edges (6M, 2) of the M Delaunay tetrahedra of (V, 3) vertices; shared edges repeat."""
-    options = QHULL_OPTIONS if len(vertices) > 4 else None
-    simplices = Delaunay(vertices, qhull_options=options).simplices  # (M, 4)
-    return simplices[:, [0, 0, 0, 1, 1, 2, 1, 2, 3, 2, 3, 3]].reshape(-1, 2, 6).transpose(0, 2, 1).reshape(-1, 2)
+    return delaunay_simplices(vertices)[:, TETRAHEDRON_EDGES].reshape(-1, 2)
 
 
 def adjacency_matrix(num_vertices: int, edges: np.ndarray) -> np.ndarray:
@@ -65,9 +73,29 @@ def uniform_laplacian(num_vertices: int, edges: np.ndarray) -> np.ndarray:
 
 def energy_matrix(laplacian: np.ndarray, num_keypoints: int, vertex_weight) -> np.ndarray:
     """H = L_K^T W L_K (..., K, K) from Laplacians (..., V, V); L_K = the first K columns."""
-    l_k = laplacian[..., :, :num_keypoints]
-    weights = np.broadcast_to(np.asarray(vertex_weight, dtype=float), laplacian.shape[-1:])
-    return np.einsum("...vk,v,...vl->...kl", l_k, weights, l_k)
+    return _weighted_gram(laplacian[..., :, :num_keypoints], vertex_weight)
+
+
+def _weighted_gram(l_k: np.ndarray, vertex_weight) -> np.ndarray:
+    """L_K^T W L_K (..., K, K) of (..., V, K) L_K and weights w (V,) or a number."""
+    weights = np.broadcast_to(np.asarray(vertex_weight, dtype=float), l_k.shape[-2:-1])
+    return np.swapaxes(l_k * weights[:, None], -1, -2) @ l_k
+
+
+def energy_matrices(simplices: list[np.ndarray], num_vertices: int, num_keypoints: int, vertex_weight) -> np.ndarray:
+    """H (T, K, K) of T frames from their Delaunay tetrahedra (M_t, 4) over num_vertices
+    vertices: energy_matrix of their uniform Laplacians, of which only the first K columns
+    (and the vertex degrees) are formed, from one boolean adjacency (T, V, V)."""
+    v = num_vertices
+    frame = np.repeat(np.arange(len(simplices)) * (v * v), 6 * np.array([len(s) for s in simplices]))
+    edges = np.concatenate(simplices)[:, TETRAHEDRON_EDGES].reshape(-1, 2)  # (sum of 6 M_t, 2)
+    adjacency = np.zeros(len(simplices) * v * v, dtype=bool)  # flat (T, V, V)
+    adjacency[frame + edges[:, 0] * v + edges[:, 1]] = True
+    adjacency[frame + edges[:, 1] * v + edges[:, 0]] = True
+    adjacency = adjacency.reshape(len(simplices), v, v)
+    degree = adjacency.sum(axis=-1, keepdims=True)  # (T, V, 1)
+    l_k = np.eye(v, num_keypoints) - adjacency[..., :num_keypoints] / np.maximum(degree, 1)
+    return _weighted_gram(np.where(degree > 0, l_k, 0.0), vertex_weight)
 
 
 def laplacian_energy_matrix(
@@ -97,6 +125,47 @@ def ground_grid(keypoints: np.ndarray, size: int, margin: float, height: float =
     return np.concatenate([grid, np.full(grid.shape[:-1] + (1,), height)], axis=-1)
 
 
+def mesh_vertices(
+    keypoints: np.ndarray,
+    grid_size: int,
+    grid_margin: float,
+    topology_interval: int = 1,
+    scene_points: np.ndarray | None = None,
+    object_points: np.ndarray | None = None,
+) -> np.ndarray:
+    """The interaction-mesh vertices (T', V, 3) of every topology_interval-th frame of
+    keypoints (T, K, 3): the keypoints, then the scene points, then the object points (see
+    clip_laplacian_sqrt)."""
+    if topology_interval < 1:
+        raise ValueError(f"topology_interval must be >= 1, got {topology_interval}")
+    sampled = keypoints[::topology_interval]  # (T', K, 3)
+    if scene_points is None:
+        scene = [ground_grid(sampled, grid_size, grid_margin)]
+    else:
+        if np.shape(scene_points)[:1] != np.shape(keypoints)[:1] or np.shape(scene_points)[-1:] != (3,):
+            raise ValueError(
+                f"scene_points must have shape ({len(keypoints)}, S, 3), got {np.shape(scene_points)}"
+            )
+        scene = [np.asarray(scene_points, dtype=float)[::topology_interval]]
+    if object_points is not None:
+        if np.shape(object_points)[:1] != np.shape(keypoints)[:1] or np.shape(object_points)[-1:] != (3,):
+            raise ValueError(
+                f"object_points must have shape ({len(keypoints)}, N, 3), got {np.shape(object_points)}"
+            )
+        scene.append(np.asarray(object_points, dtype=float)[::topology_interval])
+    return np.concatenate([sampled, *scene], axis=1)
+
+
+def frame_simplices(vertices: np.ndarray, workers: int | None = None) -> list[np.ndarray]:
+    """delaunay_simplices of every frame of vertices (T', V, 3), in `workers` threads (Qhull
+    releases the GIL; default: one per core)."""
+    workers = workers or os.cpu_count() or 1
+    if workers == 1 or len(vertices) < 8:
+        return [delaunay_simplices(frame) for frame in vertices]
+    with ThreadPoolExecutor(workers) as pool:
+        return list(pool.map(delaunay_simplices, vertices))
+
+
 def clip_laplacian_sqrt(
     keypoints: np.ndarray,
     vertex_weight: float,
@@ -119,40 +188,12 @@ def clip_laplacian_sqrt(
 
     With uniform weights C depends only on the mesh topology, so topology_interval = n
     tetrahedralises every n-th frame and keeps its C for the n - 1 frames after it (1: every
-    frame, as the reference). The Delaunay calls run in threads (Qhull releases the GIL); the
+    frame, as the reference). The Delaunay calls run in threads (frame_simplices); the
     Laplacians, H and C of all frames are then computed at once.
     """
-    if topology_interval < 1:
-        raise ValueError(f"topology_interval must be >= 1, got {topology_interval}")
-    sampled = keypoints[::topology_interval]  # (T', K, 3)
-    if scene_points is None:
-        scene = [ground_grid(sampled, grid_size, grid_margin)]
-    else:
-        if np.shape(scene_points)[:1] != np.shape(keypoints)[:1] or np.shape(scene_points)[-1:] != (3,):
-            raise ValueError(
-                f"scene_points must have shape ({len(keypoints)}, S, 3), got {np.shape(scene_points)}"
-            )
-        scene = [np.asarray(scene_points, dtype=float)[::topology_interval]]
-    if object_points is not None:
-        if np.shape(object_points)[:1] != np.shape(keypoints)[:1] or np.shape(object_points)[-1:] != (3,):
-            raise ValueError(
-                f"object_points must have shape ({len(keypoints)}, N, 3), got {np.shape(object_points)}"
-            )
-        scene.append(np.asarray(object_points, dtype=float)[::topology_interval])
-    vertices = np.concatenate([sampled, *scene], axis=1)
-    workers = workers or os.cpu_count() or 1
-    if workers == 1 or len(vertices) < 8:
-        edges = [delaunay_edges(frame) for frame in vertices]
-    else:
-        with ThreadPoolExecutor(workers) as pool:
-            edges = list(pool.map(delaunay_edges, vertices))
-    num_vertices = vertices.shape[1]
-    adjacency = np.zeros((len(vertices), num_vertices, num_vertices))
-    frame = np.concatenate([np.full(len(e), t) for t, e in enumerate(edges)])
-    pairs = np.concatenate(edges)
-    adjacency[frame, pairs[:, 0], pairs[:, 1]] = 1.0
-    adjacency[frame, pairs[:, 1], pairs[:, 0]] = 1.0
-    h = energy_matrix(laplacian_from_adjacency(adjacency), keypoints.shape[1], vertex_weight)
+    vertices = mesh_vertices(keypoints, grid_size, grid_margin, topology_interval, scene_points, object_points)
+    simplices = frame_simplices(vertices, workers)
+    h = energy_matrices(simplices, vertices.shape[1], keypoints.shape[1], vertex_weight)
     return np.repeat(matrix_sqrt(h), topology_interval, axis=0)[: len(keypoints)]
 
 
