@@ -109,6 +109,23 @@ def test_energy_matrix_against_direct_laplacian_energy(per_vertex_weights):
     np.testing.assert_allclose(mesh.laplacian_energy(c, robot, keypoints), direct, rtol=1e-9)
 
 
+
+def test_energy_matrices_of_a_clip_equal_each_frame_s_energy_matrix():
+    """The batched H (one boolean adjacency for all frames) is energy_matrix of each frame's
+    uniform Laplacian, for frames of different tetrahedron counts and a vertex in no
+    tetrahedron (a zero Laplacian row)."""
+    rng = np.random.default_rng(8)
+    frames = [rng.normal(size=(20, 3)) for _ in range(3)]
+    simplices = [mesh.delaunay_simplices(v) for v in frames]
+    simplices.append(np.array([[0, 1, 2, 3], [1, 2, 3, 5]]))  # vertex 4 and 6..19 in none
+    weights = rng.uniform(0.5, 20.0, 20)
+    h = mesh.energy_matrices(simplices, 20, 7, weights)
+    assert h.shape == (4, 7, 7)
+    for t, s in enumerate(simplices):
+        edges = s[:, mesh.TETRAHEDRON_EDGES].reshape(-1, 2)
+        expected = mesh.energy_matrix(mesh.uniform_laplacian(20, edges), 7, weights)
+        np.testing.assert_allclose(h[t], expected, rtol=1e-13, atol=1e-13)
+
 def test_matrix_sqrt():
     rng = np.random.default_rng(3)
     # A batch of PSD matrices, one rank deficient (eigh can return tiny negative eigenvalues).
