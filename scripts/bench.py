@@ -7,6 +7,8 @@
                                   [--resolver R] [--sweep-resolvers none,hard_constraint]
     python scripts/bench.py quality [--output benchmarks/quality_cpu.json] [--repeats 5]
     python scripts/bench.py objects [--output benchmarks/objects_cpu.json] [--repeats 3]
+    python scripts/bench.py prep [--output benchmarks/prep_cpu.json] [--clips 16] [--repeats 3]
+                                 [--topology-interval N] [--grid N]
 
 core measures the one-clip retargeter on the demo clip, in one run:
 - compile time: the first retarget() with an empty compilation cache (a fresh temporary one);
@@ -53,6 +55,14 @@ collision geometry in the box, exact libigl distances; hand contact preservation
 error), the terrain and self-penetration figures, the tracking error, and the seconds of
 retarget() after compilation (median of --repeats) and of the first call (compilation, with an
 empty temporary compilation cache).
+
+prep measures the host work per clip of the batch converter on one core (numpy single-threaded,
+mesh_threads=1, time.process_time()), in microseconds per frame, on --clips bench clips of
+--frames frames (the batch benchmark's clips, .npy files read by the smplx source): Preparer(job)
+whole and stage by stage (load, resample, height estimate, scale, ground, mesh vertices,
+Delaunay, adjacency / Laplacian / H, eigh square root, base orientation, stance), then, on the
+solved clips, the converter's finishing step (cli/batch.py ClipWriter: seed npz, quality report,
+JSON sidecar) whole and stage by stage.
 """
 
 from __future__ import annotations
@@ -478,9 +488,145 @@ def objects(args) -> dict:
     }
 
 
+def prep_stages(preparer, job) -> dict:
+    """{stage: process_time seconds} of preparer(job) (prepare.prepare_clip on flat ground, no
+    object), its steps run here one by one as prepare_clip runs them."""
+    import numpy as np
+
+    from omniretarget_jax import mesh
+    from omniretarget_jax.motion import as_motion_data, estimate_source_height, ground, resample, scale
+    from omniretarget_jax.prepare import (
+        DEFAULT_BASE_ORIENTATION, DEFAULT_HEIGHT_ESTIMATION, base_orientation_targets, stance_flags, yaw_only,
+    )
+
+    config = preparer.config
+    height = {**DEFAULT_HEIGHT_ESTIMATION, **(preparer.height_estimation or {})}
+    base = {**DEFAULT_BASE_ORIENTATION, **(preparer.base_orientation or {})}
+    seconds = {}
+    clock = [time.process_time()]
+
+    def lap(stage):
+        now = time.process_time()
+        seconds[stage] = now - clock[0]
+        clock[0] = now
+
+    motion = as_motion_data(job, target_names=preparer.source_target_names)
+    lap("load (.npy, MotionData)")
+    motion = resample(motion, config.framerate)
+    lap("resample")
+    source_height = estimate_source_height(motion, height["head"], height["feet"], height["head_top_offset"])
+    lap("height estimate")
+    motion = scale(motion, preparer.robot_height / source_height)
+    lap("scale")
+    feet = list(preparer.foot_keypoint_heights)
+    motion, _ = ground(motion, feet, foot_heights=list(preparer.foot_keypoint_heights.values()))
+    keypoints = motion.positions[:, [motion.index_of(n) for n in preparer.mapping.target_names]]
+    lap("ground, keypoints")
+    vertices = mesh.mesh_vertices(keypoints, config.ground_grid_size, config.ground_grid_margin, config.topology_interval)
+    lap("ground grid (mesh vertices)")
+    simplices = mesh.frame_simplices(vertices, workers=1)
+    lap("Delaunay")
+    h = mesh.energy_matrices(simplices, vertices.shape[1], keypoints.shape[1], config.laplacian_weight)
+    lap("adjacency, Laplacian, H")
+    np.repeat(mesh.matrix_sqrt(h), config.topology_interval, axis=0)[: len(keypoints)].astype(np.float32)
+    lap("eigh sqrt C (float32)")
+    quats = base_orientation_targets(motion.positions, *(motion.index_of(base[k]) for k in ("pelvis", "left_hip", "right_hip", "spine")))
+    np.concatenate([motion.positions[0, motion.index_of(base["pelvis"])], yaw_only(quats[0]), preparer.neutral_joints])
+    lap("base orientation, q_init")
+    stance_flags(motion, list(height["feet"]), config.stance_speed)
+    lap("stance")
+    return seconds
+
+
+def prep(args) -> dict:
+    """Per-stage CPU cost of host preparation and finishing, one core (module docstring)."""
+    for variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[variable] = "1"  # one core, as in a batch worker (before numpy is imported)
+    import dataclasses
+
+    import numpy as np
+
+    with tempfile.TemporaryDirectory() as work:
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = f"{work}/cache"
+        from omniretarget_jax import from_profile, load_robot_config
+        from omniretarget_jax.cli.batch import ClipWriter
+        from omniretarget_jax.data_sources import create_data_source
+        from omniretarget_jax.export import write_atomic_text, write_outputs
+        from omniretarget_jax.metrics import evaluator_from_profile
+        from omniretarget_jax import dataset
+
+        profile = load_robot_config()
+        settings = {"topology_interval": args.topology_interval, "ground_grid_size": args.grid}
+        profile["retargeting"] = {**profile["retargeting"], **{k: v for k, v in settings.items() if v is not None}}
+        retargeter = from_profile(profile)
+        evaluator = evaluator_from_profile(retargeter, profile)
+        inputs = Path(work) / "clips"
+        inputs.mkdir()
+        files = []
+        for i, clip in enumerate(bench_clips(args.clips, args.frames)):
+            files.append(inputs / f"clip{i:05d}.npy")
+            np.save(files[-1], clip)
+        jobs = [create_data_source("smplx", path, {}) for path in files]  # as the converter reads them
+        preparer = dataclasses.replace(retargeter.preparer(), mesh_threads=1)
+        preparer(jobs[0])  # imports, first calls
+
+        frames = args.clips * args.frames
+        total, stages = 0.0, {}
+        for _ in range(args.repeats):
+            started = time.process_time()
+            for job in jobs:
+                preparer(job)
+            total += time.process_time() - started
+            for job in jobs:
+                for stage, s in prep_stages(preparer, job).items():
+                    stages[stage] = stages.get(stage, 0.0) + s
+        per_frame = lambda s: round(1e6 * s / (frames * args.repeats), 2)  # noqa: E731
+        prep_table = {stage: per_frame(s) for stage, s in stages.items()}
+        prep_table["sum of the stages"] = per_frame(sum(stages.values()))
+        prep_table["Preparer(job), whole"] = per_frame(total)
+        print(json.dumps(prep_table, indent=2), flush=True)
+
+        results = retargeter.retarget_batch(jobs)  # the solve, not timed
+        writer = ClipWriter(Path(work) / "out", [Path(p.name) for p in files], profile, None, retargeter=retargeter, evaluator=evaluator)
+        finish, whole = {"metrics (Evaluator.evaluate)": 0.0, "npz write": 0.0, "JSON sidecar": 0.0}, 0.0
+        for repeat in range(args.repeats):
+            output = Path(work) / f"out{repeat}"  # new files every time, as the converter writes
+            for index, result in enumerate(results):
+                stem = dataset.output_stem(output, Path(files[index].name))
+                started = time.process_time()
+                write_outputs(stem, ("seed",), evaluator.model, result.qpos, result.framerate)
+                npz = time.process_time()
+                report = evaluator.evaluate(result, writer.solved_terrain(result.prepared), clip=str(files[index]))
+                metrics = time.process_time()
+                write_atomic_text(dataset.sidecar_path(stem), report.to_json(per_frame=False))
+                ended = time.process_time()
+                finish["npz write"] += npz - started
+                finish["metrics (Evaluator.evaluate)"] += metrics - npz
+                finish["JSON sidecar"] += ended - metrics
+            writer.output = Path(work) / f"writer{repeat}"
+            started = time.process_time()
+            for index, result in enumerate(results):
+                writer(index, result)
+            whole += time.process_time() - started
+        finish_table = {stage: per_frame(s) for stage, s in finish.items()}
+        finish_table["sum of the stages"] = per_frame(sum(finish.values()))
+        finish_table["ClipWriter(index, result), whole"] = per_frame(whole)
+        print(json.dumps(finish_table, indent=2), flush=True)
+
+    return {
+        "machine": machine(),
+        "clips": f"{args.clips} clips x {args.frames} frames at 30 frames/s (bench_clips, .npy read by the smplx source), G1, flat ground",
+        "settings": {k: getattr(retargeter.config, k) for k in settings},
+        "timing": f"time.process_time() in one process, numpy single-threaded, mesh_threads=1; {args.repeats} repeats",
+        "host_prepare_us_per_frame": prep_table,
+        "finishing_us_per_frame (seed npz + quality sidecar)": finish_table,
+        "prepare_plus_finishing_us_per_frame": round(prep_table["Preparer(job), whole"] + finish_table["ClipWriter(index, result), whole"], 2),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("mode", choices=["core", "batch", "terrain", "quality", "objects"])
+    parser.add_argument("mode", choices=["core", "batch", "terrain", "quality", "objects", "prep"])
     parser.add_argument("--output", type=Path, default=None)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--clips", type=int, default=64)
@@ -495,7 +641,7 @@ def main() -> None:
         help="more penetration resolvers for the device-solve sweep",
     )
     args = parser.parse_args()
-    modes = {"core": core, "batch": batch, "terrain": terrain, "quality": quality, "objects": objects}
+    modes = {"core": core, "batch": batch, "terrain": terrain, "quality": quality, "objects": objects, "prep": prep}
     figures = modes[args.mode](args)
     import jax
 
