@@ -89,28 +89,40 @@ def frame_energy(points, q, q_prev, targets, laplacian_sqrt, base_quat_target, p
     return laplacian + smoothness * smooth + params.orientation * orientation + prior
 
 
-def lifted_out(km: KeypointModel, scene: Scene, q: jax.Array, steps: int = 3) -> jax.Array:
-    """q (nq,) with the base raised until no collision sphere is below the scene: z += the
-    deepest sphere's depth, a few fixed-point steps (one is exact on flat ground and flat
-    tops). A first-frame guess inside a terrain (the source standing on a box, the robot's
-    straight legs reaching into it) would otherwise start the solve where the distance's
-    gradient points sideways out of the box, and the first frame could settle inside it."""
+LIFT_STEPS = 3
+
+
+def lifted_start(km: KeypointModel, scene: Scene, q: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """q (nq,) with the base raised until no collision sphere is below the scene, and all
+    tracked points (N, 3) there: z += the deepest sphere's depth, LIFT_STEPS fixed-point steps
+    (one is exact on flat ground and flat tops). A first-frame guess inside a terrain (the
+    source standing on a box, the robot's straight legs reaching into it) would otherwise start
+    the solve where the distance's gradient points sideways out of the box, and the first frame
+    could settle inside it.
+
+    One loop of LIFT_STEPS + 1 kinematics evaluations (the last at the lifted q, without a
+    lift): the forward kinematics is the largest part of the compiled program, so it appears in
+    it once here, not once per step."""
     if km.num_spheres == 0:
-        return q
+        return q, point_kinematics(km, q).points
     k = km.num_keypoints
-    for _ in range(steps):
+
+    def lift(i, carry):
+        q, _ = carry
         points = point_kinematics(km, q).points
         distance, _ = constraints.scene_distance(scene, points[k : k + km.num_spheres])
-        q = q.at[2].add(jnp.maximum(0.0, -jnp.min(distance - km.sphere_radii)))
-    return q
+        depth = jnp.maximum(0.0, -jnp.min(distance - km.sphere_radii))
+        return q.at[2].add(jnp.where(i < LIFT_STEPS, depth, 0.0)), points
+
+    points = jnp.zeros(km.offsets.shape, q.dtype)
+    return jax.lax.fori_loop(0, LIFT_STEPS + 1, lift, (q, points))
 
 
 def initial_state(km: KeypointModel, scene: Scene, q: jax.Array, object_pose: ObjectPose | None = None) -> FrameState:
-    """The state before the first frame: q lifted out of the scene (lifted_out), its sole
+    """The state before the first frame: q lifted out of the scene (lifted_start), its sole
     probes, zero multipliers, the candidates at q (object_pose: the moving object's pose at the
     first frame, with scene.object_grid)."""
-    q = lifted_out(km, scene, q)
-    points = point_kinematics(km, q).points
+    q, points = lifted_start(km, scene, q)
     k, s = km.num_keypoints, km.num_spheres
     probes, centres = points[k + s :, :2], points[k : k + s]
     multipliers = jnp.zeros(constraints.num_constraints(km, scene), q.dtype)
