@@ -9,6 +9,7 @@
     python scripts/bench.py objects [--output benchmarks/objects_cpu.json] [--repeats 3]
     python scripts/bench.py prep [--output benchmarks/prep_cpu.json] [--clips 16] [--repeats 3]
                                  [--topology-interval N] [--grid N]
+    python scripts/bench.py topology [--output benchmarks/topology_cpu.json] [--clips 8] [--grid N]
 
 core measures the one-clip retargeter on the demo clip, in one run:
 - compile time: the first retarget() with an empty compilation cache (a fresh temporary one);
@@ -63,6 +64,17 @@ whole and stage by stage (load, resample, height estimate, scale, ground, mesh v
 Delaunay, adjacency / Laplacian / H, eigh square root, base orientation, stance), then, on the
 solved clips, the converter's finishing step (cli/batch.py ClipWriter: seed npz, quality report,
 JSON sidecar) whole and stage by stage.
+
+topology measures how often the interaction mesh's topology could be reused, on --clips bench
+clips of --frames frames prepared as the converter prepares them (flat ground): for frames n
+apart (n = 1, 2, 4, 8), the fraction of frame pairs whose Delaunay tetrahedra (sets of sorted
+vertex 4-tuples; also with the vertices moved by a fixed joggle, 1e-4 of the frame's extent,
+under which the Delaunay tetrahedralisation is unique: the ground grid's cospherical ties broken
+the same way in every frame), whose graphs (edge sets: what the uniform Laplacian, H and C depend on) and
+whose tetrahedra with a keypoint are the same; and the CPU cost of the Delaunay calls (one core,
+time.process_time()) per frame at topology_interval 1 and 4, with the cost at interval 1 if
+every frame whose tetrahedra equal the previous frame's were skipped for free (the most that
+reusing an unchanged topology can save).
 """
 
 from __future__ import annotations
@@ -624,9 +636,80 @@ def prep(args) -> dict:
     }
 
 
+def topology(args) -> dict:
+    """Topology reuse fractions and Delaunay costs (see the module docstring)."""
+    import dataclasses
+
+    import numpy as np
+
+    from omniretarget_jax import from_profile, load_robot_config, mesh
+
+    profile = load_robot_config()
+    if args.grid is not None:
+        profile["retargeting"] = {**profile["retargeting"], "ground_grid_size": args.grid}
+    retargeter = from_profile(profile)
+    config = retargeter.config
+    preparer = dataclasses.replace(retargeter.preparer(), mesh_threads=1)
+    keypoints = [preparer(clip).problem.targets for clip in bench_clips(args.clips, args.frames)]
+    num_keypoints = keypoints[0].shape[1]
+    frames = [mesh.mesh_vertices(k, config.ground_grid_size, config.ground_grid_margin) for k in keypoints]
+
+    seconds = {1: 0.0, 4: 0.0}
+    for interval in seconds:
+        started = time.process_time()
+        for vertices in frames:
+            mesh.frame_simplices(vertices[::interval], workers=1)
+        seconds[interval] = time.process_time() - started
+    def tetrahedra_sets(vertices):
+        return [{tuple(t) for t in np.sort(s, axis=1)} for s in mesh.frame_simplices(vertices, workers=1)]
+
+    def joggled(vertices):
+        """vertices (T, V, 3) + 1e-4 x each frame's extent x one fixed uniform(-1, 1) offset per vertex."""
+        offsets = np.random.default_rng(0).uniform(-1.0, 1.0, vertices.shape[1:])
+        return vertices + 1e-4 * np.ptp(vertices, axis=1).max(axis=-1)[:, None, None] * offsets
+
+    tetrahedra = [tetrahedra_sets(v) for v in frames]
+    tetrahedra_joggled = [tetrahedra_sets(joggled(v)) for v in frames]
+
+    def edges(tets):
+        return {tuple(e) for t in tets for e in np.array(t)[mesh.TETRAHEDRON_EDGES]}
+
+    def with_keypoint(tets):
+        return {t for t in tets if t[0] < num_keypoints}
+
+    def fraction(same_pair, pairs):
+        return round(float(np.mean([same_pair(a, b) for a, b in pairs])), 3)
+
+    same = {}
+    for lag in (1, 2, 4, 8):
+        pairs = [(a, b) for clip in tetrahedra for a, b in zip(clip[:-lag], clip[lag:])]
+        pairs_joggled = [(a, b) for clip in tetrahedra_joggled for a, b in zip(clip[:-lag], clip[lag:])]
+        same[f"{lag} frame(s) apart"] = {
+            "tetrahedra": fraction(lambda a, b: a == b, pairs),
+            "tetrahedra, fixed joggle (unique Delaunay)": fraction(lambda a, b: a == b, pairs_joggled),
+            "graph (edges)": fraction(lambda a, b: edges(a) == edges(b), pairs),
+            "tetrahedra with a keypoint": fraction(lambda a, b: with_keypoint(a) == with_keypoint(b), pairs),
+        }
+    total = sum(len(k) for k in keypoints)
+    unchanged = same["1 frame(s) apart"]["tetrahedra"]
+    per_frame = lambda s: round(1e6 * s / total, 1)  # noqa: E731
+    return {
+        "machine": machine(),
+        "clips": f"{args.clips} clips x {args.frames} frames at 30 frames/s (bench_clips), G1, flat ground, "
+        f"{num_keypoints} keypoints + {config.ground_grid_size}x{config.ground_grid_size} ground grid",
+        "timing": "time.process_time() in one process, numpy single-threaded, one thread",
+        "fraction of frame pairs with the same": same,
+        "delaunay_us_per_frame": {
+            "topology_interval 1": per_frame(seconds[1]),
+            "topology_interval 4": per_frame(seconds[4]),
+            "topology_interval 1, unchanged frames skipped for free": per_frame((1.0 - unchanged) * seconds[1]),
+        },
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("mode", choices=["core", "batch", "terrain", "quality", "objects", "prep"])
+    parser.add_argument("mode", choices=["core", "batch", "terrain", "quality", "objects", "prep", "topology"])
     parser.add_argument("--output", type=Path, default=None)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--clips", type=int, default=64)
@@ -641,7 +724,7 @@ def main() -> None:
         help="more penetration resolvers for the device-solve sweep",
     )
     args = parser.parse_args()
-    modes = {"core": core, "batch": batch, "terrain": terrain, "quality": quality, "objects": objects, "prep": prep}
+    modes = {"core": core, "batch": batch, "terrain": terrain, "quality": quality, "objects": objects, "prep": prep, "topology": topology}
     figures = modes[args.mode](args)
     import jax
 
