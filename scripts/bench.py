@@ -7,6 +7,7 @@
                                   [--resolver R] [--sweep-resolvers none,hard_constraint]
     python scripts/bench.py quality [--output benchmarks/quality_cpu.json] [--repeats 5]
     python scripts/bench.py objects [--output benchmarks/objects_cpu.json] [--repeats 3]
+    python scripts/bench.py lead    --clips 32 [--output benchmarks/lead_cpu.json] [--frames 300]
 
 core measures the one-clip retargeter on the demo clip, in one run:
 - compile time: the first retarget() with an empty compilation cache (a fresh temporary one);
@@ -53,11 +54,30 @@ collision geometry in the box, exact libigl distances; hand contact preservation
 error), the terrain and self-penetration figures, the tracking error, and the seconds of
 retarget() after compilation (median of --repeats) and of the first call (compilation, with an
 empty temporary compilation cache).
+
+lead measures the converter's lead process (batch.run_batch with worker processes), the CPU
+milliseconds it spends per clip in each stage of its per-clip path (time.process_time of this
+process: every thread of the lead, none of the workers'), on --clips bench clips of --frames
+frames solved as one batch (the CPU default, 32), G1, the default profile:
+- receive: a prepared clip arriving from a worker process (a real one-worker pool: the
+  executor's result thread, the pipe, the unpickling), and of that the unpickling alone;
+- stack: padding, stacking and putting a batch on the device (per clip);
+- device_get: the solved batch back on the host (per clip);
+- result_from: the RetargetResult of a clip;
+- hand over: a solved clip sent to a worker's finishing step (ClipWriter; a real pool), and of
+  that the pickling of its arguments alone;
+- poll: one turn of run_batch's event loop waiting on 2 x 15 pending futures (wait with a 5 ms
+  timeout), and solved() of a launched batch; per clip at 100k frames/s: two wake-ups per clip
+  (prepared, finished) and the 5 ms timeouts;
+and, once per run, the lead's set-up (from_profile, the Evaluator) and a clip prepared by the
+lead itself (as it does while the workers start). On the CPU backend the device is this
+process: device_get and the transfer in stack are host copies here.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -165,8 +185,6 @@ def bench_clips(count: int, frames: int, seed: int = 0) -> list:
 
 def batch(args) -> dict:
     """The dataset-converter figures (see the module docstring)."""
-    import dataclasses
-
     import numpy as np
 
     frames = args.clips * args.frames
@@ -478,9 +496,136 @@ def objects(args) -> dict:
     }
 
 
+def cpu_ms(function, count: int = 1) -> float:
+    """CPU milliseconds of this process (all its threads) per call, over count calls."""
+    started = time.process_time()
+    for _ in range(count):
+        function()
+    return (time.process_time() - started) / count * 1e3
+
+
+def steady_cpu_ms(function, repeats: int = 5) -> float:
+    """Median CPU milliseconds of `repeats` calls after one untimed call."""
+    function()
+    return statistics.median(cpu_ms(function) for _ in range(repeats))
+
+
+def lead(args) -> dict:
+    """The lead process's CPU per clip by stage (see the module docstring)."""
+    import pickle
+    from concurrent.futures import FIRST_COMPLETED, Future, wait
+
+    with tempfile.TemporaryDirectory() as work:
+        import jax
+        import numpy as np
+
+        from omniretarget_jax import from_profile, load_robot_config
+        from omniretarget_jax import batch as engine
+        from omniretarget_jax.cli.batch import ClipWriter
+        from omniretarget_jax.data_sources import create_data_source
+        from omniretarget_jax.metrics import evaluator_from_profile
+        from omniretarget_jax.solve.buckets import bucket_length, pad_problem, stack_problems, to_device
+        from omniretarget_jax.solve.programs import model_digest
+
+        profile = load_robot_config()
+        started = time.process_time()
+        retargeter = from_profile(profile)
+        setup_retargeter = time.process_time() - started
+        started = time.process_time()
+        evaluator = evaluator_from_profile(retargeter, profile)
+        setup_evaluator = time.process_time() - started
+
+        inputs = Path(work) / "clips"
+        inputs.mkdir()
+        names = [Path(f"clip{i:05d}.npy") for i in range(args.clips)]
+        for name, clip in zip(names, bench_clips(args.clips, args.frames)):
+            np.save(inputs / name, clip)
+        jobs = [create_data_source("smplx", inputs / name, {}) for name in names]
+        preparer = dataclasses.replace(retargeter.preparer(), mesh_threads=1)
+        lead_prepare = cpu_ms(lambda: preparer(jobs[0]), 3)
+        writer = ClipWriter(Path(work) / "out", names, profile, None, ("seed",), 50, 30.0, retargeter, evaluator)
+
+        with engine.host_worker_pool(1, preparer, writer, [ClipWriter.__module__]) as pool:
+            pool.submit(engine._prepare_in_worker, jobs[0]).result()  # the worker is up
+            futures = [pool.submit(engine._prepare_in_worker, job) for job in jobs]
+            receive = time.process_time()
+            prepared = [future.result() for future in futures]
+            receive = (time.process_time() - receive) / len(jobs) * 1e3
+            unpickle = statistics.median(steady_cpu_ms(lambda: pickle.loads(data), 3) for data in map(pickle.dumps, prepared))
+
+            length = bucket_length(max(p.problem.num_frames for p in prepared))
+            solver = engine.BatchSolver(retargeter.keypoints, retargeter.params, retargeter.scene, lambda: model_digest(retargeter.model))
+            batch = len(prepared)
+            padded = [pad_problem(p.problem, length) for p in prepared]
+            stages = {
+                "pad": steady_cpu_ms(lambda: [pad_problem(p.problem, length) for p in prepared]) / batch,
+                "stack + to_device": steady_cpu_ms(lambda: jax.block_until_ready(to_device(stack_problems(padded)))) / batch,
+            }
+            outputs = jax.block_until_ready(solver.launch(prepared, length, batch))
+            stages["device_get"] = steady_cpu_ms(lambda: jax.device_get(outputs)) / batch
+            qpos, diagnostics = jax.device_get(outputs)
+
+            def result_from():
+                results = []
+                for row, clip in enumerate(prepared):
+                    frames = clip.problem.num_frames
+                    rows = {k: v[row, :frames] for k, v in diagnostics.items()}
+                    results.append(retargeter.result_from(qpos[row, :frames], rows, clip))
+                return results
+
+            stages["result_from"] = steady_cpu_ms(result_from) / batch
+            results = result_from()
+            stages["pickle finishing arguments"] = statistics.median(
+                steady_cpu_ms(lambda: pickle.dumps((i, r)), 3) for i, r in enumerate(results)
+            )
+            pool.submit(engine._finish_in_worker, 0, results[0]).result()  # the writer is set up
+            hand_over = time.process_time()
+            done = [pool.submit(engine._finish_in_worker, i, r) for i, r in enumerate(results)]
+            [future.result() for future in done]
+            hand_over = (time.process_time() - hand_over) / batch * 1e3
+
+        pending = [Future() for _ in range(30)]
+        poll = cpu_ms(lambda: wait(pending, timeout=0.005, return_when=FIRST_COMPLETED), 200)
+        leaves = jax.tree.leaves(outputs)
+        solved = cpu_ms(lambda: all(leaf.is_ready() for leaf in leaves), 1000)
+        clip_rate = 100_000 / args.frames
+        poll_per_clip = (poll + solved) * (2 + 200 / clip_rate)
+
+    per_clip = {
+        "receive a prepared clip from a worker (pool, pipe, unpickling)": receive,
+        "  of which unpickling the PreparedClip": unpickle,
+        "pad (per clip of the batch)": stages["pad"],
+        "stack + to_device (per clip of the batch)": stages["stack + to_device"],
+        "device_get (per clip of the batch)": stages["device_get"],
+        "result_from": stages["result_from"],
+        "hand over to a finishing worker (pool, pickling, pipe)": hand_over,
+        "  of which pickling the finishing arguments": stages["pickle finishing arguments"],
+        "poll: one wait(30 futures, timeout=0.005)": poll,
+        "poll: one solved()": solved,
+        "poll per clip at 100k frames/s (2 wake-ups + 200 timeouts/s)": poll_per_clip,
+    }
+    total = receive + stages["pad"] + stages["stack + to_device"] + stages["device_get"] + stages["result_from"] + hand_over + poll_per_clip
+    return {
+        "machine": machine(),
+        "clips": f"{args.clips} clips x {args.frames} frames (bench_clips), one batch of {batch} padded to {length} frames, G1 default profile",
+        "lead_cpu_ms_per_clip": {k: round(v, 3) for k, v in per_clip.items()},
+        "lead_cpu_ms_per_clip_total (receive, pad, stack, device_get, result_from, hand over, poll)": round(total, 3),
+        "lead_frames_per_s_bound (frames per clip / total)": round(args.frames / total * 1e3),
+        "once per run": {
+            "from_profile_cpu_s": round(setup_retargeter, 2),
+            "evaluator_cpu_s": round(setup_evaluator, 2),
+            "a clip prepared by the lead (while the workers start), cpu_ms": round(lead_prepare, 1),
+        },
+        "payload_bytes": {
+            "prepared clip from a worker": len(pickle.dumps(prepared[0])),
+            "finishing arguments to a worker": len(pickle.dumps((0, results[0]))),
+        },
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("mode", choices=["core", "batch", "terrain", "quality", "objects"])
+    parser.add_argument("mode", choices=["core", "batch", "terrain", "quality", "objects", "lead"])
     parser.add_argument("--output", type=Path, default=None)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--clips", type=int, default=64)
@@ -495,7 +640,7 @@ def main() -> None:
         help="more penetration resolvers for the device-solve sweep",
     )
     args = parser.parse_args()
-    modes = {"core": core, "batch": batch, "terrain": terrain, "quality": quality, "objects": objects}
+    modes = {"core": core, "batch": batch, "terrain": terrain, "quality": quality, "objects": objects, "lead": lead}
     figures = modes[args.mode](args)
     import jax
 
