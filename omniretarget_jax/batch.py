@@ -6,6 +6,12 @@
 
 The device works asynchronously: while one batch solves, the host keeps preparing and
 grouping the next ones. A batch that exhausts device memory is split in two and retried.
+
+With worker processes, a prepared clip travels as a file (clip files): the worker that prepares
+it pickles it into a folder of the run (in /dev/shm where it has room), the lead reads it there,
+and the worker that finishes the solved clip reads it there again and removes it, so the lead
+sends that worker the solved rows alone. A file read costs the lead a fraction of what the
+executor's pipes cost per byte, and the clip crosses no pipe.
 """
 
 from __future__ import annotations
@@ -14,9 +20,13 @@ import contextlib
 import dataclasses
 import multiprocessing
 import os
+import pickle
+import queue
+import shutil
+import tempfile
 import threading
 from collections import deque
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
@@ -28,7 +38,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from .motion import as_motion_data
 from .prepare import PreparedClip, prepare_clip
 from .robot.mapping import KeypointMapping
-from .solve.buckets import bucket_length, pad_problem, stack_problems, to_device
+from .solve.buckets import bucket_length, pad_problem, stack_on_device
 from .solve.clip import MIN_LANES, solve_clips
 from .solve.programs import cached_compile, model_digest
 from .solve.problem import SolverConfig
@@ -92,15 +102,55 @@ def host_worker_init(finish=None, preparer=None) -> None:
     _worker_preparer, _worker_finish, _worker_finish_ready = preparer, finish, False
 
 
-def _prepare_in_worker(job) -> PreparedClip:
-    return _worker_preparer(job)
+# /dev/shm holds the clip files when it has this much room (bytes) free: a run keeps up to
+# about 1.5k clips of 0.5 MB (300 frames of G1) there. Else they go to the temporary folder.
+CLIP_FILE_ROOM = 2 << 30
 
 
-def _finish_in_worker(index: int, result):
+def clip_file_folder() -> str | None:
+    """Where a run's folder of clip files goes: /dev/shm (memory) when it exists with
+    CLIP_FILE_ROOM free, else None (tempfile's default folder)."""
+    try:
+        return "/dev/shm" if shutil.disk_usage("/dev/shm").free >= CLIP_FILE_ROOM else None
+    except OSError:
+        return None
+
+
+def write_clip(prepared: PreparedClip, path: str) -> None:
+    with open(path, "wb") as file:
+        pickle.dump(prepared, file, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def read_clip(path: str) -> PreparedClip:
+    with open(path, "rb") as file:
+        return pickle.load(file)
+
+
+def _prepare_in_worker(job, path: str | None = None) -> PreparedClip | str:
+    """The job's PreparedClip; with a path, written there (write_clip) and the path returned
+    instead (the clip itself where the file cannot be written)."""
+    prepared = _worker_preparer(job)
+    if path is None:
+        return prepared
+    try:
+        write_clip(prepared, path)
+    except OSError:
+        with contextlib.suppress(OSError):
+            os.unlink(path)
+        return prepared
+    return path
+
+
+def _finish_in_worker(index: int, result, path: str | None = None):
+    """The finishing step of a result; with a path, the result's PreparedClip is read from that
+    clip file (which is then removed) into result.prepared."""
     global _worker_finish_ready
     if not _worker_finish_ready:
         _worker_finish.setup()
         _worker_finish_ready = True
+    if path is not None:
+        result = dataclasses.replace(result, prepared=read_clip(path))
+        os.unlink(path)
     return _worker_finish(index, result)
 
 
@@ -252,12 +302,10 @@ class BatchSolver:
             threading.Thread(target=self._program, args=(spec,), daemon=True).start()
 
     def launch(self, problems: list[PreparedClip], length: int, batch: int):
-        """Start the solve of up to `batch` clips padded to `length` frames (asynchronous)."""
-        padded = [pad_problem(p.problem, length) for p in problems]
-        padded += [padded[0]] * (batch - len(padded))  # filler clips, results discarded
-        stacked = to_device(stack_problems(padded))
-        if len(self.devices) > 1:
-            stacked = jax.device_put(stacked, NamedSharding(self.mesh, PartitionSpec("clips")))
+        """Start the solve of up to `batch` clips padded to `length` frames (asynchronous);
+        the lanes past the clips are filler, their results discarded."""
+        sharding = NamedSharding(self.mesh, PartitionSpec("clips")) if len(self.devices) > 1 else None
+        stacked = stack_on_device([p.problem for p in problems], length, batch, sharding)
         return self.program(stacked)(self.keypoints, self.params, self.scene, stacked)
 
 
@@ -401,13 +449,19 @@ def run_batch(
     # start (the first submit blocks until the fork server has imported the package, so the
     # first jobs are submitted from a thread), the lead prepares clips itself; once a worker has
     # delivered, the lead only feeds the device and routes clips, keeping two preparations per
-    # worker queued so that finishing steps do not wait behind all the preparations.
+    # worker queued so that finishing steps do not wait behind all the preparations. Futures
+    # report their completion on a queue (cheaper to poll than waiting on every pending future).
     single = dataclasses.replace(preparer, mesh_threads=1)
     modules = [type(finish).__module__] if finish is not None else []
-    with host_worker_pool(workers, single, finish, modules) as pool:
+    with (
+        tempfile.TemporaryDirectory(prefix="omniretarget-clips-", dir=clip_file_folder()) as folder,
+        host_worker_pool(workers, single, finish, modules) as pool,
+    ):
         todo = deque(enumerate(jobs))
         preparing: dict[Future, int] = {}
         finishing: dict[Future, int] = {}
+        clip_files: dict[int, str] = {}  # clip index -> its clip file, until it is finished
+        completed: queue.SimpleQueue[Future] = queue.SimpleQueue()
         queue_depth = 2 * workers
 
         def submit(function, *args) -> Future:
@@ -418,24 +472,58 @@ def run_batch(
                 future.set_exception(error)
                 return future
 
+        def track(futures: dict[Future, int], future: Future, index: int) -> None:
+            futures[future] = index
+            future.add_done_callback(completed.put)
+
+        def prepare_in_worker(index: int, job) -> Future:
+            return submit(_prepare_in_worker, job, os.path.join(folder, f"{index}.pkl"))
+
+        def arrived(timeout: float | None) -> list[Future]:
+            """The futures completed since the last call, waiting up to timeout seconds (None:
+            without limit) for the first."""
+            try:
+                done = [completed.get(timeout=timeout)]
+            except queue.Empty:
+                return []
+            while not completed.empty():
+                done.append(completed.get())
+            return done
+
+        def received(index: int, delivered: PreparedClip | str) -> PreparedClip:
+            """A worker's clip: read from its clip file (kept for the finishing step, else
+            removed) or as it came."""
+            if not isinstance(delivered, str):
+                return delivered
+            prepared = read_clip(delivered)
+            if finish is None:
+                os.unlink(delivered)
+            else:
+                clip_files[index] = delivered
+            return prepared
+
         first = [todo.popleft() for _ in range(min(queue_depth, len(todo)))]
         starting: list[Future] = []
-        starter = threading.Thread(target=lambda: starting.extend(submit(_prepare_in_worker, job) for _, job in first))
+        starter = threading.Thread(target=lambda: starting.extend(prepare_in_worker(*item) for item in first))
         starter.start()
         workers_up = False
 
         def hand_over(items: Iterable[BatchItem]) -> Iterator[BatchItem]:
-            """Solved clips go to a worker's finishing step; failures are reported now."""
+            """Solved clips go to a worker's finishing step (without their PreparedClip where
+            it waits in a clip file); failures are reported now."""
             for item in items:
                 if finish is None or item.error is not None:
                     yield report(item)
-                else:
-                    finishing[submit(_finish_in_worker, item.index, item.result)] = item.index
+                    continue
+                path = clip_files.pop(item.index, None)
+                result = item.result if path is None else dataclasses.replace(item.result, prepared=None)
+                track(finishing, submit(_finish_in_worker, item.index, result, path), item.index)
 
         while True:
             started = not starter.is_alive()
             if started and first:  # the first submissions are in
-                preparing.update({future: index for future, (index, _) in zip(starting, first)})
+                for future, (index, _) in zip(starting, first):
+                    track(preparing, future, index)
                 first = []
             lead_prepares = bool(todo) and not (started and workers_up)
             if lead_prepares:
@@ -447,15 +535,14 @@ def run_batch(
             elif started:
                 while todo and len(preparing) < queue_depth:
                     index, job = todo.popleft()
-                    preparing[submit(_prepare_in_worker, job)] = index
+                    track(preparing, prepare_in_worker(index, job), index)
             all_prepared = started and not todo and not preparing
             if all_prepared:
                 flush()
             yield from hand_over(collect(ready_only=True))
             if all_prepared and not finishing and not in_flight:
                 break
-            waiting = [*preparing, *finishing]
-            if not waiting:
+            if not preparing and not finishing:
                 if not started:
                     if not lead_prepares:
                         starter.join(0.01)
@@ -468,13 +555,12 @@ def run_batch(
                 timeout = 0.005  # keep polling the device and the starter
             else:
                 timeout = None
-            done, _ = wait(waiting, timeout=timeout, return_when=FIRST_COMPLETED)
-            for future in done:
+            for future in arrived(timeout):
                 if future in preparing:
                     index = preparing.pop(future)
                     workers_up = True
                     try:
-                        add(index, future.result())
+                        add(index, received(index, future.result()))
                     except Exception as error:  # noqa: BLE001
                         yield report(BatchItem(index, error=error))
                 else:

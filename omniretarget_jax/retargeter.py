@@ -32,7 +32,7 @@ from .robot.mapping import KeypointMapping, build_mapping
 from .robot.model import detect_robot_height, joint_info, load_robot_model, neutral_joint_pose
 from .scene.sdf import SdfGrid, scaled_grid
 from .scene.terrain import Terrain, load_terrain, scale_terrain, terrain_grid
-from .solve.buckets import bucket_length, pad_problem, stack_problems, to_device
+from .solve.buckets import bucket_length, stack_on_device, to_device
 from .solve.clip import MIN_LANES, initial_states, solve_clips, solve_frames
 from .solve.frame import FrameData
 from .solve.problem import ClipProblem, ObjectPose, ObjectProblem, Scene, SolverConfig, solver_params
@@ -274,9 +274,8 @@ class OmniRetargeter:
             preparing = pool.submit(self.prepare, motion, None, enable_terrain_scaling)
             solver = self.clip_solver(num_frames, solves_object(motion, self.config))
             prepared = preparing.result()
-        padded = pad_problem(prepared.problem, bucket_length(num_frames))
-        lanes = stack_problems([padded] * MIN_LANES)  # see solve.clip.MIN_LANES
-        device_problem = to_device(lanes)
+        # as batch.BatchSolver.launch puts a batch on the device; lanes: see solve.clip.MIN_LANES
+        device_problem = stack_on_device([prepared.problem], bucket_length(num_frames), MIN_LANES)
         solve_started = time.perf_counter()
         qpos, diagnostics = solver(self.keypoints, self.params, self.scene, device_problem)
         qpos = np.asarray(qpos)[0, :num_frames]

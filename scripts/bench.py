@@ -60,15 +60,15 @@ milliseconds it spends per clip in each stage of its per-clip path (time.process
 process: every thread of the lead, none of the workers'), on --clips bench clips of --frames
 frames solved as one batch (the CPU default, 32), G1, the default profile:
 - receive: a prepared clip arriving from a worker process (a real one-worker pool: the
-  executor's result thread, the pipe, the unpickling), and of that the unpickling alone;
-- stack: padding, stacking and putting a batch on the device (per clip);
+  executor's result thread, the pipe, reading the clip file), and of that the file alone;
+- stack_on_device: padding, stacking, casting and putting a batch on the device (per clip);
 - device_get: the solved batch back on the host (per clip);
 - result_from: the RetargetResult of a clip;
-- hand over: a solved clip sent to a worker's finishing step (ClipWriter; a real pool), and of
-  that the pickling of its arguments alone;
-- poll: one turn of run_batch's event loop waiting on 2 x 15 pending futures (wait with a 5 ms
-  timeout), and solved() of a launched batch; per clip at 100k frames/s: two wake-ups per clip
-  (prepared, finished) and the 5 ms timeouts;
+- hand over: a solved clip sent to a worker's finishing step (ClipWriter; a real pool; its
+  PreparedClip read there from the clip file), and of that the pickling of its arguments alone;
+- poll: run_batch's event loop, a 5 ms timeout on its completion queue, a wake-up (a done
+  callback putting a future on it) and solved() of a launched batch; per clip at 100k
+  frames/s: two wake-ups per clip (prepared, finished) and the 5 ms timeouts;
 and, once per run, the lead's set-up (from_profile, the Evaluator) and a clip prepared by the
 lead itself (as it does while the workers start). On the CPU backend the device is this
 process: device_get and the transfer in stack are host copies here.
@@ -83,6 +83,7 @@ import os
 import platform
 import re
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
@@ -513,7 +514,8 @@ def steady_cpu_ms(function, repeats: int = 5) -> float:
 def lead(args) -> dict:
     """The lead process's CPU per clip by stage (see the module docstring)."""
     import pickle
-    from concurrent.futures import FIRST_COMPLETED, Future, wait
+    import queue
+    from concurrent.futures import Future
 
     with tempfile.TemporaryDirectory() as work:
         import jax
@@ -524,7 +526,7 @@ def lead(args) -> dict:
         from omniretarget_jax.cli.batch import ClipWriter
         from omniretarget_jax.data_sources import create_data_source
         from omniretarget_jax.metrics import evaluator_from_profile
-        from omniretarget_jax.solve.buckets import bucket_length, pad_problem, stack_problems, to_device
+        from omniretarget_jax.solve.buckets import bucket_length, stack_on_device
         from omniretarget_jax.solve.programs import model_digest
 
         profile = load_robot_config()
@@ -545,22 +547,21 @@ def lead(args) -> dict:
         lead_prepare = cpu_ms(lambda: preparer(jobs[0]), 3)
         writer = ClipWriter(Path(work) / "out", names, profile, None, ("seed",), 50, 30.0, retargeter, evaluator)
 
+        folder = tempfile.mkdtemp(prefix="bench-clips-", dir=engine.clip_file_folder())
+        paths = [f"{folder}/{i}.pkl" for i in range(len(jobs))]
         with engine.host_worker_pool(1, preparer, writer, [ClipWriter.__module__]) as pool:
             pool.submit(engine._prepare_in_worker, jobs[0]).result()  # the worker is up
-            futures = [pool.submit(engine._prepare_in_worker, job) for job in jobs]
+            futures = [pool.submit(engine._prepare_in_worker, job, path) for job, path in zip(jobs, paths)]
             receive = time.process_time()
-            prepared = [future.result() for future in futures]
+            prepared = [engine.read_clip(future.result()) for future in futures]
             receive = (time.process_time() - receive) / len(jobs) * 1e3
-            unpickle = statistics.median(steady_cpu_ms(lambda: pickle.loads(data), 3) for data in map(pickle.dumps, prepared))
+            unpickle = statistics.median(steady_cpu_ms(lambda: engine.read_clip(path), 3) for path in paths)
 
             length = bucket_length(max(p.problem.num_frames for p in prepared))
             solver = engine.BatchSolver(retargeter.keypoints, retargeter.params, retargeter.scene, lambda: model_digest(retargeter.model))
             batch = len(prepared)
-            padded = [pad_problem(p.problem, length) for p in prepared]
-            stages = {
-                "pad": steady_cpu_ms(lambda: [pad_problem(p.problem, length) for p in prepared]) / batch,
-                "stack + to_device": steady_cpu_ms(lambda: jax.block_until_ready(to_device(stack_problems(padded)))) / batch,
-            }
+            problems = [p.problem for p in prepared]
+            stages = {"stack_on_device": steady_cpu_ms(lambda: jax.block_until_ready(stack_on_device(problems, length, batch))) / batch}
             outputs = jax.block_until_ready(solver.launch(prepared, length, batch))
             stages["device_get"] = steady_cpu_ms(lambda: jax.device_get(outputs)) / batch
             qpos, diagnostics = jax.device_get(outputs)
@@ -574,42 +575,57 @@ def lead(args) -> dict:
                 return results
 
             stages["result_from"] = steady_cpu_ms(result_from) / batch
-            results = result_from()
+            results = [dataclasses.replace(r, prepared=None) for r in result_from()]  # as hand_over sends them
             stages["pickle finishing arguments"] = statistics.median(
-                steady_cpu_ms(lambda: pickle.dumps((i, r)), 3) for i, r in enumerate(results)
+                steady_cpu_ms(lambda: pickle.dumps((i, r, path)), 3) for i, (r, path) in enumerate(zip(results, paths))
             )
-            pool.submit(engine._finish_in_worker, 0, results[0]).result()  # the writer is set up
+            pool.submit(engine._finish_in_worker, 0, dataclasses.replace(results[0], prepared=prepared[0])).result()  # set up
             hand_over = time.process_time()
-            done = [pool.submit(engine._finish_in_worker, i, r) for i, r in enumerate(results)]
+            done = [pool.submit(engine._finish_in_worker, i, r, path) for i, (r, path) in enumerate(zip(results, paths))]
             [future.result() for future in done]
             hand_over = (time.process_time() - hand_over) / batch * 1e3
+        shutil.rmtree(folder)
 
-        pending = [Future() for _ in range(30)]
-        poll = cpu_ms(lambda: wait(pending, timeout=0.005, return_when=FIRST_COMPLETED), 200)
+        completed = queue.SimpleQueue()
+
+        def poll_once():
+            try:
+                completed.get(timeout=0.005)
+            except queue.Empty:
+                pass
+
+        def wake_up():
+            future = Future()
+            future.add_done_callback(completed.put)
+            future.set_result(None)
+            completed.get(timeout=0.005)
+
+        poll = cpu_ms(poll_once, 200)
+        woken = cpu_ms(wake_up, 1000)
         leaves = jax.tree.leaves(outputs)
         solved = cpu_ms(lambda: all(leaf.is_ready() for leaf in leaves), 1000)
         clip_rate = 100_000 / args.frames
-        poll_per_clip = (poll + solved) * (2 + 200 / clip_rate)
+        poll_per_clip = 2 * (woken + solved) + (poll + solved) * 200 / clip_rate
 
     per_clip = {
-        "receive a prepared clip from a worker (pool, pipe, unpickling)": receive,
-        "  of which unpickling the PreparedClip": unpickle,
-        "pad (per clip of the batch)": stages["pad"],
-        "stack + to_device (per clip of the batch)": stages["stack + to_device"],
+        "receive a prepared clip from a worker (pool, pipe, reading its clip file)": receive,
+        "  of which reading the clip file": unpickle,
+        "stack_on_device (pad, stack, cast, transfer; per clip of the batch)": stages["stack_on_device"],
         "device_get (per clip of the batch)": stages["device_get"],
         "result_from": stages["result_from"],
         "hand over to a finishing worker (pool, pickling, pipe)": hand_over,
         "  of which pickling the finishing arguments": stages["pickle finishing arguments"],
-        "poll: one wait(30 futures, timeout=0.005)": poll,
+        "poll: one timeout (completion queue, 5 ms)": poll,
+        "poll: one wake-up (done callback, queue)": woken,
         "poll: one solved()": solved,
         "poll per clip at 100k frames/s (2 wake-ups + 200 timeouts/s)": poll_per_clip,
     }
-    total = receive + stages["pad"] + stages["stack + to_device"] + stages["device_get"] + stages["result_from"] + hand_over + poll_per_clip
+    total = receive + stages["stack_on_device"] + stages["device_get"] + stages["result_from"] + hand_over + poll_per_clip
     return {
         "machine": machine(),
         "clips": f"{args.clips} clips x {args.frames} frames (bench_clips), one batch of {batch} padded to {length} frames, G1 default profile",
         "lead_cpu_ms_per_clip": {k: round(v, 3) for k, v in per_clip.items()},
-        "lead_cpu_ms_per_clip_total (receive, pad, stack, device_get, result_from, hand over, poll)": round(total, 3),
+        "lead_cpu_ms_per_clip_total (receive, stack_on_device, device_get, result_from, hand over, poll)": round(total, 3),
         "lead_frames_per_s_bound (frames per clip / total)": round(args.frames / total * 1e3),
         "once per run": {
             "from_profile_cpu_s": round(setup_retargeter, 2),
@@ -617,8 +633,9 @@ def lead(args) -> dict:
             "a clip prepared by the lead (while the workers start), cpu_ms": round(lead_prepare, 1),
         },
         "payload_bytes": {
-            "prepared clip from a worker": len(pickle.dumps(prepared[0])),
-            "finishing arguments to a worker": len(pickle.dumps((0, results[0]))),
+            "clip file": len(pickle.dumps(prepared[0], protocol=pickle.HIGHEST_PROTOCOL)),
+            "from a worker (pipe)": len(pickle.dumps(paths[0])),
+            "finishing arguments to a worker (pipe)": len(pickle.dumps((0, results[0], paths[0]))),
         },
     }
 

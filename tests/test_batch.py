@@ -10,11 +10,12 @@ import time
 import numpy as np
 import pytest
 
-from omniretarget_jax import dataset, demo_motion, from_profile, load_robot_config
+from omniretarget_jax import batch as engine, dataset, demo_motion, from_profile, load_robot_config
 from omniretarget_jax.batch import batch_sizes_for, run_batch
 from omniretarget_jax.cli import main
 from omniretarget_jax.export import remove_stale_temporaries
 from omniretarget_jax.metrics import QualityReport
+from omniretarget_jax.prepare import PreparedClip
 
 
 # The converter tests of files and processes (not of the solve) run without the contact
@@ -43,11 +44,26 @@ def test_batch_equals_one_clip_results(retargeter, clips):
         assert result.scale == single.scale
 
 
-def test_worker_processes_give_the_same_results(retargeter, clips):
+def test_worker_processes_give_the_same_results(retargeter, clips, tmp_path, monkeypatch):
+    """Clips prepared in worker processes come back through clip files, removed after the run."""
+    monkeypatch.setattr(engine, "clip_file_folder", lambda: str(tmp_path))
     serial = retargeter.retarget_batch(clips[:2], workers=0)
     pooled = retargeter.retarget_batch(clips[:2], workers=2)
     for a, b in zip(serial, pooled):
         np.testing.assert_array_equal(a.qpos, b.qpos)
+        np.testing.assert_array_equal(a.prepared.problem.laplacian_sqrt, b.prepared.problem.laplacian_sqrt)
+        np.testing.assert_array_equal(a.prepared.motion.positions, b.prepared.motion.positions)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_clip_that_cannot_go_in_a_clip_file_comes_back_itself(retargeter, clips, tmp_path, monkeypatch):
+    monkeypatch.setattr(engine, "_worker_preparer", retargeter.preparer())
+    path = str(tmp_path / "0.pkl")
+    assert engine._prepare_in_worker(clips[0], path) == path
+    written = engine.read_clip(path)
+    itself = engine._prepare_in_worker(clips[0], str(tmp_path / "missing" / "0.pkl"))
+    assert isinstance(itself, PreparedClip)
+    np.testing.assert_array_equal(itself.problem.targets, written.problem.targets)
 
 
 def test_batch_size_does_not_change_results(retargeter, clips):
@@ -154,17 +170,20 @@ def test_converter_converts_a_folder_and_reports_the_corrupt_clip(tmp_path, clip
     assert "4 already done, 1 to convert" in capsys.readouterr().out
 
 
-def test_converter_in_worker_processes_writes_the_same_files(tmp_path, clips):
+def test_converter_in_worker_processes_writes_the_same_files(tmp_path, clips, monkeypatch):
     """Worker processes (forked from a fork server, the lead's model loaded from its binary
-    file, the reports scored there) write what the lead process alone writes; the fork server
-    is gone afterwards."""
+    file, the reports scored there from the clip files) write what the lead process alone
+    writes; the fork server and the clip files are gone afterwards."""
     from multiprocessing import forkserver
 
+    (tmp_path / "clip_files").mkdir()
+    monkeypatch.setattr(engine, "clip_file_folder", lambda: str(tmp_path / "clip_files"))
     write_folder(tmp_path / "in", clips[:3], corrupt=False)
     flags = ["batch", "--input", str(tmp_path / "in"), "--format", "seed", "beyondmimic", *UNCONSTRAINED]
     assert main([*flags, "--output", str(tmp_path / "lead"), "--workers", "0"]) == 0
     assert main([*flags, "--output", str(tmp_path / "pool"), "--workers", "2", "--max-batch", "2"]) == 0
     assert getattr(forkserver._forkserver, "_forkserver_pid", None) is None
+    assert list((tmp_path / "clip_files").iterdir()) == []
     for lead in sorted((tmp_path / "lead").rglob("*_retargeted*")):
         pool = tmp_path / "pool" / lead.relative_to(tmp_path / "lead")
         if lead.suffix == ".npz":

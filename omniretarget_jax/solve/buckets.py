@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .problem import ClipProblem
+from .problem import ClipProblem, ObjectProblem
 
 MIN_BUCKET = 64
 
@@ -63,3 +63,49 @@ def to_device(problem: ClipProblem) -> ClipProblem:
         return jnp.asarray(array.astype(np.float32) if array.dtype.kind == "f" else array)
 
     return jax.tree.map(convert, problem)
+
+
+def stack_on_device(problems: list[ClipProblem], length: int, batch: int, sharding=None) -> ClipProblem:
+    """`batch` problems padded to `length` frames and stacked on a leading axis, on the device
+    (to_device(stack_problems([pad_problem(p, length) ...]))): floating arrays float32, masks
+    boolean; rows past len(problems) repeat the first problem (filler lanes).
+
+    Each clip is cast once into freshly allocated stacked arrays (not padded, stacked and
+    cast in three copies); sharding: where jax.device_put puts them (None: the default device).
+    """
+    rows = list(problems) + [problems[0]] * (batch - len(problems))
+
+    def stacked(*arrays, frames: bool = False):
+        first = np.asarray(arrays[0])
+        shape = (length, *first.shape[1:]) if frames else first.shape
+        out = np.empty((batch, *shape), np.float32 if first.dtype.kind == "f" else first.dtype)
+        for row, array in enumerate(arrays):
+            if frames:
+                num_frames = len(array)
+                out[row, :num_frames] = array
+                out[row, num_frames:] = array[-1]
+            else:
+                out[row] = array
+        return out
+
+    def framed(*arrays):
+        return stacked(*arrays, frames=True)
+
+    valid = np.zeros((batch, length), bool)
+    for row, problem in enumerate(rows):
+        valid[row, : problem.num_frames] = problem.valid
+    objects = [p.object for p in rows]
+    stacked_problem = ClipProblem(
+        targets=framed(*(p.targets for p in rows)),
+        laplacian_sqrt=framed(*(p.laplacian_sqrt for p in rows)),
+        base_quat_target=framed(*(p.base_quat_target for p in rows)),
+        stance=framed(*(p.stance for p in rows)),
+        valid=valid,
+        q_init=stacked(*(p.q_init for p in rows)),
+        terrain_scale=stacked(*(p.terrain_scale for p in rows)),
+        object=None if objects[0] is None else ObjectProblem(
+            grid=jax.tree.map(stacked, *(o.grid for o in objects)),
+            pose=jax.tree.map(framed, *(o.pose for o in objects)),
+        ),
+    )
+    return jax.device_put(stacked_problem, sharding)
