@@ -105,6 +105,9 @@ def host_worker_init(finish=None, preparer=None) -> None:
 # /dev/shm holds the clip files when it has this much room (bytes) free: a run keeps up to
 # about 1.5k clips of 0.5 MB (300 frames of G1) there. Else they go to the temporary folder.
 CLIP_FILE_ROOM = 2 << 30
+# Clips per worker job (preparations and finishing steps): every job costs the lead the
+# executor's round trip (thread wake-ups, pipes), about as much as the clip's other lead work.
+CLIPS_PER_JOB = 8
 
 
 def clip_file_folder() -> str | None:
@@ -152,6 +155,18 @@ def _finish_in_worker(index: int, result, path: str | None = None):
         result = dataclasses.replace(result, prepared=read_clip(path))
         os.unlink(path)
     return _worker_finish(index, result)
+
+
+def _run_each(function, calls: list[tuple]) -> list:
+    """function(*args) for each args of calls (one worker job of several clips): what it
+    returned or the exception it raised, per call."""
+    outcomes = []
+    for args in calls:
+        try:
+            outcomes.append(function(*args))
+        except Exception as error:  # noqa: BLE001 - that clip fails, the others go on
+            outcomes.append(error)
+    return outcomes
 
 
 @contextlib.contextmanager
@@ -448,9 +463,10 @@ def run_batch(
     # Worker processes, one mesh thread each: the processes already use every core. While they
     # start (the first submit blocks until the fork server has imported the package, so the
     # first jobs are submitted from a thread), the lead prepares clips itself; once a worker has
-    # delivered, the lead only feeds the device and routes clips, keeping two preparations per
-    # worker queued so that finishing steps do not wait behind all the preparations. Futures
-    # report their completion on a queue (cheaper to poll than waiting on every pending future).
+    # delivered, the lead only feeds the device and routes clips, keeping two jobs (of up to
+    # CLIPS_PER_JOB clips) per worker queued so that finishing steps do not wait behind all the
+    # preparations. Futures report their completion on a queue (cheaper to poll than waiting
+    # on every pending future).
     single = dataclasses.replace(preparer, mesh_threads=1)
     modules = [type(finish).__module__] if finish is not None else []
     with (
@@ -458,26 +474,31 @@ def run_batch(
         host_worker_pool(workers, single, finish, modules) as pool,
     ):
         todo = deque(enumerate(jobs))
-        preparing: dict[Future, int] = {}
-        finishing: dict[Future, int] = {}
+        preparing: dict[Future, list[int]] = {}  # a worker job -> its clips' indices
+        finishing: dict[Future, list[int]] = {}
         clip_files: dict[int, str] = {}  # clip index -> its clip file, until it is finished
         completed: queue.SimpleQueue[Future] = queue.SimpleQueue()
         queue_depth = 2 * workers
+        clips_per_job = max(1, min(CLIPS_PER_JOB, len(jobs) // queue_depth))
 
         def submit(function, *args) -> Future:
             try:
                 return pool.submit(function, *args)
-            except Exception as error:  # noqa: BLE001 - a broken pool: the clip fails
+            except Exception as error:  # noqa: BLE001 - a broken pool: the clips fail
                 future = Future()
                 future.set_exception(error)
                 return future
 
-        def track(futures: dict[Future, int], future: Future, index: int) -> None:
-            futures[future] = index
+        def track(futures: dict[Future, list[int]], future: Future, indices: list[int]) -> None:
+            futures[future] = indices
             future.add_done_callback(completed.put)
 
-        def prepare_in_worker(index: int, job) -> Future:
-            return submit(_prepare_in_worker, job, os.path.join(folder, f"{index}.pkl"))
+        def next_job() -> list[tuple[int, object]]:
+            return [todo.popleft() for _ in range(min(clips_per_job, len(todo)))]
+
+        def prepare_in_worker(job: list[tuple[int, object]]) -> Future:
+            calls = [(clip, os.path.join(folder, f"{index}.pkl")) for index, clip in job]
+            return submit(_run_each, _prepare_in_worker, calls)
 
         def arrived(timeout: float | None) -> list[Future]:
             """The futures completed since the last call, waiting up to timeout seconds (None:
@@ -490,9 +511,18 @@ def run_batch(
                 done.append(completed.get())
             return done
 
-        def received(index: int, delivered: PreparedClip | str) -> PreparedClip:
+        def outcomes(future: Future, count: int) -> list:
+            """A worker job's outcome per clip (_run_each), its error for each if it failed."""
+            try:
+                return future.result()
+            except Exception as error:  # noqa: BLE001 - e.g. a broken pool
+                return [error] * count
+
+        def received(index: int, delivered: PreparedClip | str | Exception) -> PreparedClip:
             """A worker's clip: read from its clip file (kept for the finishing step, else
-            removed) or as it came."""
+            removed) or as it came; raises its preparation's error."""
+            if isinstance(delivered, Exception):
+                raise delivered
             if not isinstance(delivered, str):
                 return delivered
             prepared = read_clip(delivered)
@@ -502,28 +532,40 @@ def run_batch(
                 clip_files[index] = delivered
             return prepared
 
-        first = [todo.popleft() for _ in range(min(queue_depth, len(todo)))]
+        first = []
+        while todo and len(first) < queue_depth:
+            first.append(next_job())
         starting: list[Future] = []
-        starter = threading.Thread(target=lambda: starting.extend(prepare_in_worker(*item) for item in first))
+        starter = threading.Thread(target=lambda: starting.extend(map(prepare_in_worker, first)))
         starter.start()
         workers_up = False
 
+        def finish_in_worker(calls: list[tuple]) -> None:
+            track(finishing, submit(_run_each, _finish_in_worker, calls), [index for index, _, _ in calls])
+
         def hand_over(items: Iterable[BatchItem]) -> Iterator[BatchItem]:
-            """Solved clips go to a worker's finishing step (without their PreparedClip where
-            it waits in a clip file); failures are reported now."""
+            """Solved clips go to the workers' finishing step, up to clips_per_job a job
+            (without their PreparedClip where it waits in a clip file); failures are
+            reported now."""
+            calls = []
             for item in items:
                 if finish is None or item.error is not None:
                     yield report(item)
                     continue
                 path = clip_files.pop(item.index, None)
                 result = item.result if path is None else dataclasses.replace(item.result, prepared=None)
-                track(finishing, submit(_finish_in_worker, item.index, result, path), item.index)
+                calls.append((item.index, result, path))
+                if len(calls) == clips_per_job:
+                    finish_in_worker(calls)
+                    calls = []
+            if calls:
+                finish_in_worker(calls)
 
         while True:
             started = not starter.is_alive()
             if started and first:  # the first submissions are in
-                for future, (index, _) in zip(starting, first):
-                    track(preparing, future, index)
+                for future, job in zip(starting, first):
+                    track(preparing, future, [index for index, _ in job])
                 first = []
             lead_prepares = bool(todo) and not (started and workers_up)
             if lead_prepares:
@@ -534,8 +576,8 @@ def run_batch(
                     yield report(BatchItem(index, error=error))
             elif started:
                 while todo and len(preparing) < queue_depth:
-                    index, job = todo.popleft()
-                    track(preparing, prepare_in_worker(index, job), index)
+                    job = next_job()
+                    track(preparing, prepare_in_worker(job), [index for index, _ in job])
             all_prepared = started and not todo and not preparing
             if all_prepared:
                 flush()
@@ -557,18 +599,20 @@ def run_batch(
                 timeout = None
             for future in arrived(timeout):
                 if future in preparing:
-                    index = preparing.pop(future)
+                    indices = preparing.pop(future)
                     workers_up = True
-                    try:
-                        add(index, received(index, future.result()))
-                    except Exception as error:  # noqa: BLE001
-                        yield report(BatchItem(index, error=error))
+                    for index, delivered in zip(indices, outcomes(future, len(indices))):
+                        try:
+                            add(index, received(index, delivered))
+                        except Exception as error:  # noqa: BLE001
+                            yield report(BatchItem(index, error=error))
                 else:
-                    index = finishing.pop(future)
-                    try:
-                        yield report(BatchItem(index, finished=future.result()))
-                    except Exception as error:  # noqa: BLE001
-                        yield report(BatchItem(index, error=error))
+                    indices = finishing.pop(future)
+                    for index, finished in zip(indices, outcomes(future, len(indices))):
+                        if isinstance(finished, Exception):
+                            yield report(BatchItem(index, error=finished))
+                        else:
+                            yield report(BatchItem(index, finished=finished))
 
 
 def retarget_batch(retargeter, motions: Iterable, **options) -> list:

@@ -59,13 +59,15 @@ lead measures the converter's lead process (batch.run_batch with worker processe
 milliseconds it spends per clip in each stage of its per-clip path (time.process_time of this
 process: every thread of the lead, none of the workers'), on --clips bench clips of --frames
 frames solved as one batch (the CPU default, 32), G1, the default profile:
-- receive: a prepared clip arriving from a worker process (a real one-worker pool: the
-  executor's result thread, the pipe, reading the clip file), and of that the file alone;
+- receive: a prepared clip arriving from a worker process (a real one-worker pool, jobs of
+  batch.CLIPS_PER_JOB clips: the executor's threads, the pipe, reading the clip file), and of
+  that the file alone;
 - stack_on_device: padding, stacking, casting and putting a batch on the device (per clip);
 - device_get: the solved batch back on the host (per clip);
 - result_from: the RetargetResult of a clip;
-- hand over: a solved clip sent to a worker's finishing step (ClipWriter; a real pool; its
-  PreparedClip read there from the clip file), and of that the pickling of its arguments alone;
+- hand over: a solved clip sent to a worker's finishing step (ClipWriter; a real pool, jobs of
+  batch.CLIPS_PER_JOB clips; its PreparedClip read there from the clip file), and of that the
+  pickling of its arguments alone;
 - poll: run_batch's event loop, a 5 ms timeout on its completion queue, a wake-up (a done
   callback putting a future on it) and solved() of a launched batch; per clip at 100k
   frames/s: two wake-ups per clip (prepared, finished) and the 5 ms timeouts;
@@ -551,9 +553,11 @@ def lead(args) -> dict:
         paths = [f"{folder}/{i}.pkl" for i in range(len(jobs))]
         with engine.host_worker_pool(1, preparer, writer, [ClipWriter.__module__]) as pool:
             pool.submit(engine._prepare_in_worker, jobs[0]).result()  # the worker is up
-            futures = [pool.submit(engine._prepare_in_worker, job, path) for job, path in zip(jobs, paths)]
+            per_job = engine.CLIPS_PER_JOB  # clips per worker job, as run_batch sends them
+            calls = list(zip(jobs, paths))
+            futures = [pool.submit(engine._run_each, engine._prepare_in_worker, calls[i : i + per_job]) for i in range(0, len(calls), per_job)]
             receive = time.process_time()
-            prepared = [engine.read_clip(future.result()) for future in futures]
+            prepared = [engine.read_clip(path) for future in futures for path in future.result()]
             receive = (time.process_time() - receive) / len(jobs) * 1e3
             unpickle = statistics.median(steady_cpu_ms(lambda: engine.read_clip(path), 3) for path in paths)
 
@@ -581,8 +585,9 @@ def lead(args) -> dict:
             )
             pool.submit(engine._finish_in_worker, 0, dataclasses.replace(results[0], prepared=prepared[0])).result()  # set up
             hand_over = time.process_time()
-            done = [pool.submit(engine._finish_in_worker, i, r, path) for i, (r, path) in enumerate(zip(results, paths))]
-            [future.result() for future in done]
+            calls = [(i, r, path) for i, (r, path) in enumerate(zip(results, paths))]
+            done = [pool.submit(engine._run_each, engine._finish_in_worker, calls[i : i + per_job]) for i in range(0, len(calls), per_job)]
+            assert all(isinstance(finished, dict) for future in done for finished in future.result())
             hand_over = (time.process_time() - hand_over) / batch * 1e3
         shutil.rmtree(folder)
 

@@ -104,6 +104,25 @@ def test_bad_clip_is_reported_and_the_rest_converted(retargeter, clips):
     assert items[0].result is not None and items[2].result is not None
 
 
+def test_worker_jobs_of_several_clips_report_a_bad_clip_alone(retargeter, clips):
+    """Eight clips on two workers go in jobs of two (batch.CLIPS_PER_JOB at most); the bad
+    clip's job still delivers its other clip."""
+    bad = clips[0].positions.copy()
+    bad[3, 2] = np.nan
+    jobs = [clips[0], clips[1], bad, clips[2], clips[3], clips[0], clips[1], clips[2]]
+    items = {item.index: item for item in run_batch(retargeter, jobs, workers=2, max_batch=2)}
+    assert "non-finite" in str(items[2].error)
+    serial = retargeter.retarget_batch(clips, workers=0, max_batch=2)
+    for index, clip in enumerate([0, 1, None, 2, 3, 0, 1, 2]):
+        if clip is not None:
+            np.testing.assert_array_equal(items[index].result.qpos, serial[clip].qpos)
+
+
+def test_a_worker_job_gives_each_calls_outcome():
+    outcomes = engine._run_each(divmod, [(7, 2), (1, 0), (9, 3)])
+    assert outcomes[0] == (3, 1) and isinstance(outcomes[1], ZeroDivisionError) and outcomes[2] == (3, 0)
+
+
 def test_batch_sizes_are_powers_of_two():
     assert batch_sizes_for(1, 64, 1) == 2  # never one lane (solve.clip.MIN_LANES)
     assert batch_sizes_for(3, 64, 1) == 4
