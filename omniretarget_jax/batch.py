@@ -608,11 +608,11 @@ def run_batch(
                             yield report(BatchItem(index, error=error))
                 else:
                     indices = finishing.pop(future)
-                    for index, finished in zip(indices, outcomes(future, len(indices))):
-                        if isinstance(finished, Exception):
-                            yield report(BatchItem(index, error=finished))
+                    for index, outcome in zip(indices, outcomes(future, len(indices))):
+                        if isinstance(outcome, Exception):
+                            yield report(BatchItem(index, error=outcome))
                         else:
-                            yield report(BatchItem(index, finished=finished))
+                            yield report(BatchItem(index, finished=outcome))
 
 
 def retarget_batch(retargeter, motions: Iterable, **options) -> list:
