@@ -6,6 +6,12 @@
 
 The device works asynchronously: while one batch solves, the host keeps preparing and
 grouping the next ones. A batch that exhausts device memory is split in two and retried.
+
+With worker processes, a prepared clip travels as a file (clip files): the worker that prepares
+it pickles it into a folder of the run (in /dev/shm where it has room), the lead reads it there,
+and the worker that finishes the solved clip reads it there again and removes it, so the lead
+sends that worker the solved rows alone. A file read costs the lead a fraction of what the
+executor's pipes cost per byte, and the clip crosses no pipe.
 """
 
 from __future__ import annotations
@@ -14,9 +20,13 @@ import contextlib
 import dataclasses
 import multiprocessing
 import os
+import pickle
+import queue
+import shutil
+import tempfile
 import threading
 from collections import deque
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
@@ -28,7 +38,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from .motion import as_motion_data
 from .prepare import PreparedClip, prepare_clip
 from .robot.mapping import KeypointMapping
-from .solve.buckets import bucket_length, pad_problem, stack_problems, to_device
+from .solve.buckets import bucket_length, pad_problem, stack_on_device
 from .solve.clip import MIN_LANES, solve_clips
 from .solve.programs import cached_compile, model_digest
 from .solve.problem import SolverConfig
@@ -92,16 +102,71 @@ def host_worker_init(finish=None, preparer=None) -> None:
     _worker_preparer, _worker_finish, _worker_finish_ready = preparer, finish, False
 
 
-def _prepare_in_worker(job) -> PreparedClip:
-    return _worker_preparer(job)
+# /dev/shm holds the clip files when it has this much room (bytes) free: a run keeps up to
+# about 1.5k clips of 0.5 MB (300 frames of G1) there. Else they go to the temporary folder.
+CLIP_FILE_ROOM = 2 << 30
+# Clips per worker job (preparations and finishing steps): every job costs the lead the
+# executor's round trip (thread wake-ups, pipes), about as much as the clip's other lead work.
+CLIPS_PER_JOB = 8
 
 
-def _finish_in_worker(index: int, result):
+def clip_file_folder() -> str | None:
+    """Where a run's folder of clip files goes: /dev/shm (memory) when it exists with
+    CLIP_FILE_ROOM free, else None (tempfile's default folder)."""
+    try:
+        return "/dev/shm" if shutil.disk_usage("/dev/shm").free >= CLIP_FILE_ROOM else None
+    except OSError:
+        return None
+
+
+def write_clip(prepared: PreparedClip, path: str) -> None:
+    with open(path, "wb") as file:
+        pickle.dump(prepared, file, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def read_clip(path: str) -> PreparedClip:
+    with open(path, "rb") as file:
+        return pickle.load(file)
+
+
+def _prepare_in_worker(job, path: str | None = None) -> PreparedClip | str:
+    """The job's PreparedClip; with a path, written there (write_clip) and the path returned
+    instead (the clip itself where the file cannot be written)."""
+    prepared = _worker_preparer(job)
+    if path is None:
+        return prepared
+    try:
+        write_clip(prepared, path)
+    except OSError:
+        with contextlib.suppress(OSError):
+            os.unlink(path)
+        return prepared
+    return path
+
+
+def _finish_in_worker(index: int, result, path: str | None = None):
+    """The finishing step of a result; with a path, the result's PreparedClip is read from that
+    clip file (which is then removed) into result.prepared."""
     global _worker_finish_ready
     if not _worker_finish_ready:
         _worker_finish.setup()
         _worker_finish_ready = True
+    if path is not None:
+        result = dataclasses.replace(result, prepared=read_clip(path))
+        os.unlink(path)
     return _worker_finish(index, result)
+
+
+def _run_each(function, calls: list[tuple]) -> list:
+    """function(*args) for each args of calls (one worker job of several clips): what it
+    returned or the exception it raised, per call."""
+    outcomes = []
+    for args in calls:
+        try:
+            outcomes.append(function(*args))
+        except Exception as error:  # noqa: BLE001 - that clip fails, the others go on
+            outcomes.append(error)
+    return outcomes
 
 
 @contextlib.contextmanager
@@ -252,12 +317,10 @@ class BatchSolver:
             threading.Thread(target=self._program, args=(spec,), daemon=True).start()
 
     def launch(self, problems: list[PreparedClip], length: int, batch: int):
-        """Start the solve of up to `batch` clips padded to `length` frames (asynchronous)."""
-        padded = [pad_problem(p.problem, length) for p in problems]
-        padded += [padded[0]] * (batch - len(padded))  # filler clips, results discarded
-        stacked = to_device(stack_problems(padded))
-        if len(self.devices) > 1:
-            stacked = jax.device_put(stacked, NamedSharding(self.mesh, PartitionSpec("clips")))
+        """Start the solve of up to `batch` clips padded to `length` frames (asynchronous);
+        the lanes past the clips are filler, their results discarded."""
+        sharding = NamedSharding(self.mesh, PartitionSpec("clips")) if len(self.devices) > 1 else None
+        stacked = stack_on_device([p.problem for p in problems], length, batch, sharding)
         return self.program(stacked)(self.keypoints, self.params, self.scene, stacked)
 
 
@@ -400,42 +463,109 @@ def run_batch(
     # Worker processes, one mesh thread each: the processes already use every core. While they
     # start (the first submit blocks until the fork server has imported the package, so the
     # first jobs are submitted from a thread), the lead prepares clips itself; once a worker has
-    # delivered, the lead only feeds the device and routes clips, keeping two preparations per
-    # worker queued so that finishing steps do not wait behind all the preparations.
+    # delivered, the lead only feeds the device and routes clips, keeping two jobs (of up to
+    # CLIPS_PER_JOB clips) per worker queued so that finishing steps do not wait behind all the
+    # preparations. Futures report their completion on a queue (cheaper to poll than waiting
+    # on every pending future).
     single = dataclasses.replace(preparer, mesh_threads=1)
     modules = [type(finish).__module__] if finish is not None else []
-    with host_worker_pool(workers, single, finish, modules) as pool:
+    with (
+        tempfile.TemporaryDirectory(prefix="omniretarget-clips-", dir=clip_file_folder()) as folder,
+        host_worker_pool(workers, single, finish, modules) as pool,
+    ):
         todo = deque(enumerate(jobs))
-        preparing: dict[Future, int] = {}
-        finishing: dict[Future, int] = {}
+        preparing: dict[Future, list[int]] = {}  # a worker job -> its clips' indices
+        finishing: dict[Future, list[int]] = {}
+        clip_files: dict[int, str] = {}  # clip index -> its clip file, until it is finished
+        completed: queue.SimpleQueue[Future] = queue.SimpleQueue()
         queue_depth = 2 * workers
+        clips_per_job = max(1, min(CLIPS_PER_JOB, len(jobs) // queue_depth))
 
         def submit(function, *args) -> Future:
             try:
                 return pool.submit(function, *args)
-            except Exception as error:  # noqa: BLE001 - a broken pool: the clip fails
+            except Exception as error:  # noqa: BLE001 - a broken pool: the clips fail
                 future = Future()
                 future.set_exception(error)
                 return future
 
-        first = [todo.popleft() for _ in range(min(queue_depth, len(todo)))]
+        def track(futures: dict[Future, list[int]], future: Future, indices: list[int]) -> None:
+            futures[future] = indices
+            future.add_done_callback(completed.put)
+
+        def next_job() -> list[tuple[int, object]]:
+            return [todo.popleft() for _ in range(min(clips_per_job, len(todo)))]
+
+        def prepare_in_worker(job: list[tuple[int, object]]) -> Future:
+            calls = [(clip, os.path.join(folder, f"{index}.pkl")) for index, clip in job]
+            return submit(_run_each, _prepare_in_worker, calls)
+
+        def arrived(timeout: float | None) -> list[Future]:
+            """The futures completed since the last call, waiting up to timeout seconds (None:
+            without limit) for the first."""
+            try:
+                done = [completed.get(timeout=timeout)]
+            except queue.Empty:
+                return []
+            while not completed.empty():
+                done.append(completed.get())
+            return done
+
+        def outcomes(future: Future, count: int) -> list:
+            """A worker job's outcome per clip (_run_each), its error for each if it failed."""
+            try:
+                return future.result()
+            except Exception as error:  # noqa: BLE001 - e.g. a broken pool
+                return [error] * count
+
+        def received(index: int, delivered: PreparedClip | str | Exception) -> PreparedClip:
+            """A worker's clip: read from its clip file (kept for the finishing step, else
+            removed) or as it came; raises its preparation's error."""
+            if isinstance(delivered, Exception):
+                raise delivered
+            if not isinstance(delivered, str):
+                return delivered
+            prepared = read_clip(delivered)
+            if finish is None:
+                os.unlink(delivered)
+            else:
+                clip_files[index] = delivered
+            return prepared
+
+        first = []
+        while todo and len(first) < queue_depth:
+            first.append(next_job())
         starting: list[Future] = []
-        starter = threading.Thread(target=lambda: starting.extend(submit(_prepare_in_worker, job) for _, job in first))
+        starter = threading.Thread(target=lambda: starting.extend(map(prepare_in_worker, first)))
         starter.start()
         workers_up = False
 
+        def finish_in_worker(calls: list[tuple]) -> None:
+            track(finishing, submit(_run_each, _finish_in_worker, calls), [index for index, _, _ in calls])
+
         def hand_over(items: Iterable[BatchItem]) -> Iterator[BatchItem]:
-            """Solved clips go to a worker's finishing step; failures are reported now."""
+            """Solved clips go to the workers' finishing step, up to clips_per_job a job
+            (without their PreparedClip where it waits in a clip file); failures are
+            reported now."""
+            calls = []
             for item in items:
                 if finish is None or item.error is not None:
                     yield report(item)
-                else:
-                    finishing[submit(_finish_in_worker, item.index, item.result)] = item.index
+                    continue
+                path = clip_files.pop(item.index, None)
+                result = item.result if path is None else dataclasses.replace(item.result, prepared=None)
+                calls.append((item.index, result, path))
+                if len(calls) == clips_per_job:
+                    finish_in_worker(calls)
+                    calls = []
+            if calls:
+                finish_in_worker(calls)
 
         while True:
             started = not starter.is_alive()
             if started and first:  # the first submissions are in
-                preparing.update({future: index for future, (index, _) in zip(starting, first)})
+                for future, job in zip(starting, first):
+                    track(preparing, future, [index for index, _ in job])
                 first = []
             lead_prepares = bool(todo) and not (started and workers_up)
             if lead_prepares:
@@ -446,16 +576,15 @@ def run_batch(
                     yield report(BatchItem(index, error=error))
             elif started:
                 while todo and len(preparing) < queue_depth:
-                    index, job = todo.popleft()
-                    preparing[submit(_prepare_in_worker, job)] = index
+                    job = next_job()
+                    track(preparing, prepare_in_worker(job), [index for index, _ in job])
             all_prepared = started and not todo and not preparing
             if all_prepared:
                 flush()
             yield from hand_over(collect(ready_only=True))
             if all_prepared and not finishing and not in_flight:
                 break
-            waiting = [*preparing, *finishing]
-            if not waiting:
+            if not preparing and not finishing:
                 if not started:
                     if not lead_prepares:
                         starter.join(0.01)
@@ -468,21 +597,22 @@ def run_batch(
                 timeout = 0.005  # keep polling the device and the starter
             else:
                 timeout = None
-            done, _ = wait(waiting, timeout=timeout, return_when=FIRST_COMPLETED)
-            for future in done:
+            for future in arrived(timeout):
                 if future in preparing:
-                    index = preparing.pop(future)
+                    indices = preparing.pop(future)
                     workers_up = True
-                    try:
-                        add(index, future.result())
-                    except Exception as error:  # noqa: BLE001
-                        yield report(BatchItem(index, error=error))
+                    for index, delivered in zip(indices, outcomes(future, len(indices))):
+                        try:
+                            add(index, received(index, delivered))
+                        except Exception as error:  # noqa: BLE001
+                            yield report(BatchItem(index, error=error))
                 else:
-                    index = finishing.pop(future)
-                    try:
-                        yield report(BatchItem(index, finished=future.result()))
-                    except Exception as error:  # noqa: BLE001
-                        yield report(BatchItem(index, error=error))
+                    indices = finishing.pop(future)
+                    for index, outcome in zip(indices, outcomes(future, len(indices))):
+                        if isinstance(outcome, Exception):
+                            yield report(BatchItem(index, error=outcome))
+                        else:
+                            yield report(BatchItem(index, finished=outcome))
 
 
 def retarget_batch(retargeter, motions: Iterable, **options) -> list:

@@ -10,6 +10,7 @@
     python scripts/bench.py prep [--output benchmarks/prep_cpu.json] [--clips 16] [--repeats 3]
                                  [--topology-interval N] [--grid N]
     python scripts/bench.py topology [--output benchmarks/topology_cpu.json] [--clips 8] [--grid N]
+    python scripts/bench.py lead    --clips 32 [--output benchmarks/lead_cpu.json] [--frames 300]
 
 core measures the one-clip retargeter on the demo clip, in one run:
 - compile time: the first retarget() with an empty compilation cache (a fresh temporary one);
@@ -75,16 +76,38 @@ whose tetrahedra with a keypoint are the same; and the CPU cost of the Delaunay 
 time.process_time()) per frame at topology_interval 1 and 4, with the cost at interval 1 if
 every frame whose tetrahedra equal the previous frame's were skipped for free (the most that
 reusing an unchanged topology can save).
+
+lead measures the converter's lead process (batch.run_batch with worker processes), the CPU
+milliseconds it spends per clip in each stage of its per-clip path (time.process_time of this
+process: every thread of the lead, none of the workers'), on --clips bench clips of --frames
+frames solved as one batch (the CPU default, 32), G1, the default profile:
+- receive: a prepared clip arriving from a worker process (a real one-worker pool, jobs of
+  batch.CLIPS_PER_JOB clips: the executor's threads, the pipe, reading the clip file), and of
+  that the file alone;
+- stack_on_device: padding, stacking, casting and putting a batch on the device (per clip);
+- device_get: the solved batch back on the host (per clip);
+- result_from: the RetargetResult of a clip;
+- hand over: a solved clip sent to a worker's finishing step (ClipWriter; a real pool, jobs of
+  batch.CLIPS_PER_JOB clips; its PreparedClip read there from the clip file), and of that the
+  pickling of its arguments alone;
+- poll: run_batch's event loop, a 5 ms timeout on its completion queue, a wake-up (a done
+  callback putting a future on it) and solved() of a launched batch; per clip at 100k
+  frames/s: two wake-ups per clip (prepared, finished) and the 5 ms timeouts;
+and, once per run, the lead's set-up (from_profile, the Evaluator) and a clip prepared by the
+lead itself (as it does while the workers start). On the CPU backend the device is this
+process: device_get and the transfer in stack are host copies here.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
 import re
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
@@ -187,8 +210,6 @@ def bench_clips(count: int, frames: int, seed: int = 0) -> list:
 
 def batch(args) -> dict:
     """The dataset-converter figures (see the module docstring)."""
-    import dataclasses
-
     import numpy as np
 
     frames = args.clips * args.frames
@@ -707,9 +728,155 @@ def topology(args) -> dict:
     }
 
 
+def cpu_ms(function, count: int = 1) -> float:
+    """CPU milliseconds of this process (all its threads) per call, over count calls."""
+    started = time.process_time()
+    for _ in range(count):
+        function()
+    return (time.process_time() - started) / count * 1e3
+
+
+def steady_cpu_ms(function, repeats: int = 5) -> float:
+    """Median CPU milliseconds of `repeats` calls after one untimed call."""
+    function()
+    return statistics.median(cpu_ms(function) for _ in range(repeats))
+
+
+def lead(args) -> dict:
+    """The lead process's CPU per clip by stage (see the module docstring)."""
+    import pickle
+    import queue
+    from concurrent.futures import Future
+
+    with tempfile.TemporaryDirectory() as work:
+        import jax
+        import numpy as np
+
+        from omniretarget_jax import from_profile, load_robot_config
+        from omniretarget_jax import batch as engine
+        from omniretarget_jax.cli.batch import ClipWriter
+        from omniretarget_jax.data_sources import create_data_source
+        from omniretarget_jax.metrics import evaluator_from_profile
+        from omniretarget_jax.solve.buckets import bucket_length, stack_on_device
+        from omniretarget_jax.solve.programs import model_digest
+
+        profile = load_robot_config()
+        started = time.process_time()
+        retargeter = from_profile(profile)
+        setup_retargeter = time.process_time() - started
+        started = time.process_time()
+        evaluator = evaluator_from_profile(retargeter, profile)
+        setup_evaluator = time.process_time() - started
+
+        inputs = Path(work) / "clips"
+        inputs.mkdir()
+        names = [Path(f"clip{i:05d}.npy") for i in range(args.clips)]
+        for name, clip in zip(names, bench_clips(args.clips, args.frames)):
+            np.save(inputs / name, clip)
+        jobs = [create_data_source("smplx", inputs / name, {}) for name in names]
+        preparer = dataclasses.replace(retargeter.preparer(), mesh_threads=1)
+        lead_prepare = cpu_ms(lambda: preparer(jobs[0]), 3)
+        writer = ClipWriter(Path(work) / "out", names, profile, None, ("seed",), 50, 30.0, retargeter, evaluator)
+
+        folder = tempfile.mkdtemp(prefix="bench-clips-", dir=engine.clip_file_folder())
+        paths = [f"{folder}/{i}.pkl" for i in range(len(jobs))]
+        with engine.host_worker_pool(1, preparer, writer, [ClipWriter.__module__]) as pool:
+            pool.submit(engine._prepare_in_worker, jobs[0]).result()  # the worker is up
+            per_job = engine.CLIPS_PER_JOB  # clips per worker job, as run_batch sends them
+            calls = list(zip(jobs, paths))
+            futures = [pool.submit(engine._run_each, engine._prepare_in_worker, calls[i : i + per_job]) for i in range(0, len(calls), per_job)]
+            receive = time.process_time()
+            prepared = [engine.read_clip(path) for future in futures for path in future.result()]
+            receive = (time.process_time() - receive) / len(jobs) * 1e3
+            unpickle = statistics.median(steady_cpu_ms(lambda: engine.read_clip(path), 3) for path in paths)
+
+            length = bucket_length(max(p.problem.num_frames for p in prepared))
+            solver = engine.BatchSolver(retargeter.keypoints, retargeter.params, retargeter.scene, lambda: model_digest(retargeter.model))
+            batch = len(prepared)
+            problems = [p.problem for p in prepared]
+            stages = {"stack_on_device": steady_cpu_ms(lambda: jax.block_until_ready(stack_on_device(problems, length, batch))) / batch}
+            outputs = jax.block_until_ready(solver.launch(prepared, length, batch))
+            stages["device_get"] = steady_cpu_ms(lambda: jax.device_get(outputs)) / batch
+            qpos, diagnostics = jax.device_get(outputs)
+
+            def result_from():
+                results = []
+                for row, clip in enumerate(prepared):
+                    frames = clip.problem.num_frames
+                    rows = {k: v[row, :frames] for k, v in diagnostics.items()}
+                    results.append(retargeter.result_from(qpos[row, :frames], rows, clip))
+                return results
+
+            stages["result_from"] = steady_cpu_ms(result_from) / batch
+            results = [dataclasses.replace(r, prepared=None) for r in result_from()]  # as hand_over sends them
+            stages["pickle finishing arguments"] = statistics.median(
+                steady_cpu_ms(lambda: pickle.dumps((i, r, path)), 3) for i, (r, path) in enumerate(zip(results, paths))
+            )
+            pool.submit(engine._finish_in_worker, 0, dataclasses.replace(results[0], prepared=prepared[0])).result()  # set up
+            hand_over = time.process_time()
+            calls = [(i, r, path) for i, (r, path) in enumerate(zip(results, paths))]
+            done = [pool.submit(engine._run_each, engine._finish_in_worker, calls[i : i + per_job]) for i in range(0, len(calls), per_job)]
+            assert all(isinstance(finished, dict) for future in done for finished in future.result())
+            hand_over = (time.process_time() - hand_over) / batch * 1e3
+        shutil.rmtree(folder)
+
+        completed = queue.SimpleQueue()
+
+        def poll_once():
+            try:
+                completed.get(timeout=0.005)
+            except queue.Empty:
+                pass
+
+        def wake_up():
+            future = Future()
+            future.add_done_callback(completed.put)
+            future.set_result(None)
+            completed.get(timeout=0.005)
+
+        poll = cpu_ms(poll_once, 200)
+        woken = cpu_ms(wake_up, 1000)
+        leaves = jax.tree.leaves(outputs)
+        solved = cpu_ms(lambda: all(leaf.is_ready() for leaf in leaves), 1000)
+        clip_rate = 100_000 / args.frames
+        poll_per_clip = 2 * (woken + solved) + (poll + solved) * 200 / clip_rate
+
+    per_clip = {
+        "receive a prepared clip from a worker (pool, pipe, reading its clip file)": receive,
+        "  of which reading the clip file": unpickle,
+        "stack_on_device (pad, stack, cast, transfer; per clip of the batch)": stages["stack_on_device"],
+        "device_get (per clip of the batch)": stages["device_get"],
+        "result_from": stages["result_from"],
+        "hand over to a finishing worker (pool, pickling, pipe)": hand_over,
+        "  of which pickling the finishing arguments": stages["pickle finishing arguments"],
+        "poll: one timeout (completion queue, 5 ms)": poll,
+        "poll: one wake-up (done callback, queue)": woken,
+        "poll: one solved()": solved,
+        "poll per clip at 100k frames/s (2 wake-ups + 200 timeouts/s)": poll_per_clip,
+    }
+    total = receive + stages["stack_on_device"] + stages["device_get"] + stages["result_from"] + hand_over + poll_per_clip
+    return {
+        "machine": machine(),
+        "clips": f"{args.clips} clips x {args.frames} frames (bench_clips), one batch of {batch} padded to {length} frames, G1 default profile",
+        "lead_cpu_ms_per_clip": {k: round(v, 3) for k, v in per_clip.items()},
+        "lead_cpu_ms_per_clip_total (receive, stack_on_device, device_get, result_from, hand over, poll)": round(total, 3),
+        "lead_frames_per_s_bound (frames per clip / total)": round(args.frames / total * 1e3),
+        "once per run": {
+            "from_profile_cpu_s": round(setup_retargeter, 2),
+            "evaluator_cpu_s": round(setup_evaluator, 2),
+            "a clip prepared by the lead (while the workers start), cpu_ms": round(lead_prepare, 1),
+        },
+        "payload_bytes": {
+            "clip file": len(pickle.dumps(prepared[0], protocol=pickle.HIGHEST_PROTOCOL)),
+            "from a worker (pipe)": len(pickle.dumps(paths[0])),
+            "finishing arguments to a worker (pipe)": len(pickle.dumps((0, results[0], paths[0]))),
+        },
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("mode", choices=["core", "batch", "terrain", "quality", "objects", "prep", "topology"])
+    parser.add_argument("mode", choices=["core", "batch", "terrain", "quality", "objects", "prep", "topology", "lead"])
     parser.add_argument("--output", type=Path, default=None)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--clips", type=int, default=64)
@@ -724,7 +891,10 @@ def main() -> None:
         help="more penetration resolvers for the device-solve sweep",
     )
     args = parser.parse_args()
-    modes = {"core": core, "batch": batch, "terrain": terrain, "quality": quality, "objects": objects, "prep": prep, "topology": topology}
+    modes = {
+        "core": core, "batch": batch, "terrain": terrain, "quality": quality, "objects": objects,
+        "prep": prep, "topology": topology, "lead": lead,
+    }
     figures = modes[args.mode](args)
     import jax
 
