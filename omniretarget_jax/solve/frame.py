@@ -13,10 +13,17 @@ merit fell by a relative 1e-5 (more than float32 round-off); lambda grows tenfol
 rejected step and shrinks tenfold after a kept one, never below `damping`.
 
 psi is piecewise quadratic: constraint i enters A and b only where mu_i - rho g_i(q + dq) > 0.
-The system is solved twice, first with the constraints active at q, then with those the first
-step makes active: a constraint that is satisfied but would be crossed (a stance foot's 1 mm
-band, a sphere just above the ground) is then in the model, and the step stops at it instead of
-overshooting and being rejected. The multipliers take their update mu <- max(0, mu - rho g)
+The step is solved with the constraints that a predicted step dq_p makes active,
+mu - rho (g + G dq_p) > 0: a constraint that is satisfied but would be crossed (a stance foot's
+1 mm band, a sphere just above the ground) is then in the model, and the step stops at it
+instead of overshooting and being rejected. dq_p = -A_p^-1 b_p is the step of the model with the
+constraints active at q (b_p), solved with the Cholesky factor A_p of the previous iteration's
+system: on the first iteration that is the factor of this model itself (built with the start's
+evaluation), so that the first and largest step sees exactly the crossings of its own
+unconstrained-at-q step; later A_p lags one iteration (the previous q, active set and lambda),
+which only moves the prediction, while the step itself solves the current model. One
+factorisation per iteration instead of two: the factor and the product G^T diag(active) G are
+most of a constrained iteration's extra cost. The multipliers take their update mu <- max(0, mu - rho g)
 every `multiplier_interval` iterations and after the last one (by default once per frame, the
 method of multipliers with one inner solve per frame, warm-started from the previous frame).
 With every constraint switched off the merit is E, which never increases. After the last
@@ -34,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg
 
-from ..robot.kinematics import KeypointModel, PointKinematics, point_jacobian, point_kinematics
+from ..robot.kinematics import KeypointModel, point_jacobian, point_kinematics
 from ..rotations import quat_conjugate, quat_exp, quat_log, quat_multiply, quat_normalize
 from . import constraints
 from .problem import ObjectPose, Scene, SolverParams
@@ -145,10 +152,16 @@ def solve_frame(
         return objective, merit, (g, switches, jac_g)
 
     nv = q_prev.shape[0] - 1
+    lam0 = jnp.asarray(params.damping, q_prev.dtype)
 
-    def step(i, carry):
-        q, points, jac, objective, merit, cons, multipliers, lam, accepted, e_initial = carry
-        g, switches, jac_g = cons
+    def evaluated(q, multipliers):
+        """Points (N, 3), keypoint Jacobian (K, 3, nv), objective, merit and constraints at q."""
+        kin = point_kinematics(km, q)
+        jac = point_jacobian(km, kin, kin.points[:k], km.ancestors[:k])
+        return (kin.points, jac, *measure(q, kin, multipliers))
+
+    def normal_equations(q, points, jac):
+        """A (nv, nv) and b (nv,) of the Gauss-Newton model of E at q: E(q + dq) ~ E + 2 b.dq + dq.A dq."""
         jl = jnp.einsum("kl,ldv->kdv", frame.laplacian_sqrt, jac).reshape(-1, nv)
         rl = (frame.laplacian_sqrt @ (points[:k] - frame.targets)).reshape(-1)
         diff = difference(q, q_prev)
@@ -157,37 +170,52 @@ def solve_frame(
         diag = diag.at[3:6].add(params.orientation).at[6:].add(params.joint_prior)
         a = jl.T @ jl + jnp.diag(diag)
         b = jl.T @ rl + smoothness * diff
-        b = b.at[3:6].add(params.orientation * orient).at[6:].add(params.joint_prior * q[7:])
+        return a, b.at[3:6].add(params.orientation * orient).at[6:].add(params.joint_prior * q[7:])
+
+    def gradient(q, b, cons, pull, active):
+        """b_c (nv,) of the model with the constraints (M,) active, zero on the held joints (a
+        joint at a limit whose gradient pushes outward), and the free coordinates (nv,) 0/1."""
+        _, _, jac_g = cons
+        b_c = b - 0.5 * jac_g.T @ (active * pull)
+        theta = q[7:]
+        held = ((theta <= km.lower) & (b_c[6:] > 0)) | ((theta >= km.upper) & (b_c[6:] < 0))
+        free = jnp.concatenate([jnp.ones(6, bool), ~held]).astype(b.dtype)
+        return b_c * free, free
+
+    def factored(a, cons, active, free, lam):
+        """Lower Cholesky factor (nv, nv) of A_c = A + rho/2 G^T diag(active) G + lam I on the
+        free coordinates (identity rows and columns on the held ones)."""
+        _, _, jac_g = cons
+        a_c = a + 0.5 * rho * (jac_g.T * active) @ jac_g
+        a_free = a_c * free[:, None] * free[None, :] + jnp.diag(1.0 - free) + lam * jnp.eye(nv)
+        return jax.scipy.linalg.cho_factor(a_free, lower=True)[0]
+
+    def bounded(factor, b_c):
+        """The step dq = -A_c^-1 b_c scaled to |dq| <= max_step."""
+        dq = -jax.scipy.linalg.cho_solve((factor, True), b_c)
+        return dq * jnp.minimum(1.0, params.max_step / jnp.maximum(jnp.linalg.norm(dq), 1e-12))
+
+    def step(i, carry):
+        q, points, jac, objective, merit, cons, multipliers, lam, accepted, factor = carry
+        g, switches, jac_g = cons
+        a, b = normal_equations(q, points, jac)
         pull = multipliers - rho * g  # psi's force on each constraint, where it is active
-
-        def bounded_step(active):
-            """The damped step of the model with these constraints (M,) active, |dq| bounded."""
-            a_c = a + 0.5 * rho * (jac_g.T * active) @ jac_g
-            b_c = b - 0.5 * jac_g.T @ (active * pull)
-            theta = q[7:]
-            held = ((theta <= km.lower) & (b_c[6:] > 0)) | ((theta >= km.upper) & (b_c[6:] < 0))
-            free = jnp.concatenate([jnp.ones(6, bool), ~held]).astype(a.dtype)
-            a_free = a_c * free[:, None] * free[None, :] + jnp.diag(1.0 - free) + lam * jnp.eye(nv)
-            dq = -jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(a_free), b_c * free)
-            norm = jnp.linalg.norm(dq)
-            return dq * jnp.minimum(1.0, params.max_step / jnp.maximum(norm, 1e-12)) * (i > 0)
-
-        dq = bounded_step(switches * (pull > 0))
-        if g.shape[0]:  # active set of the linearised step, then its step (see the docstring)
-            dq = bounded_step(switches * (pull - rho * (jac_g @ dq) > 0))
-        q_new = retract(q, dq)
+        active = switches * (pull > 0)
+        if g.shape[0]:  # the active set of the predicted step (see the docstring)
+            predicted = bounded(factor, gradient(q, b, cons, pull, active)[0])
+            active = switches * (pull - rho * (jac_g @ predicted) > 0)
+        b_c, free = gradient(q, b, cons, pull, active)
+        factor = factored(a, cons, active, free, lam)
+        q_new = retract(q, bounded(factor, b_c))
         q_new = q_new.at[7:].set(jnp.clip(q_new[7:], km.lower, km.upper))
-        kin = point_kinematics(km, q_new)
-        points_new = kin.points
-        jac_new = point_jacobian(km, kin, points_new[:k], km.ancestors[:k])
-        objective_new, merit_new, cons_new = measure(q_new, kin, multipliers)
-        better = (merit_new < merit - 1e-5 * jnp.abs(merit)) | (i == 0)
+        points_new, jac_new, objective_new, merit_new, cons_new = evaluated(q_new, multipliers)
+        better = merit_new < merit - 1e-5 * jnp.abs(merit)
         pick = lambda new, old: jax.tree.map(lambda n, o: jnp.where(better, n, o), new, old)  # noqa: E731
         q, points, jac, objective, cons = pick(
             (q_new, points_new, jac_new, objective_new, cons_new), (q, points, jac, objective, cons)
         )
         g, switches, _ = cons
-        update = (i > 0) & (i < iterations) & (i % params.multiplier_interval == 0)
+        update = (i < iterations) & (i % params.multiplier_interval == 0)
         updated = constraints.updated_multipliers(g, switches, multipliers, rho)
         multipliers = jnp.where(update, updated, multipliers)
         merit = objective + constraints.penalty(g, switches, multipliers, rho)
@@ -200,25 +228,20 @@ def solve_frame(
             cons,
             multipliers,
             jnp.where(better, jnp.maximum(lam * 0.1, params.damping), lam * 10.0),
-            accepted + (better & (i > 0)).astype(jnp.int32),
-            jnp.where(i == 0, objective_new, e_initial),
+            accepted + better.astype(jnp.int32),
+            factor,
         )
 
-    # Iteration 0 only evaluates the start (dq = 0), so point_kinematics() appears once.
-    dtype = q_prev.dtype
-    num_points, dof = km.ancestors.shape
-    zeros_points = jnp.zeros((num_points, 3), dtype)
-    zeros_jac = jnp.zeros((k, 3, nv), dtype)
-    zeros_kin = PointKinematics(zeros_points, jnp.zeros(3, dtype), jnp.zeros((dof, 3), dtype), jnp.zeros((dof, 3), dtype))
-    _, _, cons0 = measure(q_prev, zeros_kin, state.multipliers)
-    inf = jnp.asarray(jnp.inf, dtype)
-    carry = (
-        q_prev, zeros_points, zeros_jac, inf, inf, cons0, state.multipliers,
-        jnp.asarray(params.damping, dtype), jnp.int32(0), jnp.asarray(0.0, dtype),
-    )
-    q, points, _, objective, _, cons, multipliers, _, accepted, e_initial = jax.lax.fori_loop(
-        0, iterations + 1, step, carry
-    )
+    points, jac, e_initial, merit, cons = evaluated(q_prev, state.multipliers)
+    factor = jnp.eye(nv, dtype=q_prev.dtype)
+    if cons[0].shape[0]:  # the first prediction: the model with the constraints active at the start
+        g, switches, _ = cons
+        pull = state.multipliers - rho * g
+        a, b = normal_equations(q_prev, points, jac)
+        _, free = gradient(q_prev, b, cons, pull, switches * (pull > 0))
+        factor = factored(a, cons, switches * (pull > 0), free, lam0)
+    carry = (q_prev, points, jac, e_initial, merit, cons, state.multipliers, lam0, jnp.int32(0), factor)
+    q, points, _, objective, _, cons, multipliers, _, accepted, _ = jax.lax.fori_loop(1, iterations + 1, step, carry)
     g, switches, _ = cons
     multipliers = constraints.updated_multipliers(g, switches, multipliers, rho)
     probes, centres = points[k + km.num_spheres :, :2], points[k : k + km.num_spheres]
