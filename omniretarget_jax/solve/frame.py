@@ -13,22 +13,30 @@ merit fell by a relative 1e-5 (more than float32 round-off); lambda grows tenfol
 rejected step and shrinks tenfold after a kept one, never below `damping`.
 
 psi is piecewise quadratic: constraint i enters A and b only where mu_i - rho g_i(q + dq) > 0.
-The step is solved with the constraints that a predicted step dq_p makes active,
-mu - rho (g + G dq_p) > 0: a constraint that is satisfied but would be crossed (a stance foot's
-1 mm band, a sphere just above the ground) is then in the model, and the step stops at it
-instead of overshooting and being rejected. dq_p = -A_p^-1 b_p is the step of the model with the
+The step is solved with the constraints active at q or made active by a predicted step dq_p, mu
+- rho g > 0 or mu - rho (g + G dq_p) > 0: a constraint that is satisfied but would be crossed (a
+stance foot's 1 mm band, a sphere just above the ground) is then in the model, and the step
+stops at it instead of overshooting and being rejected; one active at q stays in the model for
+the step (without it, the constrained pairs of climbing seq_1 were let through by up to 5.3 mm
+beyond their tolerance, with it 2.8 mm). dq_p = -A_p^-1 b_p is the step of the model with the
 constraints active at q (b_p), solved with the Cholesky factor A_p of the previous iteration's
 system: on the first iteration that is the factor of this model itself (built with the start's
 evaluation), so that the first and largest step sees exactly the crossings of its own
 unconstrained-at-q step; later A_p lags one iteration (the previous q, active set and lambda),
 which only moves the prediction, while the step itself solves the current model. One
 factorisation per iteration instead of two: the factor and the product G^T diag(active) G are
-most of a constrained iteration's extra cost. The multipliers take their update mu <- max(0, mu - rho g)
-every `multiplier_interval` iterations and after the last one (by default once per frame, the
-method of multipliers with one inner solve per frame, warm-started from the previous frame).
-With every constraint switched off the merit is E, which never increases. After the last
-iteration the constrained spheres and sphere pairs of the next frame are picked at the
-solution (constraints.candidates) and the multipliers carried over to them. The normal
+most of a constrained iteration's extra cost. The multipliers take their update mu <- max(0, mu
+- rho g) every `multiplier_interval` iterations and after the last one (by default after the
+third and the last, warm-started from the previous frame; once per frame left climbing seq_0
+with one frame of a 10.8 mm self-overlap, a pair constrained but 5.8 mm beyond its tolerance;
+after the third, the deepest is 8.6 mm). With every constraint switched off the merit is E,
+which never increases. Every evaluated iterate re-ranks the watched sphere pairs at its own
+sphere centres (constraints.reranked, the multipliers carried over), and its merit is measured
+with the pairs so constrained: a step that drives a watched but unconstrained pair through is
+measured with that pair's penalty (and is rejected unless the merit still falls), and once taken
+the pair is in the model. After the last iteration the constrained spheres and the watched pairs
+of the next frame are picked at the solution (constraints.candidates) and the multipliers
+carried over to them. The normal
 equations are solved by Cholesky factorisation: the damped matrix is symmetric positive
 definite (lambda >= damping > 0), and XLA's LU solve runs a pivot loop of nv tiny steps.
 """
@@ -141,24 +149,32 @@ def solve_frame(
     k = km.num_keypoints
     rho = params.constraint_penalty
 
-    def measure(q, kin, multipliers):
+    def measure(q, kin, multipliers, chosen):
+        """Objective, merit and the constraints (g, switches, G) at q (kinematics kin) with the
+        candidates chosen."""
         objective = frame_energy(
             kin.points[:k], q, q_prev, frame.targets, frame.laplacian_sqrt, frame.base_quat_target, params, smoothness
         )
         g, switches, jac_g = constraints.evaluate(
-            km, params, scene, kin, state.probes, frame.stance, state.candidates, frame.object_pose
+            km, params, scene, kin, state.probes, frame.stance, chosen, frame.object_pose
         )
-        merit = objective + constraints.penalty(g, switches, multipliers, rho)
-        return objective, merit, (g, switches, jac_g)
+        return objective, objective + constraints.penalty(g, switches, multipliers, rho), (g, switches, jac_g)
 
     nv = q_prev.shape[0] - 1
     lam0 = jnp.asarray(params.damping, q_prev.dtype)
 
-    def evaluated(q, multipliers):
-        """Points (N, 3), keypoint Jacobian (K, 3, nv), objective, merit and constraints at q."""
+    def evaluated(q, multipliers, chosen):
+        """PointKinematics, keypoint Jacobian (K, 3, nv), objective, merit and constraints at q."""
         kin = point_kinematics(km, q)
         jac = point_jacobian(km, kin, kin.points[:k], km.ancestors[:k])
-        return (kin.points, jac, *measure(q, kin, multipliers))
+        return (kin, jac, *measure(q, kin, multipliers, chosen))
+
+    def reranked(kin, multipliers, chosen):
+        """The candidates with the watched pairs re-ranked at kin, and the multipliers moved to them."""
+        if not chosen.pairs.shape[0]:
+            return multipliers, chosen
+        new = constraints.reranked(km, chosen, kin.points[k : k + km.num_spheres])
+        return constraints.carried_multipliers(km, multipliers, chosen, new), new
 
     def normal_equations(q, points, jac):
         """A (nv, nv) and b (nv,) of the Gauss-Newton model of E at q: E(q + dq) ~ E + 2 b.dq + dq.A dq."""
@@ -196,23 +212,27 @@ def solve_frame(
         return dq * jnp.minimum(1.0, params.max_step / jnp.maximum(jnp.linalg.norm(dq), 1e-12))
 
     def step(i, carry):
-        q, points, jac, objective, merit, cons, multipliers, lam, accepted, factor = carry
+        q, kin, jac, objective, merit, cons, multipliers, chosen, lam, accepted, factor = carry
         g, switches, jac_g = cons
-        a, b = normal_equations(q, points, jac)
+        a, b = normal_equations(q, kin.points, jac)
         pull = multipliers - rho * g  # psi's force on each constraint, where it is active
         active = switches * (pull > 0)
         if g.shape[0]:  # the active set of the predicted step (see the docstring)
             predicted = bounded(factor, gradient(q, b, cons, pull, active)[0])
-            active = switches * (pull - rho * (jac_g @ predicted) > 0)
+            active = switches * ((pull - rho * (jac_g @ predicted) > 0) | (pull > 0))
         b_c, free = gradient(q, b, cons, pull, active)
         factor = factored(a, cons, active, free, lam)
         q_new = retract(q, bounded(factor, b_c))
         q_new = q_new.at[7:].set(jnp.clip(q_new[7:], km.lower, km.upper))
-        points_new, jac_new, objective_new, merit_new, cons_new = evaluated(q_new, multipliers)
+        kin_new = point_kinematics(km, q_new)
+        jac_new = point_jacobian(km, kin_new, kin_new.points[:k], km.ancestors[:k])
+        multipliers_new, chosen_new = reranked(kin_new, multipliers, chosen)
+        objective_new, merit_new, cons_new = measure(q_new, kin_new, multipliers_new, chosen_new)
         better = merit_new < merit - 1e-5 * jnp.abs(merit)
         pick = lambda new, old: jax.tree.map(lambda n, o: jnp.where(better, n, o), new, old)  # noqa: E731
-        q, points, jac, objective, cons = pick(
-            (q_new, points_new, jac_new, objective_new, cons_new), (q, points, jac, objective, cons)
+        q, kin, jac, objective, cons, multipliers, chosen = pick(
+            (q_new, kin_new, jac_new, objective_new, cons_new, multipliers_new, chosen_new),
+            (q, kin, jac, objective, cons, multipliers, chosen),
         )
         g, switches, _ = cons
         update = (i < iterations) & (i % params.multiplier_interval == 0)
@@ -221,32 +241,35 @@ def solve_frame(
         merit = objective + constraints.penalty(g, switches, multipliers, rho)
         return (
             q,
-            points,
+            kin,
             jac,
             objective,
             merit,
             cons,
             multipliers,
+            chosen,
             jnp.where(better, jnp.maximum(lam * 0.1, params.damping), lam * 10.0),
             accepted + better.astype(jnp.int32),
             factor,
         )
 
-    points, jac, e_initial, merit, cons = evaluated(q_prev, state.multipliers)
+    chosen = state.candidates
+    kin, jac, e_initial, merit, cons = evaluated(q_prev, state.multipliers, chosen)
     factor = jnp.eye(nv, dtype=q_prev.dtype)
     if cons[0].shape[0]:  # the first prediction: the model with the constraints active at the start
         g, switches, _ = cons
         pull = state.multipliers - rho * g
-        a, b = normal_equations(q_prev, points, jac)
+        a, b = normal_equations(q_prev, kin.points, jac)
         _, free = gradient(q_prev, b, cons, pull, switches * (pull > 0))
         factor = factored(a, cons, switches * (pull > 0), free, lam0)
-    carry = (q_prev, points, jac, e_initial, merit, cons, state.multipliers, lam0, jnp.int32(0), factor)
-    q, points, _, objective, _, cons, multipliers, _, accepted, _ = jax.lax.fori_loop(1, iterations + 1, step, carry)
+    carry = (q_prev, kin, jac, e_initial, merit, cons, state.multipliers, chosen, lam0, jnp.int32(0), factor)
+    q, kin, _, objective, _, cons, multipliers, chosen, _, accepted, _ = jax.lax.fori_loop(1, iterations + 1, step, carry)
+    points = kin.points
     g, switches, _ = cons
     multipliers = constraints.updated_multipliers(g, switches, multipliers, rho)
     probes, centres = points[k + km.num_spheres :, :2], points[k : k + km.num_spheres]
     candidates = constraints.candidates(km, scene, points, state.centres, frame.object_pose)
-    multipliers = constraints.carried_multipliers(km, multipliers, state.candidates, candidates)
+    multipliers = constraints.carried_multipliers(km, multipliers, chosen, candidates)
     diagnostics = {
         "energy_initial": e_initial,
         "energy": objective,

@@ -81,7 +81,7 @@ class SolverParams:
     self_collision_tolerance: metres.
     constraint_penalty: rho of the augmented Lagrangian.
     multiplier_interval: the multipliers are updated every this many iterations within a
-    frame, and after its last iteration.
+    frame, and after its last iteration (SolverConfig: 3, so after the third and the sixth).
     """
 
     smoothness: jax.Array
@@ -168,7 +168,7 @@ class SolverConfig:
     foot_sticking: bool = True
     stance_speed: float = 0.3
     constraint_penalty: float = 1000.0
-    multiplier_interval: int = 1000
+    multiplier_interval: int = 3
     terrain_sample_points: int = 100
     terrain_sample_radius: float = 0.5
     terrain_grid_spacing: float = 0.01
