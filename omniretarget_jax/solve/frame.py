@@ -13,8 +13,8 @@ merit fell by a relative 1e-5 (more than float32 round-off); lambda grows tenfol
 rejected step and shrinks tenfold after a kept one, never below `damping`.
 
 psi is piecewise quadratic: constraint i enters A and b only where mu_i - rho g_i(q + dq) > 0.
-The step is solved with the constraints active at q or made active by a predicted step dq_p, mu
-- rho g > 0 or mu - rho (g + G dq_p) > 0: a constraint that is satisfied but would be crossed (a
+The step is solved with the constraints active at q or made active by a predicted step dq_p,
+mu - rho g > 0 or mu - rho (g + G dq_p) > 0: a constraint that is satisfied but would be crossed (a
 stance foot's 1 mm band, a sphere just above the ground) is then in the model, and the step
 stops at it instead of overshooting and being rejected; one active at q stays in the model for
 the step (without it, the constrained pairs of climbing seq_1 were let through by up to 5.3 mm
@@ -25,8 +25,8 @@ evaluation), so that the first and largest step sees exactly the crossings of it
 unconstrained-at-q step; later A_p lags one iteration (the previous q, active set and lambda),
 which only moves the prediction, while the step itself solves the current model. One
 factorisation per iteration instead of two: the factor and the product G^T diag(active) G are
-most of a constrained iteration's extra cost. The multipliers take their update mu <- max(0, mu
-- rho g) every `multiplier_interval` iterations and after the last one (by default after the
+most of a constrained iteration's extra cost. The multipliers take their update
+mu <- max(0, mu - rho g) every `multiplier_interval` iterations and after the last one (by default after the
 third and the last, warm-started from the previous frame; once per frame left climbing seq_0
 with one frame of a 10.8 mm self-overlap, a pair constrained but 5.8 mm beyond its tolerance;
 after the third, the deepest is 8.6 mm). With every constraint switched off the merit is E,
@@ -36,8 +36,8 @@ with the pairs so constrained: a step that drives a watched but unconstrained pa
 measured with that pair's penalty (and is rejected unless the merit still falls), and once taken
 the pair is in the model. After the last iteration the constrained spheres and the watched pairs
 of the next frame are picked at the solution (constraints.candidates) and the multipliers
-carried over to them. The normal
-equations are solved by Cholesky factorisation: the damped matrix is symmetric positive
+carried over to them.
+The normal equations are solved by Cholesky factorisation: the damped matrix is symmetric positive
 definite (lambda >= damping > 0), and XLA's LU solve runs a pivot loop of nv tiny steps.
 """
 
