@@ -18,11 +18,6 @@ from omniretarget_jax.metrics import QualityReport
 from omniretarget_jax.prepare import PreparedClip
 
 
-# The converter tests of files and processes (not of the solve) run without the contact
-# constraints, about 3x faster.
-UNCONSTRAINED = ["--penetration-resolver", "none"]
-
-
 @pytest.fixture(scope="module")
 def retargeter():
     return from_profile(load_robot_config())
@@ -198,7 +193,7 @@ def test_converter_in_worker_processes_writes_the_same_files(tmp_path, clips, mo
     (tmp_path / "clip_files").mkdir()
     monkeypatch.setattr(engine, "clip_file_folder", lambda: str(tmp_path / "clip_files"))
     write_folder(tmp_path / "in", clips[:3], corrupt=False)
-    flags = ["batch", "--input", str(tmp_path / "in"), "--format", "seed", "beyondmimic", *UNCONSTRAINED]
+    flags = ["batch", "--input", str(tmp_path / "in"), "--format", "seed", "beyondmimic"]
     assert main([*flags, "--output", str(tmp_path / "lead"), "--workers", "0"]) == 0
     assert main([*flags, "--output", str(tmp_path / "pool"), "--workers", "2", "--max-batch", "2"]) == 0
     assert getattr(forkserver._forkserver, "_forkserver_pid", None) is None
@@ -218,7 +213,7 @@ def test_killed_run_restarts_without_redoing_clips_or_partial_files(tmp_path, cl
     write_folder(tmp_path / "in", clips * 2, corrupt=False)
     out = tmp_path / "out"
     command = [sys.executable, "-m", "omniretarget_jax", "batch", "--input", str(tmp_path / "in"),
-               "--output", str(out), "--workers", "0", "--max-batch", "2", *UNCONSTRAINED]
+               "--output", str(out), "--workers", "0", "--max-batch", "2"]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     deadline = time.time() + 120
     while time.time() < deadline and not list(out.rglob("*_retargeted.json")):
@@ -241,7 +236,7 @@ def test_killed_run_restarts_without_redoing_clips_or_partial_files(tmp_path, cl
 def test_resuming_checks_every_selected_format(tmp_path, clips):
     write_folder(tmp_path / "in", clips[:2], corrupt=False)
     out = tmp_path / "out"
-    flags = ["batch", "--input", str(tmp_path / "in"), "--output", str(out), "--workers", "0", *UNCONSTRAINED]
+    flags = ["batch", "--input", str(tmp_path / "in"), "--output", str(out), "--workers", "0"]
     assert main(flags) == 0
     stem = out / "misc" / "clip0_retargeted"
     assert not dataset.is_complete(stem, ("seed", "csv"))

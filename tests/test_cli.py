@@ -71,11 +71,9 @@ def test_cli_refuses_a_bad_output_rate(clip_npy, tmp_path, capsys):
 
 
 def test_module_entry_point_equals_the_subcommand(clip_npy, tmp_path):
-    unconstrained = ["--penetration-resolver", "none"]  # the entry point, not the solve: 3x faster
-    assert main(["--motion", str(clip_npy), "--output", str(tmp_path / "a.npz"), *unconstrained]) == 0
+    assert main(["--motion", str(clip_npy), "--output", str(tmp_path / "a.npz")]) == 0
     subprocess.run(
-        [sys.executable, "-m", "omniretarget_jax.main", "--motion", str(clip_npy), "--output", str(tmp_path / "b.npz"),
-         *unconstrained],
+        [sys.executable, "-m", "omniretarget_jax.main", "--motion", str(clip_npy), "--output", str(tmp_path / "b.npz")],
         check=True, capture_output=True,
     )
     a, b = np.load(tmp_path / "a_retargeted.npz"), np.load(tmp_path / "b_retargeted.npz")

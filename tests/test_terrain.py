@@ -120,18 +120,19 @@ def test_cli_reports_a_bad_terrain_and_writes_nothing(tmp_path, capsys):
 
 
 def test_cli_writes_the_scaled_terrain(tmp_path, capsys):
+    """The stairs and clip length of the solver tests below: the same compiled program."""
     clip = tmp_path / "walk.npy"
-    np.save(clip, demo_motion(duration=2.0).positions)
-    step = write_terrain(generate.step(), tmp_path / "step.ply")
-    scaled = tmp_path / "scaled" / "step_scaled.glb"
-    argv = ["retarget", "--motion", str(clip), "--terrain", str(step), "--output-scaled-terrain", str(scaled),
-            "--penetration-resolver", "none", "--output", str(tmp_path / "out.npz")]
+    np.save(clip, demo_motion(duration=FRAMES / 30.0).positions)
+    stairs = write_terrain(generate.stairs(**STAIRS), tmp_path / "stairs.ply")
+    scaled = tmp_path / "scaled" / "stairs_scaled.glb"
+    argv = ["retarget", "--motion", str(clip), "--terrain", str(stairs), "--output-scaled-terrain", str(scaled),
+            "--output", str(tmp_path / "out.npz")]
     assert main(argv) == 0
     printed = capsys.readouterr().out
     scale = float(printed.split("source-to-robot scale: ")[1].split()[0])
     assert f"wrote scaled terrain: {scaled}" in printed and 0.6 < scale < 0.9
-    np.testing.assert_allclose(load_terrain(scaled).bounds, load_terrain(step).bounds * scale, atol=1e-4)
-    assert np.load(tmp_path / "out_retargeted.npz")["joint_pos"].shape == (60, 29)
+    np.testing.assert_allclose(load_terrain(scaled).bounds, load_terrain(stairs).bounds * scale, atol=1e-4)
+    assert np.load(tmp_path / "out_retargeted.npz")["joint_pos"].shape == (FRAMES, 29)
 
 
 # -- scaled lookup, grid, scene points ----------------------------------------------------------

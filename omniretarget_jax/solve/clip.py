@@ -6,7 +6,8 @@ Every device solve runs at least MIN_LANES clips side by side: XLA compiles a ba
 into a differently ordered (unbatched) program, whose float32 round-off sends the damped
 Gauss-Newton iterations down slightly different paths (up to 2e-3 rad over a 10 s clip). With
 two or more lanes the arithmetic of a lane does not depend on the batch size, so one clip
-alone, in a batch or streamed frame by frame gives the same numbers.
+alone or in a batch gives the same numbers; streamed frame by frame (solve_frames, its own
+program) it gives the same on flat ground and within 1e-5 with a moving object.
 """
 
 from __future__ import annotations

@@ -49,7 +49,7 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg
 
-from ..robot.kinematics import KeypointModel, point_jacobian, point_kinematics
+from ..robot.kinematics import KeypointModel, PointKinematics, point_jacobian, point_kinematics
 from ..rotations import quat_conjugate, quat_exp, quat_log, quat_multiply, quat_normalize
 from . import constraints
 from .problem import ObjectPose, Scene, SolverParams
@@ -72,13 +72,13 @@ class FrameData:
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class FrameState:
-    """What one frame hands the next: q (nq,), the sole probes' xy (P, 2) and the sphere
-    centres (S, 3) at q, the constraint multipliers (M,) and the candidate spheres and pairs for
-    the next frame."""
+    """What one frame hands the next: q (nq,), the PointKinematics at q (its points: keypoints,
+    sphere centres, sole probes), the constraint multipliers (M,) and the candidate spheres and
+    pairs for the next frame. The next frame starts at q with these kinematics: the program
+    evaluates the forward kinematics only inside the iterations (and once for the first frame)."""
 
     q: jax.Array
-    probes: jax.Array
-    centres: jax.Array
+    kinematics: PointKinematics
     multipliers: jax.Array
     candidates: constraints.Candidates
 
@@ -107,9 +107,9 @@ def frame_energy(points, q, q_prev, targets, laplacian_sqrt, base_quat_target, p
 LIFT_STEPS = 3
 
 
-def lifted_start(km: KeypointModel, scene: Scene, q: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """q (nq,) with the base raised until no collision sphere is below the scene, and all
-    tracked points (N, 3) there: z += the deepest sphere's depth, LIFT_STEPS fixed-point steps
+def lifted_start(km: KeypointModel, scene: Scene, q: jax.Array) -> tuple[jax.Array, PointKinematics]:
+    """q (nq,) with the base raised until no collision sphere is below the scene, and its
+    PointKinematics: z += the deepest sphere's depth, LIFT_STEPS fixed-point steps
     (one is exact on flat ground and flat tops). A first-frame guess inside a terrain (the
     source standing on a box, the robot's straight legs reaching into it) would otherwise start
     the solve where the distance's gradient points sideways out of the box, and the first frame
@@ -119,29 +119,28 @@ def lifted_start(km: KeypointModel, scene: Scene, q: jax.Array) -> tuple[jax.Arr
     lift): the forward kinematics is the largest part of the compiled program, so it appears in
     it once here, not once per step."""
     if km.num_spheres == 0:
-        return q, point_kinematics(km, q).points
+        return q, point_kinematics(km, q)
     k = km.num_keypoints
 
     def lift(i, carry):
         q, _ = carry
-        points = point_kinematics(km, q).points
-        distance, _ = constraints.scene_distance(scene, points[k : k + km.num_spheres])
+        kin = point_kinematics(km, q)
+        distance, _ = constraints.scene_distance(scene, kin.points[k : k + km.num_spheres])
         depth = jnp.maximum(0.0, -jnp.min(distance - km.sphere_radii))
-        return q.at[2].add(jnp.where(i < LIFT_STEPS, depth, 0.0)), points
+        return q.at[2].add(jnp.where(i < LIFT_STEPS, depth, 0.0)), kin
 
-    points = jnp.zeros(km.offsets.shape, q.dtype)
-    return jax.lax.fori_loop(0, LIFT_STEPS + 1, lift, (q, points))
+    zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(point_kinematics, km, q))
+    return jax.lax.fori_loop(0, LIFT_STEPS + 1, lift, (q, zeros))
 
 
 def initial_state(km: KeypointModel, scene: Scene, q: jax.Array, object_pose: ObjectPose | None = None) -> FrameState:
     """The state before the first frame: q lifted out of the scene (lifted_start), its sole
     probes, zero multipliers, the candidates at q (object_pose: the moving object's pose at the
     first frame, with scene.object_grid)."""
-    q, points = lifted_start(km, scene, q)
-    k, s = km.num_keypoints, km.num_spheres
-    probes, centres = points[k + s :, :2], points[k : k + s]
+    q, kin = lifted_start(km, scene, q)
+    centres = kin.points[km.num_keypoints : km.num_keypoints + km.num_spheres]
     multipliers = jnp.zeros(constraints.num_constraints(km, scene), q.dtype)
-    return FrameState(q, probes, centres, multipliers, constraints.candidates(km, scene, points, centres, object_pose))
+    return FrameState(q, kin, multipliers, constraints.candidates(km, scene, kin.points, centres, object_pose))
 
 
 def solve_frame(
@@ -158,7 +157,8 @@ def solve_frame(
     kept), violation (largest constraint violation beyond its tolerance, metres).
     """
     q_prev = state.q
-    k = km.num_keypoints
+    k, s = km.num_keypoints, km.num_spheres
+    probes_prev = state.kinematics.points[k + s :, :2]
     rho = params.constraint_penalty
 
     def measure(q, kin, multipliers, chosen):
@@ -168,18 +168,12 @@ def solve_frame(
             kin.points[:k], q, q_prev, frame.targets, frame.laplacian_sqrt, frame.base_quat_target, params, smoothness
         )
         g, switches, jac_g = constraints.evaluate(
-            km, params, scene, kin, state.probes, frame.stance, chosen, frame.object_pose
+            km, params, scene, kin, probes_prev, frame.stance, chosen, frame.object_pose
         )
         return objective, objective + constraints.penalty(g, switches, multipliers, rho), (g, switches, jac_g)
 
     nv = q_prev.shape[0] - 1
     lam0 = jnp.asarray(params.damping, q_prev.dtype)
-
-    def evaluated(q, multipliers, chosen):
-        """PointKinematics, keypoint Jacobian (K, 3, nv), objective, merit and constraints at q."""
-        kin = point_kinematics(km, q)
-        jac = point_jacobian(km, kin, kin.points[:k], km.ancestors[:k])
-        return (kin, jac, *measure(q, kin, multipliers, chosen))
 
     def reranked(kin, multipliers, chosen):
         """The candidates with the watched pairs re-ranked at kin, and the multipliers moved to them."""
@@ -266,7 +260,9 @@ def solve_frame(
         )
 
     chosen = state.candidates
-    kin, jac, e_initial, merit, cons = evaluated(q_prev, state.multipliers, chosen)
+    kin = state.kinematics
+    jac = point_jacobian(km, kin, kin.points[:k], km.ancestors[:k])
+    e_initial, merit, cons = measure(q_prev, kin, state.multipliers, chosen)
     factor = jnp.eye(nv, dtype=q_prev.dtype)
     if cons[0].shape[0]:  # the first prediction: the model with the constraints active at the start
         g, switches, _ = cons
@@ -276,11 +272,10 @@ def solve_frame(
         factor = factored(a, cons, switches * (pull > 0), free, lam0)
     carry = (q_prev, kin, jac, e_initial, merit, cons, state.multipliers, chosen, lam0, jnp.int32(0), factor)
     q, kin, _, objective, _, cons, multipliers, chosen, _, accepted, _ = jax.lax.fori_loop(1, iterations + 1, step, carry)
-    points = kin.points
     g, switches, _ = cons
     multipliers = constraints.updated_multipliers(g, switches, multipliers, rho)
-    probes, centres = points[k + km.num_spheres :, :2], points[k : k + km.num_spheres]
-    candidates = constraints.candidates(km, scene, points, state.centres, frame.object_pose)
+    centres_prev = state.kinematics.points[k : k + s]
+    candidates = constraints.candidates(km, scene, kin.points, centres_prev, frame.object_pose)
     multipliers = constraints.carried_multipliers(km, multipliers, chosen, candidates)
     diagnostics = {
         "energy_initial": e_initial,
@@ -288,4 +283,4 @@ def solve_frame(
         "accepted": accepted,
         "violation": constraints.violation(g, switches),
     }
-    return FrameState(q, probes, centres, multipliers, candidates), diagnostics
+    return FrameState(q, kin, multipliers, candidates), diagnostics
