@@ -88,7 +88,12 @@ def test_cli_vis_serves_until_interrupted(tmp_path):
     port = free_port()
     command = [sys.executable, "-m", "omniretarget_jax", "retarget", "--motion", str(clip),
                "--output", str(tmp_path / "walk"), "--vis", "--vis-port", str(port)]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # Ctrl-C's SIGINT reaches the viewer even where the test runner was started in the background
+    # (a shell's background job ignores SIGINT, and its children inherit that).
+    restore_interrupt = lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)  # noqa: E731
+    process = subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=restore_interrupt
+    )
     try:
         lines = []
         for line in process.stdout:  # the viewer line comes once the clip is retargeted
