@@ -415,9 +415,12 @@ def run_batch(
     def add(index: int, prepared: PreparedClip):
         # clips with an object problem stack only with each other (another pytree, program)
         key = (bucket_length(prepared.problem.num_frames), prepared.problem.object is not None)
-        if not warmed:  # the first batch's program, most likely: compiled while clips are prepared
+        # With at least max_batch jobs, the first full batch's program, most likely, is compiled
+        # while clips are prepared; with fewer, the batch sizes depend on how the clips fall into
+        # buckets, and a guess would often compile a program that no batch uses.
+        if not warmed and len(jobs) >= max_batch:
             warmed.append(key)
-            solver.warm_up(problem_spec(prepared.problem, key[0], batch_sizes_for(min(len(jobs), max_batch), max_batch, num_devices)))
+            solver.warm_up(problem_spec(prepared.problem, key[0], batch_sizes_for(max_batch, max_batch, num_devices)))
         group = pending.setdefault(key, [])
         group.append((index, prepared))
         if len(group) >= max_batch:
