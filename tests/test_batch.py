@@ -16,6 +16,7 @@ from omniretarget_jax.cli import main
 from omniretarget_jax.export import remove_stale_temporaries
 from omniretarget_jax.metrics import QualityReport
 from omniretarget_jax.prepare import PreparedClip
+from omniretarget_jax.solve.buckets import pad_problem, stack_on_device, stack_problems, to_device
 
 
 @pytest.fixture(scope="module")
@@ -116,6 +117,18 @@ def test_worker_jobs_of_several_clips_report_a_bad_clip_alone(retargeter, clips)
 def test_a_worker_job_gives_each_calls_outcome():
     outcomes = engine._run_each(divmod, [(7, 2), (1, 0), (9, 3)])
     assert outcomes[0] == (3, 1) and isinstance(outcomes[1], ZeroDivisionError) and outcomes[2] == (3, 0)
+
+
+def test_stack_on_device_equals_pad_stack_and_convert(retargeter, clips):
+    """The one-copy stacking of a launch equals padding, stacking and converting each clip, filler
+    lanes (repeats of the first clip) included."""
+    problems = [retargeter.prepare(clip, None, False).problem for clip in clips[:3]]
+    fused = stack_on_device(problems, 80, 4)
+    reference = to_device(stack_problems([pad_problem(p, 80) for p in [*problems, problems[0]]]))
+    for name in ("targets", "laplacian_sqrt", "base_quat_target", "stance", "valid", "q_init", "terrain_scale"):
+        a, b = np.asarray(getattr(fused, name)), np.asarray(getattr(reference, name))
+        assert a.dtype == b.dtype, name
+        np.testing.assert_array_equal(a, b, err_msg=name)
 
 
 def test_batch_sizes_are_powers_of_two():
