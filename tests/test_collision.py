@@ -11,6 +11,8 @@ from humanoid_urdf import HUMANOID_SOLE_Z, write_humanoid_urdf
 from scipy.spatial import ConvexHull
 
 from omniretarget_jax.robot.collision import (
+    _greedy,
+    _unique_rows,
     adjacent_body_pairs,
     collision_geom_ids,
     default_pose_data,
@@ -293,3 +295,25 @@ def test_self_collision_pairs(which, request):
     lh, rh = (mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in hands)
     assert np.any((a == lh) & (b == rh) | (a == rh) & (b == lh))
     print(f"{which}: {spheres.count} spheres, {len(pairs)} self-collision pairs")
+
+
+def test_greedy_cover_matches_recounting_every_round():
+    """The greedy cover's incremental counts choose what recounting the uncovered samples that
+    each candidate contains, every round, chooses."""
+    rng = np.random.default_rng(0)
+    centers, radii = rng.uniform(-1, 1, (60, 3)), rng.uniform(0.1, 0.6, 60)
+    samples = rng.uniform(-1, 1, (500, 3))
+    covered = np.zeros(len(samples), dtype=bool)
+    covered[:50] = True
+    contains = np.linalg.norm(samples[None] - centers[:, None], axis=-1) <= radii[:, None]
+    uncovered, expected = ~covered.copy(), []
+    while (counts := (contains & uncovered).sum(axis=1)).max() > 0:
+        expected.append(int(np.argmax(counts)))
+        uncovered &= ~contains[expected[-1]]
+    assert _greedy(centers, radii, samples, covered) == expected
+    assert np.array_equal(covered, ~uncovered)
+
+
+def test_unique_rows_is_numpy_unique_of_rows():
+    rows = np.random.default_rng(1).integers(0, 3, (400, 3)).astype(float) / 7
+    assert np.array_equal(_unique_rows(rows), np.unique(rows, axis=0))

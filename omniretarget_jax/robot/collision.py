@@ -229,7 +229,16 @@ def _surface_samples(solid: _Solid, spacing: float) -> np.ndarray:
         return np.concatenate([side, ball])
     hull = ConvexHull(solid.points)
     samples = _triangle_samples(solid.points[hull.simplices], spacing)
-    return np.unique(np.round(samples, 7), axis=0)
+    return _unique_rows(np.round(samples, 7))
+
+
+def _unique_rows(points: np.ndarray) -> np.ndarray:
+    """The distinct rows of points (N, 3), sorted by x, then y, then z: np.unique(points,
+    axis=0), which sorts rows as records and takes several times longer."""
+    points = points[np.lexsort(points.T[::-1])]
+    keep = np.ones(len(points), dtype=bool)
+    keep[1:] = np.any(points[1:] != points[:-1], axis=1)
+    return points[keep]
 
 
 def _greedy(
@@ -245,17 +254,16 @@ def _greedy(
         + np.sum(pts**2, axis=1)[None, :]
         - 2.0 * centers @ pts.T
     )
-    contains = (sq <= (radii**2)[:, None]).astype(np.float32)  # (C, N_open)
+    contains = sq <= (radii**2)[:, None]  # (C, N_open)
+    counts = contains.sum(axis=1)  # newly contained samples of each candidate
+    alive = np.ones(len(open_ids), dtype=bool)
     chosen = []
-    alive = np.ones(len(open_ids), dtype=np.float32)
-    while contains.size:
-        counts = contains @ alive
+    while counts.size and counts.max() > 0:
         best = int(np.argmax(counts))
-        if counts[best] < 0.5:
-            break
-        alive[contains[best] > 0] = 0.0
+        newly = np.flatnonzero(contains[best] & alive)
+        alive[newly] = False
+        counts -= contains[:, newly].sum(axis=1)  # each sample leaves the counts once
         chosen.append(best)
-    alive = alive > 0
     covered[open_ids[~alive]] = True
     return chosen
 
