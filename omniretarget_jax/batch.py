@@ -25,6 +25,7 @@ import queue
 import shutil
 import tempfile
 import threading
+import traceback
 from collections import deque
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
@@ -159,12 +160,15 @@ def _finish_in_worker(index: int, result, path: str | None = None):
 
 def _run_each(function, calls: list[tuple]) -> list:
     """function(*args) for each args of calls (one worker job of several clips): what it
-    returned or the exception it raised, per call."""
+    returned or the exception it raised, per call. A raised exception carries its traceback's
+    text as worker_traceback (a pickled exception loses its traceback on the way to the lead)."""
     outcomes = []
     for args in calls:
         try:
             outcomes.append(function(*args))
         except Exception as error:  # noqa: BLE001 - that clip fails, the others go on
+            with contextlib.suppress(AttributeError):
+                error.worker_traceback = traceback.format_exc()
             outcomes.append(error)
     return outcomes
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import traceback
 from pathlib import Path
 
 import numpy as np
@@ -77,7 +78,16 @@ def is_complete(output: Path, formats=("seed",)) -> bool:
 
 
 def append_failure(failures_path: Path, clip: str, error: BaseException) -> None:
-    """Append one JSON line {path, error} to the failures file."""
+    """Append one JSON line {path, error, traceback} to the failures file."""
     failures_path.parent.mkdir(parents=True, exist_ok=True)
+    record = {"path": clip, "error": f"{type(error).__name__}: {error}", "traceback": error_traceback(error)}
     with open(failures_path, "a") as stream:
-        stream.write(json.dumps({"path": clip, "error": f"{type(error).__name__}: {error}"}) + "\n")
+        stream.write(json.dumps(record) + "\n")
+
+
+def error_traceback(error: BaseException) -> str:
+    """The traceback text of error: of the worker process that raised it where it has one
+    (batch._run_each), else its own."""
+    return getattr(error, "worker_traceback", None) or "".join(
+        traceback.format_exception(type(error), error, error.__traceback__)
+    )

@@ -2,6 +2,7 @@
 
 import json
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -117,6 +118,9 @@ def test_worker_jobs_of_several_clips_report_a_bad_clip_alone(retargeter, clips)
 def test_a_worker_job_gives_each_calls_outcome():
     outcomes = engine._run_each(divmod, [(7, 2), (1, 0), (9, 3)])
     assert outcomes[0] == (3, 1) and isinstance(outcomes[1], ZeroDivisionError) and outcomes[2] == (3, 0)
+    delivered = pickle.loads(pickle.dumps(outcomes[1]))  # as the lead receives it from a worker
+    assert delivered.__traceback__ is None and "ZeroDivisionError" in dataset.error_traceback(delivered)
+    assert "_run_each" in dataset.error_traceback(delivered)
 
 
 def test_stack_on_device_equals_pad_stack_and_convert(retargeter, clips):
@@ -189,6 +193,7 @@ def test_converter_converts_a_folder_and_reports_the_corrupt_clip(tmp_path, clip
     failures = [json.loads(line) for line in (out / "failures.jsonl").read_text().splitlines()]
     assert [f["path"] for f in failures] == ["misc/corrupt.npy"]
     assert "corrupt.npy" in failures[0]["error"]
+    assert failures[0]["traceback"].startswith("Traceback") and "corrupt.npy" in failures[0]["traceback"]
     printed = capsys.readouterr().out
     assert "4 clips converted" in printed and "1 failed" in printed
     assert "clips fail the profile's quality thresholds" in printed
