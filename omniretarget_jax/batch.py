@@ -39,7 +39,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from .motion import as_motion_data
 from .prepare import PreparedClip, prepare_clip
 from .robot.mapping import KeypointMapping
-from .solve.buckets import bucket_length, pad_problem, stack_on_device
+from .solve.buckets import bucket_length, problem_spec_like, stack_on_device
 from .solve.clip import MIN_LANES, solve_clips
 from .solve.programs import cached_compile, model_digest
 from .solve.problem import SolverConfig
@@ -247,17 +247,6 @@ def batch_sizes_for(count: int, max_batch: int, num_devices: int) -> int:
     return size
 
 
-def problem_spec(problem, length: int, batch: int):
-    """The shapes and dtypes (ShapeDtypeStructs) of `batch` problems like `problem` padded to
-    `length` frames and stacked, as BatchSolver.launch puts them on the device."""
-
-    def spec(array):
-        array = np.asarray(array)
-        return jax.ShapeDtypeStruct((batch, *array.shape), np.float32 if array.dtype.kind == "f" else array.dtype)
-
-    return jax.tree.map(spec, pad_problem(problem, length))
-
-
 class BatchSolver:
     """Device side: solves stacked problems of one bucket on every local device.
 
@@ -315,7 +304,7 @@ class BatchSolver:
         return self._program(stacked).result()
 
     def warm_up(self, spec) -> None:
-        """Compile (or load from disk) the program for a batch of shape `spec` (problem_spec)
+        """Compile (or load from disk) the program for a batch of shape `spec` (solve.buckets.problem_spec)
         in a background thread, so that the host goes on preparing clips meanwhile."""
         if self._kept_on_disk():
             threading.Thread(target=self._program, args=(spec,), daemon=True).start()
@@ -424,7 +413,7 @@ def run_batch(
         # buckets, and a guess would often compile a program that no batch uses.
         if not warmed and len(jobs) >= max_batch:
             warmed.append(key)
-            solver.warm_up(problem_spec(prepared.problem, key[0], batch_sizes_for(max_batch, max_batch, num_devices)))
+            solver.warm_up(problem_spec_like(prepared.problem, batch_sizes_for(max_batch, max_batch, num_devices), key[0]))
         group = pending.setdefault(key, [])
         group.append((index, prepared))
         if len(group) >= max_batch:

@@ -32,10 +32,10 @@ from .robot.mapping import KeypointMapping, build_mapping
 from .robot.model import detect_robot_height, joint_info, load_robot_model, neutral_joint_pose
 from .scene.sdf import SdfGrid, scaled_grid
 from .scene.terrain import Terrain, load_terrain, scale_terrain, terrain_grid
-from .solve.buckets import bucket_length, stack_on_device, to_device
+from .solve.buckets import bucket_length, problem_spec, stack_on_device, to_device
 from .solve.clip import MIN_LANES, initial_states, solve_clips, solve_frames
 from .solve.frame import FrameData
-from .solve.problem import ClipProblem, ObjectPose, ObjectProblem, Scene, SolverConfig, solver_params
+from .solve.problem import Scene, SolverConfig, solver_params
 from .solve.programs import cached_compile, model_digest
 
 # Profile "retargeting" keys that are not SolverConfig fields: the robot model and contact
@@ -231,25 +231,8 @@ class OmniRetargeter:
         length = bucket_length(num_frames)
         key = (length, bool(with_object))
         if key not in self._solvers:
-            lanes, k = MIN_LANES, len(self.mapping.body_names)
-            objects = None
-            if with_object:
-                n = self.config.object_grid_nodes
-                shape = lambda *dims: jax.ShapeDtypeStruct((lanes, *dims), jnp.float32)  # noqa: E731
-                objects = ObjectProblem(
-                    grid=SdfGrid(origin=shape(3), spacing=shape(), values=shape(n, n, n)),
-                    pose=ObjectPose(rotation=shape(length, 3, 3), translation=shape(length, 3), scale=shape(length)),
-                )
-            problem = ClipProblem(
-                targets=jax.ShapeDtypeStruct((lanes, length, k, 3), jnp.float32),
-                laplacian_sqrt=jax.ShapeDtypeStruct((lanes, length, k, k), jnp.float32),
-                base_quat_target=jax.ShapeDtypeStruct((lanes, length, 4), jnp.float32),
-                stance=jax.ShapeDtypeStruct((lanes, length, 2), jnp.float32),
-                valid=jax.ShapeDtypeStruct((lanes, length), jnp.bool_),
-                q_init=jax.ShapeDtypeStruct((lanes, self.model.nq), jnp.float32),
-                terrain_scale=jax.ShapeDtypeStruct((lanes,), jnp.float32),
-                object=objects,
-            )
+            nodes = self.config.object_grid_nodes if with_object else None
+            problem = problem_spec(MIN_LANES, length, len(self.mapping.body_names), self.model.nq, nodes)
             programs = Path(jax.config.jax_compilation_cache_dir) / "programs"
             args = (self.keypoints, self.params, self.scene, problem)
             self._solvers[key] = cached_compile(

@@ -8,16 +8,25 @@ import subprocess
 import sys
 import time
 
+import jax
 import numpy as np
 import pytest
 
 from omniretarget_jax import batch as engine, dataset, demo_motion, from_profile, load_robot_config
 from omniretarget_jax.batch import batch_sizes_for, run_batch
 from omniretarget_jax.cli import main
+from omniretarget_jax.demo import carry_box
 from omniretarget_jax.export import remove_stale_temporaries
 from omniretarget_jax.metrics import QualityReport
 from omniretarget_jax.prepare import PreparedClip
-from omniretarget_jax.solve.buckets import pad_problem, stack_on_device, stack_problems, to_device
+from omniretarget_jax.solve.buckets import (
+    pad_problem,
+    problem_spec,
+    problem_spec_like,
+    stack_on_device,
+    stack_problems,
+    to_device,
+)
 
 
 @pytest.fixture(scope="module")
@@ -121,6 +130,18 @@ def test_a_worker_job_gives_each_calls_outcome():
     delivered = pickle.loads(pickle.dumps(outcomes[1]))  # as the lead receives it from a worker
     assert delivered.__traceback__ is None and "ZeroDivisionError" in dataset.error_traceback(delivered)
     assert "_run_each" in dataset.error_traceback(delivered)
+
+
+def test_problem_spec_is_what_stack_on_device_puts_on_the_device(retargeter, clips):
+    """The shapes a program is compiled for before its clips are prepared (problem_spec) are those
+    of the stacked clips it then solves, with and without a moving object."""
+    for motion in (clips[0], carry_box(duration=0.5)):
+        problem = retargeter.prepare(motion, None, False).problem
+        stacked = stack_on_device([problem], 64, 2)
+        shapes = lambda tree: jax.tree.map(lambda a: (a.shape, np.dtype(a.dtype)), tree)  # noqa: E731
+        assert shapes(problem_spec_like(problem, 2, 64)) == shapes(stacked)
+        nodes = None if problem.object is None else retargeter.config.object_grid_nodes
+        assert shapes(problem_spec(2, 64, len(retargeter.mapping.body_names), retargeter.model.nq, nodes)) == shapes(stacked)
 
 
 def test_stack_on_device_equals_pad_stack_and_convert(retargeter, clips):

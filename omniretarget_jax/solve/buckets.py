@@ -8,7 +8,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .problem import ClipProblem, ObjectProblem
+from ..scene.sdf import SdfGrid
+from .problem import ClipProblem, ObjectPose, ObjectProblem
 
 MIN_BUCKET = 64
 
@@ -109,3 +110,39 @@ def stack_on_device(problems: list[ClipProblem], length: int, batch: int, shardi
         ),
     )
     return jax.device_put(stacked_problem, sharding)
+
+
+def problem_spec(
+    lanes: int, length: int, num_keypoints: int, nq: int, object_grid_nodes: int | None = None
+) -> ClipProblem:
+    """The shapes and dtypes (jax.ShapeDtypeStructs) of `lanes` problems of `length` frames as
+    stack_on_device puts them on the device, for K = num_keypoints, nq; object_grid_nodes: the
+    n of an object's (n, n, n) grid, None without an object. What a program is compiled for
+    before its clips are prepared."""
+
+    def spec(*dims, dtype=jnp.float32):
+        return jax.ShapeDtypeStruct((lanes, *dims), dtype)
+
+    objects = None
+    if object_grid_nodes is not None:
+        n = object_grid_nodes
+        objects = ObjectProblem(
+            grid=SdfGrid(origin=spec(3), spacing=spec(), values=spec(n, n, n)),
+            pose=ObjectPose(rotation=spec(length, 3, 3), translation=spec(length, 3), scale=spec(length)),
+        )
+    return ClipProblem(
+        targets=spec(length, num_keypoints, 3),
+        laplacian_sqrt=spec(length, num_keypoints, num_keypoints),
+        base_quat_target=spec(length, 4),
+        stance=spec(length, 2),
+        valid=spec(length, dtype=jnp.bool_),
+        q_init=spec(nq),
+        terrain_scale=spec(),
+        object=objects,
+    )
+
+
+def problem_spec_like(problem: ClipProblem, lanes: int, length: int) -> ClipProblem:
+    """problem_spec of `lanes` problems like `problem` padded to `length` frames."""
+    nodes = None if problem.object is None else int(np.shape(problem.object.grid.values)[0])
+    return problem_spec(lanes, length, int(np.shape(problem.targets)[1]), int(np.shape(problem.q_init)[-1]), nodes)
