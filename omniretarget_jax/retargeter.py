@@ -365,7 +365,9 @@ class OmniRetargeter:
         )
         first_pose = None if objects is None else jax.tree.map(lambda a: lanes(a[0]), objects.pose)
         states = initial_states(self.keypoints, scene, lanes(problem.q_init), first_pose)
-        for t in range(prepared.problem.num_frames):
+        # (frame, iterations) as solve.clip.solve_clip runs them: the first frame twice
+        passes = [(0, params.first_frame_iterations)] + [(t, params.iterations) for t in range(prepared.problem.num_frames)]
+        for index, (t, iterations) in enumerate(passes):
             first = t == 0
             frame = FrameData(
                 targets=lanes(problem.targets[t]),
@@ -374,15 +376,10 @@ class OmniRetargeter:
                 stance=lanes(problem.stance[t] * (not first)),
                 object_pose=None if objects is None else jax.tree.map(lambda a: lanes(a[t]), objects.pose),
             )
-            states, _ = solve_frames(
-                self.keypoints,
-                params,
-                scene,
-                frame,
-                states,
-                jnp.where(first, 0.0, params.smoothness).astype(jnp.float32),
-                params.first_frame_iterations if first else params.iterations,
-            )
+            smoothness = jnp.where(first, 0.0, params.smoothness).astype(jnp.float32)
+            states, _ = solve_frames(self.keypoints, params, scene, frame, states, smoothness, iterations)
+            if index == 0:
+                continue
             yield self._finish(np.asarray(states.q[0], dtype=np.float64))
 
 

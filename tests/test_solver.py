@@ -23,6 +23,7 @@ from scipy.spatial.transform import Rotation
 from omniretarget_jax import mesh
 from omniretarget_jax.body.names import SMPLX_BODY_JOINTS
 from omniretarget_jax.demo import demo_motion, standing, t_pose
+from omniretarget_jax.metrics import evaluator_from_profile
 from omniretarget_jax.motion import as_motion_data, estimate_source_height
 from omniretarget_jax.retargeter import from_profile
 from omniretarget_jax.robot import load_robot_config
@@ -149,11 +150,23 @@ def test_energy_never_increases(unconstrained, unconstrained_result):
     assert moving.sum() >= 20
     assert lower[moving].mean() >= 0.9, f"energy strictly lower on only {lower[moving].mean():.0%} of moving frames"
     accepted = d["accepted"]
-    assert 0 < accepted[0] <= retargeter.config.first_frame_iterations
+    assert 0 < accepted[0] <= retargeter.config.first_frame_iterations + retargeter.config.iterations  # two passes
     assert np.all((accepted[1:] >= 0) & (accepted[1:] <= retargeter.config.iterations))
     np.testing.assert_array_equal(accepted > 0, lower)  # a kept step is a decrease
     # The first frame starts far from the targets (neutral joints); the solve closes most of it.
     assert d["energy"][0] < 0.2 * d["energy_initial"][0]
+
+
+def test_a_clip_that_starts_lying_on_the_floor_starts_above_it(retargeter, profile):
+    """The first frame's second pass (solve.clip.solve_clip) constrains the spheres near the
+    ground at the first pass's solution: lying down, the torso was not among the candidates at
+    the initial guess and ended the first frame 9 mm in the floor with one pass."""
+    motion = standing(40)
+    lying = Rotation.from_euler("y", -90, degrees=True).apply(motion.positions.reshape(-1, 3)).reshape(motion.positions.shape)
+    lying[..., 2] -= lying[..., 2].min() - 0.05
+    result = retargeter.retarget(dataclasses.replace(motion, positions=lying))
+    depth = evaluator_from_profile(retargeter, profile).evaluate(result, clip="lying").per_frame["penetration_depth_m"]
+    assert np.max(depth) <= 0.002, np.round(depth[:5], 4)
 
 
 def test_reported_energy_is_energy_of_returned_qpos(retargeter, result):

@@ -23,9 +23,11 @@ MIN_LANES = 2
 
 
 def frame_settings(params: SolverParams, num_frames: int, dtype):
-    """Per-frame (smoothness weight, iterations): none and more on frame 0."""
-    first = jnp.arange(num_frames) == 0
-    iterations = jnp.where(first, params.first_frame_iterations, params.iterations)
+    """Per-pass (smoothness weight, iterations) of the num_frames + 1 passes of solve_clip (the
+    first frame twice): no smoothness on the first frame's passes, first_frame_iterations on
+    its first, params.iterations on every other."""
+    first = jnp.arange(num_frames + 1) <= 1
+    iterations = jnp.where(jnp.arange(num_frames + 1) == 0, params.first_frame_iterations, params.iterations)
     smoothness = jnp.where(first, 0.0, params.smoothness).astype(dtype)
     return smoothness, iterations
 
@@ -33,7 +35,12 @@ def frame_settings(params: SolverParams, num_frames: int, dtype):
 def solve_clip(km: KeypointModel, params: SolverParams, scene: Scene, problem: ClipProblem):
     """Configurations (T, nq) and per-frame diagnostics (each (T,)) for one clip.
 
-    Padded frames (valid False) repeat the previous configuration and report zeros.
+    Padded frames (valid False) repeat the previous configuration and report zeros. The first
+    frame is solved twice: from the initial guess, then from that solution with the constraint
+    candidates chosen there (the first pass can move far from the guess: a clip that starts
+    lying on the floor ended its first frame with the torso 12 cm in the ground, its spheres
+    not among the candidates at the guess). Its diagnostics: energy_initial of the first pass,
+    accepted of both, the rest of the second.
     """
     objects = problem.object
     scene = Scene(grid=scene.grid, scale=problem.terrain_scale, object_grid=None if objects is None else objects.grid)
@@ -51,11 +58,15 @@ def solve_clip(km: KeypointModel, params: SolverParams, scene: Scene, problem: C
     frames = FrameData(
         problem.targets, problem.laplacian_sqrt, problem.base_quat_target, stance, None if objects is None else objects.pose
     )
-    inputs = (frames, problem.valid, smoothness, iterations)
+    twice = lambda a: jnp.concatenate([a[:1], a])  # noqa: E731 - the first frame's two passes
+    inputs = (jax.tree.map(twice, frames), twice(problem.valid), smoothness, iterations)
     first_pose = None if objects is None else jax.tree.map(lambda a: a[0], objects.pose)
     start = initial_state(km, scene, problem.q_init, first_pose)
-    _, (trajectory, diagnostics) = jax.lax.scan(body, start, inputs)
-    return trajectory, diagnostics
+    _, (trajectory, passes) = jax.lax.scan(body, start, inputs)
+    first, diagnostics = jax.tree.map(lambda a: a[0], passes), jax.tree.map(lambda a: a[1:], passes)
+    diagnostics["energy_initial"] = diagnostics["energy_initial"].at[0].set(first["energy_initial"])
+    diagnostics["accepted"] = diagnostics["accepted"].at[0].add(first["accepted"])
+    return trajectory[1:], diagnostics
 
 
 @jax.jit
