@@ -32,7 +32,7 @@ from .robot.mapping import KeypointMapping, build_mapping
 from .robot.model import detect_robot_height, joint_info, load_robot_model, neutral_joint_pose
 from .scene.sdf import SdfGrid, scaled_grid
 from .scene.terrain import Terrain, load_terrain, scale_terrain, terrain_grid
-from .solve.buckets import bucket_length, problem_spec, stack_on_device, to_device
+from .solve.buckets import bucket_length, host_array, problem_spec, stack_on_device
 from .solve.clip import MIN_LANES, initial_states, solve_clips, solve_frames
 from .solve.frame import FrameData
 from .solve.problem import Scene, SolverConfig, solver_params
@@ -354,17 +354,18 @@ class OmniRetargeter:
             yield from self.retarget(motion, framerate, enable_terrain_scaling).qpos
             return
         prepared = self.prepare(motion, framerate, enable_terrain_scaling)
-        problem = to_device(prepared.problem)
+        problem = jax.tree.map(host_array, prepared.problem)  # as to_device casts it, on the host
         params = self.params
         objects = problem.object
-        lanes = lambda a: jnp.stack([a] * MIN_LANES)  # noqa: E731 - see solve.clip.MIN_LANES
-        scene = Scene(
+        lanes = lambda a: np.stack([a] * MIN_LANES)  # noqa: E731 - see solve.clip.MIN_LANES
+        scene = jax.device_put(Scene(
             grid=self.scene.grid,
             scale=problem.terrain_scale,
             object_grid=None if objects is None else jax.tree.map(lanes, objects.grid),  # per lane, see solve_frames
-        )
+        ))
         first_pose = None if objects is None else jax.tree.map(lambda a: lanes(a[0]), objects.pose)
         states = initial_states(self.keypoints, scene, lanes(problem.q_init), first_pose)
+        leaves, structure = jax.tree.flatten((self.keypoints, params, scene))
         # (frame, iterations) as solve.clip.solve_clip runs them: the first frame twice
         passes = [(0, params.first_frame_iterations)] + [(t, params.iterations) for t in range(prepared.problem.num_frames)]
         for index, (t, iterations) in enumerate(passes):
@@ -376,8 +377,8 @@ class OmniRetargeter:
                 stance=lanes(problem.stance[t] * (not first)),
                 object_pose=None if objects is None else jax.tree.map(lambda a: lanes(a[t]), objects.pose),
             )
-            smoothness = jnp.where(first, 0.0, params.smoothness).astype(jnp.float32)
-            states, _ = solve_frames(self.keypoints, params, scene, frame, states, smoothness, iterations)
+            smoothness = np.float32(0.0 if first else params.smoothness)
+            states, _ = solve_frames(structure, leaves, frame, states, smoothness, iterations)
             if index == 0:
                 continue
             yield self._finish(np.asarray(states.q[0], dtype=np.float64))

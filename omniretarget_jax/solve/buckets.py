@@ -56,14 +56,15 @@ def stack_problems(problems: list[ClipProblem]) -> ClipProblem:
     return jax.tree.map(lambda *arrays: np.stack(arrays), *problems)
 
 
+def host_array(array) -> np.ndarray:
+    """array as the device holds it: floating as float32, other dtypes as they are."""
+    array = np.asarray(array)
+    return array.astype(np.float32) if array.dtype.kind == "f" else array
+
+
 def to_device(problem: ClipProblem) -> ClipProblem:
     """The problem on the device: floating arrays as float32, masks boolean."""
-
-    def convert(array):
-        array = np.asarray(array)
-        return jnp.asarray(array.astype(np.float32) if array.dtype.kind == "f" else array)
-
-    return jax.tree.map(convert, problem)
+    return jax.tree.map(lambda array: jnp.asarray(host_array(array)), problem)
 
 
 def stack_on_device(problems: list[ClipProblem], length: int, batch: int, sharding=None) -> ClipProblem:

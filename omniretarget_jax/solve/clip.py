@@ -12,6 +12,8 @@ program) it gives the same on flat ground and within 1e-5 with a moving object.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -81,11 +83,14 @@ def lane_axes(scene: Scene) -> Scene:
     return Scene(grid=None, scale=None, object_grid=None if scene.object_grid is None else 0)
 
 
-@jax.jit
-def solve_frames(km: KeypointModel, params: SolverParams, scene: Scene, frames: FrameData, states: FrameState, smoothness, iterations):
-    """solve_frame over a leading lane axis of frames and states (for streaming); a moving
-    object's grid (scene.object_grid) has the lane axis too, as in solve_clips, so that both
-    run the same arithmetic."""
+@functools.partial(jax.jit, static_argnums=0)
+def solve_frames(structure, leaves: list, frames: FrameData, states: FrameState, smoothness, iterations):
+    """solve_frame over a leading lane axis of frames and states (for streaming), for (km,
+    params, scene) = jax.tree.unflatten(structure, leaves): the caller flattens them once per
+    clip, since flattening the MJX model hashes its arrays at every call (3 ms a frame, most of
+    a streamed frame's time). A moving object's grid (scene.object_grid) has the lane axis too,
+    as in solve_clips, so that both run the same arithmetic."""
+    km, params, scene = jax.tree.unflatten(structure, leaves)
     return jax.vmap(solve_frame, in_axes=(None, None, lane_axes(scene), 0, 0, None, None))(
         km, params, scene, frames, states, smoothness, iterations
     )
