@@ -54,13 +54,14 @@ PAIR_WATCH = 64
 @dataclass(frozen=True)
 class Candidates:
     """The constrained spheres of one frame: spheres (Cs,) and objects (Co,) int32 sphere
-    indices (nearest the scene, nearest the moving object; Co = 0 without one), pairs (Wp,)
-    int32 flat indices i S + j into the (S, S) pair matrix, closest first: the first Cp are
-    constrained."""
+    indices (nearest the scene, nearest the moving object; Co = 0 without one); pairs (Wp,),
+    the watched pairs, int32 flat indices i S + j into the (S, S) pair matrix, closest first
+    when picked; constrained (Cp,), the Cp of them constrained (flat indices, closest first)."""
 
     spheres: jax.Array
     objects: jax.Array
     pairs: jax.Array
+    constrained: jax.Array
 
 
 def scene_distance(scene: Scene, points: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -152,30 +153,33 @@ def candidates(
     if num_pair_candidates(km):  # the smaller gap of the two (S, S) matrices, then the Q pairs'
         gaps = jnp.minimum(sphere_gaps(km, now), sphere_gaps(km, ahead)).reshape(-1)[km.self_pairs]
         pairs = km.self_pairs[nearest(gaps, num_pair_watch(km))]
-    return Candidates(spheres, objects, pairs.astype(jnp.int32))
+    pairs = pairs.astype(jnp.int32)
+    return Candidates(spheres, objects, pairs, pairs[: num_pair_candidates(km)])
 
 
 def reranked(km: KeypointModel, chosen: Candidates, centres: jax.Array) -> Candidates:
-    """chosen with its Wp watched pairs sorted by their gaps |c_i - c_j| - r_i - r_j at the
-    sphere centres (S, 3), closest first: the Cp closest at centres become the constrained ones."""
+    """chosen with its constrained pairs re-picked among the Wp watched ones: the Cp with the
+    smallest gaps |c_i - c_j| - r_i - r_j at the sphere centres (S, 3), closest first. One
+    top-k of Cp among Wp (the watched pairs keep their order): a full sort of the Wp gaps cost
+    several times more on the CPU."""
     s = max(km.num_spheres, 1)
     i, j = chosen.pairs // s, chosen.pairs % s
     gaps = jnp.linalg.norm(centres[i] - centres[j], axis=-1) - km.sphere_radii[i] - km.sphere_radii[j]
-    order = jax.lax.top_k(-gaps, chosen.pairs.shape[0])[1]
-    return Candidates(chosen.spheres, chosen.objects, chosen.pairs[order])
+    order = jax.lax.top_k(-gaps, chosen.constrained.shape[0])[1]
+    return Candidates(chosen.spheres, chosen.objects, chosen.pairs, chosen.pairs[order])
 
 
 def carried_multipliers(km: KeypointModel, multipliers, old: Candidates, new: Candidates) -> jax.Array:
     """Multipliers (M,) for the candidates new, taken over from those of old: a sphere (pair)
     keeps its multiplier while it stays a constrained candidate, a new one starts at 0."""
-    cs, co, cp = old.spheres.shape[0], old.objects.shape[0], num_pair_candidates(km)
+    cs, co, cp = old.spheres.shape[0], old.objects.shape[0], old.constrained.shape[0]
     spheres, objects, sticking, pairs = jnp.split(multipliers, [cs, cs + co, multipliers.shape[0] - cp])
     keep = lambda n, o, mu: (n[:, None] == o[None, :]).astype(mu.dtype) @ mu  # noqa: E731
     return jnp.concatenate([
         keep(new.spheres, old.spheres, spheres),
         keep(new.objects, old.objects, objects),
         sticking,
-        keep(new.pairs[:cp], old.pairs[:cp], pairs),
+        keep(new.constrained, old.constrained, pairs),
     ])
 
 
@@ -217,7 +221,7 @@ def evaluate(
     g_stick = jnp.concatenate([params.sticking_tolerance - delta, params.sticking_tolerance + delta]).reshape(-1)
     on_stick = jnp.tile(jnp.repeat(stance[km.probe_foot], 2), 2) * params.use_sticking  # as g_stick
 
-    pairs = chosen.pairs[: num_pair_candidates(km)]
+    pairs = chosen.constrained
     i, j = pairs // max(s, 1), pairs % max(s, 1)
     between = centres[i] - centres[j]
     gap = jnp.linalg.norm(between, axis=-1)
