@@ -183,16 +183,16 @@ def solve_frame(
         return constraints.carried_multipliers(km, multipliers, chosen, new), new
 
     def normal_equations(q, points, jac):
-        """The Gauss-Newton model of E at q, E(q + dq) ~ E + 2 b.dq + dq.A dq, as jl^T (nv, 3K),
-        d (nv,) and b (nv,) with A = jl^T jl + diag(d)."""
-        jl_t = jnp.einsum("kl,ldv->vkd", frame.laplacian_sqrt, jac).reshape(nv, -1)
+        """A (nv, nv) and b (nv,) of the Gauss-Newton model of E at q: E(q + dq) ~ E + 2 b.dq + dq.A dq."""
+        jl = jnp.einsum("kl,ldv->kdv", frame.laplacian_sqrt, jac).reshape(-1, nv)
         rl = (frame.laplacian_sqrt @ (points[:k] - frame.targets)).reshape(-1)
         diff = difference(q, q_prev)
         orient = quat_log(quat_multiply(q[3:7], quat_conjugate(frame.base_quat_target)))
         diag = smoothness * jnp.ones(nv)
         diag = diag.at[3:6].add(params.orientation).at[6:].add(params.joint_prior)
-        b = jl_t @ rl + smoothness * diff
-        return jl_t, diag, b.at[3:6].add(params.orientation * orient).at[6:].add(params.joint_prior * q[7:])
+        a = jl.T @ jl + jnp.diag(diag)
+        b = jl.T @ rl + smoothness * diff
+        return a, b.at[3:6].add(params.orientation * orient).at[6:].add(params.joint_prior * q[7:])
 
     def gradient(q, b, cons, pull, active):
         """b_c (nv,) of the model with the constraints (M,) active, zero on the held joints (a
@@ -204,13 +204,11 @@ def solve_frame(
         free = jnp.concatenate([jnp.ones(6, bool), ~held]).astype(b.dtype)
         return b_c * free, free
 
-    def factored(jl_t, diag, cons, active, free, lam):
+    def factored(a, cons, active, free, lam):
         """Lower Cholesky factor (nv, nv) of A_c = A + rho/2 G^T diag(active) G + lam I on the
-        free coordinates (identity rows and columns on the held ones). jl^T jl and the
-        constraints' term are one product X^T X, X^T = [jl^T, G^T diag(sqrt(rho/2 active))]."""
+        free coordinates (identity rows and columns on the held ones)."""
         _, _, jac_t = cons
-        stacked = jnp.concatenate([jl_t, jac_t * jnp.sqrt(0.5 * rho * active)], axis=1)
-        a_c = stacked @ stacked.T + jnp.diag(diag)
+        a_c = a + 0.5 * rho * (jac_t * active) @ jac_t.T
         a_free = a_c * free[:, None] * free[None, :] + jnp.diag(1.0 - free) + lam * jnp.eye(nv)
         return jax.scipy.linalg.cho_factor(a_free, lower=True)[0]
 
@@ -222,14 +220,14 @@ def solve_frame(
     def step(i, carry):
         q, kin, jac, objective, merit, cons, multipliers, chosen, lam, accepted, factor = carry
         g, switches, jac_t = cons
-        jl_t, diag, b = normal_equations(q, kin.points, jac)
+        a, b = normal_equations(q, kin.points, jac)
         pull = multipliers - rho * g  # psi's force on each constraint, where it is active
         active = switches * (pull > 0)
         if g.shape[0]:  # the active set of the predicted step (see the docstring)
             predicted = bounded(factor, gradient(q, b, cons, pull, active)[0])
             active = switches * ((pull - rho * (predicted @ jac_t) > 0) | (pull > 0))
         b_c, free = gradient(q, b, cons, pull, active)
-        factor = factored(jl_t, diag, cons, active, free, lam)
+        factor = factored(a, cons, active, free, lam)
         q_new = retract(q, bounded(factor, b_c))
         q_new = q_new.at[7:].set(jnp.clip(q_new[7:], km.lower, km.upper))
         kin_new = point_kinematics(km, q_new)
@@ -269,9 +267,9 @@ def solve_frame(
     if cons[0].shape[0]:  # the first prediction: the model with the constraints active at the start
         g, switches, _ = cons
         pull = state.multipliers - rho * g
-        jl_t, diag, b = normal_equations(q_prev, kin.points, jac)
+        a, b = normal_equations(q_prev, kin.points, jac)
         _, free = gradient(q_prev, b, cons, pull, switches * (pull > 0))
-        factor = factored(jl_t, diag, cons, switches * (pull > 0), free, lam0)
+        factor = factored(a, cons, switches * (pull > 0), free, lam0)
     carry = (q_prev, kin, jac, e_initial, merit, cons, state.multipliers, chosen, lam0, jnp.int32(0), factor)
     q, kin, _, objective, _, cons, multipliers, chosen, _, accepted, _ = jax.lax.fori_loop(1, iterations + 1, step, carry)
     g, switches, _ = cons
