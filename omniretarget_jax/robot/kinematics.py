@@ -171,19 +171,6 @@ def directional_jacobian(
     return jnp.concatenate([directions, rotation, joints], axis=1)
 
 
-def directional_jacobian_t(
-    km: KeypointModel, kin: PointKinematics, points: jax.Array, ancestors: jax.Array, directions: jax.Array
-) -> jax.Array:
-    """directional_jacobian transposed, (nv, R), built in that layout: the constraint solver's
-    products G^T diag(w) G, G^T w and G dq then run along contiguous rows of G^T, which the
-    CPU's small dots do much faster than down the columns of a row-major G."""
-    rotation = jnp.cross(points - kin.base, directions)
-    hinge = km.is_hinge[:, None]
-    weights = jnp.concatenate([hinge * kin.axes, (1.0 - hinge) * kin.axes - hinge * kin.moments], axis=1)  # (DOF, 6)
-    joints = ancestors.T * (weights @ jnp.concatenate([rotation, directions], axis=1).T)
-    return jnp.concatenate([directions.T, rotation.T, joints], axis=0)
-
-
 def point_jacobian(km: KeypointModel, kin: PointKinematics, points: jax.Array, ancestors: jax.Array) -> jax.Array:
     """Jacobians (R, 3, nv) of points (R, 3) with ancestors (R, DOF): directional_jacobian
     along the three world axes."""

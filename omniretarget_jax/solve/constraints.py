@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from ..robot.kinematics import KeypointModel, PointKinematics, directional_jacobian_t
+from ..robot.kinematics import KeypointModel, PointKinematics, directional_jacobian
 from ..scene.sdf import scaled_sdf_lookup, sdf_lookup
 from .problem import ObjectPose, Scene, SolverParams
 
@@ -193,13 +193,12 @@ def evaluate(
     chosen: Candidates,
     object_pose: ObjectPose | None = None,
 ):
-    """All constraint values g (M,), their switches (M,) and the transposed Jacobian G^T (nv, M)
-    (G = dg/dq; kinematics.directional_jacobian_t says why transposed).
+    """All constraint values g (M,), their switches (M,) and Jacobian G (M, nv).
 
     kin: the kinematics of all tracked points; probe_prev (P, 2) the sole probes' xy on the
     previous frame; stance (2,) 1.0 for a foot in stance; chosen: this frame's candidates;
     object_pose: the moving object's pose at this frame (with scene.object_grid), or None.
-    Every row of G is a point's Jacobian along one direction (kinematics.directional_jacobian_t),
+    Every row is a point's Jacobian along one direction (kinematics.directional_jacobian),
     all Cs + Co + 2P + 2Cp of them in one product: the distance gradient at a candidate sphere
     (scene, then object), the x and y axes at a probe, the unit vector between a pair's centres
     at both of its spheres.
@@ -232,9 +231,8 @@ def evaluate(
     axes_xy = jnp.tile(jnp.eye(3, dtype=centres.dtype)[:2], (num_probes, 1))  # (2P, 3)
     index = jnp.concatenate([k + spheres, jnp.repeat(jnp.arange(k + s, k + s + num_probes), 2), k + i, k + j])
     directions = jnp.concatenate([gradient, axes_xy, direction, direction])
-    columns = directional_jacobian_t(km, kin, kin.points[index], km.ancestors[index], directions)
-    splits = [cs, cs + 2 * num_probes, cs + 2 * num_probes + i.shape[0]]
-    jac_pen, jac_probe, jac_i, jac_j = jnp.split(columns, splits, axis=1)
+    rows = directional_jacobian(km, kin, kin.points[index], km.ancestors[index], directions)
+    jac_pen, jac_probe, jac_i, jac_j = jnp.split(rows, [cs, cs + 2 * num_probes, cs + 2 * num_probes + i.shape[0]])
 
     g = jnp.concatenate([g_pen, g_stick, g_self])
     switches = jnp.concatenate([
@@ -242,7 +240,7 @@ def evaluate(
         on_stick,
         jnp.full(g_self.shape, params.use_self_collision),
     ]).astype(g.dtype)
-    return g, switches, jnp.concatenate([jac_pen, -jac_probe, jac_probe, jac_i - jac_j], axis=1)
+    return g, switches, jnp.concatenate([jac_pen, -jac_probe, jac_probe, jac_i - jac_j])
 
 
 def penalty(g, switches, multipliers, rho):

@@ -162,15 +162,15 @@ def solve_frame(
     rho = params.constraint_penalty
 
     def measure(q, kin, multipliers, chosen):
-        """Objective, merit and the constraints (g, switches, G^T) at q (kinematics kin) with the
+        """Objective, merit and the constraints (g, switches, G) at q (kinematics kin) with the
         candidates chosen."""
         objective = frame_energy(
             kin.points[:k], q, q_prev, frame.targets, frame.laplacian_sqrt, frame.base_quat_target, params, smoothness
         )
-        g, switches, jac_t = constraints.evaluate(
+        g, switches, jac_g = constraints.evaluate(
             km, params, scene, kin, probes_prev, frame.stance, chosen, frame.object_pose
         )
-        return objective, objective + constraints.penalty(g, switches, multipliers, rho), (g, switches, jac_t)
+        return objective, objective + constraints.penalty(g, switches, multipliers, rho), (g, switches, jac_g)
 
     nv = q_prev.shape[0] - 1
     lam0 = jnp.asarray(params.damping, q_prev.dtype)
@@ -197,8 +197,8 @@ def solve_frame(
     def gradient(q, b, cons, pull, active):
         """b_c (nv,) of the model with the constraints (M,) active, zero on the held joints (a
         joint at a limit whose gradient pushes outward), and the free coordinates (nv,) 0/1."""
-        _, _, jac_t = cons
-        b_c = b - 0.5 * jac_t @ (active * pull)
+        _, _, jac_g = cons
+        b_c = b - 0.5 * jac_g.T @ (active * pull)
         theta = q[7:]
         held = ((theta <= km.lower) & (b_c[6:] > 0)) | ((theta >= km.upper) & (b_c[6:] < 0))
         free = jnp.concatenate([jnp.ones(6, bool), ~held]).astype(b.dtype)
@@ -207,8 +207,8 @@ def solve_frame(
     def factored(a, cons, active, free, lam):
         """Lower Cholesky factor (nv, nv) of A_c = A + rho/2 G^T diag(active) G + lam I on the
         free coordinates (identity rows and columns on the held ones)."""
-        _, _, jac_t = cons
-        a_c = a + 0.5 * rho * (jac_t * active) @ jac_t.T
+        _, _, jac_g = cons
+        a_c = a + 0.5 * rho * (jac_g.T * active) @ jac_g
         a_free = a_c * free[:, None] * free[None, :] + jnp.diag(1.0 - free) + lam * jnp.eye(nv)
         return jax.scipy.linalg.cho_factor(a_free, lower=True)[0]
 
@@ -219,13 +219,13 @@ def solve_frame(
 
     def step(i, carry):
         q, kin, jac, objective, merit, cons, multipliers, chosen, lam, accepted, factor = carry
-        g, switches, jac_t = cons
+        g, switches, jac_g = cons
         a, b = normal_equations(q, kin.points, jac)
         pull = multipliers - rho * g  # psi's force on each constraint, where it is active
         active = switches * (pull > 0)
         if g.shape[0]:  # the active set of the predicted step (see the docstring)
             predicted = bounded(factor, gradient(q, b, cons, pull, active)[0])
-            active = switches * ((pull - rho * (predicted @ jac_t) > 0) | (pull > 0))
+            active = switches * ((pull - rho * (jac_g @ predicted) > 0) | (pull > 0))
         b_c, free = gradient(q, b, cons, pull, active)
         factor = factored(a, cons, active, free, lam)
         q_new = retract(q, bounded(factor, b_c))
