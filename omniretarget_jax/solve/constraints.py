@@ -20,8 +20,9 @@ Candidates are chosen once per frame, at the previous frame's solution, with one
   (G1: 64 of Q = 5310 pairs), read from the dense (S, S) gap matrix, of which the Cp =
   `PAIR_CANDIDATES` closest (32) are constrained. The solve re-picks the Cp among the Wp
   watched pairs at every iterate it evaluates (`reranked`, one top-k of Cp of Wp): a pair that
-  a step of the frame closes (climbing seq_1: a pair 9 mm apart, 39th at the frame before, closing 20 mm in one frame, while 38 pairs rest
-  within 6 mm) is then constrained for the rest of the frame.
+  a step of the frame closes (climbing seq_1: a pair 9 mm apart, 39th at the frame before,
+  closing 20 mm in one frame, while 38 pairs rest within 6 mm) is then constrained for the
+  rest of the frame.
 A sphere constraint is missed only when its sphere was not among the Cs closest at the previous
 frame and closes that gap within one frame; a pair constraint, when its pair was not among the
 Wp closest.
