@@ -29,6 +29,7 @@ from omniretarget_jax.retargeter import from_profile
 from omniretarget_jax.robot import load_robot_config
 from omniretarget_jax.solve.buckets import bucket_length, pad_problem, stack_problems
 from omniretarget_jax.solve.clip import solve_clips
+from omniretarget_jax.solve.frame import EXTRA_ITERATIONS
 
 SMPLX = list(SMPLX_BODY_JOINTS)
 
@@ -150,8 +151,9 @@ def test_energy_never_increases(unconstrained, unconstrained_result):
     assert moving.sum() >= 20
     assert lower[moving].mean() >= 0.9, f"energy strictly lower on only {lower[moving].mean():.0%} of moving frames"
     accepted = d["accepted"]
-    assert 0 < accepted[0] <= retargeter.config.first_frame_iterations + retargeter.config.iterations  # two passes
-    assert np.all((accepted[1:] >= 0) & (accepted[1:] <= retargeter.config.iterations))
+    most = retargeter.config.iterations + EXTRA_ITERATIONS  # a frame's iterations, and more while violated
+    assert 0 < accepted[0] <= retargeter.config.first_frame_iterations + most  # two passes
+    assert np.all((accepted[1:] >= 0) & (accepted[1:] <= most))
     np.testing.assert_array_equal(accepted > 0, lower)  # a kept step is a decrease
     # The first frame starts far from the targets (neutral joints); the solve closes most of it.
     assert d["energy"][0] < 0.2 * d["energy_initial"][0]

@@ -106,6 +106,13 @@ def frame_energy(points, q, q_prev, targets, laplacian_sqrt, base_quat_target, p
 
 LIFT_STEPS = 3
 
+# A frame whose constraints are still violated by more than EXTRA_VIOLATION (m) beyond their
+# tolerances after its iterations goes on for up to EXTRA_ITERATIONS more, while it stays so:
+# climbing seq_0's deep crouch (a hip link against the elbow, shoulder and torso at once) left
+# the cluster's pairs up to 5.8 mm beyond their tolerance after 6 iterations, 2.8 mm with these.
+EXTRA_ITERATIONS = 6
+EXTRA_VIOLATION = 0.002
+
 
 def lifted_start(km: KeypointModel, scene: Scene, q: jax.Array) -> tuple[jax.Array, PointKinematics]:
     """q (nq,) with the base raised until no collision sphere is below the scene, and its
@@ -154,7 +161,9 @@ def solve_frame(
 ) -> tuple[FrameState, dict]:
     """Solve one frame starting from the previous frame's state; returns the new state and
     diagnostics: energy_initial and energy (objective E at the start and end), accepted (steps
-    kept), violation (largest constraint violation beyond its tolerance, metres).
+    kept), violation (largest constraint violation beyond its tolerance, metres). A frame runs
+    its `iterations`, then up to EXTRA_ITERATIONS more while a constraint stays violated by
+    more than EXTRA_VIOLATION.
     """
     q_prev = state.q
     k, s = km.num_keypoints, km.num_spheres
@@ -271,7 +280,17 @@ def solve_frame(
         _, free = gradient(q_prev, b, cons, pull, switches * (pull > 0))
         factor = factored(a, cons, switches * (pull > 0), free, lam0)
     carry = (q_prev, kin, jac, e_initial, merit, cons, state.multipliers, chosen, lam0, jnp.int32(0), factor)
-    q, kin, _, objective, _, cons, multipliers, chosen, _, accepted, _ = jax.lax.fori_loop(1, iterations + 1, step, carry)
+
+    def more(loop):
+        """Whether iteration i runs: the frame's iterations, then up to EXTRA_ITERATIONS more
+        while a constraint is violated by more than EXTRA_VIOLATION."""
+        i, carry = loop
+        g, switches, _ = carry[5]  # the carry's constraints (cons)
+        violated = constraints.violation(g, switches) > EXTRA_VIOLATION
+        return (i <= iterations) | ((iterations > 0) & (i <= iterations + EXTRA_ITERATIONS) & violated)
+
+    _, carry = jax.lax.while_loop(more, lambda loop: (loop[0] + 1, step(*loop)), (jnp.int32(1), carry))
+    q, kin, _, objective, _, cons, multipliers, chosen, _, accepted, _ = carry
     g, switches, _ = cons
     multipliers = constraints.updated_multipliers(g, switches, multipliers, rho)
     centres_prev = state.kinematics.points[k : k + s]
