@@ -33,7 +33,7 @@ from .robot.model import detect_robot_height, joint_info, load_robot_model, neut
 from .scene.sdf import SdfGrid, scaled_grid
 from .scene.terrain import Terrain, load_terrain, scale_terrain, terrain_grid
 from .solve.buckets import bucket_length, host_array, problem_spec, stack_on_device
-from .solve.clip import MIN_LANES, initial_states, solve_clips, solve_frames
+from .solve.clip import MIN_LANES, frame_settings, initial_states, solve_clips, solve_frames
 from .solve.frame import FrameData
 from .solve.problem import Scene, SolverConfig, solver_params
 from .solve.programs import cached_compile, model_digest
@@ -366,9 +366,10 @@ class OmniRetargeter:
         first_pose = None if objects is None else jax.tree.map(lambda a: lanes(a[0]), objects.pose)
         states = initial_states(self.keypoints, scene, lanes(problem.q_init), first_pose)
         leaves, structure = jax.tree.flatten((self.keypoints, params, scene))
-        # (frame, iterations) as solve.clip.solve_clip runs them: the first frame twice
-        passes = [(0, params.first_frame_iterations)] + [(t, params.iterations) for t in range(prepared.problem.num_frames)]
-        for index, (t, iterations) in enumerate(passes):
+        # the passes of solve.clip.solve_clip, with its settings: the first frame twice
+        num_frames = prepared.problem.num_frames
+        smoothness, iterations = map(np.asarray, frame_settings(params, num_frames, jnp.float32))
+        for index, t in enumerate([0, *range(num_frames)]):
             first = t == 0
             frame = FrameData(
                 targets=lanes(problem.targets[t]),
@@ -377,8 +378,7 @@ class OmniRetargeter:
                 stance=lanes(problem.stance[t] * (not first)),
                 object_pose=None if objects is None else jax.tree.map(lambda a: lanes(a[t]), objects.pose),
             )
-            smoothness = np.float32(0.0 if first else params.smoothness)
-            states, _ = solve_frames(structure, leaves, frame, states, smoothness, iterations)
+            states, _ = solve_frames(structure, leaves, frame, states, smoothness[index], iterations[index])
             if index == 0:
                 continue
             yield self._finish(np.asarray(states.q[0], dtype=np.float64))
