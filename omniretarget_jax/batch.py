@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import multiprocessing
 import os
 import pickle
@@ -264,6 +265,8 @@ class BatchSolver:
         if len(self.devices) > 1:  # robot, settings and scene replicated on every device
             replicated = NamedSharding(self.mesh, PartitionSpec())
             self.keypoints, self.params, self.scene = jax.device_put((keypoints, params, scene), replicated)
+        # the programs' leading arguments, flattened once (see solve.programs.cached_compile)
+        self._leaves = jax.tree.leaves((self.keypoints, self.params, self.scene))
         self._digest = model_digest
         self.programs: dict[tuple, Future] = {}
         self._lock = threading.Lock()
@@ -297,11 +300,12 @@ class BatchSolver:
         return future
 
     def program(self, stacked):
-        """The compiled solver for this batch shape; on one device it is kept on disk
+        """The compiled solver for this batch shape, stacked problems -> (qpos, diagnostics)
+        with the robot, settings and scene bound; on one device it is kept on disk
         (solve/programs.py), on several the jitted solver shards the clip axis."""
         if not self._kept_on_disk():
-            return solve_clips
-        return self._program(stacked).result()
+            return functools.partial(solve_clips, self.keypoints, self.params, self.scene)
+        return functools.partial(self._program(stacked).result(), self._leaves)
 
     def warm_up(self, spec) -> None:
         """Compile (or load from disk) the program for a batch of shape `spec` (solve.buckets.problem_spec)
@@ -314,7 +318,7 @@ class BatchSolver:
         the lanes past the clips are filler, their results discarded."""
         sharding = NamedSharding(self.mesh, PartitionSpec("clips")) if len(self.devices) > 1 else None
         stacked = stack_on_device([p.problem for p in problems], length, batch, sharding)
-        return self.program(stacked)(self.keypoints, self.params, self.scene, stacked)
+        return self.program(stacked)(stacked)
 
 
 def _is_out_of_memory(error: Exception) -> bool:

@@ -167,6 +167,8 @@ class OmniRetargeter:
             )
         self.scene = Scene(grid=None if self.grid is None else jax.tree.map(jnp.asarray, self.grid))
         self.params = jax.tree.map(jnp.asarray, solver_params(self.config, self.joints.names))
+        # retarget()'s leading solver arguments, flattened once (see solve.programs.cached_compile)
+        self._solver_leaves = jax.tree.leaves((self.keypoints, self.params, self.scene))
         self._solvers = {}
         enable_compilation_cache()
 
@@ -260,7 +262,7 @@ class OmniRetargeter:
         # as batch.BatchSolver.launch puts a batch on the device; lanes: see solve.clip.MIN_LANES
         device_problem = stack_on_device([prepared.problem], bucket_length(num_frames), MIN_LANES)
         solve_started = time.perf_counter()
-        qpos, diagnostics = solver(self.keypoints, self.params, self.scene, device_problem)
+        qpos, diagnostics = solver(self._solver_leaves, device_problem)
         qpos = np.asarray(qpos)[0, :num_frames]
         solved = time.perf_counter()
         diagnostics = {k: np.asarray(v)[0, :num_frames] for k, v in diagnostics.items()}
