@@ -27,9 +27,10 @@ from omniretarget_jax.metrics import (
     summary_table,
     tracking_error,
 )
-from omniretarget_jax.metrics.geometry import body_points, body_poses, terrain_distance
+from omniretarget_jax.metrics.geometry import body_points, terrain_distance
 from omniretarget_jax.metrics.self_collision import poses_and_self_contact
 from omniretarget_jax.post import sole_probe_positions
+from omniretarget_jax.robot.bodies import body_frames
 from omniretarget_jax.robot.profile import load_robot_config
 from omniretarget_jax.robot.collision import foot_sole_probes
 from omniretarget_jax.scene import Terrain
@@ -150,7 +151,7 @@ def test_collision_geometry_against_flat_ground_is_exact():
         0.1 * c + 0.05 * s,  # cylinder: axis part plus rim part
         0.05 * (s + c),  # cube mesh
     ])
-    xpos, xmat = body_poses(model, qpos.reshape(1, -1))
+    xpos, _, xmat = body_frames(model, qpos.reshape(1, -1))
     distance = body_terrain_distance(collision_surface(model), xpos, xmat, None, near=np.inf)
     np.testing.assert_allclose(distance[0], lowest, atol=1.1e-4)  # cylinder rims: 0.1 mm
     np.testing.assert_allclose(distance[0, [0, 1, 2, 4]], lowest[[0, 1, 2, 4]], atol=1e-12)
@@ -185,7 +186,7 @@ def test_collision_geometry_against_a_terrain_mesh_is_within_the_sample_spacing(
     assert exact < -0.01
 
     terrain = Terrain.from_mesh(block, points=np.array([[-0.3, -0.3, 0.3], [0.3, 0.3, 0.5]]), margin=0.02, spacing=0.005)
-    xpos, xmat = body_poses(model, qpos.reshape(1, -1))
+    xpos, _, xmat = body_frames(model, qpos.reshape(1, -1))
     support = body_terrain_distance(collision_surface(model), xpos, xmat, terrain, near=np.inf)
     sampled = body_terrain_distance(collision_surface(model, 0.01), xpos, xmat, terrain, near=np.inf)
     grid = terrain.grid.error_bound
@@ -309,7 +310,7 @@ def test_one_pass_figures_equal_the_per_frame_computation(demo):
     poses[:, 7:] = rng.uniform(evaluator.joints.lower, evaluator.joints.upper, size=(40, model.nq - 7))
     qpos = np.concatenate([result.qpos, poses])
     xpos, xmat, distance, pairs = poses_and_self_contact(checker, qpos)
-    reference_xpos, reference_xmat = body_poses(model, qpos)
+    reference_xpos, _, reference_xmat = body_frames(model, qpos)
     np.testing.assert_array_equal(xpos, reference_xpos)
     np.testing.assert_array_equal(xmat, reference_xmat)
     reference_distance, reference_pairs = _per_frame_self_contact(checker, qpos)
@@ -333,8 +334,9 @@ def test_one_pass_figures_equal_the_per_frame_computation(demo):
 
     # and the report of the clip: every figure as before (terrain, self-penetration)
     figures = report.figures
+    clip_xpos, _, clip_xmat = body_frames(model, result.qpos)
     clearance = np.stack(
-        [_per_body_terrain_distance(evaluator.support, *body_poses(model, result.qpos), None, 0.1, feet)[:, c].min(axis=1)
+        [_per_body_terrain_distance(evaluator.support, clip_xpos, clip_xmat, None, 0.1, feet)[:, c].min(axis=1)
          for c in evaluator.foot_columns], axis=1,
     )
     np.testing.assert_allclose(report.per_frame["foot_clearance_m"], clearance, rtol=0, atol=1e-6)

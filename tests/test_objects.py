@@ -18,10 +18,11 @@ from omniretarget_jax import mesh
 from omniretarget_jax.demo import CARRY_HAND_GAP, carry_box, demo_motion
 from omniretarget_jax.export import write_scaled_object
 from omniretarget_jax.metrics import evaluate
-from omniretarget_jax.metrics.geometry import body_points, body_poses, collision_surface
+from omniretarget_jax.metrics.geometry import body_points, collision_surface
 from omniretarget_jax.metrics.objects import body_object_distance, object_relation
 from omniretarget_jax.motion import MotionData, ground, resample, scale
 from omniretarget_jax.retargeter import from_profile
+from omniretarget_jax.robot.bodies import body_frames
 from omniretarget_jax.robot.profile import load_robot_config
 from omniretarget_jax.scene.objects import ObjectTrack, load_object_mesh, object_grid, sample_object_points
 from omniretarget_jax.solve.constraints import object_distance
@@ -197,7 +198,7 @@ def test_body_object_distance_is_exact_inside_and_a_lower_bound_outside():
     rng = np.random.default_rng(0)
     qpos = np.tile(np.r_[0.0, 0.0, 0.75, 1.0, 0.0, 0.0, 0.0, np.zeros(model.nq - 7)], (4, 1))
     qpos[:, 7:] = rng.uniform(-0.3, 0.3, (4, model.nq - 7))
-    xpos, xmat = body_poses(model, qpos)
+    xpos, _, xmat = body_frames(model, qpos)
     box = ObjectTrack(  # a 0.4 m box through the right arm and hip, moving
         name="box",
         mesh=trimesh.creation.box(extents=(0.4, 0.4, 0.4)),

@@ -157,23 +157,6 @@ def collision_surface(model: mujoco.MjModel, spacing: float | None = None) -> Co
     )
 
 
-def body_poses(model: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World positions (T, nbody, 3) and rotation matrices (T, nbody, 3, 3) of every body over
-    a trajectory qpos (T, nq), by mujoco.mj_kinematics."""
-    qpos = np.asarray(qpos, dtype=np.float64)
-    if qpos.ndim != 2 or qpos.shape[1] != model.nq:
-        raise ValueError(f"qpos must have shape (T, {model.nq}), got {qpos.shape}")
-    data = mujoco.MjData(model)
-    xpos = np.empty((len(qpos), model.nbody, 3))
-    xmat = np.empty((len(qpos), model.nbody, 3, 3))
-    for t, q in enumerate(qpos):
-        data.qpos[:] = q
-        mujoco.mj_kinematics(model, data)
-        xpos[t] = data.xpos
-        xmat[t] = data.xmat.reshape(-1, 3, 3)
-    return xpos, xmat
-
-
 def body_points(xpos: np.ndarray, xmat: np.ndarray, body: int, local: np.ndarray) -> np.ndarray:
     """World positions (T, M, 3) of body-frame points local (M, 3) of one body over poses
     xpos (T, nbody, 3), xmat (T, nbody, 3, 3)."""

@@ -80,7 +80,7 @@ def poses_and_self_contact(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One pass of MuJoCo over qpos (T, nq), one mj_kinematics per frame serving both: the
     world positions (T, nbody, 3) and rotation matrices (T, nbody, 3, 3) of every body (as
-    geometry.body_poses; the self-collision model's kinematics are the robot's) and
+    robot.bodies.body_frames; the self-collision model's kinematics are the robot's) and
     self_contact_distance's (T,) distances and (T, 2) geom pairs."""
     qpos = np.asarray(qpos, dtype=np.float64)
     model = checker.model
