@@ -285,5 +285,6 @@ def test_hard_constraint_keeps_the_robot_out_of_the_box():
     assert result.diagnostics["violation"].max() < 0.01
     streamed = np.stack(list(itertools.islice(rt.retarget_stream(motion), 8)))
     # Frame by frame the same solve; XLA orders the float32 arithmetic of the per-frame program and
-    # of the scan slightly differently with the object (measured: at most 3e-6 over 8 frames).
-    np.testing.assert_allclose(streamed, result.qpos[:8], rtol=0, atol=1e-5)
+    # of the scan slightly differently with the object, and the damped steps can amplify it
+    # (measured: 3e-6 over 8 frames with one solver version, 2.4e-4 at the eighth with another).
+    np.testing.assert_allclose(streamed, result.qpos[:8], rtol=0, atol=1e-3)

@@ -194,15 +194,20 @@ def evaluate(
     chosen: Candidates,
     object_pose: ObjectPose | None = None,
 ):
-    """All constraint values g (M,), their switches (M,) and Jacobian G (M, nv).
+    """All constraint values g (M,), their switches (M,) and the rows U (R, nv) of their
+    Jacobian G = dg/dq, R = M - 2P: the two sides of a probe's band, tol - d and tol + d, share
+    the row of d (G = [U_pen; -U_probe; U_probe; U_pair], see jacobian_times and friends).
 
     kin: the kinematics of all tracked points; probe_prev (P, 2) the sole probes' xy on the
     previous frame; stance (2,) 1.0 for a foot in stance; chosen: this frame's candidates;
     object_pose: the moving object's pose at this frame (with scene.object_grid), or None.
     Every row is a point's Jacobian along one direction (kinematics.directional_jacobian),
-    all Cs + Co + 2P + 2Cp of them in one product: the distance gradient at a candidate sphere
-    (scene, then object), the x and y axes at a probe, the unit vector between a pair's centres
-    at both of its spheres.
+    all Cs + Co + 2P + Cp of them in one product: the distance gradient at a candidate sphere
+    (scene, then object), the x and y axes at a probe, and for a pair (i, j) the unit vector
+    n = (c_i - c_j) / |c_i - c_j| at c_i with ancestors A_i - A_j and no base columns:
+    n^T (J(c_i) - J(c_j)) has base columns n - n = 0 and (c_i - c_j) x n = 0, a joint moving
+    both spheres adds nothing, and a joint moving only c_j gives -n^T J_j(c_j) = -n^T J_j(c_i)
+    (its rotation column a . (r x n) is the same at both centres, r x n being equal).
     """
     k, s = km.num_keypoints, km.num_spheres
     num_probes = km.probe_foot.shape[0]
@@ -230,10 +235,14 @@ def evaluate(
     direction = between / jnp.maximum(gap, 1e-9)[:, None]
 
     axes_xy = jnp.tile(jnp.eye(3, dtype=centres.dtype)[:2], (num_probes, 1))  # (2P, 3)
-    index = jnp.concatenate([k + spheres, jnp.repeat(jnp.arange(k + s, k + s + num_probes), 2), k + i, k + j])
-    directions = jnp.concatenate([gradient, axes_xy, direction, direction])
-    rows = directional_jacobian(km, kin, kin.points[index], km.ancestors[index], directions)
-    jac_pen, jac_probe, jac_i, jac_j = jnp.split(rows, [cs, cs + 2 * num_probes, cs + 2 * num_probes + i.shape[0]])
+    single = cs + 2 * num_probes  # rows of one point
+    index = jnp.concatenate([k + spheres, jnp.repeat(jnp.arange(k + s, k + s + num_probes), 2), k + i])
+    ancestors = jnp.concatenate([km.ancestors[index[:single]], km.ancestors[k + i] - km.ancestors[k + j]])
+    directions = jnp.concatenate([gradient, axes_xy, direction])
+    rows = directional_jacobian(km, kin, kin.points[index], ancestors, directions)
+    moves_base = (jnp.arange(rows.shape[0]) < single).astype(rows.dtype)[:, None]
+    rows = jnp.concatenate([rows[:, :6] * moves_base, rows[:, 6:]], axis=1)
+    jac_pen, jac_probe, jac_pair = jnp.split(rows, [cs, single])
 
     g = jnp.concatenate([g_pen, g_stick, g_self])
     switches = jnp.concatenate([
@@ -241,7 +250,34 @@ def evaluate(
         on_stick,
         jnp.full(g_self.shape, params.use_self_collision),
     ]).astype(g.dtype)
-    return g, switches, jnp.concatenate([jac_pen, -jac_probe, jac_probe, jac_i - jac_j])
+    return g, switches, rows
+
+
+def _blocks(km: KeypointModel, values: jax.Array):
+    """values over the M constraints split as (scene and object spheres, probes' low sides,
+    probes' high sides, pairs)."""
+    m, two_p = values.shape[0], 2 * km.probe_foot.shape[0]
+    cs = m - 2 * two_p - num_pair_candidates(km)
+    return jnp.split(values, [cs, cs + two_p, cs + 2 * two_p])
+
+
+def jacobian_times(km: KeypointModel, rows: jax.Array, dq: jax.Array) -> jax.Array:
+    """G dq (M,) from the rows U (R, nv) of evaluate."""
+    u = rows @ dq
+    cs, two_p = u.shape[0] - 2 * km.probe_foot.shape[0] - num_pair_candidates(km), 2 * km.probe_foot.shape[0]
+    return jnp.concatenate([u[:cs], -u[cs : cs + two_p], u[cs:]])
+
+
+def jacobian_transpose_times(km: KeypointModel, rows: jax.Array, v: jax.Array) -> jax.Array:
+    """G^T v (nv,) for v (M,), from the rows U (R, nv) of evaluate."""
+    spheres, low, high, pairs = _blocks(km, v)
+    return rows.T @ jnp.concatenate([spheres, high - low, pairs])
+
+
+def row_weights(km: KeypointModel, d: jax.Array) -> jax.Array:
+    """w (R,) with G^T diag(d) G = U^T diag(w) U for d (M,): a probe's two sides add."""
+    spheres, low, high, pairs = _blocks(km, d)
+    return jnp.concatenate([spheres, low + high, pairs])
 
 
 def penalty(g, switches, multipliers, rho):

@@ -20,14 +20,14 @@ stops at it instead of overshooting and being rejected; one active at q stays in
 the step (without it, the constrained pairs of climbing seq_1 were let through by up to 5.3 mm
 beyond their tolerance, with it 2.8 mm). dq_p = -A_p^-1 b_p is the step of the model with the
 constraints active at q (b_p), solved with the Cholesky factor A_p of the previous iteration's
-system: on the first iteration that is the factor of this model itself (built with the start's
-evaluation), so that the first and largest step sees exactly the crossings of its own
-unconstrained-at-q step; later A_p lags one iteration (the previous q, active set and lambda),
-which only moves the prediction, while the step itself solves the current model. One
+system (on a frame's first iteration the previous frame's last, FrameState.factor; the
+identity before the first frame): A_p lags one iteration (the previous q, active set and
+lambda), which only moves the prediction, while the step itself solves the current model. One
 factorisation per iteration instead of two: the factor and the product G^T diag(active) G are
-most of a constrained iteration's extra cost. The multipliers take their update
-mu <- max(0, mu - rho g) every `multiplier_interval` iterations and after the last one (by default after the
-third and the last, warm-started from the previous frame; once per frame left climbing seq_0
+most of a constrained iteration's extra cost (a factor of each frame's own start cost 2% of the
+demo clip's solve, and the climbing clips' figures did not need it). The multipliers take
+their update mu <- max(0, mu - rho g) every `multiplier_interval` iterations and after the last
+one (by default after the third and the last, warm-started from the previous frame; once per frame left climbing seq_0
 with one frame of a 10.8 mm self-overlap, a pair constrained but 5.8 mm beyond its tolerance;
 after the third, the deepest is 8.6 mm). With every constraint switched off the merit is E,
 which never increases. Every evaluated iterate re-ranks the watched sphere pairs at its own
@@ -73,14 +73,16 @@ class FrameData:
 @dataclass(frozen=True)
 class FrameState:
     """What one frame hands the next: q (nq,), the PointKinematics at q (its points: keypoints,
-    sphere centres, sole probes), the constraint multipliers (M,) and the candidate spheres and
-    pairs for the next frame. The next frame starts at q with these kinematics: the program
+    sphere centres, sole probes), the constraint multipliers (M,), the candidate spheres and
+    pairs for the next frame and the Cholesky factor (nv, nv) of the last iteration's system
+    (the next frame's first prediction). The next frame starts at q with these kinematics: the program
     evaluates the forward kinematics only inside the iterations (and once for the first frame)."""
 
     q: jax.Array
     kinematics: PointKinematics
     multipliers: jax.Array
     candidates: constraints.Candidates
+    factor: jax.Array
 
 
 def retract(q: jax.Array, dq: jax.Array) -> jax.Array:
@@ -147,7 +149,8 @@ def initial_state(km: KeypointModel, scene: Scene, q: jax.Array, object_pose: Ob
     q, kin = lifted_start(km, scene, q)
     centres = kin.points[km.num_keypoints : km.num_keypoints + km.num_spheres]
     multipliers = jnp.zeros(constraints.num_constraints(km, scene), q.dtype)
-    return FrameState(q, kin, multipliers, constraints.candidates(km, scene, kin.points, centres, object_pose))
+    factor = jnp.eye(q.shape[0] - 1, dtype=q.dtype)
+    return FrameState(q, kin, multipliers, constraints.candidates(km, scene, kin.points, centres, object_pose), factor)
 
 
 def solve_frame(
@@ -176,10 +179,10 @@ def solve_frame(
         objective = frame_energy(
             kin.points[:k], q, q_prev, frame.targets, frame.laplacian_sqrt, frame.base_quat_target, params, smoothness
         )
-        g, switches, jac_g = constraints.evaluate(
+        g, switches, rows = constraints.evaluate(
             km, params, scene, kin, probes_prev, frame.stance, chosen, frame.object_pose
         )
-        return objective, objective + constraints.penalty(g, switches, multipliers, rho), (g, switches, jac_g)
+        return objective, objective + constraints.penalty(g, switches, multipliers, rho), (g, switches, rows)
 
     nv = q_prev.shape[0] - 1
     lam0 = jnp.asarray(params.damping, q_prev.dtype)
@@ -192,22 +195,22 @@ def solve_frame(
         return constraints.carried_multipliers(km, multipliers, chosen, new), new
 
     def normal_equations(q, points, jac):
-        """A (nv, nv) and b (nv,) of the Gauss-Newton model of E at q: E(q + dq) ~ E + 2 b.dq + dq.A dq."""
+        """The Gauss-Newton model of E at q, E(q + dq) ~ E + 2 b.dq + dq.A dq with
+        A = L^T L + diag(d): the rows L (3K, nv), d (nv,) and b (nv,)."""
         jl = jnp.einsum("kl,ldv->kdv", frame.laplacian_sqrt, jac).reshape(-1, nv)
         rl = (frame.laplacian_sqrt @ (points[:k] - frame.targets)).reshape(-1)
         diff = difference(q, q_prev)
         orient = quat_log(quat_multiply(q[3:7], quat_conjugate(frame.base_quat_target)))
         diag = smoothness * jnp.ones(nv)
         diag = diag.at[3:6].add(params.orientation).at[6:].add(params.joint_prior)
-        a = jl.T @ jl + jnp.diag(diag)
         b = jl.T @ rl + smoothness * diff
-        return a, b.at[3:6].add(params.orientation * orient).at[6:].add(params.joint_prior * q[7:])
+        return (jl, diag), b.at[3:6].add(params.orientation * orient).at[6:].add(params.joint_prior * q[7:])
 
     def gradient(q, b, cons, pull, active):
         """b_c (nv,) of the model with the constraints (M,) active, zero on the held joints (a
         joint at a limit whose gradient pushes outward), and the free coordinates (nv,) 0/1."""
-        _, _, jac_g = cons
-        b_c = b - 0.5 * jac_g.T @ (active * pull)
+        _, _, rows = cons
+        b_c = b - 0.5 * constraints.jacobian_transpose_times(km, rows, active * pull)
         theta = q[7:]
         held = ((theta <= km.lower) & (b_c[6:] > 0)) | ((theta >= km.upper) & (b_c[6:] < 0))
         free = jnp.concatenate([jnp.ones(6, bool), ~held]).astype(b.dtype)
@@ -215,9 +218,13 @@ def solve_frame(
 
     def factored(a, cons, active, free, lam):
         """Lower Cholesky factor (nv, nv) of A_c = A + rho/2 G^T diag(active) G + lam I on the
-        free coordinates (identity rows and columns on the held ones)."""
-        _, _, jac_g = cons
-        a_c = a + 0.5 * rho * (jac_g.T * active) @ jac_g
+        free coordinates (identity rows and columns on the held ones); A = (L, d) of
+        normal_equations. L and the active rows of G enter one product W^T W, W = [L;
+        sqrt(rho/2 active) G]."""
+        (jl, diag), (_, _, rows) = a, cons
+        weights = jnp.sqrt(0.5 * rho * constraints.row_weights(km, active))
+        stacked = jnp.concatenate([jl, weights[:, None] * rows])
+        a_c = stacked.T @ stacked + jnp.diag(diag)
         a_free = a_c * free[:, None] * free[None, :] + jnp.diag(1.0 - free) + lam * jnp.eye(nv)
         return jax.scipy.linalg.cho_factor(a_free, lower=True)[0]
 
@@ -228,13 +235,14 @@ def solve_frame(
 
     def step(i, carry):
         q, kin, jac, objective, merit, cons, multipliers, chosen, lam, accepted, factor = carry
-        g, switches, jac_g = cons
+        g, switches, rows = cons
         a, b = normal_equations(q, kin.points, jac)
         pull = multipliers - rho * g  # psi's force on each constraint, where it is active
         active = switches * (pull > 0)
         if g.shape[0]:  # the active set of the predicted step (see the docstring)
             predicted = bounded(factor, gradient(q, b, cons, pull, active)[0])
-            active = switches * ((pull - rho * (jac_g @ predicted) > 0) | (pull > 0))
+            crossing = pull - rho * constraints.jacobian_times(km, rows, predicted) > 0
+            active = switches * (crossing | (pull > 0))
         b_c, free = gradient(q, b, cons, pull, active)
         factor = factored(a, cons, active, free, lam)
         q_new = retract(q, bounded(factor, b_c))
@@ -272,14 +280,7 @@ def solve_frame(
     kin = state.kinematics
     jac = point_jacobian(km, kin, kin.points[:k], km.ancestors[:k])
     e_initial, merit, cons = measure(q_prev, kin, state.multipliers, chosen)
-    factor = jnp.eye(nv, dtype=q_prev.dtype)
-    if cons[0].shape[0]:  # the first prediction: the model with the constraints active at the start
-        g, switches, _ = cons
-        pull = state.multipliers - rho * g
-        a, b = normal_equations(q_prev, kin.points, jac)
-        _, free = gradient(q_prev, b, cons, pull, switches * (pull > 0))
-        factor = factored(a, cons, switches * (pull > 0), free, lam0)
-    carry = (q_prev, kin, jac, e_initial, merit, cons, state.multipliers, chosen, lam0, jnp.int32(0), factor)
+    carry = (q_prev, kin, jac, e_initial, merit, cons, state.multipliers, chosen, lam0, jnp.int32(0), state.factor)
 
     def more(loop):
         """Whether iteration i runs: the frame's iterations, then up to EXTRA_ITERATIONS more
@@ -290,7 +291,7 @@ def solve_frame(
         return (i <= iterations) | ((iterations > 0) & (i <= iterations + EXTRA_ITERATIONS) & violated)
 
     _, carry = jax.lax.while_loop(more, lambda loop: (loop[0] + 1, step(*loop)), (jnp.int32(1), carry))
-    q, kin, _, objective, _, cons, multipliers, chosen, _, accepted, _ = carry
+    q, kin, _, objective, _, cons, multipliers, chosen, _, accepted, factor = carry
     g, switches, _ = cons
     multipliers = constraints.updated_multipliers(g, switches, multipliers, rho)
     centres_prev = state.kinematics.points[k : k + s]
@@ -302,4 +303,4 @@ def solve_frame(
         "accepted": accepted,
         "violation": constraints.violation(g, switches),
     }
-    return FrameState(q, kin, multipliers, candidates), diagnostics
+    return FrameState(q, kin, multipliers, candidates, factor), diagnostics

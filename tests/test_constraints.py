@@ -1,0 +1,116 @@
+"""The per-frame constraints (solve/constraints.py): their Jacobian rows against central finite
+differences of g through retract, on the G1 with its collision spheres, sole probes and self
+pairs, on flat ground and on stairs; and the products G dq, G^T v, G^T diag(d) G that the solve
+forms from the shared rows against the dense G.
+
+Float64 (jax.enable_x64 as a context manager, as in test_kinematics), the KeypointModel and the
+terrain grid built inside it.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from omniretarget_jax.retargeter import from_profile
+from omniretarget_jax.robot import load_robot_config
+from omniretarget_jax.robot.kinematics import make_keypoint_model, point_kinematics
+from omniretarget_jax.scene import generate, terrain_grid
+from omniretarget_jax.solve import constraints
+from omniretarget_jax.solve.frame import retract
+from omniretarget_jax.solve.problem import Scene
+
+FD_STEP = 1e-6
+JAC_TOL = 1e-6  # metres per unit tangent step
+
+
+@pytest.fixture(scope="module")
+def g1():
+    profile = load_robot_config()
+    profile["retargeting"] = {**profile["retargeting"], "penetration_resolver": "hard_constraint"}
+    return from_profile(profile)
+
+
+def _float64(a):
+    a = jnp.asarray(a)
+    return a.astype(jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating) else a
+
+
+def _setup(retargeter, terrain):
+    """(km, params, scene, q, probes_prev) in float64: a crouched, twisted G1 pose with its
+    soles near the surface, so that sphere, probe and pair rows all carry weight."""
+    contact = retargeter.contact
+    km = make_keypoint_model(
+        retargeter.model,
+        list(retargeter.mapping.body_names),
+        retargeter.mapping.offsets,
+        spheres=contact.spheres,
+        probes=contact.probes,
+        self_pairs=contact.self_pairs,
+    )
+    params = jax.tree.map(_float64, retargeter.params)
+    grid = None
+    if terrain:
+        grid = jax.tree.map(_float64, terrain_grid(generate.stairs(rise=0.12, run=0.3, steps=3, start=-0.2), True, 0.02))
+    scene = Scene(grid=grid, scale=jnp.asarray(1.0))
+    rng = np.random.default_rng(3)
+    q = np.zeros(retargeter.model.nq)
+    q[3] = 1.0
+    q[7:] = np.clip(rng.normal(0.0, 0.5, retargeter.model.nq - 7), np.asarray(km.lower) + 1e-3, np.asarray(km.upper) - 1e-3)
+    q = jnp.asarray(q)
+    kin = point_kinematics(km, q)
+    k, s = km.num_keypoints, km.num_spheres
+    q = q.at[2].add(-float(jnp.min(kin.points[k : k + s, 2] - km.sphere_radii)) + 0.01)
+    probes = point_kinematics(km, q).points[k + s :, :2]
+    probes_prev = probes + jnp.asarray(rng.normal(0.0, 5e-4, probes.shape))
+    return km, params, scene, q, probes_prev
+
+
+@pytest.mark.parametrize("terrain", [False, True], ids=["flat", "stairs"])
+def test_constraint_jacobian_matches_central_differences(g1, terrain):
+    """Every column of G = dg/dq (scene spheres, both sides of every probe band, sphere pairs)
+    against (g(retract(q, +h e_i)) - g(retract(q, -h e_i))) / 2h with the candidates fixed."""
+    with jax.enable_x64(True):
+        km, params, scene, q, probes_prev = _setup(g1, terrain)
+        stance = jnp.ones(2)
+        kin = point_kinematics(km, q)
+        centres = kin.points[km.num_keypoints : km.num_keypoints + km.num_spheres]
+        chosen = constraints.candidates(km, scene, kin.points, centres)
+
+        def values(q):
+            return constraints.evaluate(km, params, scene, point_kinematics(km, q), probes_prev, stance, chosen)
+
+        g, switches, rows = values(q)
+        nv = q.shape[0] - 1
+        steps = jnp.concatenate([jnp.eye(nv), -jnp.eye(nv)]) * FD_STEP
+        perturbed = jax.vmap(retract, in_axes=(None, 0))(q, steps)
+        g_steps = jax.vmap(lambda p: values(p)[0])(perturbed)
+        fd = np.asarray((g_steps[:nv] - g_steps[nv:]) / (2 * FD_STEP)).T  # (M, nv)
+        jacobian = np.asarray(jax.vmap(lambda e: constraints.jacobian_times(km, rows, e), out_axes=1)(jnp.eye(nv)))
+    assert jacobian.shape == (g.shape[0], nv) and np.all(np.asarray(switches) == 1.0)
+    np.testing.assert_allclose(jacobian, fd, rtol=0, atol=JAC_TOL)
+    pairs = slice(g.shape[0] - constraints.num_pair_candidates(km), None)
+    assert np.abs(fd[pairs, 6:]).max() > 0.1 and np.abs(fd[:, 3:6]).max() > 0.1  # not vacuous
+    np.testing.assert_allclose(fd[pairs, :6], 0.0, atol=JAC_TOL)  # a pair's gap ignores the base
+
+
+def test_shared_rows_give_the_dense_products(g1):
+    """G^T v and G^T diag(d) G from the rows U with a probe's two sides sharing a row equal the
+    products with the dense G (built column by column with jacobian_times)."""
+    with jax.enable_x64(True):
+        km, params, scene, q, probes_prev = _setup(g1, False)
+        kin = point_kinematics(km, q)
+        centres = kin.points[km.num_keypoints : km.num_keypoints + km.num_spheres]
+        chosen = constraints.candidates(km, scene, kin.points, centres)
+        g, _, rows = constraints.evaluate(km, params, scene, kin, probes_prev, jnp.ones(2), chosen)
+        nv = q.shape[0] - 1
+        dense = jax.vmap(lambda e: constraints.jacobian_times(km, rows, e), out_axes=1)(jnp.eye(nv))
+        rng = np.random.default_rng(5)
+        v = jnp.asarray(rng.normal(size=g.shape[0]))
+        d = jnp.asarray(rng.integers(0, 2, g.shape[0]).astype(float))
+        np.testing.assert_allclose(constraints.jacobian_transpose_times(km, rows, v), dense.T @ v, rtol=1e-12, atol=1e-12)
+        weights = constraints.row_weights(km, d)
+        np.testing.assert_allclose((rows.T * weights) @ rows, (dense.T * d) @ dense, rtol=1e-12, atol=1e-12)
+    assert rows.shape[0] == g.shape[0] - 2 * km.probe_foot.shape[0]
