@@ -16,16 +16,15 @@ Candidates are chosen once per frame, at the previous frame's solution, with one
   20 cm, which no sphere crosses within one frame (1/30 s);
 - with a moving object, the Co = `SPHERE_CANDIDATES` spheres nearest the object, at the pose
   of the frame that picks them (the object moves a few millimetres per frame);
-- the Wp = `PAIR_WATCH` tested pairs (KeypointModel.self_pairs) with the smallest gaps
-  (G1: 64 of Q = 5310 pairs), read from the dense (S, S) gap matrix, of which the Cp =
-  `PAIR_CANDIDATES` closest (32) are constrained. The solve re-picks the Cp among the Wp
-  watched pairs at every iterate it evaluates (`reranked`, one top-k of Cp of Wp): a pair that
-  a step of the frame closes (climbing seq_1: a pair 9 mm apart, 39th at the frame before,
-  closing 20 mm in one frame, while 38 pairs rest within 6 mm) is then constrained for the
-  rest of the frame.
+- the Cp = `PAIR_CANDIDATES` tested pairs (KeypointModel.self_pairs) with the smallest gaps,
+  now or ahead (G1: 48 of Q = 5310 pairs), read from the dense (S, S) gap matrix, all of them
+  constrained: a pair that a step of the frame closes fast (climbing seq_1: a pair 9 mm apart,
+  39th at the frame before, closing 20 mm in one frame, while 38 pairs rest within 6 mm) is in
+  the model from the frame's first step. (Before, 32 of 64 watched pairs were constrained,
+  re-picked at every iterate: the same figures on the climbing clips, and 10% more of the
+  demo clip's solve, the per-iterate top-k and the multipliers moved with it.)
 A sphere constraint is missed only when its sphere was not among the Cs closest at the previous
-frame and closes that gap within one frame; a pair constraint, when its pair was not among the
-Wp closest.
+frame and closes that gap within one frame; a pair constraint likewise among the Cp.
 
 Augmented Lagrangian for g >= 0 with multipliers mu >= 0 and penalty rho (method of multipliers):
 
@@ -47,22 +46,19 @@ from ..scene.sdf import scaled_sdf_lookup, sdf_lookup
 from .problem import ObjectPose, Scene, SolverParams
 
 SPHERE_CANDIDATES = 32
-PAIR_CANDIDATES = 32
-PAIR_WATCH = 64
+PAIR_CANDIDATES = 48
 
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class Candidates:
     """The constrained spheres of one frame: spheres (Cs,) and objects (Co,) int32 sphere
-    indices (nearest the scene, nearest the moving object; Co = 0 without one); pairs (Wp,),
-    the watched pairs, int32 flat indices i S + j into the (S, S) pair matrix, closest first
-    when picked; constrained (Cp,), the Cp of them constrained (flat indices, closest first)."""
+    indices (nearest the scene, nearest the moving object; Co = 0 without one); pairs (Cp,),
+    int32 flat indices i S + j into the (S, S) pair matrix, closest first."""
 
     spheres: jax.Array
     objects: jax.Array
     pairs: jax.Array
-    constrained: jax.Array
 
 
 def scene_distance(scene: Scene, points: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -108,11 +104,6 @@ def num_pair_candidates(km: KeypointModel) -> int:
     return min(PAIR_CANDIDATES, km.self_pairs.shape[0])
 
 
-def num_pair_watch(km: KeypointModel) -> int:
-    """Wp: sphere pairs watched per frame (the Cp constrained among them)."""
-    return min(PAIR_WATCH, km.self_pairs.shape[0])
-
-
 def num_constraints(km: KeypointModel, scene: Scene) -> int:
     """M: scene candidates + object candidates + 4 per probe + pair candidates."""
     cs, co, cp = num_sphere_candidates(km), num_object_candidates(km, scene), num_pair_candidates(km)
@@ -153,34 +144,21 @@ def candidates(
         objects = nearest(clearance, num_object_candidates(km, scene))
     if num_pair_candidates(km):  # the smaller gap of the two (S, S) matrices, then the Q pairs'
         gaps = jnp.minimum(sphere_gaps(km, now), sphere_gaps(km, ahead)).reshape(-1)[km.self_pairs]
-        pairs = km.self_pairs[nearest(gaps, num_pair_watch(km))]
-    pairs = pairs.astype(jnp.int32)
-    return Candidates(spheres, objects, pairs, pairs[: num_pair_candidates(km)])
-
-
-def reranked(km: KeypointModel, chosen: Candidates, centres: jax.Array) -> Candidates:
-    """chosen with its constrained pairs re-picked among the Wp watched ones: the Cp with the
-    smallest gaps |c_i - c_j| - r_i - r_j at the sphere centres (S, 3), closest first. One
-    top-k of Cp among Wp (the watched pairs keep their order): a full sort of the Wp gaps cost
-    several times more on the CPU."""
-    s = max(km.num_spheres, 1)
-    i, j = chosen.pairs // s, chosen.pairs % s
-    gaps = jnp.linalg.norm(centres[i] - centres[j], axis=-1) - km.sphere_radii[i] - km.sphere_radii[j]
-    order = jax.lax.top_k(-gaps, chosen.constrained.shape[0])[1]
-    return Candidates(chosen.spheres, chosen.objects, chosen.pairs, chosen.pairs[order])
+        pairs = km.self_pairs[nearest(gaps, num_pair_candidates(km))]
+    return Candidates(spheres, objects, pairs.astype(jnp.int32))
 
 
 def carried_multipliers(km: KeypointModel, multipliers, old: Candidates, new: Candidates) -> jax.Array:
     """Multipliers (M,) for the candidates new, taken over from those of old: a sphere (pair)
     keeps its multiplier while it stays a constrained candidate, a new one starts at 0."""
-    cs, co, cp = old.spheres.shape[0], old.objects.shape[0], old.constrained.shape[0]
+    cs, co, cp = old.spheres.shape[0], old.objects.shape[0], old.pairs.shape[0]
     spheres, objects, sticking, pairs = jnp.split(multipliers, [cs, cs + co, multipliers.shape[0] - cp])
     keep = lambda n, o, mu: (n[:, None] == o[None, :]).astype(mu.dtype) @ mu  # noqa: E731
     return jnp.concatenate([
         keep(new.spheres, old.spheres, spheres),
         keep(new.objects, old.objects, objects),
         sticking,
-        keep(new.constrained, old.constrained, pairs),
+        keep(new.pairs, old.pairs, pairs),
     ])
 
 
@@ -227,8 +205,7 @@ def evaluate(
     g_stick = jnp.concatenate([params.sticking_tolerance - delta, params.sticking_tolerance + delta]).reshape(-1)
     on_stick = jnp.tile(jnp.repeat(stance[km.probe_foot], 2), 2) * params.use_sticking  # as g_stick
 
-    pairs = chosen.constrained
-    i, j = pairs // max(s, 1), pairs % max(s, 1)
+    i, j = chosen.pairs // max(s, 1), chosen.pairs % max(s, 1)
     between = centres[i] - centres[j]
     gap = jnp.linalg.norm(between, axis=-1)
     g_self = gap - km.sphere_radii[i] - km.sphere_radii[j] + params.self_collision_tolerance

@@ -30,13 +30,9 @@ their update mu <- max(0, mu - rho g) every `multiplier_interval` iterations and
 one (by default after the third and the last, warm-started from the previous frame; once per frame left climbing seq_0
 with one frame of a 10.8 mm self-overlap, a pair constrained but 5.8 mm beyond its tolerance;
 after the third, the deepest is 8.6 mm). With every constraint switched off the merit is E,
-which never increases. Every evaluated iterate re-ranks the watched sphere pairs at its own
-sphere centres (constraints.reranked, the multipliers carried over), and its merit is measured
-with the pairs so constrained: a step that drives a watched but unconstrained pair through is
-measured with that pair's penalty (and is rejected unless the merit still falls), and once taken
-the pair is in the model. After the last iteration the constrained spheres and the watched pairs
-of the next frame are picked at the solution (constraints.candidates) and the multipliers
-carried over to them.
+which never increases. The candidate spheres and pairs are fixed for the frame: picked
+after the last iteration of the frame before at its solution (constraints.candidates), the
+multipliers carried over to them.
 The normal equations are solved by Cholesky factorisation: the damped matrix is symmetric positive
 definite (lambda >= damping > 0), and XLA's LU solve runs a pivot loop of nv tiny steps.
 """
@@ -172,10 +168,11 @@ def solve_frame(
     k, s = km.num_keypoints, km.num_spheres
     probes_prev = state.kinematics.points[k + s :, :2]
     rho = params.constraint_penalty
+    chosen = state.candidates
 
-    def measure(q, kin, multipliers, chosen):
-        """Objective, merit and the constraints (g, switches, G) at q (kinematics kin) with the
-        candidates chosen."""
+    def measure(q, kin, multipliers):
+        """Objective, merit and the constraints (g, switches, rows of G) at q (kinematics kin)
+        with the frame's candidates."""
         objective = frame_energy(
             kin.points[:k], q, q_prev, frame.targets, frame.laplacian_sqrt, frame.base_quat_target, params, smoothness
         )
@@ -186,13 +183,6 @@ def solve_frame(
 
     nv = q_prev.shape[0] - 1
     lam0 = jnp.asarray(params.damping, q_prev.dtype)
-
-    def reranked(kin, multipliers, chosen):
-        """The candidates with the watched pairs re-ranked at kin, and the multipliers moved to them."""
-        if not chosen.pairs.shape[0]:
-            return multipliers, chosen
-        new = constraints.reranked(km, chosen, kin.points[k : k + km.num_spheres])
-        return constraints.carried_multipliers(km, multipliers, chosen, new), new
 
     def normal_equations(q, points, jac):
         """The Gauss-Newton model of E at q, E(q + dq) ~ E + 2 b.dq + dq.A dq with
@@ -234,7 +224,7 @@ def solve_frame(
         return dq * jnp.minimum(1.0, params.max_step / jnp.maximum(jnp.linalg.norm(dq), 1e-12))
 
     def step(i, carry):
-        q, kin, jac, objective, merit, cons, multipliers, chosen, lam, accepted, factor = carry
+        q, kin, jac, objective, merit, cons, multipliers, lam, accepted, factor = carry
         g, switches, rows = cons
         a, b = normal_equations(q, kin.points, jac)
         pull = multipliers - rho * g  # psi's force on each constraint, where it is active
@@ -249,14 +239,10 @@ def solve_frame(
         q_new = q_new.at[7:].set(jnp.clip(q_new[7:], km.lower, km.upper))
         kin_new = point_kinematics(km, q_new)
         jac_new = point_jacobian(km, kin_new, kin_new.points[:k], km.ancestors[:k])
-        multipliers_new, chosen_new = reranked(kin_new, multipliers, chosen)
-        objective_new, merit_new, cons_new = measure(q_new, kin_new, multipliers_new, chosen_new)
+        objective_new, merit_new, cons_new = measure(q_new, kin_new, multipliers)
         better = merit_new < merit - 1e-5 * jnp.abs(merit)
         pick = lambda new, old: jax.tree.map(lambda n, o: jnp.where(better, n, o), new, old)  # noqa: E731
-        q, kin, jac, objective, cons, multipliers, chosen = pick(
-            (q_new, kin_new, jac_new, objective_new, cons_new, multipliers_new, chosen_new),
-            (q, kin, jac, objective, cons, multipliers, chosen),
-        )
+        q, kin, jac, objective, cons = pick((q_new, kin_new, jac_new, objective_new, cons_new), (q, kin, jac, objective, cons))
         g, switches, _ = cons
         update = (i < iterations) & (i % params.multiplier_interval == 0)
         updated = constraints.updated_multipliers(g, switches, multipliers, rho)
@@ -270,17 +256,15 @@ def solve_frame(
             merit,
             cons,
             multipliers,
-            chosen,
             jnp.where(better, jnp.maximum(lam * 0.1, params.damping), lam * 10.0),
             accepted + better.astype(jnp.int32),
             factor,
         )
 
-    chosen = state.candidates
     kin = state.kinematics
     jac = point_jacobian(km, kin, kin.points[:k], km.ancestors[:k])
-    e_initial, merit, cons = measure(q_prev, kin, state.multipliers, chosen)
-    carry = (q_prev, kin, jac, e_initial, merit, cons, state.multipliers, chosen, lam0, jnp.int32(0), state.factor)
+    e_initial, merit, cons = measure(q_prev, kin, state.multipliers)
+    carry = (q_prev, kin, jac, e_initial, merit, cons, state.multipliers, lam0, jnp.int32(0), state.factor)
 
     def more(loop):
         """Whether iteration i runs: the frame's iterations, then up to EXTRA_ITERATIONS more
@@ -291,7 +275,7 @@ def solve_frame(
         return (i <= iterations) | ((iterations > 0) & (i <= iterations + EXTRA_ITERATIONS) & violated)
 
     _, carry = jax.lax.while_loop(more, lambda loop: (loop[0] + 1, step(*loop)), (jnp.int32(1), carry))
-    q, kin, _, objective, _, cons, multipliers, chosen, _, accepted, factor = carry
+    q, kin, _, objective, _, cons, multipliers, _, accepted, factor = carry
     g, switches, _ = cons
     multipliers = constraints.updated_multipliers(g, switches, multipliers, rho)
     centres_prev = state.kinematics.points[k : k + s]
