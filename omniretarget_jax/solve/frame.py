@@ -213,8 +213,8 @@ def solve_frame(
         sqrt(rho/2 active) G]."""
         (jl, diag), (_, _, rows) = a, cons
         weights = jnp.sqrt(0.5 * rho * constraints.row_weights(km, active))
-        stacked = jnp.concatenate([jl, weights[:, None] * rows])
-        a_c = stacked.T @ stacked + jnp.diag(diag)
+        stacked = jnp.concatenate([jl.T, rows.T * weights], axis=1)  # W^T (nv, 3K + R)
+        a_c = stacked @ stacked.T + jnp.diag(diag)
         a_free = a_c * free[:, None] * free[None, :] + jnp.diag(1.0 - free) + lam * jnp.eye(nv)
         return jax.scipy.linalg.cho_factor(a_free, lower=True)[0]
 
