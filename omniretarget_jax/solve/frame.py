@@ -18,17 +18,16 @@ mu - rho g > 0 or mu - rho (g + G dq_p) > 0: a constraint that is satisfied but 
 stance foot's 1 mm band, a sphere just above the ground) is then in the model, and the step
 stops at it instead of overshooting and being rejected; one active at q stays in the model for
 the step (without it, the constrained pairs of climbing seq_1 were let through by up to 5.3 mm
-beyond their tolerance, with it 2.8 mm). dq_p = -A_p^-1 b_p is the step of the model with the
-constraints active at q (b_p), solved with the Cholesky factor A_p of the previous iteration's
-system (on a frame's first iteration the previous frame's last, FrameState.factor; the
-identity before the first frame): A_p lags one iteration (the previous q, active set and
-lambda), which only moves the prediction, while the step itself solves the current model. One
-factorisation per iteration instead of two: the factor and the product G^T diag(active) G are
-most of a constrained iteration's extra cost (a factor of each frame's own start cost 2% of the
-demo clip's solve, and the climbing clips' figures did not need it). The multipliers take
-their update mu <- max(0, mu - rho g) every `multiplier_interval` iterations and after the last
-one (by default after the third and the last, warm-started from the previous frame; once per frame left climbing seq_0
-with one frame of a 10.8 mm self-overlap, a pair constrained but 5.8 mm beyond its tolerance;
+beyond their tolerance, with it 2.8 mm). The predicted step is the last one taken or tried:
+on a frame's first iteration the motion of the frame before, difference(q, q_prev) at its end
+(FrameState.motion, zero before the first frame), the first and largest step of a frame
+following the targets about as far as they moved; later, the previous iteration's dq. No
+factorisation beyond the step's own: predicting with the previous iteration's Cholesky factor,
+dq_p = -A_p^-1 b_p, cost 8% of the demo clip's constrained solve for the same contact figures
+on the climbing clips (stairs: deepest sphere 1.0 mm instead of 0.0, energy +6%). The
+multipliers take their update mu <- max(0, mu - rho g) every `multiplier_interval` iterations
+and after the last one (by default after the third and the last, warm-started from the
+previous frame; once per frame left climbing seq_0 with one frame of a 10.8 mm self-overlap, a pair constrained but 5.8 mm beyond its tolerance;
 after the third, the deepest is 8.6 mm). With every constraint switched off the merit is E,
 which never increases. The candidate spheres and pairs are fixed for the frame: picked
 after the last iteration of the frame before at its solution (constraints.candidates), the
@@ -70,15 +69,15 @@ class FrameData:
 class FrameState:
     """What one frame hands the next: q (nq,), the PointKinematics at q (its points: keypoints,
     sphere centres, sole probes), the constraint multipliers (M,), the candidate spheres and
-    pairs for the next frame and the Cholesky factor (nv, nv) of the last iteration's system
-    (the next frame's first prediction). The next frame starts at q with these kinematics: the program
+    pairs for the next frame and its motion difference(q, q_prev) (nv,), the next frame's
+    first predicted step. The next frame starts at q with these kinematics: the program
     evaluates the forward kinematics only inside the iterations (and once for the first frame)."""
 
     q: jax.Array
     kinematics: PointKinematics
     multipliers: jax.Array
     candidates: constraints.Candidates
-    factor: jax.Array
+    motion: jax.Array
 
 
 def retract(q: jax.Array, dq: jax.Array) -> jax.Array:
@@ -145,8 +144,8 @@ def initial_state(km: KeypointModel, scene: Scene, q: jax.Array, object_pose: Ob
     q, kin = lifted_start(km, scene, q)
     centres = kin.points[km.num_keypoints : km.num_keypoints + km.num_spheres]
     multipliers = jnp.zeros(constraints.num_constraints(km, scene), q.dtype)
-    factor = jnp.eye(q.shape[0] - 1, dtype=q.dtype)
-    return FrameState(q, kin, multipliers, constraints.candidates(km, scene, kin.points, centres, object_pose), factor)
+    motion = jnp.zeros(q.shape[0] - 1, q.dtype)
+    return FrameState(q, kin, multipliers, constraints.candidates(km, scene, kin.points, centres, object_pose), motion)
 
 
 def solve_frame(
@@ -224,18 +223,17 @@ def solve_frame(
         return dq * jnp.minimum(1.0, params.max_step / jnp.maximum(jnp.linalg.norm(dq), 1e-12))
 
     def step(i, carry):
-        q, kin, jac, objective, merit, cons, multipliers, lam, accepted, factor = carry
+        q, kin, jac, objective, merit, cons, multipliers, lam, accepted, predicted = carry
         g, switches, rows = cons
         a, b = normal_equations(q, kin.points, jac)
         pull = multipliers - rho * g  # psi's force on each constraint, where it is active
         active = switches * (pull > 0)
         if g.shape[0]:  # the active set of the predicted step (see the docstring)
-            predicted = bounded(factor, gradient(q, b, cons, pull, active)[0])
             crossing = pull - rho * constraints.jacobian_times(km, rows, predicted) > 0
             active = switches * (crossing | (pull > 0))
         b_c, free = gradient(q, b, cons, pull, active)
-        factor = factored(a, cons, active, free, lam)
-        q_new = retract(q, bounded(factor, b_c))
+        dq = bounded(factored(a, cons, active, free, lam), b_c)
+        q_new = retract(q, dq)
         q_new = q_new.at[7:].set(jnp.clip(q_new[7:], km.lower, km.upper))
         kin_new = point_kinematics(km, q_new)
         jac_new = point_jacobian(km, kin_new, kin_new.points[:k], km.ancestors[:k])
@@ -258,13 +256,13 @@ def solve_frame(
             multipliers,
             jnp.where(better, jnp.maximum(lam * 0.1, params.damping), lam * 10.0),
             accepted + better.astype(jnp.int32),
-            factor,
+            dq,
         )
 
     kin = state.kinematics
     jac = point_jacobian(km, kin, kin.points[:k], km.ancestors[:k])
     e_initial, merit, cons = measure(q_prev, kin, state.multipliers)
-    carry = (q_prev, kin, jac, e_initial, merit, cons, state.multipliers, lam0, jnp.int32(0), state.factor)
+    carry = (q_prev, kin, jac, e_initial, merit, cons, state.multipliers, lam0, jnp.int32(0), state.motion)
 
     def more(loop):
         """Whether iteration i runs: the frame's iterations, then up to EXTRA_ITERATIONS more
@@ -275,7 +273,7 @@ def solve_frame(
         return (i <= iterations) | ((iterations > 0) & (i <= iterations + EXTRA_ITERATIONS) & violated)
 
     _, carry = jax.lax.while_loop(more, lambda loop: (loop[0] + 1, step(*loop)), (jnp.int32(1), carry))
-    q, kin, _, objective, _, cons, multipliers, _, accepted, factor = carry
+    q, kin, _, objective, _, cons, multipliers, _, accepted, _ = carry
     g, switches, _ = cons
     multipliers = constraints.updated_multipliers(g, switches, multipliers, rho)
     centres_prev = state.kinematics.points[k : k + s]
@@ -287,4 +285,4 @@ def solve_frame(
         "accepted": accepted,
         "violation": constraints.violation(g, switches),
     }
-    return FrameState(q, kin, multipliers, candidates, factor), diagnostics
+    return FrameState(q, kin, multipliers, candidates, difference(q, q_prev)), diagnostics
