@@ -219,7 +219,6 @@ def evaluate(
     rows = directional_jacobian(km, kin, kin.points[index], ancestors, directions)
     moves_base = (jnp.arange(rows.shape[0]) < single).astype(rows.dtype)[:, None]
     rows = jnp.concatenate([rows[:, :6] * moves_base, rows[:, 6:]], axis=1)
-    jac_pen, jac_probe, jac_pair = jnp.split(rows, [cs, single])
 
     g = jnp.concatenate([g_pen, g_stick, g_self])
     switches = jnp.concatenate([
