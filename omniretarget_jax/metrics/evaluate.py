@@ -62,9 +62,9 @@ class EvalSettings:
 class Evaluator:
     """Quality metrics of one robot's clips.
 
-    retargeter: the OmniRetargeter that made the clips (its model, mapping, joints and source
-    foot names are used); feet: (left, right) foot bodies (default: the lowest body on each
-    side, geometry.foot_bodies); velocity_limits, acceleration_limits: None, a number or
+    retargeter: the OmniRetargeter that made the clips (its model, mapping, joints, source
+    foot names and contact model are used); feet: (left, right) foot bodies (default: the
+    retargeter's, retargeter.contact.feet: the profile's or robot.contact.foot_bodies); velocity_limits, acceleration_limits: None, a number or
     {joint: number} (rad/s, rad/s^2); thresholds: QualityThresholds (default ones).
     """
 
@@ -87,7 +87,7 @@ class Evaluator:
         self.velocity_limits = joint_limit_array(velocity_limits, self.joints.names, "joint_velocity_limits")
         self.acceleration_limits = joint_limit_array(acceleration_limits, self.joints.names, "joint_acceleration_limits")
         self.support = geometry.collision_surface(self.model)
-        self.feet = tuple(feet) if feet else geometry.foot_bodies(self.model, self.support)
+        self.feet = tuple(feet) if feet else tuple(retargeter.contact.feet)
         probes = foot_sole_probes(self.model, list(self.feet))
         self.foot_ids = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, f) for f in self.feet]
         self.sole_centres = [probes[f].mean(axis=0) for f in self.feet]

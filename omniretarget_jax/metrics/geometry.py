@@ -47,7 +47,6 @@ from ..robot.collision import (
     _surface_samples,
     _unit_sphere_points,
     collision_geom_ids,
-    default_pose_data,
 )
 from ..scene.sdf import SdfGrid, sdf_lookup
 from ..scene.terrain import Terrain
@@ -225,24 +224,6 @@ def body_terrain_distance(
             z = terrain_distance(terrain, body_points(xpos[rows], xmat[rows], body, local))
             out[rows, column] = (z - radii).min(axis=1)
     return out
-
-
-def foot_bodies(model: mujoco.MjModel, surface: CollisionSurface) -> tuple[str, str]:
-    """(left, right): on each side of the root body (+y is left), the body whose collision
-    geometry reaches lowest at the default pose."""
-    data = default_pose_data(model)
-    xpos = data.xpos[None]
-    xmat = data.xmat.reshape(1, -1, 3, 3)
-    lowest = body_terrain_distance(surface, xpos, xmat, None)[0]
-    root_y = data.xpos[1, 1]
-    feet = []
-    for side in (1.0, -1.0):
-        candidates = [i for i, b in enumerate(surface.bodies) if side * (data.xpos[b, 1] - root_y) > 0]
-        if not candidates:
-            raise ValueError("cannot find a foot on each side of the robot's root body")
-        best = min(candidates, key=lambda i: lowest[i])
-        feet.append(model.body(int(surface.bodies[best])).name)
-    return feet[0], feet[1]
 
 
 def welded_group(model: mujoco.MjModel, body_name: str) -> list[int]:
