@@ -27,11 +27,11 @@ dq_p = -A_p^-1 b_p, cost 8% of the demo clip's constrained solve for the same co
 on the climbing clips (stairs: deepest sphere 1.0 mm instead of 0.0, energy +6%). The
 multipliers take their update mu <- max(0, mu - rho g) every `multiplier_interval` iterations
 and after the last one (by default after the third and the last, warm-started from the
-previous frame; once per frame left climbing seq_0 with one frame of a 10.8 mm self-overlap, a pair constrained but 5.8 mm beyond its tolerance;
-after the third, the deepest is 8.6 mm). With every constraint switched off the merit is E,
-which never increases. The candidate spheres and pairs are fixed for the frame: picked
-after the last iteration of the frame before at its solution (constraints.candidates), the
-multipliers carried over to them.
+previous frame; once per frame left climbing seq_0 with one frame of a 10.8 mm self-overlap,
+a pair constrained but 5.8 mm beyond its tolerance; after the third, the deepest is 8.6 mm).
+With every constraint switched off the merit is E, which never increases. The candidate
+spheres and pairs are fixed for the frame: picked after the last iteration of the frame
+before at its solution (constraints.candidates), the multipliers carried over to them.
 The normal equations are solved by Cholesky factorisation: the damped matrix is symmetric positive
 definite (lambda >= damping > 0), and XLA's LU solve runs a pivot loop of nv tiny steps.
 """
@@ -240,7 +240,9 @@ def solve_frame(
         objective_new, merit_new, cons_new = measure(q_new, kin_new, multipliers)
         better = merit_new < merit - 1e-5 * jnp.abs(merit)
         pick = lambda new, old: jax.tree.map(lambda n, o: jnp.where(better, n, o), new, old)  # noqa: E731
-        q, kin, jac, objective, cons = pick((q_new, kin_new, jac_new, objective_new, cons_new), (q, kin, jac, objective, cons))
+        q, kin, jac, objective, cons = pick(
+            (q_new, kin_new, jac_new, objective_new, cons_new), (q, kin, jac, objective, cons)
+        )
         g, switches, _ = cons
         update = (i < iterations) & (i % params.multiplier_interval == 0)
         updated = constraints.updated_multipliers(g, switches, multipliers, rho)
