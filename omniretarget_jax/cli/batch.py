@@ -69,12 +69,14 @@ class WorkerRobot:
     """What the finishing step needs of the lead process's retargeter, for a worker process:
     its compiled MuJoCo model as a binary file (mj_saveModel; loaded in a fraction of the time
     that compiling the robot description takes, and without the solver's JAX set-up), what an
-    Evaluator reads (joints, mapping, height estimation) and the terrain's SDF grid."""
+    Evaluator reads (joints, mapping, height estimation, the contact model's feet) and the
+    terrain's SDF grid."""
 
     model_file: str
     joints: object
     mapping: object
     height_estimation: dict | None
+    feet: tuple[str, str]
     grid: object
     ground_plane: bool
 
@@ -119,7 +121,7 @@ class ClipWriter:
         mujoco.mj_saveModel(retargeter.model, model_file, None)
         return WorkerRobot(
             model_file, retargeter.joints, retargeter.mapping, retargeter.height_estimation,
-            retargeter.grid, retargeter.ground_plane,
+            tuple(retargeter.contact.feet), retargeter.grid, retargeter.ground_plane,
         )
 
     def setup(self) -> None:
@@ -134,7 +136,13 @@ class ClipWriter:
 
             robot = self.robot
             model = mujoco.MjModel.from_binary_path(robot.model_file)
-            lead = SimpleNamespace(model=model, joints=robot.joints, mapping=robot.mapping, height_estimation=robot.height_estimation)
+            lead = SimpleNamespace(
+                model=model,
+                joints=robot.joints,
+                mapping=robot.mapping,
+                height_estimation=robot.height_estimation,
+                contact=SimpleNamespace(feet=robot.feet),
+            )
             self.evaluator = evaluator_from_profile(lead, self.profile)
         else:
             from ..retargeter import from_profile
