@@ -64,8 +64,9 @@ class Evaluator:
 
     retargeter: the OmniRetargeter that made the clips (its model, mapping, joints, source
     foot names and contact model are used); feet: (left, right) foot bodies (default: the
-    retargeter's, retargeter.contact.feet: the profile's or robot.contact.foot_bodies); velocity_limits, acceleration_limits: None, a number or
-    {joint: number} (rad/s, rad/s^2); thresholds: QualityThresholds (default ones).
+    retargeter's, retargeter.contact.feet: the profile's or robot.contact.foot_bodies);
+    velocity_limits, acceleration_limits: None, a number or {joint: number} (rad/s, rad/s^2);
+    thresholds: QualityThresholds (default ones).
     """
 
     def __init__(
