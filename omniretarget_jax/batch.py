@@ -2,7 +2,7 @@
 
     jobs --(worker processes: load + prepare_clip)--> PreparedClip per clip
          --group by bucket length L--> batches of B clips (B a power of two)
-         --jit(vmap(scan)) on all local devices (batch axis sharded)--> results per clip
+         --jit(vmap(scan)) on all local devices (each its share of the batch)--> results per clip
 
 The device works asynchronously: while one batch solves, the host keeps preparing and
 grouping the next ones. A batch that exhausts device memory is split in two and retried.
@@ -267,6 +267,16 @@ class BatchSolver:
             self.keypoints, self.params, self.scene = jax.device_put((keypoints, params, scene), replicated)
         # the programs' leading arguments, flattened once (see solve.programs.cached_compile)
         self._leaves = jax.tree.leaves((self.keypoints, self.params, self.scene))
+        # On several devices each solves its own lanes: solve_clips mapped over the shards of
+        # the clip axis, with no communication (partitioned automatically, the iteration
+        # loop's stopping test and the candidates' top_k would be gathered across devices).
+        clips, whole = PartitionSpec("clips"), PartitionSpec()
+        self._sharded = jax.jit(
+            jax.shard_map(
+                solve_clips, mesh=self.mesh, in_specs=(whole, whole, whole, clips), out_specs=clips,
+                check_vma=False,  # no collectives: a lane's loops mix its own and replicated values only
+            )
+        )
         self._digest = model_digest
         self.programs: dict[tuple, Future] = {}
         self._lock = threading.Lock()
@@ -302,9 +312,10 @@ class BatchSolver:
     def program(self, stacked):
         """The compiled solver for this batch shape, stacked problems -> (qpos, diagnostics)
         with the robot, settings and scene bound; on one device it is kept on disk
-        (solve/programs.py), on several the jitted solver shards the clip axis."""
+        (solve/programs.py), on several each device solves its share of the clip axis."""
         if not self._kept_on_disk():
-            return functools.partial(solve_clips, self.keypoints, self.params, self.scene)
+            solve = self._sharded if len(self.devices) > 1 else solve_clips
+            return functools.partial(solve, self.keypoints, self.params, self.scene)
         return functools.partial(self._program(stacked).result(), self._leaves)
 
     def warm_up(self, spec) -> None:
