@@ -11,8 +11,12 @@ from humanoid_urdf import HUMANOID_SOLE_Z, write_humanoid_urdf
 from scipy.spatial import ConvexHull
 
 from omniretarget_jax.robot.collision import (
+    _barycentric,
+    _contained,
+    _contained_reference,
     _greedy,
-    _unique_rows,
+    _rounded_unique,
+    _triangle_samples,
     adjacent_body_pairs,
     collision_geom_ids,
     default_pose_data,
@@ -314,6 +318,59 @@ def test_greedy_cover_matches_recounting_every_round():
     assert np.array_equal(covered, ~uncovered)
 
 
-def test_unique_rows_is_numpy_unique_of_rows():
-    rows = np.random.default_rng(1).integers(0, 3, (400, 3)).astype(float) / 7
-    assert np.array_equal(_unique_rows(rows), np.unique(rows, axis=0))
+def _decided(centers, radii, points):
+    bits = _contained(centers, radii, points).view(np.uint8)
+    return np.unpackbits(bits, axis=1, count=len(points)).astype(bool)
+
+
+def test_contained_decides_as_the_float64_reference():
+    """The float32 GEMM with float64 redos (and the reference where a point is on a sphere)
+    decides every pair as the float64 reference formula does: random pairs, pairs within
+    float32 rounding of their sphere, and points on a sphere."""
+    rng = np.random.default_rng(2)
+    centers, radii = rng.uniform(-0.2, 0.2, (40, 3)), rng.uniform(0.02, 0.2, 40)
+    direction = rng.normal(size=(300, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    sphere = rng.integers(0, 40, 300)
+    scale = radii[sphere] * (1 + rng.uniform(-1e-7, 1e-7, 300))
+    near = centers[sphere] + scale[:, None] * direction
+    for points in (rng.uniform(-0.4, 0.4, (1000, 3)), near):
+        reference = _contained_reference(centers, radii, points)
+        assert np.array_equal(_decided(centers, radii, points), reference)
+    on = np.concatenate([[[0.5, 0.0, 0.0], [0.0, 0.5, 0.0], [0.3, 0.4, 0.0]], near])
+    one = (np.zeros((1, 3)), np.array([0.5]))
+    assert np.array_equal(_decided(*one, on), _contained_reference(*one, on))
+
+
+def test_triangle_samples_are_the_rounded_barycentric_grids():
+    """The samples of triangles are those of the barycentric grids of each triangle (corners
+    included), as einsum computes them, rounded to 7 decimals and made distinct."""
+    rng = np.random.default_rng(3)
+    vertices = rng.uniform(-0.1, 0.1, (30, 3))
+    triangles = np.array([rng.choice(30, 3, replace=False) for _ in range(40)])
+    triangles[0] = triangles[1][[1, 2, 0]]  # a triangle twice (its grid points twice)
+    spacing = 0.01
+    corners = vertices[triangles]
+    longest = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=-1).max(axis=1)
+    splits = np.maximum(1, np.ceil(longest / (spacing * np.sqrt(3.0)))).astype(int)
+    expected = [vertices]
+    for n in np.unique(splits):
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = i + j <= n
+        u, v = i[keep] / n, j[keep] / n
+        bary = np.stack([1.0 - u - v, u, v], axis=-1)
+        expected.append(np.einsum("bk,fkd->fbd", bary, corners[splits == n]).reshape(-1, 3))
+    expected = np.unique(np.round(np.concatenate(expected), 7), axis=0)
+    assert np.array_equal(_triangle_samples(vertices, triangles, spacing), expected)
+    assert len(_barycentric(4)) == 15 - 3
+
+
+@pytest.mark.parametrize("size", [0.05, 0.5, 5.0])  # one integer key per row; two sorts
+def test_rounded_unique_is_numpy_unique_of_rounded_rows(size):
+    rng = np.random.default_rng(1)
+    rows = rng.uniform(-size, size, (3000, 3))
+    rows = np.concatenate([rows, rows[:500] + 1e-9, np.round(rows[:200], 3)])
+    rows[:20, 1] = -0.0
+    expected = np.unique(np.round(rows, 7), axis=0)
+    assert np.array_equal(_rounded_unique(rows), expected)
+    assert np.array_equal(_rounded_unique(np.asfortranarray(rows)), expected)

@@ -37,6 +37,7 @@ within ``band`` (5 mm) of the lowest, reduced to the extreme ones along the four
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import jax
@@ -45,6 +46,8 @@ import numpy as np
 from scipy.spatial import ConvexHull
 
 from .model import neutral_joint_pose
+
+CHUNK = 1 << 16  # pairs per float32 GEMM block of _contained
 
 # geom types as plain ints (mujoco's enum does not compare equal to numpy ints from its left)
 SPHERE, CAPSULE, ELLIPSOID, CYLINDER, BOX, MESH, PLANE = (
@@ -117,14 +120,18 @@ class _Solid:
     planes: np.ndarray | None  # hull: (F, 4) rows (n, b) with n . x + b <= 0 inside
     points: np.ndarray | None  # hull: (V, 3) vertices
     bounds: np.ndarray
+    triangles: np.ndarray | None = None  # hull: (F, 3) indices into points of its facets
 
 
 def _hull_solid(points: np.ndarray) -> _Solid:
     """The convex hull of points (N, 3) as a solid."""
     hull = ConvexHull(points)
-    vertices = points[hull.vertices]
+    used = np.zeros(len(points), dtype=bool)
+    used[hull.simplices] = True  # hull.vertices (np.unique of the simplices), without sorting
+    vertices = points[used]
+    triangles = (np.cumsum(used) - 1)[hull.simplices]
     bounds = np.stack([vertices.min(axis=0), vertices.max(axis=0)])
-    return _Solid("hull", np.zeros(3), hull.equations, vertices, bounds)
+    return _Solid("hull", np.zeros(3), hull.equations, vertices, bounds, triangles)
 
 
 def _geom_solid(model: mujoco.MjModel, g: int) -> _Solid:
@@ -171,27 +178,60 @@ def _inner_distance(solid: _Solid, x: np.ndarray) -> np.ndarray:
         axis_point = np.zeros_like(x)
         axis_point[:, 2] = np.clip(x[:, 2], -h, h)
         return r - np.linalg.norm(x - axis_point, axis=-1)
-    return np.min(-(x @ solid.planes[:, :3].T + solid.planes[:, 3]), axis=-1)
+    heights = x @ solid.planes[:, :3].T  # (N, F) n . x + b, in place: -max is min of -(n . x + b)
+    heights += solid.planes[:, 3]
+    return -np.max(heights, axis=-1)
 
 
-def _triangle_samples(triangles: np.ndarray, spacing: float) -> np.ndarray:
-    """(N, 3) barycentric grid points of triangles (F, 3, 3) such that every point of a
-    triangle is within spacing of one (sub-triangles with longest edge <= spacing * sqrt(3))."""
-    edges = triangles - np.roll(triangles, 1, axis=1)
-    longest = np.linalg.norm(edges, axis=-1).max(axis=1)
-    splits = np.maximum(1, np.ceil(longest / (spacing * np.sqrt(3.0)))).astype(int)
-    out = []
-    for n in np.unique(splits):
-        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
-        keep = i + j <= n
-        u, v = i[keep] / n, j[keep] / n
-        bary = np.stack([1.0 - u - v, u, v], axis=-1)  # (B, 3)
-        out.append(np.einsum("bk,fkd->fbd", bary, triangles[splits == n]).reshape(-1, 3))
-    return np.concatenate(out)
+def _triangle_samples(vertices: np.ndarray, triangles: np.ndarray, spacing: float) -> np.ndarray:
+    """(N, 3) distinct points, rounded to 7 decimals (_rounded_unique), of barycentric grids on
+    the triangles (F, 3) (indices into vertices (V, 3), every vertex a corner) such that every
+    point of a triangle is within spacing of one (sub-triangles with longest edge <= spacing *
+    sqrt(3)). The grids' corners are the vertices; the other points of triangle (a, b, c) are
+    (w0 a + w1 b) + w2 c, coordinate by coordinate."""
+    corners = vertices.T[:, triangles]  # (3, F, 3): coordinate, triangle, corner
+    edges = np.empty((3, len(triangles)))  # squared length of the edge into each corner
+    for k in range(3):
+        edge = corners[:, :, k] - corners[:, :, k - 1]
+        edges[k] = (edge[0] ** 2 + edge[1] ** 2) + edge[2] ** 2
+    splits = np.maximum(1, np.ceil(np.sqrt(edges.max(axis=0)) / (spacing * np.sqrt(3.0))))
+    split = np.flatnonzero(splits > 1)  # the others have no points but their corners
+    split = split[np.argsort(splits[split], kind="stable")]
+    corners, groups = corners[:, split, None], np.bincount(splits[split].astype(int))
+    out, first = [vertices.T], 0  # (3, M) coordinates of the points
+    for n, count in enumerate(groups):
+        if count:
+            tri = corners[:, first : first + count]  # (3, F_n, 1, 3)
+            w = _barycentric(n)  # (B, 3)
+            points = w[:, 0] * tri[..., 0]  # (3, F_n, B)
+            points += w[:, 1] * tri[..., 1]
+            points += w[:, 2] * tri[..., 2]
+            out.append(points.reshape(3, -1))
+            first += count
+    return _rounded_unique(np.concatenate(out, axis=1).T)
 
 
-def _surface_samples(solid: _Solid, spacing: float) -> np.ndarray:
-    """(N, 3) points on the solid's surface, every surface point within ~spacing of one."""
+@functools.cache
+def _barycentric(n: int) -> np.ndarray:
+    """(B, 3) barycentric weights (1 - u - v, u, v), u = i / n, v = j / n, of the points i + j <=
+    n of a triangle's grid but its corners."""
+    i, j = np.nonzero(np.tri(n + 1, dtype=bool)[::-1])  # i + j <= n
+    keep = (i < n) & (j < n) & (i + j > 0)
+    u, v = i[keep] / n, j[keep] / n
+    w = np.stack([1.0 - u - v, u, v], axis=-1)
+    w.flags.writeable = False
+    return w
+
+
+def _surface_samples(
+    solid: _Solid, spacing: float, triangles: np.ndarray | None = None
+) -> np.ndarray:
+    """(N, 3) points on the solid's surface, every surface point within ~spacing of one.
+
+    triangles: (F, 3) indices into a hull's points of a triangulation of its surface (the
+    cover passes the solid's own); default that of ConvexHull(solid.points), which can
+    triangulate flat faces differently (the metrics' surface samples).
+    """
     if solid.kind == "box":
         e = solid.size
         out = []
@@ -227,18 +267,114 @@ def _surface_samples(solid: _Solid, spacing: float) -> np.ndarray:
         ball = _unit_sphere_points(n_cap) * r
         ball[:, 2] += np.where(ball[:, 2] >= 0, h, -h)
         return np.concatenate([side, ball])
-    hull = ConvexHull(solid.points)
-    samples = _triangle_samples(solid.points[hull.simplices], spacing)
-    return _unique_rows(np.round(samples, 7))
+    if triangles is None:
+        triangles = ConvexHull(solid.points).simplices
+    return _triangle_samples(solid.points, triangles, spacing)
 
 
-def _unique_rows(points: np.ndarray) -> np.ndarray:
-    """The distinct rows of points (N, 3), sorted by x, then y, then z: np.unique(points,
-    axis=0), which sorts rows as records and takes several times longer."""
-    points = points[np.lexsort(points.T[::-1])]
-    keep = np.ones(len(points), dtype=bool)
-    keep[1:] = np.any(points[1:] != points[:-1], axis=1)
-    return points[keep]
+def _rounded_unique(points: np.ndarray) -> np.ndarray:
+    """np.unique(np.round(points, 7), axis=0) of points (N, 3): the distinct rounded rows,
+    sorted by x, then y, then z, found by sorting integer keys (several times faster than
+    sorting rows as records or np.lexsort)."""
+    scaled = points * 1e7
+    np.rint(scaled, out=scaled)  # np.round(points, 7) is scaled / 1e7
+    low = scaled.min(axis=0)
+    k = np.empty(scaled.shape, dtype=np.int64, order="F")  # integers from low, by column
+    np.subtract(scaled, low, out=k, casting="unsafe")
+    high = k.max(axis=0)
+    y_bits, z_bits = int(high[1]).bit_length(), int(high[2]).bit_length()
+    if int(high[0]).bit_length() + y_bits + z_bits <= 63:  # one key per row: x, y, z bits
+        key = k[:, 0] << (y_bits + z_bits)
+        key |= k[:, 1] << z_bits
+        key |= k[:, 2]
+        key.sort()
+        key = key[np.concatenate([[True], key[1:] != key[:-1]])]
+        out = np.empty((3, len(key)))
+        out[0] = key >> (y_bits + z_bits)
+        out[1] = (key >> z_bits) & ((1 << y_bits) - 1)
+        out[2] = key & ((1 << z_bits) - 1)
+        out = out.T
+    else:  # sort by (x, y), then by the rank of (x, y) and z
+        xy = k[:, 0] * (high[1] + 1) + k[:, 1]
+        order = np.argsort(xy)
+        xy = xy[order]
+        rank = np.concatenate([[0], np.cumsum(xy[1:] != xy[:-1])])
+        key = rank * (high[2] + 1) + k[order, 2]
+        second = np.argsort(key)
+        order, key = order[second], key[second]
+        out = k[order[np.concatenate([[True], key[1:] != key[:-1]])]].astype(float)
+    out += low
+    out /= 1e7
+    return out
+
+
+def _contained(centers: np.ndarray, radii: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(C, ceil(N / 64)) uint64: bit i of row j (np.packbits order) is set where point i (points
+    (N, 3)) lies in sphere j (centers (C, 3), radii (C,)) as float64 |c|^2 + |p|^2 - 2 c . p <=
+    r^2 decides it (the reference, _contained_reference).
+
+    With p and c taken from the centres' centre m, |p - c|^2 - r^2 comes from float32 GEMMs
+    (rows (-2c, 1, |c|^2 - r^2), columns (p, |p|^2, 1)), whose error is below eps = 1e-6 S,
+    S = (max |c - m| + max |p - m|)^2 + max r^2 (10 float32 roundings of at most S). The few
+    pairs within eps of their sphere are redone in float64 as |p - c|^2 - r^2 and decided where
+    beyond 1e-14 S0 of it, S0 = (max |c| + max |p|)^2 + max r^2 (the reference and this differ
+    by under 16 float64 roundings of S0); if one is not (a point on a sphere), the reference
+    decides them all.
+    """
+    words = -(-len(points) // 64)
+    bits = np.zeros((len(centers), words * 8), dtype=np.uint8)
+    if not bits.size:
+        return bits.view(np.uint64)
+    r2 = radii**2
+    mid = 0.5 * (centers.min(axis=0) + centers.max(axis=0))
+    c, p = centers - mid, points - mid
+    cc, pp = np.einsum("ij,ij->i", c, c), np.einsum("ij,ij->i", p, p)
+    reach = np.sqrt(cc.max()) + np.sqrt(pp.max())  # max |c - m| + max |p - m|
+    eps = np.float32(1e-6 * (reach**2 + r2.max()))
+    sure = 1e-14 * ((reach + 2.0 * np.linalg.norm(mid)) ** 2 + r2.max())  # S0 <= this / 1e-14
+    rows = np.empty((len(centers), 5), dtype=np.float32)
+    rows[:, :3], rows[:, 3], rows[:, 4] = -2.0 * c, 1.0, cc - r2
+    columns = np.empty((5, len(points)), dtype=np.float32)
+    columns[:3], columns[3], columns[4] = p.T, pp, 1.0
+    step = max(1, CHUNK // len(centers) // 64) * 64  # points per GEMM: whole words, in cache
+    for start in range(0, len(points), step):
+        excess = rows @ columns[:, start : start + step]  # (C, step) |p - c|^2 - r^2
+        block = excess <= -eps
+        packed = np.packbits(block, axis=1)
+        if np.count_nonzero(excess <= eps) > _popcount(packed).sum():
+            unsure = (excess <= eps) ^ block
+            for _ in range(np.count_nonzero(unsure)):  # about 1 pair in 10^5
+                j, i = np.unravel_index(np.argmax(unsure), unsure.shape)
+                unsure[j, i] = False
+                exact = np.sum((points[start + i] - centers[j]) ** 2) - r2[j]
+                if abs(exact) <= sure:
+                    reference = _contained_reference(centers, radii, points)
+                    bits[:, : -(-len(points) // 8)] = np.packbits(reference, axis=1)
+                    return bits.view(np.uint64)
+                block[j, i] = exact < 0
+            packed = np.packbits(block, axis=1)
+        bits[:, start // 8 : start // 8 + packed.shape[1]] = packed
+    return bits.view(np.uint64)
+
+
+def _contained_reference(centers: np.ndarray, radii: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(C, N) bool: |c|^2 + |p|^2 - 2 c . p <= r^2 in float64 (see _contained), as the cover
+    has always computed it (C-ordered points: BLAS rounds by layout and shape)."""
+    points = np.ascontiguousarray(points)
+    sq = (
+        np.sum(centers**2, axis=1)[:, None]
+        + np.sum(points**2, axis=1)[None, :]
+        - 2.0 * centers @ points.T
+    )
+    return sq <= (radii**2)[:, None]
+
+
+def _popcount(words: np.ndarray) -> np.ndarray:
+    """Number of set bits of each element of words (unsigned integers), as uint8."""
+    if hasattr(np, "bitwise_count"):  # numpy >= 2
+        return np.bitwise_count(words)
+    table = np.array([bin(b).count("1") for b in range(256)], dtype=np.uint8)
+    return table[words[..., None].view(np.uint8)].sum(axis=-1, dtype=np.uint8)
 
 
 def _greedy(
@@ -248,23 +384,19 @@ def _greedy(
     contained samples (N, 3) first, until no candidate contains an uncovered sample.
     covered (N,) bool is updated in place."""
     open_ids = np.flatnonzero(~covered)
-    pts = samples[open_ids]
-    sq = (
-        np.sum(centers**2, axis=1)[:, None]
-        + np.sum(pts**2, axis=1)[None, :]
-        - 2.0 * centers @ pts.T
-    )
-    contains = sq <= (radii**2)[:, None]  # (C, N_open)
-    counts = contains.sum(axis=1)  # newly contained samples of each candidate
-    alive = np.ones(len(open_ids), dtype=bool)
+    points = samples if len(open_ids) == len(samples) else samples[open_ids]
+    contains = _contained(centers, radii, points)  # (C, words): bits of the open samples
+    alive = np.packbits(np.arange(contains.shape[1] * 64) < len(open_ids)).view(np.uint64)
+    counts = _popcount(contains).sum(axis=1, dtype=np.int64)  # newly contained samples
     chosen = []
     while counts.size and counts.max() > 0:
         best = int(np.argmax(counts))
-        newly = np.flatnonzero(contains[best] & alive)
-        alive[newly] = False
-        counts -= contains[:, newly].sum(axis=1)  # each sample leaves the counts once
+        newly = contains[best] & alive
+        alive &= ~newly
+        counts -= _popcount(contains & newly).sum(axis=1, dtype=np.int64)  # each leaves once
         chosen.append(best)
-    covered[open_ids[~alive]] = True
+    dead = np.unpackbits(alive.view(np.uint8), count=len(open_ids)) == 0
+    covered[open_ids[dead]] = True
     return chosen
 
 
@@ -274,7 +406,7 @@ def _cover(
     """Greedy sphere cover of a convex solid: centres (M, 3) and radii (M,), geom frame."""
     lo, hi = solid.bounds
     half_tol = 0.5 * max(tolerance, relative_tolerance * float(np.median(hi - lo)))
-    samples = _surface_samples(solid, half_tol)
+    samples = _surface_samples(solid, half_tol, solid.triangles)
     step = max(float(np.min(hi - lo)) / 4.0, half_tol)
     mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
     axes = [mid[a] + step * np.arange(-(half[a] // step), half[a] // step + 1) for a in range(3)]
