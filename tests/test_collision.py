@@ -15,6 +15,7 @@ from omniretarget_jax.robot.collision import (
     _contained,
     _contained_reference,
     _greedy,
+    _popcount_table,
     _rounded_unique,
     _triangle_samples,
     adjacent_body_pairs,
@@ -346,14 +347,14 @@ def test_triangle_samples_are_the_rounded_barycentric_grids():
     """The samples of triangles are those of the barycentric grids of each triangle (corners
     included), as einsum computes them, rounded to 7 decimals and made distinct."""
     rng = np.random.default_rng(3)
-    vertices = rng.uniform(-0.1, 0.1, (30, 3))
+    vertices = rng.uniform(-0.1, 0.1, (31, 3))  # the last one no triangle's: not a sample
     triangles = np.array([rng.choice(30, 3, replace=False) for _ in range(40)])
     triangles[0] = triangles[1][[1, 2, 0]]  # a triangle twice (its grid points twice)
     spacing = 0.01
     corners = vertices[triangles]
     longest = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=-1).max(axis=1)
     splits = np.maximum(1, np.ceil(longest / (spacing * np.sqrt(3.0)))).astype(int)
-    expected = [vertices]
+    expected = []
     for n in np.unique(splits):
         i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
         keep = i + j <= n
@@ -374,3 +375,11 @@ def test_rounded_unique_is_numpy_unique_of_rounded_rows(size):
     expected = np.unique(np.round(rows, 7), axis=0)
     assert np.array_equal(_rounded_unique(rows), expected)
     assert np.array_equal(_rounded_unique(np.asfortranarray(rows)), expected)
+
+
+def test_popcount_table_counts_bits():
+    words = np.random.default_rng(4).integers(0, 2**63, (5, 7), dtype=np.uint64)
+    expected = [[bin(int(w)).count("1") for w in row] for row in words]
+    assert np.array_equal(_popcount_table(words), expected)
+    counts = np.unpackbits(words.view(np.uint8)[..., None], axis=-1).sum(axis=-1)
+    assert np.array_equal(_popcount_table(words.view(np.uint8)), counts)

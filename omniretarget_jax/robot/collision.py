@@ -185,10 +185,12 @@ def _inner_distance(solid: _Solid, x: np.ndarray) -> np.ndarray:
 
 def _triangle_samples(vertices: np.ndarray, triangles: np.ndarray, spacing: float) -> np.ndarray:
     """(N, 3) distinct points, rounded to 7 decimals (_rounded_unique), of barycentric grids on
-    the triangles (F, 3) (indices into vertices (V, 3), every vertex a corner) such that every
-    point of a triangle is within spacing of one (sub-triangles with longest edge <= spacing *
-    sqrt(3)). The grids' corners are the vertices; the other points of triangle (a, b, c) are
+    the triangles (F, 3) (indices into vertices (V, 3)) such that every point of a triangle is
+    within spacing of one (sub-triangles with longest edge <= spacing * sqrt(3)). The grids'
+    corners are the triangles' vertices; their other points, of triangle (a, b, c), are
     (w0 a + w1 b) + w2 c, coordinate by coordinate."""
+    used = np.zeros(len(vertices), dtype=bool)
+    used[triangles] = True
     corners = vertices.T[:, triangles]  # (3, F, 3): coordinate, triangle, corner
     edges = np.empty((3, len(triangles)))  # squared length of the edge into each corner
     for k in range(3):
@@ -198,7 +200,7 @@ def _triangle_samples(vertices: np.ndarray, triangles: np.ndarray, spacing: floa
     split = np.flatnonzero(splits > 1)  # the others have no points but their corners
     split = split[np.argsort(splits[split], kind="stable")]
     corners, groups = corners[:, split, None], np.bincount(splits[split].astype(int))
-    out, first = [vertices.T], 0  # (3, M) coordinates of the points
+    out, first = [vertices[used].T], 0  # (3, M) coordinates of the points
     for n, count in enumerate(groups):
         if count:
             tri = corners[:, first : first + count]  # (3, F_n, 1, 3)
@@ -273,9 +275,9 @@ def _surface_samples(
 
 
 def _rounded_unique(points: np.ndarray) -> np.ndarray:
-    """np.unique(np.round(points, 7), axis=0) of points (N, 3): the distinct rounded rows,
-    sorted by x, then y, then z, found by sorting integer keys (several times faster than
-    sorting rows as records or np.lexsort)."""
+    """np.unique(np.round(points, 7), axis=0) of points (N, 3) (its zeros all +0.0): the
+    distinct rounded rows, sorted by x, then y, then z, found by sorting integer keys (several
+    times faster than sorting rows as records or np.lexsort)."""
     scaled = points * 1e7
     np.rint(scaled, out=scaled)  # np.round(points, 7) is scaled / 1e7
     low = scaled.min(axis=0)
@@ -313,13 +315,13 @@ def _contained(centers: np.ndarray, radii: np.ndarray, points: np.ndarray) -> np
     (N, 3)) lies in sphere j (centers (C, 3), radii (C,)) as float64 |c|^2 + |p|^2 - 2 c . p <=
     r^2 decides it (the reference, _contained_reference).
 
-    With p and c taken from the centres' centre m, |p - c|^2 - r^2 comes from float32 GEMMs
-    (rows (-2c, 1, |c|^2 - r^2), columns (p, |p|^2, 1)), whose error is below eps = 1e-6 S,
-    S = (max |c - m| + max |p - m|)^2 + max r^2 (10 float32 roundings of at most S). The few
-    pairs within eps of their sphere are redone in float64 as |p - c|^2 - r^2 and decided where
-    beyond 1e-14 S0 of it, S0 = (max |c| + max |p|)^2 + max r^2 (the reference and this differ
-    by under 16 float64 roundings of S0); if one is not (a point on a sphere), the reference
-    decides them all.
+    d = |p - c|^2 - r^2 comes from float32 GEMMs of p and c taken from the centres' midpoint m
+    (rows (-2c, 1, |c|^2 - r^2), columns (p, |p|^2, 1)), within 7 float32 roundings of S =
+    (max |c - m| + max |p - m|)^2 + max r^2; the reference is within 6 float64 roundings of
+    S0 = (max |c| + max |p|)^2 + max r^2 of the exact d. Pairs with float32 d beyond eps =
+    1e-6 S + 2e-14 S0 of 0 are decided by its sign; the few others (about 1 in 10^5) are redone
+    in float64 and decided where beyond 1e-14 S0 of 0. If one is not (a point on a sphere),
+    the reference decides them all.
     """
     words = -(-len(points) // 64)
     bits = np.zeros((len(centers), words * 8), dtype=np.uint8)
@@ -330,20 +332,20 @@ def _contained(centers: np.ndarray, radii: np.ndarray, points: np.ndarray) -> np
     c, p = centers - mid, points - mid
     cc, pp = np.einsum("ij,ij->i", c, c), np.einsum("ij,ij->i", p, p)
     reach = np.sqrt(cc.max()) + np.sqrt(pp.max())  # max |c - m| + max |p - m|
-    eps = np.float32(1e-6 * (reach**2 + r2.max()))
-    sure = 1e-14 * ((reach + 2.0 * np.linalg.norm(mid)) ** 2 + r2.max())  # S0 <= this / 1e-14
+    sure = 1e-14 * ((reach + 2.0 * np.linalg.norm(mid)) ** 2 + r2.max())  # >= 1e-14 S0
+    eps = np.float32(1e-6 * (reach**2 + r2.max()) + 2.0 * sure)
     rows = np.empty((len(centers), 5), dtype=np.float32)
     rows[:, :3], rows[:, 3], rows[:, 4] = -2.0 * c, 1.0, cc - r2
     columns = np.empty((5, len(points)), dtype=np.float32)
     columns[:3], columns[3], columns[4] = p.T, pp, 1.0
     step = max(1, CHUNK // len(centers) // 64) * 64  # points per GEMM: whole words, in cache
     for start in range(0, len(points), step):
-        excess = rows @ columns[:, start : start + step]  # (C, step) |p - c|^2 - r^2
+        excess = rows @ columns[:, start : start + step]  # (C, step) d
         block = excess <= -eps
         packed = np.packbits(block, axis=1)
         if np.count_nonzero(excess <= eps) > _popcount(packed).sum():
             unsure = (excess <= eps) ^ block
-            for _ in range(np.count_nonzero(unsure)):  # about 1 pair in 10^5
+            for _ in range(np.count_nonzero(unsure)):
                 j, i = np.unravel_index(np.argmax(unsure), unsure.shape)
                 unsure[j, i] = False
                 exact = np.sum((points[start + i] - centers[j]) ** 2) - r2[j]
@@ -369,12 +371,14 @@ def _contained_reference(centers: np.ndarray, radii: np.ndarray, points: np.ndar
     return sq <= (radii**2)[:, None]
 
 
-def _popcount(words: np.ndarray) -> np.ndarray:
-    """Number of set bits of each element of words (unsigned integers), as uint8."""
-    if hasattr(np, "bitwise_count"):  # numpy >= 2
-        return np.bitwise_count(words)
+def _popcount_table(words: np.ndarray) -> np.ndarray:
+    """Number of set bits of each element of words (unsigned integers), as uint8: for numpy < 2,
+    which lacks np.bitwise_count."""
     table = np.array([bin(b).count("1") for b in range(256)], dtype=np.uint8)
     return table[words[..., None].view(np.uint8)].sum(axis=-1, dtype=np.uint8)
+
+
+_popcount = getattr(np, "bitwise_count", _popcount_table)
 
 
 def _greedy(
