@@ -178,9 +178,9 @@ def _inner_distance(solid: _Solid, x: np.ndarray) -> np.ndarray:
         axis_point = np.zeros_like(x)
         axis_point[:, 2] = np.clip(x[:, 2], -h, h)
         return r - np.linalg.norm(x - axis_point, axis=-1)
-    heights = x @ solid.planes[:, :3].T  # (N, F) n . x + b, in place: -max is min of -(n . x + b)
-    heights += solid.planes[:, 3]
-    return -np.max(heights, axis=-1)
+    heights = x @ solid.planes[:, :3].T  # (N, F) n . x; one product of these shapes and
+    heights += solid.planes[:, 3]  # layouts, as BLAS rounds by them; + b in place
+    return -np.max(heights, axis=-1)  # the min of -(n . x + b)
 
 
 def _triangle_samples(vertices: np.ndarray, triangles: np.ndarray, spacing: float) -> np.ndarray:
@@ -275,9 +275,9 @@ def _surface_samples(
 
 
 def _rounded_unique(points: np.ndarray) -> np.ndarray:
-    """np.unique(np.round(points, 7), axis=0) of points (N, 3) (its zeros all +0.0): the
-    distinct rounded rows, sorted by x, then y, then z, found by sorting integer keys (several
-    times faster than sorting rows as records or np.lexsort)."""
+    """np.unique(np.round(points, 7), axis=0) of points (N, 3), but for signs of zero (-0.0
+    may come out +0.0): the distinct rounded rows, sorted by x, then y, then z, found by
+    sorting integer keys (several times faster than sorting rows as records or np.lexsort)."""
     scaled = points * 1e7
     np.rint(scaled, out=scaled)  # np.round(points, 7) is scaled / 1e7
     low = scaled.min(axis=0)
@@ -296,6 +296,8 @@ def _rounded_unique(points: np.ndarray) -> np.ndarray:
         out[1] = (key >> z_bits) & ((1 << y_bits) - 1)
         out[2] = key & ((1 << z_bits) - 1)
         out = out.T
+    elif float(high[0] + 1) * float(high[1] + 1) >= 2.0**63:  # beyond 300 m by 300 m
+        return np.unique(scaled / 1e7, axis=0)
     else:  # sort by (x, y), then by the rank of (x, y) and z
         xy = k[:, 0] * (high[1] + 1) + k[:, 1]
         order = np.argsort(xy)
@@ -338,7 +340,7 @@ def _contained(centers: np.ndarray, radii: np.ndarray, points: np.ndarray) -> np
     rows[:, :3], rows[:, 3], rows[:, 4] = -2.0 * c, 1.0, cc - r2
     columns = np.empty((5, len(points)), dtype=np.float32)
     columns[:3], columns[3], columns[4] = p.T, pp, 1.0
-    step = max(1, CHUNK // len(centers) // 64) * 64  # points per GEMM: whole words, in cache
+    step = max(8, CHUNK // len(centers) // 8 * 8)  # points per GEMM: whole bytes, in cache
     for start in range(0, len(points), step):
         excess = rows @ columns[:, start : start + step]  # (C, step) d
         block = excess <= -eps
