@@ -47,7 +47,7 @@ from scipy.spatial import ConvexHull
 
 from .model import neutral_joint_pose
 
-CHUNK = 1 << 16  # pairs per float32 GEMM block of _contained
+_BLOCK_PAIRS = 1 << 16  # sphere-point pairs per float32 GEMM of _contained (in cache)
 
 # geom types as plain ints (mujoco's enum does not compare equal to numpy ints from its left)
 SPHERE, CAPSULE, ELLIPSOID, CYLINDER, BOX, MESH, PLANE = (
@@ -340,23 +340,25 @@ def _contained(centers: np.ndarray, radii: np.ndarray, points: np.ndarray) -> np
     rows[:, :3], rows[:, 3], rows[:, 4] = -2.0 * c, 1.0, cc - r2
     columns = np.empty((5, len(points)), dtype=np.float32)
     columns[:3], columns[3], columns[4] = p.T, pp, 1.0
-    step = max(8, CHUNK // len(centers) // 8 * 8)  # points per GEMM: whole bytes, in cache
+    step = max(8, _BLOCK_PAIRS // len(centers) // 8 * 8)  # points per GEMM: whole bytes
     for start in range(0, len(points), step):
         excess = rows @ columns[:, start : start + step]  # (C, step) d
         block = excess <= -eps
         packed = np.packbits(block, axis=1)
-        if np.count_nonzero(excess <= eps) > _popcount(packed).sum():
-            unsure = (excess <= eps) ^ block
+        unsure = excess <= eps
+        if np.count_nonzero(unsure) > np.count_nonzero(block):
+            unsure = (unsure ^ block).reshape(-1)
             for _ in range(np.count_nonzero(unsure)):
-                j, i = np.unravel_index(np.argmax(unsure), unsure.shape)
-                unsure[j, i] = False
-                exact = np.sum((points[start + i] - centers[j]) ** 2) - r2[j]
+                j, i = divmod(int(np.argmax(unsure)), block.shape[1])
+                unsure[j * block.shape[1] + i] = False
+                d = points[start + i] - centers[j]
+                exact = d @ d - r2[j]
                 if abs(exact) <= sure:
                     reference = _contained_reference(centers, radii, points)
                     bits[:, : -(-len(points) // 8)] = np.packbits(reference, axis=1)
                     return bits.view(np.uint64)
-                block[j, i] = exact < 0
-            packed = np.packbits(block, axis=1)
+                if exact < 0:
+                    packed[j, i // 8] |= 0x80 >> (i % 8)
         bits[:, start // 8 : start // 8 + packed.shape[1]] = packed
     return bits.view(np.uint64)
 
