@@ -13,7 +13,6 @@ from scipy.spatial import ConvexHull
 from omniretarget_jax.robot.collision import (
     _barycentric,
     _contained,
-    _contained_reference,
     _greedy,
     _popcount_table,
     _rounded_unique,
@@ -319,28 +318,19 @@ def test_greedy_cover_matches_recounting_every_round():
     assert np.array_equal(covered, ~uncovered)
 
 
-def _decided(centers, radii, points):
-    bits = _contained(centers, radii, points).view(np.uint8)
-    return np.unpackbits(bits, axis=1, count=len(points)).astype(bool)
-
-
-def test_contained_decides_as_the_float64_reference():
-    """The float32 GEMM with float64 redos (and the reference where a point is on a sphere)
-    decides every pair as the float64 reference formula does: random pairs, pairs within
-    float32 rounding of their sphere, and points on a sphere."""
+def test_contained_packs_which_points_lie_in_which_sphere():
+    """_contained's bits (np.packbits order, zero padding to whole 64-bit words) are the pairs
+    with |p - c| <= r, for point counts that do and do not fill the last word."""
     rng = np.random.default_rng(2)
     centers, radii = rng.uniform(-0.2, 0.2, (40, 3)), rng.uniform(0.02, 0.2, 40)
-    direction = rng.normal(size=(300, 3))
-    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    sphere = rng.integers(0, 40, 300)
-    scale = radii[sphere] * (1 + rng.uniform(-1e-7, 1e-7, 300))
-    near = centers[sphere] + scale[:, None] * direction
-    for points in (rng.uniform(-0.4, 0.4, (1000, 3)), near):
-        reference = _contained_reference(centers, radii, points)
-        assert np.array_equal(_decided(centers, radii, points), reference)
-    on = np.concatenate([[[0.5, 0.0, 0.0], [0.0, 0.5, 0.0], [0.3, 0.4, 0.0]], near])
-    one = (np.zeros((1, 3)), np.array([0.5]))
-    assert np.array_equal(_decided(*one, on), _contained_reference(*one, on))
+    for count in (1000, 1024, 7):
+        points = rng.uniform(-0.4, 0.4, (count, 3))
+        bits = _contained(centers, radii, points)
+        assert bits.shape == (40, -(-count // 64)) and bits.dtype == np.uint64
+        unpacked = np.unpackbits(bits.view(np.uint8), axis=1)
+        inside = np.linalg.norm(points[None] - centers[:, None], axis=-1) <= radii[:, None]
+        assert np.array_equal(unpacked[:, :count].astype(bool), inside)
+        assert not unpacked[:, count:].any()
 
 
 def test_triangle_samples_are_the_rounded_barycentric_grids():

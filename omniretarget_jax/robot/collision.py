@@ -47,7 +47,6 @@ from scipy.spatial import ConvexHull
 
 from .model import neutral_joint_pose
 
-_BLOCK_PAIRS = 1 << 16  # sphere-point pairs per float32 GEMM of _contained (in cache)
 
 # geom types as plain ints (mujoco's enum does not compare equal to numpy ints from its left)
 SPHERE, CAPSULE, ELLIPSOID, CYLINDER, BOX, MESH, PLANE = (
@@ -314,65 +313,11 @@ def _rounded_unique(points: np.ndarray) -> np.ndarray:
 
 def _contained(centers: np.ndarray, radii: np.ndarray, points: np.ndarray) -> np.ndarray:
     """(C, ceil(N / 64)) uint64: bit i of row j (np.packbits order) is set where point i (points
-    (N, 3)) lies in sphere j (centers (C, 3), radii (C,)) as float64 |c|^2 + |p|^2 - 2 c . p <=
-    r^2 decides it (the reference, _contained_reference).
-
-    d = |p - c|^2 - r^2 comes from float32 GEMMs of p and c taken from the centres' midpoint m
-    (rows (-2c, 1, |c|^2 - r^2), columns (p, |p|^2, 1)), within 7 float32 roundings of S =
-    (max |c - m| + max |p - m|)^2 + max r^2; the reference is within 6 float64 roundings of
-    S0 = (max |c| + max |p|)^2 + max r^2 of the exact d. Pairs with float32 d beyond eps =
-    1e-6 S + 2e-14 S0 of 0 are decided by its sign; the few others (about 1 in 10^5) are redone
-    in float64 and decided where beyond 1e-14 S0 of 0. If one is not (a point on a sphere),
-    the reference decides them all.
-    """
-    words = -(-len(points) // 64)
-    bits = np.zeros((len(centers), words * 8), dtype=np.uint8)
-    if not bits.size:
-        return bits.view(np.uint64)
-    r2 = radii**2
-    mid = 0.5 * (centers.min(axis=0) + centers.max(axis=0))
-    c, p = centers - mid, points - mid
-    cc, pp = np.einsum("ij,ij->i", c, c), np.einsum("ij,ij->i", p, p)
-    reach = np.sqrt(cc.max()) + np.sqrt(pp.max())  # max |c - m| + max |p - m|
-    sure = 1e-14 * ((reach + 2.0 * np.linalg.norm(mid)) ** 2 + r2.max())  # >= 1e-14 S0
-    eps = np.float32(1e-6 * (reach**2 + r2.max()) + 2.0 * sure)
-    rows = np.empty((len(centers), 5), dtype=np.float32)
-    rows[:, :3], rows[:, 3], rows[:, 4] = -2.0 * c, 1.0, cc - r2
-    columns = np.empty((5, len(points)), dtype=np.float32)
-    columns[:3], columns[3], columns[4] = p.T, pp, 1.0
-    step = max(8, _BLOCK_PAIRS // len(centers) // 8 * 8)  # points per GEMM: whole bytes
-    for start in range(0, len(points), step):
-        excess = rows @ columns[:, start : start + step]  # (C, step) d
-        block = excess <= -eps
-        packed = np.packbits(block, axis=1)
-        unsure = excess <= eps
-        if np.count_nonzero(unsure) > np.count_nonzero(block):
-            unsure = (unsure ^ block).reshape(-1)
-            for _ in range(np.count_nonzero(unsure)):
-                j, i = divmod(int(np.argmax(unsure)), block.shape[1])
-                unsure[j * block.shape[1] + i] = False
-                d = points[start + i] - centers[j]
-                exact = d @ d - r2[j]
-                if abs(exact) <= sure:
-                    reference = _contained_reference(centers, radii, points)
-                    bits[:, : -(-len(points) // 8)] = np.packbits(reference, axis=1)
-                    return bits.view(np.uint64)
-                if exact < 0:
-                    packed[j, i // 8] |= 0x80 >> (i % 8)
-        bits[:, start // 8 : start // 8 + packed.shape[1]] = packed
+    (N, 3)) lies in sphere j (centers (C, 3), radii (C,)): |c|^2 + |p|^2 - 2 c . p <= r^2."""
+    sq = np.sum(centers**2, axis=1)[:, None] + np.sum(points**2, axis=1)[None, :] - 2.0 * centers @ points.T
+    bits = np.zeros((len(centers), -(-len(points) // 64) * 8), dtype=np.uint8)
+    bits[:, : -(-len(points) // 8)] = np.packbits(sq <= (radii**2)[:, None], axis=1)
     return bits.view(np.uint64)
-
-
-def _contained_reference(centers: np.ndarray, radii: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(C, N) bool: |c|^2 + |p|^2 - 2 c . p <= r^2 in float64 (see _contained), as the cover
-    has always computed it (C-ordered points: BLAS rounds by layout and shape)."""
-    points = np.ascontiguousarray(points)
-    sq = (
-        np.sum(centers**2, axis=1)[:, None]
-        + np.sum(points**2, axis=1)[None, :]
-        - 2.0 * centers @ points.T
-    )
-    return sq <= (radii**2)[:, None]
 
 
 def _popcount_table(words: np.ndarray) -> np.ndarray:
