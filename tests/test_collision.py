@@ -11,8 +11,12 @@ from humanoid_urdf import HUMANOID_SOLE_Z, write_humanoid_urdf
 from scipy.spatial import ConvexHull
 
 from omniretarget_jax.robot.collision import (
+    _barycentric,
+    _contained,
     _greedy,
-    _unique_rows,
+    _popcount_table,
+    _rounded_unique,
+    _triangle_samples,
     adjacent_body_pairs,
     collision_geom_ids,
     default_pose_data,
@@ -314,6 +318,58 @@ def test_greedy_cover_matches_recounting_every_round():
     assert np.array_equal(covered, ~uncovered)
 
 
-def test_unique_rows_is_numpy_unique_of_rows():
-    rows = np.random.default_rng(1).integers(0, 3, (400, 3)).astype(float) / 7
-    assert np.array_equal(_unique_rows(rows), np.unique(rows, axis=0))
+def test_contained_packs_which_points_lie_in_which_sphere():
+    """_contained's bits (np.packbits order, zero padding to whole 64-bit words) are the pairs
+    with |p - c| <= r, for point counts that do and do not fill the last word."""
+    rng = np.random.default_rng(2)
+    centers, radii = rng.uniform(-0.2, 0.2, (40, 3)), rng.uniform(0.02, 0.2, 40)
+    for count in (1000, 1024, 7):
+        points = rng.uniform(-0.4, 0.4, (count, 3))
+        bits = _contained(centers, radii, points)
+        assert bits.shape == (40, -(-count // 64)) and bits.dtype == np.uint64
+        unpacked = np.unpackbits(bits.view(np.uint8), axis=1)
+        inside = np.linalg.norm(points[None] - centers[:, None], axis=-1) <= radii[:, None]
+        assert np.array_equal(unpacked[:, :count].astype(bool), inside)
+        assert not unpacked[:, count:].any()
+
+
+def test_triangle_samples_are_the_rounded_barycentric_grids():
+    """The samples of triangles are those of the barycentric grids of each triangle (corners
+    included), as einsum computes them, rounded to 7 decimals and made distinct."""
+    rng = np.random.default_rng(3)
+    vertices = rng.uniform(-0.1, 0.1, (31, 3))  # the last one no triangle's: not a sample
+    triangles = np.array([rng.choice(30, 3, replace=False) for _ in range(40)])
+    triangles[0] = triangles[1][[1, 2, 0]]  # a triangle twice (its grid points twice)
+    spacing = 0.01
+    corners = vertices[triangles]
+    longest = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=-1).max(axis=1)
+    splits = np.maximum(1, np.ceil(longest / (spacing * np.sqrt(3.0)))).astype(int)
+    expected = []
+    for n in np.unique(splits):
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = i + j <= n
+        u, v = i[keep] / n, j[keep] / n
+        bary = np.stack([1.0 - u - v, u, v], axis=-1)
+        expected.append(np.einsum("bk,fkd->fbd", bary, corners[splits == n]).reshape(-1, 3))
+    expected = np.unique(np.round(np.concatenate(expected), 7), axis=0)
+    assert np.array_equal(_triangle_samples(vertices, triangles, spacing), expected)
+    assert len(_barycentric(4)) == 15 - 3
+
+
+@pytest.mark.parametrize("size", [0.05, 0.5, 5.0, 1e3])  # one key per row; two sorts; huge
+def test_rounded_unique_is_numpy_unique_of_rounded_rows(size):
+    rng = np.random.default_rng(1)
+    rows = rng.uniform(-size, size, (3000, 3))
+    rows = np.concatenate([rows, rows[:500] + 1e-9, np.round(rows[:200], 3)])
+    rows[:20, 1] = -0.0
+    expected = np.unique(np.round(rows, 7), axis=0)
+    assert np.array_equal(_rounded_unique(rows), expected)
+    assert np.array_equal(_rounded_unique(np.asfortranarray(rows)), expected)
+
+
+def test_popcount_table_counts_bits():
+    words = np.random.default_rng(4).integers(0, 2**63, (5, 7), dtype=np.uint64)
+    expected = [[bin(int(w)).count("1") for w in row] for row in words]
+    assert np.array_equal(_popcount_table(words), expected)
+    counts = np.unpackbits(words.view(np.uint8)[..., None], axis=-1).sum(axis=-1)
+    assert np.array_equal(_popcount_table(words.view(np.uint8)), counts)
