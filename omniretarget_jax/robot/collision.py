@@ -314,7 +314,11 @@ def _rounded_unique(points: np.ndarray) -> np.ndarray:
 def _contained(centers: np.ndarray, radii: np.ndarray, points: np.ndarray) -> np.ndarray:
     """(C, ceil(N / 64)) uint64: bit i of row j (np.packbits order) is set where point i (points
     (N, 3)) lies in sphere j (centers (C, 3), radii (C,)): |c|^2 + |p|^2 - 2 c . p <= r^2."""
-    sq = np.sum(centers**2, axis=1)[:, None] + np.sum(points**2, axis=1)[None, :] - 2.0 * centers @ points.T
+    sq = (
+        np.sum(centers**2, axis=1)[:, None]
+        + np.sum(points**2, axis=1)[None, :]
+        - 2.0 * centers @ points.T
+    )
     bits = np.zeros((len(centers), -(-len(points) // 64) * 8), dtype=np.uint8)
     bits[:, : -(-len(points) // 8)] = np.packbits(sq <= (radii**2)[:, None], axis=1)
     return bits.view(np.uint64)
