@@ -356,7 +356,7 @@ def test_triangle_samples_are_the_rounded_barycentric_grids():
     assert len(_barycentric(4)) == 15 - 3
 
 
-@pytest.mark.parametrize("size", [0.05, 0.5, 5.0, 1e3])  # one key per row; two sorts; huge
+@pytest.mark.parametrize("size", [0.05, 0.5, 5.0, 1e3])  # geom sizes; 1e3: the np.unique fallback
 def test_rounded_unique_is_numpy_unique_of_rounded_rows(size):
     rng = np.random.default_rng(1)
     rows = rng.uniform(-size, size, (3000, 3))

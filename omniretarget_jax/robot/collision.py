@@ -276,36 +276,24 @@ def _surface_samples(
 def _rounded_unique(points: np.ndarray) -> np.ndarray:
     """np.unique(np.round(points, 7), axis=0) of points (N, 3), but for signs of zero (-0.0
     may come out +0.0): the distinct rounded rows, sorted by x, then y, then z, found by
-    sorting integer keys (several times faster than sorting rows as records or np.lexsort)."""
+    sorting integer keys, (x, y) then (rank of (x, y), z) (several times faster than sorting
+    rows as records or np.lexsort)."""
     scaled = points * 1e7
     np.rint(scaled, out=scaled)  # np.round(points, 7) is scaled / 1e7
     low = scaled.min(axis=0)
     k = np.empty(scaled.shape, dtype=np.int64, order="F")  # integers from low, by column
     np.subtract(scaled, low, out=k, casting="unsafe")
     high = k.max(axis=0)
-    y_bits, z_bits = int(high[1]).bit_length(), int(high[2]).bit_length()
-    if int(high[0]).bit_length() + y_bits + z_bits <= 63:  # one key per row: x, y, z bits
-        key = k[:, 0] << (y_bits + z_bits)
-        key |= k[:, 1] << z_bits
-        key |= k[:, 2]
-        key.sort()
-        key = key[np.concatenate([[True], key[1:] != key[:-1]])]
-        out = np.empty((3, len(key)))
-        out[0] = key >> (y_bits + z_bits)
-        out[1] = (key >> z_bits) & ((1 << y_bits) - 1)
-        out[2] = key & ((1 << z_bits) - 1)
-        out = out.T
-    elif float(high[0] + 1) * float(high[1] + 1) >= 2.0**63:  # beyond 300 m by 300 m
+    if float(high[0] + 1) * float(high[1] + 1) >= 2.0**63:  # beyond 300 m by 300 m
         return np.unique(scaled / 1e7, axis=0)
-    else:  # sort by (x, y), then by the rank of (x, y) and z
-        xy = k[:, 0] * (high[1] + 1) + k[:, 1]
-        order = np.argsort(xy)
-        xy = xy[order]
-        rank = np.concatenate([[0], np.cumsum(xy[1:] != xy[:-1])])
-        key = rank * (high[2] + 1) + k[order, 2]
-        second = np.argsort(key)
-        order, key = order[second], key[second]
-        out = k[order[np.concatenate([[True], key[1:] != key[:-1]])]].astype(float)
+    xy = k[:, 0] * (high[1] + 1) + k[:, 1]
+    order = np.argsort(xy)
+    xy = xy[order]
+    rank = np.concatenate([[0], np.cumsum(xy[1:] != xy[:-1])])
+    key = rank * (high[2] + 1) + k[order, 2]
+    second = np.argsort(key)
+    order, key = order[second], key[second]
+    out = k[order[np.concatenate([[True], key[1:] != key[:-1]])]].astype(float)
     out += low
     out /= 1e7
     return out
