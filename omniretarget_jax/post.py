@@ -27,6 +27,7 @@ from typing import Any, Mapping
 import mujoco
 import numpy as np
 
+from .metrics.geometry import terrain_distance
 from .scene.terrain import Terrain
 
 
@@ -87,14 +88,6 @@ def sole_probe_positions(
     return out
 
 
-def _terrain_distance(terrain: Terrain | None, points: np.ndarray) -> np.ndarray:
-    """Signed distance (...,) of points (..., 3) to the terrain (None: flat ground z = 0)."""
-    if terrain is None or terrain.is_flat:
-        return np.asarray(points)[..., 2]
-    distance, _ = terrain.lookup(np.asarray(points, dtype=np.float32))
-    return np.asarray(distance, dtype=np.float64)
-
-
 def _window_indices(num_frames: int, half: int) -> np.ndarray:
     """(T, 2 half + 1) frame indices of each frame's window, clamped to the clip."""
     offsets = np.arange(-half, half + 1)
@@ -150,7 +143,7 @@ def xyz_nudge(
     lift = np.zeros(num_frames)
     for _ in range(max(1, settings.lift_iterations)):
         shifted = probes + np.stack([np.zeros_like(lift), np.zeros_like(lift), lift], -1)[:, None]
-        deficit = settings.clearance - _terrain_distance(terrain, shifted).min(axis=1)
+        deficit = settings.clearance - terrain_distance(terrain, shifted).min(axis=1)
         if terrain is None or terrain.is_flat:
             lift = np.maximum(lift + deficit, 0.0)
             break
@@ -168,7 +161,7 @@ def xyz_nudge(
     for name, pos in sole_positions.items():
         pos = np.asarray(pos, dtype=np.float64).copy()
         pos[..., 2] += lift[:, None]
-        clearance = _terrain_distance(terrain, pos).min(axis=1)
+        clearance = terrain_distance(terrain, pos).min(axis=1)
         height = pos[..., 2].mean(axis=1)
         speed = np.abs(np.gradient(height) * framerate) if num_frames > 1 else np.zeros(1)
         flags = (clearance <= settings.contact_clearance) & (speed <= settings.vertical_speed)
