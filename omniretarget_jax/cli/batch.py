@@ -141,9 +141,8 @@ class ClipWriter:
                 joints=robot.joints,
                 mapping=robot.mapping,
                 height_estimation=robot.height_estimation,
-                contact=SimpleNamespace(feet=robot.feet),
             )
-            self.evaluator = evaluator_from_profile(lead, self.profile)
+            self.evaluator = evaluator_from_profile(lead, self.profile, feet=robot.feet)
         else:
             from ..retargeter import from_profile
 

@@ -281,12 +281,15 @@ class Evaluator:
         per_frame["object_relation_error_m"] = relation.error
 
 
-def evaluator_from_profile(retargeter, profile: dict, settings: EvalSettings | None = None) -> Evaluator:
+def evaluator_from_profile(
+    retargeter, profile: dict, settings: EvalSettings | None = None, feet: tuple[str, str] | None = None
+) -> Evaluator:
     """The Evaluator of a retargeter built from a load_robot_config() profile: its foot bodies
-    (retargeting.foot_bodies), joint speed and acceleration limits and quality thresholds."""
+    (feet, else retargeting.foot_bodies, else the retargeter's), joint speed and acceleration
+    limits and quality thresholds."""
     return Evaluator(
         retargeter,
-        feet=(profile.get("retargeting") or {}).get("foot_bodies"),
+        feet=feet or (profile.get("retargeting") or {}).get("foot_bodies"),
         velocity_limits=profile.get("joint_velocity_limits"),
         acceleration_limits=profile.get("joint_acceleration_limits"),
         thresholds=QualityThresholds.from_dict(profile.get("quality_thresholds")),
