@@ -5,6 +5,9 @@
 #
 # Reruns are safe: finished clips are skipped, and each task writes its own failures file
 # (failures_shard<I>of<N>.jsonl) in the output folder.
+#
+# On CPU-only nodes drop --gres and ask for --cpus-per-task=4: one converter process solves on
+# about 1.3 cores, so several small tasks per node convert faster than one large one.
 #SBATCH --job-name=omniretarget
 #SBATCH --cpus-per-task=16
 #SBATCH --gres=gpu:1
