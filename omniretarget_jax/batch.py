@@ -37,6 +37,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from .cores import usable_cores
 from .motion import as_motion_data
 from .prepare import PreparedClip, prepare_clip
 from .robot.mapping import KeypointMapping
@@ -224,14 +225,14 @@ def default_max_batch() -> int:
 def default_workers(num_jobs: int) -> int:
     """Host worker processes for num_jobs clips (at most one per clip): none on the CPU backend
     with two cores or fewer, one per core on a larger CPU backend, one per core but one beside
-    an accelerator.
+    an accelerator (the cores this process may use: cores.usable_cores).
 
     On two cores the solve runs on the same cores: the lead process prepares and finishes the
     clips while XLA solves the launched batches (it releases the GIL), which costs less than
     starting worker processes and passing every clip through them. Beside an accelerator the
     lead keeps a core of its own: it receives every prepared clip, stacks and launches the
     batches and hands the solved clips to the workers, and the device waits when it waits."""
-    cores = os.cpu_count() or 1
+    cores = usable_cores()
     if jax.default_backend() == "cpu":
         return 0 if cores <= 2 else min(cores, num_jobs)
     return min(max(cores - 1, 1), num_jobs)

@@ -20,10 +20,12 @@ of the whole (V, V) Laplacian.
 
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 from scipy.spatial import Delaunay
+
+from .cores import usable_cores
 
 
 # Qhull options of the tetrahedralisation. "QJ" joggles the input by about 1e-11 of its extent
@@ -158,8 +160,8 @@ def mesh_vertices(
 
 def frame_simplices(vertices: np.ndarray, workers: int | None = None) -> list[np.ndarray]:
     """delaunay_simplices of every frame of vertices (T', V, 3), in `workers` threads (Qhull
-    releases the GIL; default: one per core)."""
-    workers = workers or os.cpu_count() or 1
+    releases the GIL; default: one per usable core)."""
+    workers = workers or usable_cores()
     if workers == 1 or len(vertices) < 8:
         return [delaunay_simplices(frame) for frame in vertices]
     with ThreadPoolExecutor(workers) as pool:

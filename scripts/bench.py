@@ -220,6 +220,7 @@ def batch(args) -> dict:
         from omniretarget_jax import from_profile, load_robot_config
         from omniretarget_jax import dataset
         from omniretarget_jax.batch import host_worker_pool, run_batch
+        from omniretarget_jax.cores import usable_cores
         from omniretarget_jax.cli.batch import batch_main
         from omniretarget_jax.export import write_atomic_text, write_seed_npz
         from omniretarget_jax.metrics import evaluator_from_profile
@@ -264,7 +265,7 @@ def batch(args) -> dict:
         loop_fps = len(loop_clips) * args.frames / loop
         print(f"one-clip loop: {loop_fps:.0f} frames/s", flush=True)
 
-        workers = os.cpu_count() or 1
+        workers = usable_cores()
         files = sorted(inputs.iterdir())
         with host_worker_pool(workers) as pool:  # the converter's worker processes
             list(pool.map(retargeter.preparer(), files[:workers]))  # start the workers

@@ -306,3 +306,18 @@ def test_remove_stale_temporaries_keeps_live_writers(tmp_path):
     dead.write_bytes(b"")
     assert remove_stale_temporaries(tmp_path) == 1
     assert live.exists() and not dead.exists()
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="no CPU affinity masks on this platform")
+def test_usable_cores_follow_the_affinity_mask():
+    """A Slurm task or taskset confines the process to some cores: workers and Delaunay
+    threads are counted from those, not from every core of the node."""
+    from omniretarget_jax.cores import usable_cores
+
+    mask = os.sched_getaffinity(0)
+    try:
+        os.sched_setaffinity(0, {min(mask)})
+        assert usable_cores() == 1
+    finally:
+        os.sched_setaffinity(0, mask)
+    assert usable_cores() == len(mask)
