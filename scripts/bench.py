@@ -75,7 +75,11 @@ the same way in every frame), whose graphs (edge sets: what the uniform Laplacia
 whose tetrahedra with a keypoint are the same; and the CPU cost of the Delaunay calls (one core,
 time.process_time()) per frame at topology_interval 1 and 4, with the cost at interval 1 if
 every frame whose tetrahedra equal the previous frame's were skipped for free (the most that
-reusing an unchanged topology can save).
+reusing an unchanged topology can save). Then, for topology_interval 1, 4, 8 and 16, what the
+interval costs in the solution: the solutions' interaction-mesh energy scored on the per-frame
+mesh (interval 1's), its change against interval 1, the tracking error, and the preparation's
+CPU per frame, on the bench clips and on the climbing clips (../shared/data/mocap_climb, real
+motion capture on a box terrain; skipped when absent).
 
 lead measures the converter's lead process (batch.run_batch with worker processes), the CPU
 milliseconds it spends per clip in each stage of its per-clip path (time.process_time of this
@@ -101,6 +105,7 @@ process: device_get and the transfer in stack are host copies here.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import os
@@ -715,6 +720,18 @@ def topology(args) -> dict:
     total = sum(len(k) for k in keypoints)
     unchanged = same["1 frame(s) apart"]["tetrahedra"]
     per_frame = lambda s: round(1e6 * s / total, 1)  # noqa: E731
+    quality = {"bench clips (flat ground)": interval_quality(profile, bench_clips(args.clips, args.frames), None)}
+    climb = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mocap_climb"
+    for seq in ("seq_0", "seq_1"):
+        if (climb / seq).is_dir():
+            from omniretarget_jax.data_sources import create_data_source
+
+            motion = create_data_source("joint_positions", climb / seq / "joints_120fps.npy").load()
+            quality[f"climb {seq} (mocap, box terrain)"] = interval_quality(
+                load_robot_config(source="mocap"), [motion], climb / seq / "terrain.obj"
+            )
+        else:
+            print(f"skipped climb {seq}: {climb / seq} is absent", flush=True)
     return {
         "machine": machine(),
         "clips": f"{args.clips} clips x {args.frames} frames at 30 frames/s (bench_clips), G1, flat ground, "
@@ -726,7 +743,52 @@ def topology(args) -> dict:
             "topology_interval 4": per_frame(seconds[4]),
             "topology_interval 1, unchanged frames skipped for free": per_frame((1.0 - unchanged) * seconds[1]),
         },
+        "solution quality by topology_interval (the per-frame mesh's energy)": quality,
     }
+
+
+def interval_quality(profile: dict, motions: list, terrain_path, intervals=(1, 4, 8, 16)) -> dict:
+    """For each topology_interval: the solutions' interaction-mesh energy on the per-frame mesh
+    (interval 1's C), its change against interval 1, the tracking error and the preparation's
+    CPU microseconds per frame (one thread, after a first call), over motions solved on
+    terrain_path (None: flat)."""
+    import numpy as np
+
+    from omniretarget_jax import from_profile
+    from omniretarget_jax.metrics import evaluator_from_profile
+
+    names = motions[0].target_names if hasattr(motions[0], "target_names") else None
+    terrain = None if terrain_path is None else str(terrain_path)
+    scaled = terrain is not None
+    rows, reference = {}, None
+    for interval in intervals:
+        settings = copy.deepcopy(profile)
+        settings["retargeting"] = {**settings["retargeting"], "topology_interval": interval}
+        retargeter = from_profile(settings, source_target_names=names, terrain_mesh_path=terrain)
+        preparer = dataclasses.replace(retargeter.preparer(scaled), mesh_threads=1)
+        preparer(motions[0])  # one-time set-up (terrain caches) out of the timing
+        started = time.process_time()
+        prepared = [preparer(m) for m in motions]
+        prepare_s = time.process_time() - started
+        if reference is None:  # interval 1: the per-frame mesh every solution is scored on
+            evaluator, reference = evaluator_from_profile(retargeter, settings), (retargeter, prepared)
+        figures = []
+        for motion, scored_on in zip(motions, reference[1]):
+            result = retargeter.retarget(motion, enable_terrain_scaling=scaled)
+            terrain_of = reference[0].solved_terrain(scored_on)
+            figures.append(evaluator.evaluate_motion(result.qpos, result.framerate, scored_on, terrain_of).figures)
+        energy = float(np.mean([f["laplacian_energy_mean"] for f in figures]))
+        frames = sum(p.problem.num_frames for p in prepared)
+        rows[f"topology_interval {interval}"] = {
+            "laplacian_energy_mean": round(energy, 5),
+            "tracking_error_mean_cm": round(100 * float(np.mean([f["tracking_error_mean_m"] for f in figures])), 3),
+            "tracking_error_max_cm": round(100 * max(f["tracking_error_max_m"] for f in figures), 2),
+            "host_prepare_us_per_frame": round(1e6 * prepare_s / frames, 1),
+        }
+    first = rows[f"topology_interval {intervals[0]}"]["laplacian_energy_mean"]
+    for row in rows.values():
+        row["energy_vs_interval_1_percent"] = round(100 * (row["laplacian_energy_mean"] / first - 1), 2)
+    return rows
 
 
 def cpu_ms(function, count: int = 1) -> float:
