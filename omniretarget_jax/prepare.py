@@ -50,7 +50,8 @@ class PreparedClip:
     ground_offset: metres subtracted from every z of the scaled source by the grounding (see
     the module docstring); terrain: the terrain mesh as solved against (scaled by
     problem.terrain_scale), None on flat ground; scene_points: (T, S, 3) the interaction
-    mesh's scene points on a terrain, else None.
+    mesh's scene points on a terrain (each frame's are those of its topology frame, see
+    SolverConfig.topology_interval), else None.
     """
 
     problem: ClipProblem
@@ -156,6 +157,8 @@ def prepare_clip(
     keypoint_index = [motion.index_of(name) for name in mapping.target_names]
     keypoints = motion.positions[:, keypoint_index]  # (T, K, 3)
     if terrain is not None:
+        # drawn for the frames that are tetrahedralised (every topology_interval-th), each
+        # frame given the points of its topology frame
         scene_points = terrain_samples_per_frame(
             terrain,
             keypoints,
@@ -163,7 +166,9 @@ def prepare_clip(
             radius=config.terrain_sample_radius,
             seed=0,
             ground_plane=ground_plane,
+            every=config.topology_interval,
         )
+        scene_points = np.repeat(scene_points, config.topology_interval, axis=0)[: len(keypoints)]
     laplacian_sqrt = mesh.clip_laplacian_sqrt(
         keypoints,
         config.laplacian_weight,

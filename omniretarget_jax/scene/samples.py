@@ -135,23 +135,28 @@ def terrain_samples_per_frame(
     skip_downward: bool = True,
     ground_plane: bool = False,
     max_pool: int = 50_000,
+    every: int = 1,
 ) -> np.ndarray:
-    """(T, count, 3) samples following the motion: per frame, count points of one seeded pool
-    (area-weighted samples over the whole clip's footprint) within radius of that frame's
-    keypoints (T, K, 3).
+    """(T', count, 3) samples following the motion, for its frames 0, every, 2 every, ...
+    (T' = ceil(T / every)): per frame, count points of one seeded pool (area-weighted samples
+    over the whole clip's footprint) within radius of that frame's keypoints (T, K, 3).
 
     A frame takes its window's pool points in pool order, so a point stays selected while it
-    stays in the window and nothing earlier enters. The pool is grown (at most twice, up to
-    max_pool) until 90 % of the frames' windows hold count points; a frame still short (little
-    terrain under it) is filled with the pool points nearest to its keypoints.
+    stays in the window and nothing earlier enters; given the pool, a frame's samples do not
+    depend on which other frames are sampled. The pool is grown (at most twice, up to
+    max_pool) until 90 % of the sampled frames' windows hold count points; a frame still short
+    (little terrain under it) is filled with the pool points nearest to its keypoints.
     """
     kps = np.asarray(keypoints, dtype=np.float64)
     if kps.ndim != 3 or kps.shape[-1] != 3:
         raise ValueError(f"keypoints must have shape (T, K, 3), got {kps.shape}")
+    if every < 1:
+        raise ValueError(f"every must be >= 1, got {every}")
+    footprint = cKDTree(kps[:, :, :2].reshape(-1, 2))
+    kps = kps[::every]
     num_frames = kps.shape[0]
     if count <= 0:
         return np.zeros((num_frames, 0, 3))
-    footprint = cKDTree(kps[:, :, :2].reshape(-1, 2))
     faces = _near_faces(mesh, footprint, radius, skip_downward, ground_plane)
     if len(faces[0]) == 0:
         raise ValueError(f"no terrain face lies within {radius} m (horizontally) of the motion")
