@@ -152,11 +152,12 @@ def terrain_samples_per_frame(
         raise ValueError(f"keypoints must have shape (T, K, 3), got {kps.shape}")
     if every < 1:
         raise ValueError(f"every must be >= 1, got {every}")
-    footprint = cKDTree(kps[:, :, :2].reshape(-1, 2))
-    kps = kps[::every]
-    num_frames = kps.shape[0]
+    sampled = kps[::every]
+    num_frames = sampled.shape[0]
     if count <= 0:
         return np.zeros((num_frames, 0, 3))
+    footprint = cKDTree(kps[:, :, :2].reshape(-1, 2))
+    kps = sampled
     faces = _near_faces(mesh, footprint, radius, skip_downward, ground_plane)
     if len(faces[0]) == 0:
         raise ValueError(f"no terrain face lies within {radius} m (horizontally) of the motion")
