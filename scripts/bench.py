@@ -771,11 +771,11 @@ def interval_quality(profile: dict, motions: list, terrain_path, intervals=(1, 4
         prepared = [preparer(m) for m in motions]
         prepare_s = time.process_time() - started
         if reference is None:  # interval 1: the per-frame mesh every solution is scored on
-            evaluator, reference = evaluator_from_profile(retargeter, settings), (retargeter, prepared)
+            evaluator = evaluator_from_profile(retargeter, settings)
+            reference = [(p, retargeter.solved_terrain(p)) for p in prepared]
         figures = []
-        for motion, scored_on in zip(motions, reference[1]):
+        for motion, (scored_on, terrain_of) in zip(motions, reference):
             result = retargeter.retarget(motion, enable_terrain_scaling=scaled)
-            terrain_of = reference[0].solved_terrain(scored_on)
             figures.append(evaluator.evaluate_motion(result.qpos, result.framerate, scored_on, terrain_of).figures)
         energy = float(np.mean([f["laplacian_energy_mean"] for f in figures]))
         frames = sum(p.problem.num_frames for p in prepared)
