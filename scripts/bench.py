@@ -28,9 +28,9 @@ shared/METHOD.md section 4 computed here on the host in float64 (exact libigl di
 terrain mesh, MuJoCo kinematics):
 - penetration duration: fraction of frames where a collision sphere is deeper than 1 cm in the
   terrain; max depth: the deepest sphere over the clip;
-- foot-sliding duration: among the frames where a source toe moved <= 1 cm since the previous
-  frame, the fraction where the robot's toe (the midpoint of its foot's two front sole probes)
-  moved more than 1 cm horizontally;
+- foot-sliding duration: among the frames where a source toe moved <= 1 cm horizontally since
+  the previous frame, the fraction where the robot's toe (the midpoint of its foot's two front
+  sole probes) moved more than 1 cm horizontally;
 - self-penetration: frames where two spheres of the self-collision pairs overlap by more than
   1 cm, and the deepest overlap;
 and the speed of the flat-ground demo clip (the core benchmark's clip) with every constraint on
@@ -374,7 +374,7 @@ def contact_figures(retargeter, contact, result, source_toes) -> dict:
     frames, spheres = centres.shape[:2]
     clearance = terrain_distance(result.prepared.terrain, centres.reshape(-1, 3), retargeter.ground_plane)
     depth = np.maximum(0.0, -(clearance.reshape(frames, spheres) - radii).min(axis=1))  # (T,)
-    source_step = np.linalg.norm(np.diff(source_toes, axis=0), axis=-1)  # (T-1, 2)
+    source_step = np.linalg.norm(np.diff(source_toes[..., :2], axis=0), axis=-1)  # (T-1, 2), horizontal
     robot_step = np.linalg.norm(np.diff(toes[..., :2], axis=0), axis=-1)
     contact_frames = source_step <= 0.01
     i, j = contact.self_pairs[:, 0], contact.self_pairs[:, 1]

@@ -1,9 +1,10 @@
 """Foot sliding and contact preservation (shared/METHOD.md section 4).
 
 Foot sliding. A source foot is in contact at frame t >= 1 when its toe moved at most
-contact_step in the frame at the reference rate of 30 frames/s, i.e. its speed
-|s_t - s_{t-1}| * f <= contact_step * 30 (0.3 m/s for 1 cm); frame 0 has no motion and is never
-in contact. The robot foot slides on a contact frame when its horizontal speed
+contact_step horizontally in the frame at the reference rate of 30 frames/s, i.e. its
+horizontal speed |s_t - s_{t-1}|_xy * f <= contact_step * 30 (0.3 m/s for 1 cm): a toe that
+lifts or lands straight up or down is in contact; frame 0 has no motion and is never in
+contact. The robot foot slides on a contact frame when its horizontal speed
 |r_t - r_{t-1}|_xy * f exceeds slide_step * 30 (0.3 m/s for 1 cm). Over foot-frames (t, foot):
 
     stance_frames[foot] = #{t : source foot in contact}
@@ -45,10 +46,9 @@ class FootSliding:
     sliding: np.ndarray
 
 
-def _speeds(points: np.ndarray, framerate: float, horizontal: bool) -> np.ndarray:
-    """(T, F) speeds of points (T, F, 3) by backward differences; 0 on frame 0."""
-    step = np.diff(points[..., :2] if horizontal else points, axis=0)
-    speed = np.linalg.norm(step, axis=-1) * framerate
+def _horizontal_speeds(points: np.ndarray, framerate: float) -> np.ndarray:
+    """(T, F) horizontal speeds |p_t - p_{t-1}|_xy * framerate of points (T, F, 3); 0 on frame 0."""
+    speed = np.linalg.norm(np.diff(points[..., :2], axis=0), axis=-1) * framerate
     return np.concatenate([np.zeros((1,) + speed.shape[1:]), speed], axis=0)
 
 
@@ -69,9 +69,9 @@ def foot_sliding(
         )
     if not framerate > 0:
         raise ValueError(f"framerate must be > 0, got {framerate}")
-    stance = _speeds(source, framerate, horizontal=False) <= contact_step * REFERENCE_RATE
+    stance = _horizontal_speeds(source, framerate) <= contact_step * REFERENCE_RATE
     stance[0] = False
-    robot_speed = _speeds(robot, framerate, horizontal=True)
+    robot_speed = _horizontal_speeds(robot, framerate)
     sliding = stance & (robot_speed > slide_step * REFERENCE_RATE)
     contacts = int(stance.sum())
     return FootSliding(

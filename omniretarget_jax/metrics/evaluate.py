@@ -1,7 +1,7 @@
 """Every quality metric of a retargeted clip: evaluate(retargeter, result, terrain) -> report.
 
 An Evaluator holds what does not change between clips of one robot (its collision points, the
-self-collision model, the feet and their sole centres, limits and thresholds), so a dataset
+self-collision model, the feet and their toes, limits and thresholds), so a dataset
 pays for it once. Per clip, with qpos (T, 7 + DOF) and, when the source is known, the
 PreparedClip (scaled, grounded source; targets S (T, K, 3); Laplacian square roots C):
 
@@ -10,8 +10,9 @@ PreparedClip (scaled, grounded source; targets S (T, K, 3); Laplacian square roo
 - self-penetration: penetration() of the least self-contact distance (T, 1)
   (self_collision.self_contact_distance; its MuJoCo pass also gives the body poses);
 - joints: joint_limits() and joint_rates() of qpos[:, 7:];
-- with the source: foot_sliding() of the robot feet's sole centres against the source's foot
-  targets (the profile's height_estimation feet), contact_preservation() of the mapped robot
+- with the source: foot_sliding() of the robot toes (toe_point: the midpoint of a foot's two
+  foremost sole probes, METHOD.md section 4's robot toe) against the source's foot targets
+  (the profile's height_estimation feet: its toes), contact_preservation() of the mapped robot
   points against S, tracking_error() and interaction_energy() of the mapped points against S;
 - with a source object (objects.py): penetration() of each body's least distance to the posed
   object (when its mesh is known), contact_preservation() and object_relation() of the mapped
@@ -41,6 +42,12 @@ from .report import FIGURES, QualityReport
 from .self_collision import poses_and_self_contact, self_collision_model
 from .thresholds import QualityThresholds, joint_limit_array
 from .tracking import interaction_energy, tracking_error
+
+
+def toe_point(probes: np.ndarray) -> np.ndarray:
+    """(3,) a foot's toe in its body frame: the midpoint of its two sole probes (P, 3) farthest
+    forward (+x), or the one probe of a single-probe sole."""
+    return probes[np.argsort(-probes[:, 0])[:2]].mean(axis=0)
 
 
 @dataclass(frozen=True)
@@ -91,7 +98,7 @@ class Evaluator:
         self.feet = tuple(feet) if feet else tuple(retargeter.contact.feet)
         probes = foot_sole_probes(self.model, list(self.feet))
         self.foot_ids = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, f) for f in self.feet]
-        self.sole_centres = [probes[f].mean(axis=0) for f in self.feet]
+        self.toes = [toe_point(probes[f]) for f in self.feet]
         groups = [geometry.welded_group(self.model, f) for f in self.feet]
         self.foot_body_ids = tuple(b for group in groups for b in group)
         self.foot_columns = [np.isin(self.support.bodies, group) for group in groups]
@@ -178,9 +185,9 @@ class Evaluator:
         )
         per_frame["joint_limit_margin_rad"] = np.minimum(joints - self.joints.lower, self.joints.upper - joints).min(axis=1)
 
-        # robot feet: sole centres (T, 2, 3) and their horizontal speed
+        # robot feet: toes (T, 2, 3) and their horizontal speed
         toes = np.stack(
-            [geometry.body_points(xpos, xmat, b, c[None])[:, 0] for b, c in zip(self.foot_ids, self.sole_centres)],
+            [geometry.body_points(xpos, xmat, b, c[None])[:, 0] for b, c in zip(self.foot_ids, self.toes)],
             axis=1,
         )
         step = np.linalg.norm(np.diff(toes[..., :2], axis=0), axis=-1) * framerate

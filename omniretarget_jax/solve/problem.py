@@ -42,8 +42,9 @@ class ClipProblem:
     targets:          (T, K, 3) scaled, grounded source keypoints S.
     laplacian_sqrt:   (T, K, K) C with |C (P - S)|^2 the interaction-mesh energy (mesh.py).
     base_quat_target: (T, 4) wxyz base orientation estimated from the source pelvis, hips, spine.
-    stance:           (T, 2) 1.0 where the source's left / right foot is in stance (here and
-                      on the frame before), else 0.0.
+    stance:           (T, 2) 1.0 where the source's left / right foot is in stance: its toe
+                      moved at most stance_speed / framerate horizontally since the frame
+                      before (prepare.stance_flags); 0.0 elsewhere and on frame 0.
     valid:            (T,) bool, False on padded frames.
     q_init:           (nq,) first-frame initial guess.
     terrain_scale:    () the factor s the scene's terrain is scaled by about the origin for
@@ -133,7 +134,8 @@ class SolverConfig:
     penetration_tolerance: metres a sphere may reach into the terrain in the solver's SDF; the
     default -0.002 keeps 2 mm of clearance, which absorbs the grid's over-estimate of the
     distance at convex edges (climbing seq_1: 5.3 mm deep at a box edge with 0).
-    stance_speed: a source toe slower than this (m/s) is in stance.
+    stance_speed: a source toe whose horizontal speed is at most this (m/s) is in stance
+    (0.3: 1 cm per frame at 30 frames/s, shared/METHOD.md section 4).
     terrain_sample_points: scene points of the interaction mesh on a terrain mesh (reference:
     100), seeded area-weighted samples within terrain_sample_radius (m, horizontal) of a
     frame's keypoints (scene/samples.py); flat ground uses the ground grid instead.
