@@ -27,6 +27,7 @@ from typing import Any, Mapping
 import mujoco
 import numpy as np
 
+from .keys import check_known_keys
 from .metrics.geometry import terrain_distance
 from .scene.terrain import Terrain
 
@@ -57,11 +58,7 @@ class FootStabilization:
         """Settings from a profile block; unknown keys raise ValueError."""
         values = dict(values or {})
         known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(
-                f"unknown foot_stabilization settings {unknown}; known: {sorted(known)}"
-            )
+        check_known_keys(values, known, "foot_stabilization", "settings")
         return cls(**values)
 
 

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .body.names import SMPLX_BODY_JOINTS
+from .keys import check_known_keys
 from .motion import as_motion_data, resample
 from .batch import Preparer, retarget_batch
 from .post import FootStabilization, sole_probe_positions, xyz_nudge
@@ -68,11 +69,7 @@ def solver_config_from(retargeting: dict | None) -> SolverConfig:
     """SolverConfig with the profile's retargeting keys applied; unknown keys are an error."""
     retargeting = dict(retargeting or {})
     fields = {f.name for f in dataclasses.fields(SolverConfig)}
-    unknown = set(retargeting) - fields - SCENE_KEYS
-    if unknown:
-        raise ValueError(
-            f"unknown retargeting settings {sorted(unknown)}; known: {sorted(fields | SCENE_KEYS)}"
-        )
+    check_known_keys(retargeting, fields | SCENE_KEYS, "retargeting", "settings")
     return SolverConfig(**{k: v for k, v in retargeting.items() if k in fields})
 
 

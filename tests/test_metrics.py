@@ -357,7 +357,7 @@ def test_report_json_round_trip_and_thresholds(demo):
     assert any(r.startswith("contact_preservation ") and "< 1.01" in r for r in reasons)
     lenient = QualityThresholds(**{name: None for name in QualityThresholds.__dataclass_fields__})
     assert lenient.reasons(report.figures) == []
-    with pytest.raises(ValueError, match="unknown quality_thresholds"):
+    with pytest.raises(ValueError, match=r"quality_thresholds: unknown keys"):
         QualityThresholds.from_dict({"max_penetration": 0.1})
     summary = summarize([report, again])
     assert summary["clips"] == 2 and summary["figures"]["tracking_error_mean_m"]["clips"] == 2

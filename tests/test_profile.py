@@ -44,7 +44,7 @@ def flat_profile(model_path: str) -> dict:
         "height_estimation": HEIGHT_EST,
         "base_orientation": BASE_ORIENT,
         "link_offset_config": {"torso": [0, 0, 0.2]},
-        "retargeting": {"terrain_sample_points": 50, "max_iterations": 10, "w_smooth": 0.2},
+        "retargeting": {"terrain_sample_points": 50, "iterations": 10, "smoothness_weight": 0.2},
     }
 
 
@@ -58,7 +58,7 @@ def nested_profile(model_path: str) -> dict:
         },
         "retargeting": {
             "terrain_sample_points": 50,
-            "solver": {"max_iterations": 10, "w_smooth": 0.2},
+            "solver": {"iterations": 10, "smoothness_weight": 0.2},
         },
         "active_source": "smplx",
         "source": [
@@ -114,7 +114,7 @@ def test_flat_and_nested_normalise_alike(robot_dir):
         k: v for k, v in nested.items() if k != "profile_path"
     }
     assert nested["urdf_path"] == str((robot_dir / "robot" / "humanoid.urdf").resolve())
-    expected = {"terrain_sample_points": 50, "max_iterations": 10, "w_smooth": 0.2}
+    expected = {"terrain_sample_points": 50, "iterations": 10, "smoothness_weight": 0.2}
     assert nested["retargeting"] == expected
     assert nested["link_offset_config"] == {"torso": [0.0, 0.0, 0.2]}
     bodies = set(body_names(load_robot_model(nested["urdf_path"])))
@@ -231,9 +231,38 @@ def test_quality_keys_are_read_and_checked(robot_dir):
     for key, value, message in [
         ("joint_velocity_limits", {"left_knee": -1}, "positive number"),
         ("joint_acceleration_limits", "fast", "positive number"),
-        ("quality_thresholds", {"max_penetration": 0.1}, "unknown quality_thresholds"),
+        ("quality_thresholds", {"max_penetration": 0.1}, "unknown keys"),
         ("quality_thresholds", {"max_penetration_duration": "high"}, "must be a number"),
     ]:
         bad = {**profile, key: value}
         with pytest.raises(ValueError, match=f"{key}.*{message}"):
             load_robot_config(write_json(robot_dir / "bad.json", bad))
+
+
+@pytest.mark.parametrize(
+    "schema, edit, key, closest",
+    [
+        ("flat", lambda p: p.update(joint_maping=p.pop("joint_mapping")), "joint_maping", "joint_mapping"),
+        ("flat", lambda p: p.update(urdf_pth="robot/humanoid.urdf"), "urdf_pth", "urdf_path"),
+        ("flat", lambda p: p["height_estimation"].update(head_top_ofset=0.1), "head_top_ofset", "head_top_offset"),
+        ("flat", lambda p: p["retargeting"].update(terrain_sample_point=10), "terrain_sample_point", "terrain_sample_points"),
+        ("nested", lambda p: p["robot"].update(robot_heigth=1.2), "robot_heigth", "robot_height"),
+        ("nested", lambda p: p["source"][0].update(joint_maping={}), "joint_maping", "joint_mapping"),
+        ("nested", lambda p: p["source"][1]["base_orientation"].update(spin="Torso"), "spin", "spine"),
+        ("nested", lambda p: p["retargeting"]["solver"].update(iteration=3), "iteration", "iterations"),
+        ("nested", lambda p: p["retargeting"].update(foot_stabilization={"smoothing_windw": 3}), "smoothing_windw", "smoothing_window"),
+        ("nested", lambda p: p.update(activ_source="smplx"), "activ_source", "active_source"),
+    ],
+)
+def test_unknown_profile_keys_name_the_file_key_and_closest_key(robot_dir, schema, edit, key, closest):
+    profile = flat_profile("robot/humanoid.urdf") if schema == "flat" else nested_profile("robot/humanoid.urdf")
+    profile = json.loads(json.dumps(profile))
+    edit(profile)
+    path = write_json(robot_dir / "typo.json", profile)
+    with pytest.raises(ValueError, match=rf"robot profile {path}.*unknown keys \['{key}'\].*'{key}' -> '{closest}'"):
+        load_robot_config(path)
+
+
+def test_notes_are_free_text(robot_dir):
+    profile = {**nested_profile("robot/humanoid.urdf"), "notes": "hand-tuned", "make_profile_report": ["a"]}
+    assert load_robot_config(write_json(robot_dir / "notes.json", profile))["name"] == "humanoid"

@@ -102,6 +102,9 @@ def test_other_bad_content(tmp_path):
     path = write_yaml(tmp_path / "opt.yaml", "type: bvh\nmotion: a.bvh\nunit: cm\n")
     with pytest.raises(ValueError, match=rf"source config {path}: .*unknown options \['unit'\]"):
         load_source_config(path).data_source()
+    path = write_yaml(tmp_path / "typo.yaml", "type: joint_positions\nmotion: a.npy\nup_axs: y\n")
+    with pytest.raises(ValueError, match=rf"source config {path}: .*unknown options \['up_axs'\] \(closest known: 'up_axs' -> 'up_axis'\)"):
+        load_source_config(path).data_source()
 
 
 def test_templates_parse_and_name_real_options():

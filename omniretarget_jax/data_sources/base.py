@@ -6,6 +6,7 @@ import inspect
 from abc import ABC, abstractmethod
 from pathlib import Path
 
+from ..keys import check_known_keys
 from ..motion import MotionData
 
 
@@ -20,11 +21,7 @@ class DataSource(ABC):
     def from_config(cls, motion_file: str | Path, source_config: dict) -> "DataSource":
         """The adapter for motion_file with options from a config dict (e.g. a YAML file)."""
         accepted = set(inspect.signature(cls.__init__).parameters) - {"self", "motion_file"}
-        unknown = sorted(set(source_config) - accepted)
-        if unknown:
-            raise ValueError(
-                f"{cls.__name__} for {motion_file}: unknown options {unknown}; known: {sorted(accepted)}"
-            )
+        check_known_keys(source_config, accepted, f"{cls.__name__} for {motion_file}", "options")
         return cls(motion_file, **source_config)
 
     @abstractmethod

@@ -20,6 +20,8 @@ from typing import Mapping
 
 import numpy as np
 
+from ..keys import check_known_keys
+
 
 @dataclass(frozen=True)
 class QualityThresholds:
@@ -42,9 +44,7 @@ class QualityThresholds:
         """Thresholds from a profile block; unknown keys and non-numbers raise ValueError."""
         values = dict(values or {})
         known = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(set(values) - set(known))
-        if unknown:
-            raise ValueError(f"unknown quality_thresholds {unknown}; known: {known}")
+        check_known_keys(values, known, "quality_thresholds", "keys")
         for key, value in values.items():
             if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
                 raise ValueError(f"quality_thresholds {key!r} must be a number or null, got {value!r}")

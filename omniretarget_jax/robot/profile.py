@@ -37,6 +37,10 @@ source entry, then the robot block, then the top level. The source entry is pick
 first entry. ``retargeting.solver``
 keys are merged flat into ``retargeting`` (a solver key wins over a same-named outer key).
 
+Every key is checked: one no level of the schema knows is a ValueError naming the profile file,
+the block, the key and the closest known key. ``notes`` and ``make_profile_report`` hold free
+text and are not read.
+
 Model path values: ``pkg://<python package>/<path inside it>``, an absolute path, or a path
 relative to the profile file's folder.
 
@@ -54,13 +58,25 @@ profile's, or None).
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.resources
 import importlib.util
 import json
 from pathlib import Path
 from typing import Any
 
+from ..keys import check_known_keys
+
 PKG_SCHEME = "pkg://"
+ROBOT_KEYS = (
+    "name", "urdf_path", "model_path", "robot_height", "link_offset_config",
+    "joint_velocity_limits", "joint_acceleration_limits", "quality_thresholds",
+)  # fmt: skip
+SOURCE_KEYS = ("joint_mapping", "source_target_names", "smplx_joint_names", "height_estimation", "base_orientation")
+NOTE_KEYS = ("notes", "make_profile_report")  # free text, not read
+NESTED_KEYS = ("robot", "retargeting", "active_source", "source")
+HEIGHT_ESTIMATION_KEYS = ("head", "feet", "head_top_offset")
+BASE_ORIENTATION_KEYS = ("pelvis", "left_hip", "right_hip", "spine")
 
 
 def default_profile_path() -> Path:
@@ -120,6 +136,7 @@ def load_robot_config(
     if not isinstance(raw, dict):
         raise ValueError(f"robot profile {path}: the top level must be a JSON object")
 
+    check_profile_keys(raw, path)
     if isinstance(raw.get("robot"), dict):
         entry = _select_source(raw, path, source)
         robot_layers, source_layers = [raw["robot"], raw], [entry, raw["robot"], raw]
@@ -257,6 +274,46 @@ def check_profile_bodies(config: dict) -> None:
             f"robot model {config['urdf_path']} lacks {len(missing)} body name(s) that robot profile "
             f"{config['profile_path']} uses: " + "; ".join(lines)
         )
+
+
+def check_profile_keys(raw: dict, path: Path) -> None:
+    """Raise ValueError (naming the profile file, the block, the key and the closest known key)
+    for a key no schema level knows: top level, robot block, source entries, height_estimation,
+    base_orientation, retargeting (and its solver and foot_stabilization blocks)."""
+    from ..post import FootStabilization
+    from ..retargeter import SCENE_KEYS
+    from ..solve.problem import SolverConfig
+
+    def check(block: Any, known: tuple | set, level: str) -> None:
+        if isinstance(block, dict):
+            check_known_keys(block, known, f"robot profile {path}, {level}")
+
+    def check_source_keys(block: dict, level: str) -> None:
+        check(block.get("height_estimation"), HEIGHT_ESTIMATION_KEYS, f"{level}height_estimation")
+        check(block.get("base_orientation"), BASE_ORIENTATION_KEYS, f"{level}base_orientation")
+
+    own = ROBOT_KEYS + SOURCE_KEYS + NOTE_KEYS + ("retargeting",)
+    if isinstance(raw.get("robot"), dict):
+        check(raw, own + NESTED_KEYS, "top level")
+        check(raw["robot"], ROBOT_KEYS + SOURCE_KEYS + NOTE_KEYS, "robot")
+        check_source_keys(raw["robot"], "robot.")
+        entries = raw.get("source")
+        for i, entry in enumerate([entries] if isinstance(entries, dict) else entries or []):
+            if isinstance(entry, dict):
+                check(entry, ("name", "type") + SOURCE_KEYS + NOTE_KEYS, f"source[{i}]")
+                check_source_keys(entry, f"source[{i}].")
+    else:
+        check(raw, own, "top level")
+    check_source_keys(raw, "")
+    retargeting = raw.get("retargeting")
+    settings = {f.name for f in dataclasses.fields(SolverConfig)} | SCENE_KEYS
+    check(retargeting, settings | {"solver"}, "retargeting")
+    if isinstance(retargeting, dict):
+        check(retargeting.get("solver"), settings, "retargeting.solver")
+        stabilization = {f.name for f in dataclasses.fields(FootStabilization)}
+        for block in (retargeting, retargeting.get("solver")):
+            if isinstance(block, dict):
+                check(block.get("foot_stabilization"), stabilization, "retargeting.foot_stabilization")
 
 
 def _select_source(raw: dict, path: Path, source: str | None) -> dict:
