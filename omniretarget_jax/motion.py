@@ -7,6 +7,7 @@ Quaternions are unit wxyz.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -389,26 +390,65 @@ def slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
     return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
-GROUND_STEPS, GROUND_TOLERANCE = 20, 1e-6  # ground()'s search for the shift on a terrain (m)
+GROUND_PERCENTILE = 20.0  # percent of the stance frames whose lowest sole may end below its support
+GROUND_PASSES, GROUND_TOLERANCE = 5, 1e-4  # ground()'s re-queries of the support (m)
+DEEP_SOLE = 0.05  # metres: a sole point deeper than this in the scene after grounding is warned of
+
+
+def horizontal_speed(points: np.ndarray, framerate: float) -> np.ndarray:
+    """(T, F) horizontal speed (m/s) of points (T, F, 3): |d(x, y)/dt| by central differences
+    (one-sided at the ends)."""
+    return np.linalg.norm(np.gradient(points[..., :2], axis=0), axis=-1) * framerate
+
+
+def robust_offset(gaps: np.ndarray, stance: np.ndarray, percentile: float = GROUND_PERCENTILE) -> float:
+    """The shift that grounds a clip: the percentile over frames of each frame's lowest stance
+    gap, min over feet f in stance of gaps (T, F) (NaN: no support below that foot). Frames
+    without a stance foot are left out (all frames when no frame has one); a low percentile,
+    not the minimum, so a few frames with a foot deep in the scene move nothing."""
+    gaps = np.asarray(gaps, dtype=np.float64)
+    stance = np.asarray(stance, bool) & np.isfinite(gaps)
+    if not stance.any():
+        stance = np.isfinite(gaps)
+    if not stance.any():
+        raise ValueError("no foot has a support surface below it in any frame")
+    lowest = np.where(stance, gaps, np.inf).min(axis=1)
+    return float(np.percentile(lowest[np.isfinite(lowest)], percentile))
+
+
+def frame_ranges(frames: np.ndarray) -> str:
+    """Sorted frame indices as ranges: [3, 4, 5, 9] -> "3-5, 9"."""
+    frames = np.asarray(frames, dtype=np.int64)
+    breaks = np.flatnonzero(np.diff(frames) > 1)
+    starts = np.r_[frames[:1], frames[breaks + 1]]
+    ends = np.r_[frames[breaks], frames[-1:]]
+    return ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in zip(starts, ends))
 
 
 def ground(
-    motion: MotionData, foot_names: Sequence[str], height_above=None, foot_heights=None
+    motion: MotionData,
+    foot_names: Sequence[str],
+    foot_heights=None,
+    support=None,
+    distance=None,
+    stance_speed: float = 0.3,
+    percentile: float = GROUND_PERCENTILE,
 ) -> tuple[MotionData, float]:
-    """Shift the clip down by offset so that no named foot target f comes lower than its foot
-    height h_f above the ground, and the lowest one meets it: with s_tf = p_tf - h_f e_z the
-    sole point under target f (where the sole is when the foot stands flat),
+    """Shift the clip down by offset so that its feet stand on the support under them. With
+    s_tf = p_tf - h_f e_z the sole point under foot target f (where the sole is when the foot
+    stands flat) and g_tf = s_tf,z - support(s_tf) its gap above the surface straight below,
 
-        min over frames t and feet f of height(s_tf - offset e_z) = 0,
+        offset = the percentile over stance frames t of min over feet f in stance of g_tf
 
-    height being z (flat ground: offset = min (z_tf - h_f)) or height_above(points (N, 3)) ->
-    (N,), a terrain's signed distance. A sole point whose nearest terrain point is not straight
-    below it (beside a riser, inside a box) rises by less than the shift, so on a terrain the
-    offset is found by the steps offset += min height(s - offset e_z) (GROUND_STEPS at most,
-    until a step is below GROUND_TOLERANCE): the distance is 1-Lipschitz and, for solids
-    standing on a floor, non-decreasing in the shift, so the steps approach the root from one
-    side. foot_heights: (F,) h_f in metres, one per name (default 0: the lowest foot target on
-    the ground).
+    (robust_offset), a foot being in stance while its horizontal speed is below stance_speed
+    (m/s). support(points (N, 3)) -> (N,) z of the surface below (NaN: none;
+    scene.terrain.terrain_support), None for flat ground (z = 0). As support depends on
+    where the soles are, it is queried again at the shifted soles, GROUND_PASSES times at
+    most, until the offset changes by less than GROUND_TOLERANCE. foot_heights: (F,) h_f in
+    metres, one per name (default 0).
+
+    Frames whose sole points end deeper than DEEP_SOLE in the scene, by distance(points
+    (N, 3)) -> (N,) signed distance (None: z), are named in a warning.
 
     Returns (shifted motion, offset), the offset being subtracted from every z of positions,
     root translations, object points and object translations.
@@ -418,15 +458,28 @@ def ground(
         raise ValueError(f"{motion.source}: ground needs at least one foot target name")
     soles = motion.positions[:, indices].copy()  # (T, F, 3)
     soles[..., 2] -= 0.0 if foot_heights is None else np.asarray(foot_heights, dtype=np.float64)
-    if height_above is None:
-        offset = float(np.min(soles[..., 2]))
-    else:
-        offset = 0.0
-        for _ in range(GROUND_STEPS):
-            step = float(np.min(height_above((soles - [0.0, 0.0, offset]).reshape(-1, 3))))
-            offset += step
-            if abs(step) < GROUND_TOLERANCE:
-                break
+    stance = horizontal_speed(soles, motion.framerate) < stance_speed
+    offset = 0.0
+    for _ in range(GROUND_PASSES):
+        lowered = soles - [0.0, 0.0, offset]
+        below = 0.0 if support is None else support(lowered.reshape(-1, 3)).reshape(stance.shape)
+        try:
+            step = robust_offset(lowered[..., 2] - below, stance, percentile)
+        except ValueError as err:
+            raise ValueError(f"{motion.source}: cannot ground the clip: {err} ({list(foot_names)})") from None
+        offset += step
+        if support is None or abs(step) < GROUND_TOLERANCE:
+            break
+    lowered = soles - [0.0, 0.0, offset]
+    depth = -(lowered[..., 2] if distance is None else distance(lowered.reshape(-1, 3)).reshape(stance.shape))
+    deep = np.flatnonzero(depth.max(axis=1) > DEEP_SOLE)
+    if deep.size:
+        warnings.warn(
+            f"{motion.source}: the source's soles go up to {100 * depth.max():.0f} cm into the scene"
+            f" (more than {100 * DEEP_SOLE:.0f} cm) in {deep.size} frames at {motion.framerate:g} frames/s:"
+            f" {frame_ranges(deep)}",
+            stacklevel=2,
+        )
     positions = motion.positions.copy()
     positions[..., 2] -= offset
     translations = None

@@ -1,21 +1,25 @@
 """Host preparation of one clip: resample, scale, ground, interaction mesh, initial guess.
 
     MotionData --resample--> solver rate --scale s = h_robot / h_source--> robot size
-               --ground--> lowest foot target at its robot point's height above the sole
+               --ground--> stance feet on the support below them (a robust shift)
                --Delaunay per frame--> C (T, K, K)
 
 Grounding: the foot targets are the source targets of the robot's points on its feet, each
 with h_k, the height of its robot point above the ground when the robot stands on that foot at
 its default pose (robot.contact.foot_keypoint_heights: above its lowest sole probe; with the
 hard constraints, above its lowest collision-sphere bottom, plus the spheres' clearance). The
-clip is shifted vertically so that no sole point (h_k under a foot target) is below the ground
-and the lowest one is on it (motion.ground): a robot standing on its feet then reaches the
-lowest foot target. PreparedClip.ground_offset is that shift, subtracted from every z; on flat
-ground it is min over frames and foot targets of (z - h_k).
+clip is shifted vertically so that the feet stand on the support under them (motion.ground):
+per frame, the gap of the lowest stance foot's sole point (h_k under its target) above the
+surface straight below it (a vertical query, scene.terrain.terrain_support: beside a wall it is
+the floor), and one robust shift over the frames, the GROUND_PERCENTILE-th percentile of those
+gaps (not the minimum, which one frame with a foot in a wall or low on a box would decide). A
+robot standing on its feet then reaches its stance foot targets. Frames whose sole points end
+more than DEEP_SOLE (5 cm) inside the scene are named in a warning. PreparedClip.ground_offset
+is that shift, subtracted from every z; on flat ground the gaps are z - h_k.
 
 On a terrain mesh the terrain is scaled by s too when terrain scaling is on (else it is taken
-as robot-sized already), the sole points' heights are their signed distances to the terrain,
-and the scene points of the interaction mesh are terrain samples near each frame's keypoints
+as robot-sized already), the sole points' gaps are above its surface straight below them, and
+the scene points of the interaction mesh are terrain samples near each frame's keypoints
 instead of the flat-ground grid. A clip's object (MotionData.object_points, object_track) is
 resampled, scaled and grounded with the body; its points join every frame's interaction mesh
 as scene points, after the ground grid or the terrain samples.
@@ -34,7 +38,7 @@ from . import mesh
 from .motion import MotionData, estimate_source_height, ground, resample, scale
 from .robot.mapping import KeypointMapping
 from .scene.samples import terrain_samples_per_frame
-from .scene.terrain import scale_terrain, terrain_distance
+from .scene.terrain import scale_terrain, terrain_distance, terrain_support
 from .scene.objects import object_grid
 from .solve.problem import ClipProblem, ObjectPose, ObjectProblem, SolverConfig
 
@@ -134,7 +138,7 @@ def prepare_clip(
 
     foot_keypoint_heights: foot target name -> h_k (m), the height of its robot point above the
     ground with the robot standing (robot.contact.foot_keypoint_heights), where grounding puts
-    the lowest foot target.
+    the stance foot targets (see the module docstring).
     mesh_threads: threads for the per-frame Delaunay (default: one per core).
     terrain: the terrain mesh (None: flat ground z = 0), with the floor z <= 0 added when
     ground_plane; terrain_scaling: scale it by the source-to-robot factor about the origin.
@@ -149,12 +153,17 @@ def prepare_clip(
     terrain_scale = factor if terrain is not None and terrain_scaling else 1.0
     feet, foot_heights = list(foot_keypoint_heights), list(foot_keypoint_heights.values())
     if terrain is None:
-        motion, offset = ground(scale(motion, factor), feet, foot_heights=foot_heights)
+        motion, offset = ground(scale(motion, factor), feet, foot_heights, stance_speed=config.stance_speed)
         scene_points = None
     else:
         terrain = scale_terrain(terrain, terrain_scale) if terrain_scale != 1.0 else terrain
         motion, offset = ground(
-            scale(motion, factor), feet, lambda p: terrain_distance(terrain, p, ground_plane), foot_heights
+            scale(motion, factor),
+            feet,
+            foot_heights,
+            support=lambda p: terrain_support(terrain, p, ground_plane),
+            distance=lambda p: terrain_distance(terrain, p, ground_plane),
+            stance_speed=config.stance_speed,
         )
     keypoint_index = [motion.index_of(name) for name in mapping.target_names]
     keypoints = motion.positions[:, keypoint_index]  # (T, K, 3)

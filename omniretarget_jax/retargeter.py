@@ -29,7 +29,7 @@ from .post import FootStabilization, sole_probe_positions, xyz_nudge
 from .prepare import PreparedClip, solves_object
 from .robot.contact import build_contact_model, foot_keypoint_heights
 from .robot.kinematics import KeypointModel, make_keypoint_model
-from .robot.mapping import KeypointMapping, build_mapping
+from .robot.mapping import KeypointMapping, build_mapping, untracked_joints
 from .robot.model import detect_robot_height, joint_info, load_robot_model, neutral_joint_pose
 from .scene.sdf import SdfGrid, scaled_grid
 from .scene.terrain import Terrain, load_terrain, scale_terrain, terrain_grid
@@ -163,7 +163,10 @@ class OmniRetargeter:
                 max_nodes=self.config.terrain_grid_max_nodes,
             )
         self.scene = Scene(grid=None if self.grid is None else jax.tree.map(jnp.asarray, self.grid))
-        self.params = jax.tree.map(jnp.asarray, solver_params(self.config, self.joints.names))
+        self.untracked_joints = untracked_joints(self.model, self.mapping)
+        self.params = jax.tree.map(
+            jnp.asarray, solver_params(self.config, self.joints.names, self.untracked_joints, self.neutral_joints)
+        )
         # retarget()'s leading solver arguments, flattened once (see solve.programs.cached_compile)
         self._solver_leaves = jax.tree.leaves((self.keypoints, self.params, self.scene))
         self._solvers = {}

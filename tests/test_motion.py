@@ -12,7 +12,9 @@ from omniretarget_jax.motion import (
     as_motion_data,
     default_target_names,
     estimate_source_height,
+    frame_ranges,
     ground,
+    robust_offset,
     resample,
     scale,
 )
@@ -270,54 +272,95 @@ def test_resample_same_rate_returns_same():
 # ---- ground, scale, height
 
 
+def _standing(lowest: np.ndarray) -> MotionData:
+    """Targets a (pelvis), b, c (feet) that stand still; foot c's z per frame is lowest (T,),
+    foot b 5 cm above it; everything 1 m up in root_translations too."""
+    num = len(lowest)
+    p = np.zeros((num, 3, 3))
+    p[:, 0] = [0.0, 0.0, 1.0]
+    p[:, 1] = [0.0, 0.1, 0.0]
+    p[:, 2] = [0.0, -0.1, 0.0]
+    p[:, 1, 2], p[:, 2, 2] = lowest + 0.05, lowest
+    return MotionData(p, ("a", "b", "c"), 30.0, root_translations=p[:, 0])
+
+
 def test_ground():
-    p = _positions(num_frames=5) + np.array([0.0, 0.0, 1.0])
-    m = MotionData(p, ("a", "b", "c"), 30.0, root_translations=p[:, 0])
-    low = min(p[:, 1, 2].min(), p[:, 2, 2].min())
-    g, offset = ground(m, ["b", "c"])
-    assert offset == pytest.approx(low)
-    assert min(g.positions[:, 1, 2].min(), g.positions[:, 2, 2].min()) == pytest.approx(0.0)
-    np.testing.assert_allclose(g.positions[..., 2], p[..., 2] - low)
-    np.testing.assert_allclose(g.positions[..., :2], p[..., :2])
-    np.testing.assert_allclose(g.root_translations[:, 2], p[:, 0, 2] - low)
-    assert m.positions[0, 0, 2] == p[0, 0, 2]  # the input is untouched
+    """Flat ground: offset = the GROUND_PERCENTILE-th percentile of the per-frame lowest foot z
+    over stance frames; one frame with a foot 40 cm under the floor moves nothing."""
+    lowest = np.full(20, 0.3)
+    lowest[7] = -0.1
+    m = _standing(lowest)
+    with pytest.warns(UserWarning, match=r"40 cm into the scene .* in 1 frames at 30 frames/s: 7$"):
+        g, offset = ground(m, ["b", "c"])
+    assert offset == pytest.approx(0.3)  # the minimum would be -0.1
+    np.testing.assert_allclose(g.positions[..., 2], m.positions[..., 2] - 0.3)
+    np.testing.assert_allclose(g.positions[..., :2], m.positions[..., :2])
+    np.testing.assert_allclose(g.root_translations[:, 2], m.root_translations[:, 2] - 0.3)
+    assert m.positions[0, 2, 2] == 0.3  # the input is untouched
     with pytest.raises(KeyError, match="known targets"):
         ground(m, ["L_Foot"])
 
 
 def test_ground_at_foot_heights():
-    """Each foot target f keeps at least its height h_f above the ground, the lowest meets it:
-    offset = min_t,f (z_tf - h_f)."""
-    p = _positions(num_frames=5) + np.array([0.0, 0.0, 1.0])
-    m = MotionData(p, ("a", "b", "c"), 30.0)
-    heights = np.array([0.06, 0.01])
-    g, offset = ground(m, ["b", "c"], foot_heights=heights)
-    assert offset == pytest.approx(min(p[:, 1, 2].min() - 0.06, p[:, 2, 2].min() - 0.01))
-    clearance = g.positions[:, [1, 2], 2] - heights
-    assert clearance.min() == pytest.approx(0.0) and clearance.min(axis=0).max() > 1e-6
-    np.testing.assert_allclose(g.positions[..., 2], p[..., 2] - offset)
+    """Each foot target f's sole point is h_f below it: the gaps are z_tf - h_f."""
+    m = _standing(np.linspace(0.2, 0.3, 11))
+    g, offset = ground(m, ["b", "c"], foot_heights=[0.06, 0.01])
+    assert offset == pytest.approx(min(0.22 - 0.01, 0.22 + 0.05 - 0.06))  # 20th percentile of 0.2..0.3
+    np.testing.assert_allclose(g.positions[..., 2], m.positions[..., 2] - offset)
 
 
-def step_distance(points: np.ndarray) -> np.ndarray:
-    """Signed distance (N,) above the floor z = 0 with a 0.3 m step on it at x >= 0."""
-    x, z = points[:, 0], points[:, 2]
-    outside = np.hypot(np.maximum(-x, 0.0), np.maximum(z - 0.3, 0.0))
-    inside = -np.minimum(x, 0.3 - z)
-    return np.minimum(z, np.where((x >= 0.0) & (z <= 0.3), inside, outside))
+def test_ground_follows_the_stance_feet():
+    """A foot that moves (horizontal speed above stance_speed) is not in stance: a swing foot
+    low in the scene moves nothing; with no stance foot anywhere all frames count."""
+    m = _standing(np.full(12, 0.3))
+    p = m.positions.copy()
+    p[:, 1, 0] = np.arange(12) * 0.1  # foot b swings at 3 m/s ...
+    p[:, 1, 2] = 0.0  # ... 30 cm below foot c
+    swing = dataclasses.replace(m, positions=p)
+    with pytest.warns(UserWarning, match=r"30 cm into the scene .*: 0-11$"):
+        assert ground(swing, ["b", "c"])[1] == pytest.approx(0.3)
+    assert ground(swing, ["b", "c"], stance_speed=10.0)[1] == pytest.approx(0.0)
+    assert ground(swing, ["b"])[1] == pytest.approx(0.0)  # b alone: never in stance, all frames
 
 
-def test_ground_on_a_terrain_beside_an_edge():
-    """The sole point 6 cm under foot target b lies inside the step, 2 cm behind its riser and
-    5 cm below its top: lifting it keeps its distance (to the riser) until it nears the top, so
-    the shift is searched, not read off once; it ends on the step's top."""
-    p = np.array([[[-2.0, 0.0, 1.0], [0.02, 0.0, 0.31]], [[-2.0, 0.0, 1.0], [-0.5, 0.0, 0.4]]])
+def test_robust_offset():
+    """The percentile over frames of each frame's lowest stance gap: frames with no stance foot
+    or no support (NaN) are left out; no support anywhere is an error."""
+    gaps = np.array([[0.1, 0.2]] * 9 + [[-0.5, 0.2]])  # one frame with a foot deep in a wall
+    stance = np.ones_like(gaps, bool)
+    assert robust_offset(gaps, stance) == pytest.approx(0.1)
+    assert robust_offset(gaps, stance, percentile=0.0) == pytest.approx(-0.5)  # the minimum
+    stance[:, 0] = False
+    assert robust_offset(gaps, stance) == pytest.approx(0.2)
+    gaps[:5, 1] = np.nan
+    stance[:] = True
+    assert robust_offset(gaps[:5], stance[:5]) == pytest.approx(0.1)
+    assert robust_offset(np.array([[0.0, 1.0], [0.4, 0.4]]), np.array([[False, True], [True, False]]), 50.0) == pytest.approx(0.7)
+    with pytest.raises(ValueError, match="no foot has a support"):
+        robust_offset(np.full((3, 2), np.nan), np.ones((3, 2), bool))
+
+
+def test_frame_ranges():
+    assert frame_ranges(np.array([3, 4, 5, 9, 11, 12])) == "3-5, 9, 11-12"
+    assert frame_ranges(np.array([0])) == "0"
+
+
+def test_ground_on_a_support_below():
+    """support gives the surface straight below each sole point: over a 0.3 m step the soles
+    land on its top, beside it on the floor."""
+    p = np.zeros((10, 2, 3))
+    p[:, 0] = [-2.0, 0.0, 1.0]
+    p[:, 1] = [0.5, 0.0, 1.36]
+
+    def support(points):
+        return np.where((points[:, 0] >= 0.0) & (points[:, 2] >= 0.3 - 0.1), 0.3, 0.0)
+
     m = MotionData(p, ("a", "b"), 30.0)
-    g, offset = ground(m, ["b"], step_distance, [0.06])
-    assert offset == pytest.approx(-0.05, abs=1e-6)
-    assert step_distance(g.positions[:, 1] - [0.0, 0.0, 0.06]).min() == pytest.approx(0.0, abs=1e-6)
-    np.testing.assert_allclose(g.positions[..., 2], p[..., 2] - offset)
-    lowered, offset = ground(m, ["a"], step_distance, [0.06])  # over the floor: one step
-    assert offset == pytest.approx(1.0 - 0.06) and lowered.positions[:, 0, 2] == pytest.approx(0.06)
+    g, offset = ground(m, ["b"], [0.06], support=support)
+    assert offset == pytest.approx(1.0)  # on the step's top, not the floor
+    np.testing.assert_allclose(g.positions[:, 1, 2], 0.36)
+    g, offset = ground(m, ["a"], [0.06], support=support)
+    assert offset == pytest.approx(0.94)
 
 
 def test_scale():

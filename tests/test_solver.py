@@ -93,7 +93,7 @@ def _rotation(quat_wxyz: np.ndarray) -> Rotation:
 
 def host_energy(retargeter, result) -> np.ndarray:
     """The per-frame energy (frame.py's docstring) at the returned qpos, computed in numpy:
-    |C (P - S)|^2 + w_s |q - q_prev|^2 + w_o |log(R R_t^T)|^2 + sum_j w_j theta_j^2."""
+    |C (P - S)|^2 + w_s |q - q_prev|^2 + w_o |log(R R_t^T)|^2 + sum_j w_j (theta_j - c_j)^2."""
     problem = result.prepared.problem
     qpos = result.qpos
     c = retargeter.config
@@ -104,7 +104,10 @@ def host_energy(retargeter, result) -> np.ndarray:
     prior = np.zeros(qpos.shape[1] - 7)
     for name, weight in c.joint_prior_weights.items():
         prior[retargeter.get_joint_names().index(name)] = weight
-    prior_term = np.sum(prior * qpos[:, 7:] ** 2, axis=1)
+    for name in retargeter.untracked_joints:
+        k = retargeter.get_joint_names().index(name)
+        prior[k] = max(prior[k], c.untracked_joint_prior_weight)
+    prior_term = np.sum(prior * (qpos[:, 7:] - retargeter.neutral_joints) ** 2, axis=1)
     smooth = np.zeros(len(qpos))
     q_prev = qpos[:-1]
     rotation_step = (base[1:] * base[:-1].inv()).as_rotvec()  # world-frame rotation step

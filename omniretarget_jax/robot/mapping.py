@@ -7,6 +7,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from .collision import default_pose_data
+
 
 @dataclass(frozen=True)
 class KeypointMapping:
@@ -52,3 +54,24 @@ def build_mapping(
         body_names.append(body)
         offsets.append(np.asarray(offsets_config.get(body, (0.0, 0.0, 0.0)), dtype=float))
     return KeypointMapping(tuple(targets), tuple(body_names), np.stack(offsets))
+
+
+def untracked_joints(model: mujoco.MjModel, mapping: KeypointMapping, tolerance: float = 1e-9) -> tuple[str, ...]:
+    """Names of the non-free joints that move no mapped point at the default pose: the column
+    of joint j in every point's position Jacobian dp_k/dq_j is below tolerance (m/rad), e.g. a
+    wrist joint whose axis runs through the wrist point. The interaction-mesh objective does
+    not see them, so only a prior holds them (SolverConfig.untracked_joint_prior_weight)."""
+    data = default_pose_data(model)
+    mujoco.mj_comPos(model, data)
+    moved = np.zeros(model.nv)
+    jacobian = np.zeros((3, model.nv))
+    for body, offset in zip(mapping.body_names, mapping.offsets):
+        b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body)
+        point = data.xpos[b] + data.xmat[b].reshape(3, 3) @ offset
+        mujoco.mj_jac(model, data, jacobian, None, point, b)
+        moved = np.maximum(moved, np.linalg.norm(jacobian, axis=0))
+    names = []
+    for j in range(model.njnt):
+        if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_FREE and moved[model.jnt_dofadr[j]] < tolerance:
+            names.append(model.joint(j).name)
+    return tuple(names)

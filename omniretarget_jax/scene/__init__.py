@@ -21,6 +21,7 @@ from omniretarget_jax.scene.terrain import (
     scale_terrain,
     terrain_distance,
     terrain_grid,
+    terrain_support,
     write_terrain,
 )
 
@@ -44,5 +45,6 @@ __all__ = [
     "terrain_grid",
     "terrain_samples",
     "terrain_samples_per_frame",
+    "terrain_support",
     "write_terrain",
 ]

@@ -111,6 +111,54 @@ def terrain_distance(mesh: trimesh.Trimesh | None, points: np.ndarray, ground_pl
     return np.minimum(distance, points[:, 2]) if ground_plane else distance
 
 
+SUPPORT_REACH = 0.1  # metres a surface may lie above a point and still be its support
+
+
+def terrain_support(
+    mesh: trimesh.Trimesh | None,
+    points: np.ndarray,
+    ground_plane: bool,
+    reach: float = SUPPORT_REACH,
+    chunk: int = 4096,
+) -> np.ndarray:
+    """z (N,) of the terrain surface straight below points (..., 3): the highest upward-facing
+    triangle over each point's xy whose height there is at most the point's z + reach (a sole
+    a little inside a box top stands on it; a box top far above, e.g. a wall's, is not its
+    support), and the floor z = 0 when ground_plane (or mesh None); NaN where there is none.
+
+    A vertical query, unlike the signed distance: a point beside or inside a wall gets the
+    floor below it, not the wall's face. O(points x faces) in chunks of points.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    floor = 0.0 if ground_plane or mesh is None else -np.inf
+    support = np.full(len(points), floor)
+    if mesh is not None:
+        up = np.asarray(mesh.face_normals)[:, 2] > 1e-3  # walls (vertical faces) hold nothing up
+        triangles = np.asarray(mesh.triangles, dtype=np.float64)[up]  # (F, 3, 3)
+        for start in range(0, len(points), chunk):
+            part = points[start : start + chunk]
+            lower, upper = part[:, :2].min(axis=0), part[:, :2].max(axis=0)
+            near = (triangles[..., :2].max(axis=1) >= lower).all(axis=1) & (triangles[..., :2].min(axis=1) <= upper).all(axis=1)
+            tops = _heights_over(triangles[near], part[:, :2])  # (n, F'), -inf off a triangle
+            tops = np.where(tops <= part[:, 2:3] + reach, tops, -np.inf)
+            support[start : start + chunk] = np.maximum(support[start : start + chunk], tops.max(axis=1, initial=-np.inf))
+    return np.where(np.isfinite(support), support, np.nan)
+
+
+def _heights_over(triangles: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(N, F) z of each triangle (F, 3, 3) at each xy (N, 2) (barycentric test in the xy
+    plane), -inf where xy is outside it."""
+    a, b, c = triangles[:, 0], triangles[:, 1], triangles[:, 2]
+    v0, v1 = (b - a)[:, :2], (c - a)[:, :2]
+    v2 = xy[:, None, :] - a[None, :, :2]  # (N, F, 2)
+    det = v0[:, 0] * v1[:, 1] - v0[:, 1] * v1[:, 0]
+    u = (v2[..., 0] * v1[:, 1] - v2[..., 1] * v1[:, 0]) / det
+    v = (v0[:, 0] * v2[..., 1] - v0[:, 1] * v2[..., 0]) / det
+    inside = (u >= -1e-9) & (v >= -1e-9) & (u + v <= 1 + 1e-9)
+    z = a[:, 2] + u * (b - a)[:, 2] + v * (c - a)[:, 2]
+    return np.where(inside, z, -np.inf)
+
+
 def terrain_grid(
     mesh: trimesh.Trimesh,
     ground_plane: bool,

@@ -3,7 +3,9 @@ contact and collision constraints through an augmented Lagrangian (solve/constra
 
 Objective of configuration q at one frame (mesh.py gives C, S):
 
-    E(q) = |C (P(q) - S)|^2 + w_s |q - q_prev|^2 + w_o |log(R(q) R_t^T)|^2 + sum_j w_j theta_j^2
+    E(q) = |C (P(q) - S)|^2 + w_s |q - q_prev|^2 + w_o |log(R(q) R_t^T)|^2 + sum_j w_j (theta_j - c_j)^2
+
+(c: the default pose's joint angles, SolverParams.joint_prior_center)
 
 and the merit function E(q) + psi(g(q), mu). Each iteration linearises the tracked points,
 P(q + dq) ~ P(q) + J dq, and the constraints, g(q + dq) ~ g + G dq, solves (A + lambda I) dq = -b
@@ -97,7 +99,7 @@ def frame_energy(points, q, q_prev, targets, laplacian_sqrt, base_quat_target, p
     laplacian = jnp.sum(jnp.square(laplacian_sqrt @ (points - targets)))
     smooth = jnp.sum(jnp.square(difference(q, q_prev)))
     orientation = jnp.sum(jnp.square(quat_log(quat_multiply(q[3:7], quat_conjugate(base_quat_target)))))
-    prior = jnp.sum(params.joint_prior * jnp.square(q[7:]))
+    prior = jnp.sum(params.joint_prior * jnp.square(q[7:] - params.joint_prior_center))
     return laplacian + smoothness * smooth + params.orientation * orientation + prior
 
 
@@ -193,7 +195,7 @@ def solve_frame(
         diag = smoothness * jnp.ones(nv)
         diag = diag.at[3:6].add(params.orientation).at[6:].add(params.joint_prior)
         b = jl.T @ rl + smoothness * diff
-        return (jl, diag), b.at[3:6].add(params.orientation * orient).at[6:].add(params.joint_prior * q[7:])
+        return (jl, diag), b.at[3:6].add(params.orientation * orient).at[6:].add(params.joint_prior * (q[7:] - params.joint_prior_center))
 
     def gradient(q, b, cons, pull, active):
         """b_c (nv,) of the model with the constraints (M,) active, zero on the held joints (a

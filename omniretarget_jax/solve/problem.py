@@ -73,7 +73,8 @@ class SolverParams:
 
     smoothness:  w_s in w_s |q - q_prev|^2 (tangent space; 0 on the first frame).
     orientation: w_o in w_o |log(R_base R_target^T)|^2.
-    joint_prior: (DOF,) w_j in sum_j w_j theta_j^2 (the waist priors).
+    joint_prior: (DOF,) w_j in sum_j w_j (theta_j - c_j)^2 (the waist priors and the untracked
+    joints' prior); joint_prior_center: (DOF,) c_j, the default pose's joint angles.
     max_step:    bound on |dq| per iteration.
     damping:     smallest Levenberg-Marquardt damping lambda.
     iterations, first_frame_iterations: Gauss-Newton iterations per frame.
@@ -88,6 +89,7 @@ class SolverParams:
     smoothness: jax.Array
     orientation: jax.Array
     joint_prior: jax.Array
+    joint_prior_center: jax.Array
     max_step: jax.Array
     damping: jax.Array
     iterations: jax.Array
@@ -126,7 +128,11 @@ class SolverConfig:
     """Solver settings; defaults are the reference's (shared/METHOD.md section 1).
 
     laplacian_weight is w_i for every interaction-mesh vertex; joint_prior_weights maps joint
-    names to prior weights toward 0 (names absent from the robot are ignored).
+    names to prior weights toward the default pose (0 where qpos0 is 0 and within the limits;
+    names absent from the robot are ignored); untracked_joint_prior_weight is the prior weight
+    of every joint that moves no mapped point at the default pose (robot.mapping.
+    untracked_joints: nothing else holds them, so without it they drift to their limits), the
+    larger of the two where a joint has both.
     penetration_resolver: "hard_constraint" (the default: non-penetration, foot sticking and
     self-collision constraints in the solve, through an augmented Lagrangian), "none" (the
     interaction-mesh objective and joint limits only; about 3x faster) or "xyz_nudge" (the
@@ -153,6 +159,7 @@ class SolverConfig:
     joint_prior_weights: dict = field(
         default_factory=lambda: {"waist_yaw_joint": 0.2, "waist_roll_joint": 0.2}
     )
+    untracked_joint_prior_weight: float = 0.1
     iterations: int = 6
     first_frame_iterations: int = 50
     max_step: float = 0.2
@@ -178,22 +185,37 @@ class SolverConfig:
     object_grid_nodes: int = 48
 
 
-def solver_params(config: SolverConfig, joint_names: tuple[str, ...]) -> SolverParams:
-    """SolverParams (float32, int32) for a robot with these joints from a SolverConfig."""
+def solver_params(
+    config: SolverConfig,
+    joint_names: tuple[str, ...],
+    untracked_joints: tuple[str, ...] = (),
+    neutral_joints: np.ndarray | None = None,
+) -> SolverParams:
+    """SolverParams (float32, int32) for a robot with these joints from a SolverConfig;
+    untracked_joints get config.untracked_joint_prior_weight; neutral_joints: (DOF,) the prior's
+    centre (default 0)."""
     if config.penetration_resolver not in PENETRATION_RESOLVERS:
         raise ValueError(
             f"penetration_resolver must be one of {', '.join(PENETRATION_RESOLVERS)}, "
             f"got {config.penetration_resolver!r}"
         )
+    weight = float(config.untracked_joint_prior_weight)
+    if not np.isfinite(weight) or weight < 0.0:
+        raise ValueError(f"untracked_joint_prior_weight must be finite and >= 0, got {weight}")
     hard = config.penetration_resolver == "hard_constraint"
     prior = np.zeros(len(joint_names), np.float32)
-    for name, weight in config.joint_prior_weights.items():
+    for name, w in config.joint_prior_weights.items():
         if name in joint_names:
-            prior[joint_names.index(name)] = float(weight)
+            prior[joint_names.index(name)] = float(w)
+    for name in untracked_joints:
+        k = joint_names.index(name)
+        prior[k] = max(prior[k], weight)
+    center = np.zeros(len(joint_names)) if neutral_joints is None else np.asarray(neutral_joints)
     return SolverParams(
         smoothness=np.float32(config.smoothness_weight),
         orientation=np.float32(config.orientation_weight),
         joint_prior=prior,
+        joint_prior_center=center.astype(np.float32),
         max_step=np.float32(config.max_step),
         damping=np.float32(config.damping),
         iterations=np.int32(config.iterations),
