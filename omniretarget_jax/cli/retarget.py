@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -12,6 +13,8 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import tyro
+
+from .sources import choose_source, config_entry, target_names_for
 
 OutputFormat = Literal["seed", "beyondmimic", "csv"]  # export.FORMATS
 
@@ -121,24 +124,6 @@ def warn_deprecated(flag: str, replacement: str) -> None:
     print(f"omniretarget-jax retarget: warning: {message}", file=sys.stderr)
 
 
-def profile_source_types(profile_path: Path | None) -> dict:
-    """{entry name: adapter type} of a nested profile's source entries ({} for flat profiles or
-    unreadable files, which load_robot_config then reports)."""
-    from ..robot.profile import default_profile_path
-
-    try:
-        raw = json.loads(Path(profile_path or default_profile_path()).read_text())
-    except (OSError, ValueError):
-        return {}
-    entries = raw.get("source") if isinstance(raw, dict) and isinstance(raw.get("robot"), dict) else None
-    if isinstance(entries, dict):
-        entries = [entries]
-    if not isinstance(entries, list):
-        return {}
-    named = [e for e in entries if isinstance(e, dict) and (e.get("name") or e.get("type"))]
-    return {e.get("name") or e.get("type"): e.get("type") for e in named}
-
-
 def resolve_source(args: RetargetArgs):
     """(SourceConfig or None for the demo clip, robot-profile source entry name or None).
 
@@ -146,13 +131,7 @@ def resolve_source(args: RetargetArgs):
     into the same SourceConfig. The profile entry is the config's `source`, else the entry whose
     type is the config's type, else None (the profile's active source).
     """
-    from ..data_sources import registered_sources
     from ..data_sources.config import SourceConfig, load_source_config
-
-    entries = profile_source_types(args.robot_config)
-
-    def entry_of_type(source_type: str) -> str | None:
-        return next((name for name, kind in entries.items() if kind == source_type), None)
 
     used = [field for field in LEGACY_FLAGS if getattr(args, field) is not None]
     if args.source_config is not None:
@@ -160,7 +139,7 @@ def resolve_source(args: RetargetArgs):
             flags = ", ".join(LEGACY_FLAGS[f][0] for f in used)
             raise ValueError(f"--source-config cannot be combined with the deprecated {flags}")
         config = load_source_config(args.source_config)
-        return config, config.source or entry_of_type(config.type)
+        return config, config_entry(args.robot_config, config)
     for field in used:
         warn_deprecated(*LEGACY_FLAGS[field])
 
@@ -187,40 +166,9 @@ def resolve_source(args: RetargetArgs):
             raise ValueError("--model-dir and --source-options need a motion file (--source-config)")
         return None, args.source
 
-    if args.source is None:
-        source_type = "bvh" if motion.suffix.lower() == ".bvh" else "smplx"
-        profile_source = entry_of_type(source_type)
-    elif args.source in entries:
-        profile_source, source_type = args.source, entries[args.source] or args.source
-    elif args.source in registered_sources():
-        source_type, profile_source = args.source, entry_of_type(args.source)
-    else:
-        raise ValueError(
-            f"--source {args.source!r} is neither a source entry of the robot profile"
-            f" ({sorted(entries)}) nor a registered source type ({registered_sources()})"
-        )
-    if source_type not in registered_sources():
-        raise ValueError(f"source type {source_type!r} is not registered; known: {registered_sources()}")
+    suffix_type = "bvh" if motion.suffix.lower() == ".bvh" else "smplx"
+    source_type, profile_source = choose_source(args.robot_config, args.source, None if args.source else suffix_type)
     return SourceConfig(type=source_type, motion=motion, options=options, source=profile_source), profile_source
-
-
-def target_names_for(profile: dict, motion, profile_source: str | None) -> tuple[str, ...]:
-    """The names of the clip's targets for the retargeter: the clip's own, or the profile's
-    source_target_names when those have the clip's count and only they cover the mapping."""
-    names = tuple(motion.target_names)
-    mapping = profile["joint_mapping"]
-    listed = profile.get("source_target_names")
-    if listed and len(listed) == len(names) and not set(mapping) <= set(names):
-        names = tuple(listed)
-    missing = [target for target in mapping if target not in names]
-    if missing:
-        entry = f"source entry {profile_source!r}" if profile_source else "default source entry"
-        raise ValueError(
-            f"{motion.source}: the joint mapping of the robot profile's {entry} names targets the"
-            f" clip lacks: {missing}; choose a profile source entry that fits (the source config's"
-            f" 'source' key). The clip's targets: {list(names)}"
-        )
-    return names
 
 
 def with_contact_flags(profile: dict, resolver: str | None, capsules: bool) -> dict:
@@ -238,7 +186,8 @@ def retarget_main(argv: list[str]) -> int:
     """Parse the flags, retarget, write the .npz and print a summary."""
     args = tyro.cli(RetargetArgs, args=argv, prog="omniretarget-jax retarget")
     from .. import demo
-    from ..export import write_outputs, write_scaled_object
+    from ..export import output_stem, write_atomic_text, write_outputs, write_scaled_object
+    from ..preparation_record import PreparationRecord, record_path
     from ..retargeter import from_profile
     from ..robot.profile import load_robot_config
     from ..scene.terrain import write_terrain
@@ -251,13 +200,15 @@ def retarget_main(argv: list[str]) -> int:
             args.penetration_resolver,
             args.replace_cylinders_with_capsules,
         )
+        terrain = args.terrain or (config.terrain if config is not None else None)
         if config is None:
             motion, name = demo.demo_motion(), "demo"
         else:
+            framerate = args.framerate if args.framerate is not None else config.framerate
+            config = dataclasses.replace(config, framerate=framerate, terrain=terrain)
             motion, name = config.load(), config.motion.stem
         if args.scaled_objects is not None and motion.object_track is None:
             raise ValueError(f"--scaled-objects: the source {motion.source} has no object mesh and pose (an omomo source has)")
-        terrain = args.terrain or (config.terrain if config is not None else None)
         if args.output_scaled_terrain is not None and terrain is None:
             raise ValueError("--output-scaled-terrain needs a terrain mesh (--terrain or the source config's terrain)")
         retargeter = from_profile(
@@ -268,10 +219,18 @@ def retarget_main(argv: list[str]) -> int:
         output = args.output or Path(name)
         scaling = args.output_scaled_terrain is not None
         result = retargeter.retarget(motion, framerate=args.framerate, enable_terrain_scaling=scaling)
+        record = record_path(output_stem(output))
+        record.unlink(missing_ok=True)  # never beside outputs it does not describe
         paths = write_outputs(
             output, args.format, retargeter.model, result.qpos, result.framerate,
             beyondmimic_fps=args.beyondmimic_fps, csv_fps=args.csv_fps,
         )
+        if config is not None:
+            paths["preparation record"] = write_atomic_text(record, PreparationRecord.of(
+                result.prepared, config, terrain_scaling=scaling, robot_config=args.robot_config,
+                robot_model=args.robot_model, penetration_resolver=args.penetration_resolver,
+                replace_cylinders_with_capsules=args.replace_cylinders_with_capsules,
+            ).to_json())
         if args.scaled_objects is not None:
             paths.update(zip(("object mesh", "object poses"), write_scaled_object(
                 args.scaled_objects, result.prepared.motion.object_track, result.framerate, result.scale,

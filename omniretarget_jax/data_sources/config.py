@@ -8,6 +8,9 @@
     names_file: meta.json          # every other key is an option of the adapter
     units: m
 
+A batch's source config (load_source_config(path, batch=True)) has every key but ``motion``:
+the batch takes its clips from its input folder (SourceConfig.with_motion).
+
 Relative paths (motion, terrain, and the options model_directory, names_file or any option
 named *_file, *_dir, *_directory, *_path) resolve against the YAML file's folder. Options whose
 value is null are left out, so the adapter's default applies. ``framerate`` replaces the
@@ -36,19 +39,38 @@ PATH_SUFFIXES = ("_file", "_dir", "_directory", "_path")
 class SourceConfig:
     """One parsed source configuration.
 
-    type: registered adapter name. motion: the motion file (absolute when read from YAML).
+    type: registered adapter name. motion: the motion file (absolute when read from YAML; None
+    in a batch's config until with_motion).
     options: adapter options. source: the robot-profile source entry to take the joint mapping
     from, or None (the entry of this type, else the profile's default). framerate: clip frame
     rate override or None. terrain: terrain mesh path or None. path: the YAML file, if any.
     """
 
     type: str
-    motion: Path
+    motion: Path | None
     options: dict = field(default_factory=dict)
     source: str | None = None
     framerate: float | None = None
     terrain: Path | None = None
     path: Path | None = None
+
+    def with_motion(self, motion: str | Path) -> "SourceConfig":
+        """This configuration for another motion file (one clip of a batch)."""
+        return dataclasses.replace(self, motion=Path(motion))
+
+    def to_dict(self) -> dict:
+        """The YAML mapping of this configuration (source_config_from_dict reads it back):
+        absolute paths, options at the top level, unset keys left out."""
+        raw = {"type": self.type, "motion": None if self.motion is None else str(Path(self.motion).absolute())}
+        for key, value in self.options.items():
+            is_path = isinstance(value, str) and (key in PATH_OPTIONS or key.endswith(PATH_SUFFIXES))
+            raw[key] = str(Path(value).expanduser().absolute()) if is_path else value
+        for key, value in (("source", self.source), ("framerate", self.framerate)):
+            if value is not None:
+                raw[key] = value
+        if self.terrain is not None:
+            raw["terrain"] = str(Path(self.terrain).absolute())
+        return {key: value for key, value in raw.items() if value is not None}
 
     def data_source(self) -> DataSource:
         """The adapter for this configuration (create_data_source); errors name the YAML file."""
@@ -67,8 +89,9 @@ class SourceConfig:
         return motion
 
 
-def load_source_config(path: str | Path) -> SourceConfig:
-    """Read a YAML source configuration; ValueError naming the file and key for bad content."""
+def load_source_config(path: str | Path, batch: bool = False) -> SourceConfig:
+    """Read a YAML source configuration; ValueError naming the file and key for bad content.
+    batch: the configuration of a batch's clips, without a ``motion`` key."""
     path = Path(path).expanduser()
     if not path.is_file():
         raise FileNotFoundError(f"source config not found: {path}")
@@ -83,12 +106,16 @@ def load_source_config(path: str | Path) -> SourceConfig:
         raise ValueError(f"source config {path}: cannot read: {error}") from None
     if not isinstance(raw, dict):
         raise ValueError(f"source config {path}: the top level must be a mapping of keys to values")
-    return source_config_from_dict(raw, base_dir=path.parent.resolve(), path=path)
+    return source_config_from_dict(raw, base_dir=path.parent.resolve(), path=path, batch=batch)
 
 
-def source_config_from_dict(raw: dict, base_dir: Path | None = None, path: Path | None = None) -> SourceConfig:
-    """A SourceConfig from a mapping (the YAML content); relative paths resolve against base_dir."""
-    where = f"source config {path}" if path is not None else "source config"
+def source_config_from_dict(
+    raw: dict, base_dir: Path | None = None, path: Path | None = None, batch: bool = False, where: str | None = None
+) -> SourceConfig:
+    """A SourceConfig from a mapping (the YAML content); relative paths resolve against base_dir.
+    batch: without ``motion`` (an error when it is there). where: how errors name the mapping
+    (default: "source config PATH")."""
+    where = where or (f"source config {path}" if path is not None else "source config")
 
     def fail(key: str, why: str) -> ValueError:
         return ValueError(f"{where}: key {key!r} {why}")
@@ -101,9 +128,11 @@ def source_config_from_dict(raw: dict, base_dir: Path | None = None, path: Path 
             resolved = base_dir / resolved
         return resolved
 
-    for key in ("type", "motion"):
+    for key in ("type",) if batch else ("type", "motion"):
         if raw.get(key) is None:
             raise fail(key, "is required")
+    if batch and raw.get("motion") is not None:
+        raise fail("motion", "names one clip; a batch takes its clips from --input (leave the key out)")
     source_type = raw["type"]
     if not isinstance(source_type, str) or source_type not in registered_sources():
         raise fail("type", f"names no registered source type: {source_type!r}; known: {registered_sources()}")
@@ -127,7 +156,7 @@ def source_config_from_dict(raw: dict, base_dir: Path | None = None, path: Path 
         options[key] = value
     return SourceConfig(
         type=source_type,
-        motion=resolve(raw["motion"], "motion"),
+        motion=None if batch else resolve(raw["motion"], "motion"),
         options=options,
         source=source,
         framerate=framerate,
