@@ -57,9 +57,9 @@ def one_root(channels: str, values: str, child_offset: str = "0 10 0", frames: i
 
 def test_two_joint_chain_with_a_90_degree_z_rotation(tmp_path):
     motion = BvhSource(write(tmp_path, CHAIN), units="m", up_axis="z").load()
-    assert motion.target_names == ("Hips", "Hand")  # the End Site is not a joint
-    np.testing.assert_allclose(motion.positions[0], [[1, 2, 3], [11, 2, 3]], atol=1e-12)
-    np.testing.assert_allclose(motion.positions[1], [[1, 2, 3], [1, 12, 3]], atol=1e-12)
+    assert motion.target_names == ("Hips", "Hand", "Hand_End")  # the End Site is named after its parent
+    np.testing.assert_allclose(motion.positions[0], [[1, 2, 3], [11, 2, 3], [16, 2, 3]], atol=1e-12)
+    np.testing.assert_allclose(motion.positions[1], [[1, 2, 3], [1, 12, 3], [1, 17, 3]], atol=1e-12)
     assert motion.framerate == 2.0
     # The hand's world orientation is the root's: 90 deg about Z, wxyz.
     c = np.cos(np.pi / 4)
@@ -70,8 +70,8 @@ def test_two_joint_chain_with_a_90_degree_z_rotation(tmp_path):
 def test_centimetres_and_y_up_become_metres_and_z_up(tmp_path):
     motion = BvhSource(write(tmp_path, CHAIN)).load()  # defaults: cm, +Y up
     # (x, y, z)_yup -> (z, x, y)_zup, in metres.
-    np.testing.assert_allclose(motion.positions[0], [[0.03, 0.01, 0.02], [0.03, 0.11, 0.02]], atol=1e-12)
-    np.testing.assert_allclose(motion.positions[1], [[0.03, 0.01, 0.02], [0.03, 0.01, 0.12]], atol=1e-12)
+    np.testing.assert_allclose(motion.positions[0, :2], [[0.03, 0.01, 0.02], [0.03, 0.11, 0.02]], atol=1e-12)
+    np.testing.assert_allclose(motion.positions[1, :2], [[0.03, 0.01, 0.02], [0.03, 0.01, 0.12]], atol=1e-12)
     mm = BvhSource(write(tmp_path, CHAIN), units="mm", up_axis="z").load()
     np.testing.assert_allclose(mm.positions[1, 1], [0.001, 0.012, 0.003], atol=1e-12)
 
@@ -142,8 +142,10 @@ def test_axis_rotation_is_right_handed():
 def test_prefixes_are_stripped_and_kept_on_request(tmp_path):
     text = CHAIN.replace("ROOT Hips", "ROOT mixamorig:Hips").replace("JOINT Hand", "JOINT mixamorig:Hand")
     path = write(tmp_path, text)
-    assert BvhSource(path).load().target_names == ("Hips", "Hand")
-    assert BvhSource(path, strip_prefix=False).load().target_names == ("mixamorig:Hips", "mixamorig:Hand")
+    assert BvhSource(path).load().target_names == ("Hips", "Hand", "Hand_End")
+    assert BvhSource(path, strip_prefix=False).load().target_names == (
+        "mixamorig:Hips", "mixamorig:Hand", "mixamorig:Hand_End"
+    )
     clash = write(tmp_path, text.replace("mixamorig:Hand", "other:Hips"), "clash.bvh")
     with pytest.raises(ValueError, match="clash"):
         BvhSource(clash).load()
@@ -169,7 +171,7 @@ def test_mixamo_sample():
     motion = BvhSource(path).load()
     assert isinstance(motion, MotionData)
     assert motion.num_frames == 69 and motion.framerate == 30.0
-    assert motion.num_targets == 55  # the 55 ROOT/JOINT entries; End Sites are not joints
+    assert motion.num_targets == 70  # the 55 ROOT/JOINT entries and 15 End Sites
     names = motion.target_names
     mocap = {"Hips", "Spine", "Spine1", "Spine2", "Neck", "Head", "LeftUpLeg", "LeftLeg", "LeftFoot",
              "LeftToeBase", "LeftArm", "LeftForeArm", "LeftHand", "RightUpLeg", "RightHand"}  # fmt: skip
@@ -183,6 +185,35 @@ def test_mixamo_sample():
     left = motion.positions[0, names.index("LeftUpLeg")] - motion.positions[0, names.index("RightUpLeg")]
     toes = motion.positions[0, toe] - motion.positions[0, names.index("LeftFoot")]
     assert left[1] > 0.1 and toes[0] > 0.03
+
+
+def test_feet_ending_in_end_sites_give_toe_targets(tmp_path):
+    """A leg Hips -> LeftUpLeg -> LeftFoot -> End Site (no toe joint), cm, +Y up: the End Site
+    is the toe target LeftFoot_End, ahead of the foot, and follows the foot's rotation."""
+    text = (
+        "HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 6 Xposition Yposition Zposition"
+        " Zrotation Xrotation Yrotation\n JOINT LeftUpLeg\n {\n  OFFSET 10 0 0\n  CHANNELS 0\n"
+        "  JOINT LeftFoot\n  {\n   OFFSET 0 -80 0\n   CHANNELS 3 Zrotation Xrotation Yrotation\n"
+        "   End Site\n   {\n    OFFSET 0 -5 15\n   }\n  }\n }\n}\nMOTION\nFrames: 2\n"
+        "Frame Time: 0.02\n0 90 0 0 0 0 0 0 0\n0 90 0 0 0 0 0 -90 0\n"
+    )
+    motion = BvhSource(write(tmp_path, text)).load()
+    assert motion.target_names == ("Hips", "LeftUpLeg", "LeftFoot", "LeftFoot_End")
+    # Y-up (x, y, z) cm -> Z-up (z, x, y) m. Foot at (10, 10, 0) cm; toe 15 cm ahead (+Z_yup -> +X).
+    np.testing.assert_allclose(motion.positions[0, 2], [0.0, 0.10, 0.10], atol=1e-12)
+    np.testing.assert_allclose(motion.positions[0, 3], [0.15, 0.10, 0.05], atol=1e-12)
+    # Frame 1: the foot turned -90 deg about X_yup: Rx(-90) (0, -5, 15) = (0, 15, 5).
+    np.testing.assert_allclose(motion.positions[1, 3], [0.05, 0.10, 0.25], atol=1e-12)
+    assert list(motion.indices_of(["LeftFoot_End"])) == [3]
+
+
+def test_an_end_site_name_that_clashes_with_a_joint(tmp_path):
+    text = (
+        "HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n"
+        " JOINT Hips_End\n {\n  OFFSET 0 1 0\n  CHANNELS 0\n }\n End Site\n {\n  OFFSET 0 2 0\n }\n}\n"
+        "MOTION\nFrames: 2\nFrame Time: 0.1\n0 0 0\n0 0 0\n"
+    )
+    expect_error(tmp_path, text, "duplicate", "<parent>_End", "Hips_End")
 
 
 def test_mixamo_sample_retargets_with_the_g1_mocap_mapping():
@@ -295,8 +326,9 @@ def test_bad_options_name_the_file(tmp_path):
 
 def test_parse_bvh_gives_channels_in_file_order():
     clip = parse_bvh(CHAIN, "chain.bvh")
-    assert clip.skeleton.names == ("Hips", "Hand")
-    assert clip.skeleton.channels[1] == ("Zrotation", "Xrotation", "Yrotation")
-    assert list(clip.skeleton.parents) == [-1, 0]
-    assert list(clip.skeleton.first_channel) == [0, 6]
+    assert clip.skeleton.names == ("Hips", "Hand", "Hand_End")
+    assert clip.skeleton.channels[1:] == (("Zrotation", "Xrotation", "Yrotation"), ())
+    assert list(clip.skeleton.parents) == [-1, 0, 1]
+    assert list(clip.skeleton.first_channel) == [0, 6, 9]
+    np.testing.assert_array_equal(clip.skeleton.offsets[2], [5, 0, 0])
     assert clip.frames.shape == (2, 9) and clip.frame_time == 0.5

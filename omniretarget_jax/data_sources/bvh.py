@@ -10,9 +10,10 @@ Conventions of this reader:
   rotations: "Zrotation Xrotation Yrotation" gives R = Rz(z) @ Rx(x) @ Ry(y).
 - A joint's local transform is (R, OFFSET + p), p the values of its position channels (0 for
   axes without one); world transforms chain from the root: X_j = X_parent(j) @ (R_j, t_j).
-- End Sites are not joints: their offsets are skipped. Only ROOT and JOINT entries become
-  targets (the names as listed, or with a "prefix:" such as "mixamorig:" removed when
-  strip_prefix is on).
+- ROOT and JOINT entries become targets under their names as listed (or with a "prefix:" such
+  as "mixamorig:" removed when strip_prefix is on). An End Site becomes a target too, a point
+  at its OFFSET in its parent's frame with no channels, named "<parent>_End"
+  ("mixamorig:LeftToeBase" -> "LeftToeBase_End"): the toe tip of a foot that ends in one.
 - Units (default "cm") are converted to metres; a +Y-up file (the default) to the project's +Z-up
   frame by (x, y, z) -> (z, x, y) (see data_sources.joint_positions.y_up_to_z_up).
 - framerate = 1 / Frame Time, rounded to an integer when within 1e-4 of one (0.0333333 -> 30).
@@ -38,9 +39,9 @@ CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation"
 
 @dataclass(frozen=True)
 class BvhSkeleton:
-    """The joints of a BVH hierarchy, in file order (a parent before its children).
+    """The joints and End Sites of a BVH hierarchy, in file order (a parent before its children).
 
-    names: (J,) names as in the file. parents: (J,) parent index, -1 for a root.
+    names: (J,) names as in the file, "<parent>_End" for an End Site. parents: (J,) parent index, -1 for a root.
     offsets: (J, 3) OFFSET in the parent's frame, file units. channels: (J,) tuples of channel
     names in file order. first_channel: (J,) column of each joint's first channel in a frame.
     """
@@ -184,7 +185,7 @@ def _parse_hierarchy(tokens: _Tokens) -> BvhSkeleton:
                 tokens.next("JOINT")
                 joint("JOINT", index)
             elif token == "End":
-                end_site(name)
+                end_site(name, index)
             elif token == "}":
                 tokens.next("}")
                 opened.pop()
@@ -197,15 +198,14 @@ def _parse_hierarchy(tokens: _Tokens) -> BvhSkeleton:
             else:
                 raise tokens.error(f"{kind} {name}: unexpected {token!r} (expected JOINT, End Site or }})")
 
-    def end_site(parent_name: str) -> None:
+    def end_site(parent_name: str, parent: int) -> None:
         tokens.next("End")
         tokens.expect("Site", f"after End in {parent_name}")
         brace_line = tokens.line
         tokens.expect("{", f"after End Site of {parent_name}")
         opened.append((f"End Site of {parent_name}", brace_line))
         tokens.expect("OFFSET", f"in the End Site of {parent_name}")
-        for _ in range(3):
-            tokens.number(f"in the End Site OFFSET of {parent_name}")
+        offset = [tokens.number(f"in the End Site OFFSET of {parent_name}") for _ in range(3)]
         if tokens.peek() is None:
             raise tokens.error(
                 f"unbalanced braces: End Site of {parent_name} opened at line {brace_line}"
@@ -213,6 +213,10 @@ def _parse_hierarchy(tokens: _Tokens) -> BvhSkeleton:
             )
         tokens.expect("}", f"to close the End Site of {parent_name}")
         opened.pop()
+        names.append(f"{parent_name}_End")
+        parents.append(parent)
+        offsets.append(offset)
+        channels.append(())
 
     while tokens.peek() is not None:
         token = tokens.next("ROOT")
@@ -228,7 +232,10 @@ def _parse_hierarchy(tokens: _Tokens) -> BvhSkeleton:
         raise tokens.error("the hierarchy has no ROOT")
     duplicates = sorted({n for n in names if names.count(n) > 1})
     if duplicates:
-        raise ValueError(f"{tokens.path}: duplicate joint names in the hierarchy: {duplicates}")
+        raise ValueError(
+            f"{tokens.path}: duplicate joint names in the hierarchy (End Sites are named"
+            f" <parent>_End): {duplicates}"
+        )
     counts = np.array([len(c) for c in channels], dtype=np.int64)
     return BvhSkeleton(
         names=tuple(names),
