@@ -43,6 +43,23 @@ def write_bvh(folder: Path) -> tuple[Path, dict]:
     return path, {}
 
 
+def write_asf(folder: Path) -> tuple[Path, dict]:
+    """ASF/AMC: a root and one bone with a dof, CMU naming (07.asf beside 07_01.amc), 3 frames."""
+    (folder / "07.asf").write_text(
+        ":units\n  length 0.45\n  angle deg\n:root\n  order TX TY TZ RX RY RZ\n  axis XYZ\n"
+        "  position 0 0 0\n  orientation 0 0 0\n:bonedata\n  begin\n    id 1\n    name lowerback\n"
+        "    direction 0 1 0\n    length 10\n    axis 0 0 0 XYZ\n    dof rx ry rz\n  end\n"
+        ":hierarchy\n  begin\n    root lowerback\n  end\n"
+    )
+    path = folder / "07_01.amc"
+    path.write_text(
+        ":FULLY-SPECIFIED\n:DEGREES\n" + "".join(
+            f"{i}\nroot 0 {36 + i} 0 0 0 0\nlowerback {5 * i} 0 0\n" for i in (1, 2, 3)
+        )
+    )
+    return path, {}
+
+
 def write_omomo_sample(folder: Path) -> tuple[Path, dict]:
     """OMOMO: a joblib dump of one sequence dict, its box mesh and a synthetic SMPL-X model."""
     path, models = write_omomo(folder, num_frames=4)
@@ -54,6 +71,7 @@ WRITERS = {
     "smplx": write_smplx,
     "joint_positions": write_joint_positions,
     "bvh": write_bvh,
+    "asf": write_asf,
 }
 
 
@@ -80,7 +98,7 @@ def test_registered_adapter_loads_its_sample(name, tmp_path):
 
 
 def test_the_shipped_adapters_are_registered():
-    assert {"smplx", "joint_positions", "bvh", "omomo"} <= set(registered_sources())
+    assert {"smplx", "joint_positions", "bvh", "omomo", "asf"} <= set(registered_sources())
 
 
 def test_unknown_type_lists_the_known_ones():

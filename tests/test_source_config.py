@@ -109,7 +109,7 @@ def test_other_bad_content(tmp_path):
 
 def test_templates_parse_and_name_real_options():
     templates = sorted(CONFIGS.glob("*_template.yaml"))
-    assert {t.name for t in templates} >= {"smplx_template.yaml", "joint_positions_template.yaml", "bvh_template.yaml", "omomo_template.yaml"}
+    assert {t.name for t in templates} >= {"smplx_template.yaml", "joint_positions_template.yaml", "bvh_template.yaml", "omomo_template.yaml", "asf_template.yaml"}
     for template in templates:
         config = load_source_config(template)
         assert config.type in registered_sources()
@@ -119,7 +119,9 @@ def test_templates_parse_and_name_real_options():
     assert Path(smplx.options["model_directory"]).is_absolute()
     bvh = load_source_config(CONFIGS / "bvh_template.yaml")
     assert bvh.options == {"units": "cm", "up_axis": "y", "strip_prefix": True}
-    for config in (smplx, bvh, load_source_config(CONFIGS / "joint_positions_template.yaml")):
+    asf = load_source_config(CONFIGS / "asf_template.yaml")
+    assert asf.options == {"units": "in", "up_axis": "y"} and asf.framerate == 120.0
+    for config in (smplx, bvh, asf, load_source_config(CONFIGS / "joint_positions_template.yaml")):
         assert load_robot_config(source=config.source)["joint_mapping"]
 
 
