@@ -246,3 +246,72 @@ def test_no_flags_means_the_demo_clip_without_warnings():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert resolve_source(RetargetArgs()) == (None, None)
+
+
+# -- joint_mapping, height_estimation, base_orientation in the source config -----------------
+
+G1_BODIES = ("pelvis", "left_wrist_yaw_link", "torso_link", "left_knee_link")
+
+
+def test_joint_mapping_replaces_entries_by_target_and_by_body(tmp_path):
+    path = write_yaml(tmp_path / "j.yaml", "type: bvh\nmotion: a.bvh\njoint_mapping:\n  hip_centre: pelvis\n"
+                      "  L_Wrist: null\n  Spine1: left_knee_link\nheight_estimation: {head: top}\n")  # fmt: skip
+    config = load_source_config(path)
+    assert config.joint_mapping == {"hip_centre": "pelvis", "L_Wrist": None, "Spine1": "left_knee_link"}
+    assert config.options == {}  # the source-entry keys are not adapter options
+    profile = load_robot_config()
+    names = [*profile["source_target_names"], "hip_centre", "top"]
+    changed = config.apply_to_profile(profile, names, G1_BODIES)
+    mapping = changed["joint_mapping"]
+    assert mapping["hip_centre"] == "pelvis" and "Pelvis" not in mapping  # same body: replaced
+    assert "L_Wrist" not in mapping and mapping["Spine1"] == "left_knee_link"
+    assert "L_Knee" not in mapping  # its body left_knee_link is now Spine1's
+    assert len(mapping) == len(profile["joint_mapping"]) - 2
+    assert changed["height_estimation"] == {**profile["height_estimation"], "head": "top"}
+    assert profile["joint_mapping"]["Pelvis"] == "pelvis"  # the input profile is unchanged
+
+
+def test_joint_mapping_errors_name_the_file_key_and_names(tmp_path):
+    profile = load_robot_config()
+    names = profile["source_target_names"]
+
+    def error(body: str) -> str:
+        path = write_yaml(tmp_path / "e.yaml", f"type: bvh\nmotion: a.bvh\n{body}\n")
+        with pytest.raises(ValueError) as info:
+            load_source_config(path).apply_to_profile(profile, names, G1_BODIES)
+        assert f"source config {path}" in str(info.value)
+        return str(info.value)
+
+    assert "source targets the clip lacks: ['Hipz']" in error("joint_mapping: {Hipz: pelvis}")
+    assert "robot bodies the robot model lacks: ['pelvic']" in error("joint_mapping: {L_Hip: pelvic}")
+    assert "removes ['Neck']" in error("joint_mapping: {Neck: null}")  # G1 maps no Neck
+    assert "'base_orientation' names source targets the clip lacks: ['hips']" in error("base_orientation: {pelvis: hips}")
+    assert "'height_estimation' names source targets the clip lacks: ['toe']" in error("height_estimation: {feet: [toe, R_Foot]}")
+    assert "key 'joint_mapping' must be a non-empty mapping" in error("joint_mapping: [Pelvis, pelvis]")
+    assert "unknown keys ['heed']" in error("height_estimation: {heed: Head}")
+    assert "head_top_offset must be a number" in error("height_estimation: {head_top_offset: high}")
+    assert "values must be source target names" in error("base_orientation: {spine: 3}")
+
+
+def test_cli_retargets_a_renamed_skeleton_with_the_source_config_mapping(tmp_path, short_clip, capsys):
+    """The demo clip with every joint renamed ("j_" + name) retargets through the profile's smplx
+    entry once the YAML maps the new names: the same motion as under the original names."""
+    with np.load(short_clip) as data:
+        positions, names = data["positions"], [str(n) for n in data["joint_names"]]
+    renamed = tmp_path / "renamed.npz"
+    np.savez(renamed, positions=positions, joint_names=np.array(["j_" + n for n in names]), fps=30.0)
+    profile = load_robot_config(source="smplx")
+    mapping = "".join(f"  j_{t}: {b}\n" for t, b in profile["joint_mapping"].items())
+    height, base = profile["height_estimation"], profile["base_orientation"]
+    text = (
+        f"type: joint_positions\nmotion: {renamed}\nsource: smplx\njoint_mapping:\n{mapping}"
+        f"height_estimation: {{head: j_{height['head']}, feet: [j_{height['feet'][0]}, j_{height['feet'][1]}]}}\n"
+        "base_orientation: {" + ", ".join(f"{k}: j_{v}" for k, v in base.items()) + "}\n"
+    )
+    renamed_config = write_yaml(tmp_path / "renamed.yaml", text)
+    original_config = write_yaml(tmp_path / "original.yaml", f"type: joint_positions\nmotion: {short_clip}\nsource: smplx\n")
+    for config, output in ((renamed_config, "renamed.npz"), (original_config, "original.npz")):
+        assert main(["retarget", "--source-config", str(config), "--output", str(tmp_path / output)]) == 0, capsys.readouterr().err
+    renamed_qpos = np.load(tmp_path / "renamed_retargeted.npz")["joint_pos"]
+    original_qpos = np.load(tmp_path / "original_retargeted.npz")["joint_pos"]
+    np.testing.assert_allclose(renamed_qpos, original_qpos, atol=1e-6)

@@ -135,7 +135,7 @@ def eval_main(argv: list[str]) -> int:
     from ..metrics.plots import write_plots
     from ..retargeter import from_profile
     from ..robot.profile import load_robot_config
-    from .retarget import with_contact_flags
+    from .retarget import with_contact_flags, with_source_entry
     from .sources import config_entry, target_names_for
 
     def fail(message: str, code: int) -> int:
@@ -159,6 +159,7 @@ def eval_main(argv: list[str]) -> int:
         if plan is not None:
             profile = with_contact_flags(profile, plan.penetration_resolver, plan.replace_cylinders_with_capsules)
             motion = plan.source.load()
+            profile = with_source_entry(profile, plan.source, motion)
             terrain = None if plan.source.terrain is None else str(plan.source.terrain)
             overrides = {"source_target_names": target_names_for(profile, motion, entry), "terrain_mesh_path": terrain}
         retargeter = from_profile(profile, **overrides)

@@ -171,6 +171,18 @@ def resolve_source(args: RetargetArgs):
     return SourceConfig(type=source_type, motion=motion, options=options, source=profile_source), profile_source
 
 
+def with_source_entry(profile: dict, config, motion) -> dict:
+    """The profile with the source config's joint_mapping, height_estimation and base_orientation
+    applied (SourceConfig.apply_to_profile); the profile itself when it has none of them."""
+    from ..data_sources.config import SOURCE_ENTRY_KEYS
+    from ..robot.model import body_names, load_robot_model
+
+    if config is None or all(getattr(config, key) is None for key in SOURCE_ENTRY_KEYS):
+        return profile
+    bodies = body_names(load_robot_model(profile["urdf_path"])) if config.joint_mapping is not None else []
+    return config.apply_to_profile(profile, motion.target_names, bodies)
+
+
 def with_contact_flags(profile: dict, resolver: str | None, capsules: bool) -> dict:
     """The profile with --penetration-resolver and --replace-cylinders-with-capsules applied to
     its retargeting settings (the flags win over the profile)."""
@@ -207,6 +219,7 @@ def retarget_main(argv: list[str]) -> int:
             framerate = args.framerate if args.framerate is not None else config.framerate
             config = dataclasses.replace(config, framerate=framerate, terrain=terrain)
             motion, name = config.load(), config.motion.stem
+            profile = with_source_entry(profile, config, motion)
         if args.scaled_objects is not None and motion.object_track is None:
             raise ValueError(f"--scaled-objects: the source {motion.source} has no object mesh and pose (an omomo source has)")
         if args.output_scaled_terrain is not None and terrain is None:

@@ -5,11 +5,22 @@
     source: mocap                  # robot-profile source entry for the joint mapping (optional)
     framerate: 120                 # the clip's frame rate, overriding the file's (optional)
     terrain: boxes.obj             # terrain mesh (optional; flat ground when absent)
+    joint_mapping:                 # source target -> robot body, over the profile entry's (optional)
+      pelvis_joint: pelvis
+      LeftHand: null               #   null removes the profile's entry for that target
+    height_estimation: {head: head_joint, feet: [l_toe, r_toe]}   # over the entry's (optional)
+    base_orientation: {pelvis: pelvis_joint}                      # over the entry's (optional)
     names_file: meta.json          # every other key is an option of the adapter
     units: m
 
 A batch's source config (load_source_config(path, batch=True)) has every key but ``motion``:
 the batch takes its clips from its input folder (SourceConfig.with_motion).
+
+joint_mapping, height_estimation and base_orientation adapt the robot profile's source entry to
+the clip's skeleton, so a file with other joint names needs no copied profile
+(SourceConfig.apply_to_profile): a joint_mapping entry replaces the profile's entries of the same
+source target and of the same robot body; height_estimation and base_orientation keys replace
+the profile's same keys.
 
 Relative paths (motion, terrain, and the options model_directory, names_file or any option
 named *_file, *_dir, *_directory, *_path) resolve against the YAML file's folder. Options whose
@@ -30,7 +41,10 @@ from ..motion import MotionData
 from .base import DataSource
 from .registry import create_data_source, registered_sources
 
-RESERVED_KEYS = ("type", "motion", "source", "framerate", "terrain")
+SOURCE_ENTRY_KEYS = ("joint_mapping", "height_estimation", "base_orientation")
+RESERVED_KEYS = ("type", "motion", "source", "framerate", "terrain", *SOURCE_ENTRY_KEYS)
+HEIGHT_KEYS = ("head", "feet", "head_top_offset")
+BASE_KEYS = ("pelvis", "left_hip", "right_hip", "spine")
 PATH_OPTIONS = ("model_directory", "names_file")
 PATH_SUFFIXES = ("_file", "_dir", "_directory", "_path")
 
@@ -44,6 +58,8 @@ class SourceConfig:
     options: adapter options. source: the robot-profile source entry to take the joint mapping
     from, or None (the entry of this type, else the profile's default). framerate: clip frame
     rate override or None. terrain: terrain mesh path or None. path: the YAML file, if any.
+    joint_mapping ({source target: robot body or None}), height_estimation, base_orientation:
+    changes to the profile's source entry (apply_to_profile), or None.
     """
 
     type: str
@@ -53,6 +69,52 @@ class SourceConfig:
     framerate: float | None = None
     terrain: Path | None = None
     path: Path | None = None
+    joint_mapping: dict | None = None
+    height_estimation: dict | None = None
+    base_orientation: dict | None = None
+
+    def apply_to_profile(self, profile: dict, target_names, body_names) -> dict:
+        """The normalised robot profile (load_robot_config) with this config's joint_mapping,
+        height_estimation and base_orientation applied. target_names: the clip's targets;
+        body_names: the robot model's bodies. ValueError naming the YAML file and key for a
+        source target the clip lacks, a robot body the model lacks, or a null entry that
+        removes nothing."""
+        where = f"source config {self.path}" if self.path is not None else "source config"
+        known, bodies = set(target_names), set(body_names)
+
+        def check(key: str, names) -> None:
+            missing = [n for n in names if n not in known]
+            if missing:
+                raise ValueError(
+                    f"{where}: key {key!r} names source targets the clip lacks: {missing};"
+                    f" the clip's targets: {list(target_names)}"
+                )
+
+        profile = dict(profile)
+        if self.joint_mapping is not None:
+            given = {t: b for t, b in self.joint_mapping.items() if b is not None}
+            check("joint_mapping", given)
+            unknown = [b for b in given.values() if b not in bodies]
+            if unknown:
+                raise ValueError(f"{where}: key 'joint_mapping' names robot bodies the robot model lacks: {unknown}")
+            old = profile["joint_mapping"]
+            removed = [t for t, b in self.joint_mapping.items() if b is None and t not in old]
+            if removed:
+                raise ValueError(
+                    f"{where}: key 'joint_mapping' removes {removed}, which the profile's mapping"
+                    f" does not have; it maps {sorted(old)}"
+                )
+            kept = {t: b for t, b in old.items() if t not in self.joint_mapping and b not in given.values()}
+            profile["joint_mapping"] = {**kept, **given}
+            if not profile["joint_mapping"]:
+                raise ValueError(f"{where}: key 'joint_mapping' removes every entry of the profile's mapping")
+        for key in ("height_estimation", "base_orientation"):
+            changes = getattr(self, key)
+            if changes is not None:
+                names = [v for k, v in changes.items() if k in ("head", *BASE_KEYS)]
+                check(key, names + list(changes.get("feet", [])))
+                profile[key] = {**(profile.get(key) or {}), **changes}
+        return profile
 
     def with_motion(self, motion: str | Path) -> "SourceConfig":
         """This configuration for another motion file (one clip of a batch)."""
@@ -65,7 +127,9 @@ class SourceConfig:
         for key, value in self.options.items():
             is_path = isinstance(value, str) and (key in PATH_OPTIONS or key.endswith(PATH_SUFFIXES))
             raw[key] = str(Path(value).expanduser().absolute()) if is_path else value
-        for key, value in (("source", self.source), ("framerate", self.framerate)):
+        for key, value in (("source", self.source), ("framerate", self.framerate)) + tuple(
+            (key, getattr(self, key)) for key in SOURCE_ENTRY_KEYS
+        ):
             if value is not None:
                 raw[key] = value
         if self.terrain is not None:
@@ -145,6 +209,29 @@ def source_config_from_dict(
             raise fail("framerate", f"must be a number > 0, got {framerate!r}")
         framerate = float(framerate)
     terrain = raw.get("terrain")
+    joint_mapping = raw.get("joint_mapping")
+    if joint_mapping is not None and not (
+        isinstance(joint_mapping, dict) and joint_mapping
+        and all(isinstance(t, str) and (b is None or isinstance(b, str)) for t, b in joint_mapping.items())
+    ):
+        raise fail("joint_mapping", f"must be a non-empty mapping of source target -> robot body (or null), got {joint_mapping!r}")
+    height = raw.get("height_estimation")
+    if height is not None:
+        _check_keys(height, HEIGHT_KEYS, "height_estimation", fail)
+        if "head" in height and not isinstance(height["head"], str):
+            raise fail("height_estimation", f"head must be a source target name, got {height['head']!r}")
+        feet = height.get("feet", [""])
+        if not isinstance(feet, list) or not feet or not all(isinstance(f, str) for f in feet):
+            raise fail("height_estimation", f"feet must be a list of source target names, got {feet!r}")
+        offset = height.get("head_top_offset", 0.0)
+        if isinstance(offset, bool) or not isinstance(offset, (int, float)):
+            raise fail("height_estimation", f"head_top_offset must be a number (metres), got {offset!r}")
+    base = raw.get("base_orientation")
+    if base is not None:
+        _check_keys(base, BASE_KEYS, "base_orientation", fail)
+        bad = {k: v for k, v in base.items() if not isinstance(v, str)}
+        if bad:
+            raise fail("base_orientation", f"values must be source target names, got {bad}")
     options = {}
     for key, value in raw.items():
         if key in RESERVED_KEYS or value is None:
@@ -162,4 +249,16 @@ def source_config_from_dict(
         framerate=framerate,
         terrain=None if terrain is None else resolve(terrain, "terrain"),
         path=None if path is None else Path(path),
+        joint_mapping=None if joint_mapping is None else dict(joint_mapping),
+        height_estimation=None if height is None else dict(height),
+        base_orientation=None if base is None else dict(base),
     )
+
+
+def _check_keys(value: Any, known: tuple[str, ...], key: str, fail) -> None:
+    """ValueError (via fail) unless value is a mapping with keys among known."""
+    if not isinstance(value, dict):
+        raise fail(key, f"must be a mapping with keys among {list(known)}, got {value!r}")
+    unknown = sorted(str(k) for k in value if k not in known)
+    if unknown:
+        raise fail(key, f"has unknown keys {unknown}; known: {list(known)}")
