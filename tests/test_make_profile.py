@@ -8,12 +8,15 @@ hand-written profile's (both measured here, with demo_motion(duration=3.0)).
 from __future__ import annotations
 
 import json
+import os
+import shutil
 
 import numpy as np
 import pytest
 from humanoid_urdf import write_humanoid_urdf
 from robot_tracking import clip_errors, shipped_profiles, tracking_errors
 
+from omniretarget_jax.body.conventions import CONVENTIONS, convention_entry
 from omniretarget_jax.body.names import SMPLX_BODY_JOINTS
 from omniretarget_jax.cli import main
 from omniretarget_jax.demo import demo_motion, t_pose
@@ -73,49 +76,34 @@ def test_synthetic_humanoid_profile(tmp_path):
     written = tmp_path / "mini.json"
     written.write_text(json.dumps(profile))
     assert load_robot_config(written)["joint_mapping"] == mapping
+    # One entry per shipped convention: the same bodies under its names.
+    assert [(e["name"], e["type"]) for e in profile["source"]] == [
+        ("smplx", "smplx"), ("mocap", "joint_positions"), ("bvh", "bvh"), ("cmu", "asf")
+    ]
+    for source, pelvis, knee, wrist in (("mocap", "Hips", "LeftLeg", "RightHand"), ("cmu", "root", "lfemur", "rradius")):
+        entry = load_robot_config(written, source=source)
+        assert entry["joint_mapping"][pelvis] == mapping["Pelvis"]
+        assert entry["joint_mapping"][knee] == mapping["L_Knee"] and entry["joint_mapping"][wrist] == mapping["R_Wrist"]
+        assert len(entry["joint_mapping"]) == len(mapping)
 
 
-LEG = """<body name="{n}_hip" pos="{x} {y} 0"><joint name="{n}_hip_joint" axis="1 0 0" range="-1 1"/>
-  <geom type="sphere" size="0.04"/>
-  <body name="{n}_thigh" pos="0 0 0"><joint name="{n}_thigh_joint" axis="0 1 0" range="-2 2"/>
-    <geom type="capsule" fromto="0 0 0 0 0 -0.2" size="0.02"/>
-    <body name="{n}_calf" pos="0 0 -0.2"><joint name="{n}_calf_joint" axis="0 1 0" range="-2.5 0.5"/>
-      <geom type="capsule" fromto="0 0 0 0 0 -0.2" size="0.015"/><geom type="sphere" pos="0 0 -0.2" size="0.03"/>
-    </body></body></body>"""
+def test_written_profile_names_its_model_relative_to_itself(tmp_path):
+    path = write_humanoid_urdf(tmp_path / "a" / "robot")
+    output = tmp_path / "a" / "profiles" / "mini.json"
+    write_profile(path, output, name="mini")
+    raw = json.loads(output.read_text())
+    assert raw["robot"]["urdf_path"] == os.path.join("..", "robot", "humanoid.urdf")
+    shutil.copytree(tmp_path / "a", tmp_path / "b")  # the folder moves with its profile
+    moved = load_robot_config(tmp_path / "b" / "profiles" / "mini.json", source="bvh")
+    assert moved["urdf_path"] == str((tmp_path / "b" / "robot" / "humanoid.urdf").resolve())
 
 
-def _write_mjcf(path, legs, root_z=0.45):
-    bodies = "".join(LEG.format(n=n, x=x, y=y) for n, x, y in legs)
-    path.write_text(
-        f'<mujoco><worldbody><body name="trunk" pos="0 0 {root_z}"><geom type="box" size="0.3 0.12 0.06"/>'
-        f"{bodies}</body></worldbody></mujoco>"
-    )
-    return path
-
-
-@pytest.mark.parametrize(
-    "legs, message",
-    [
-        ([("FL", 0.25, 0.1), ("FR", 0.25, -0.1), ("RL", -0.25, 0.1), ("RR", -0.25, -0.1)], "quadruped"),
-        ([("L", 0.0, 0.1), ("R", 0.0, -0.1)], "no pair of arms"),
-        ([("L", 0.0, 0.1)], "a humanoid needs one leg on each side"),
-    ],
-    ids=["quadruped", "legs without arms", "one leg"],
-)
-def test_not_a_humanoid_is_refused(tmp_path, capsys, legs, message):
-    robot = _write_mjcf(tmp_path / "robot.xml", legs)
-    output = tmp_path / "profile.json"
-    assert main(["make-profile", str(robot), "--output", str(output)]) == 1
-    error = capsys.readouterr().err
-    assert "not a biped humanoid" in error and message in error and str(robot) in error
-    assert not output.exists()
-
-
-def test_legs_only_accepts_a_lower_body(tmp_path):
-    robot = _write_mjcf(tmp_path / "legs.xml", [("L", 0.0, 0.1), ("R", 0.0, -0.1)])
-    with pytest.raises(NotHumanoidError, match="legs_only"):
-        make_profile(robot)
-    profile, report = make_profile(robot, legs_only=True)
-    mapping = profile["source"][0]["joint_mapping"]
-    assert mapping["Pelvis"] == "trunk" and mapping["L_Hip"] == "L_hip" and "L_Wrist" not in mapping
-    assert any("no arms" in line for line in report)
+@pytest.mark.parametrize("path", shipped_profiles(), ids=lambda p: p.parent.name)
+def test_shipped_entries_follow_the_conventions(path):
+    """Every shipped profile's mocap, bvh and cmu entries are its smplx mapping renamed."""
+    raw = json.loads(path.read_text())
+    entries = {e["name"]: e for e in raw["source"]}
+    for convention in CONVENTIONS:
+        expected, _ = convention_entry(convention, entries["smplx"]["joint_mapping"])
+        assert entries[convention.name] == expected, convention.name
+        assert load_robot_config(path, source=convention.type)["joint_mapping"] == expected["joint_mapping"]

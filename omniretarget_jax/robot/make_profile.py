@@ -26,17 +26,24 @@ of the group's first joint; a later body when that one is taken, since a body ha
 leg points and shoulders are then moved sideways to the scaled human's width (the human T-pose
 of omniretarget_jax.demo scaled to the robot's height), the pelvis point to the human's height
 above the hips, the spine point to the human's fraction of the pelvis-to-shoulder distance.
+
+Source entries: "smplx" with that mapping, then one per convention of body.conventions ("mocap"
+for the 53-name motion-capture convention, "bvh" for Mixamo BVH, "cmu" for CMU ASF/AMC): the
+same bodies under that convention's names. write_profile writes urdf_path relative to the
+profile file's folder.
 """
 
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from ..body.conventions import CONVENTIONS, convention_entry
 from ..body.names import SMPLX_BODY_JOINTS
 from .model import detect_robot_height, load_robot_model, neutral_joint_pose
 
@@ -199,14 +206,22 @@ def make_profile(model_path: str | Path, name: str | None = None, legs_only: boo
         ],
         "make_profile_report": report,
     }
+    for convention in CONVENTIONS:
+        entry, skipped = convention_entry(convention, mapping)
+        profile["source"].append(entry)
+        note = f" (no {convention.name} name for {', '.join(skipped)})" if skipped else ""
+        report.append(f"source entry {entry['name']!r} (type {entry['type']}): the mapping in its names{note}")
     return profile, report
 
 
 def write_profile(model_path: str | Path, output: str | Path, name: str | None = None, legs_only: bool = False) -> list[str]:
-    """make_profile, written as JSON to output; returns the report lines."""
+    """make_profile, written as JSON to output with urdf_path relative to output's folder;
+    returns the report lines."""
     profile, report = make_profile(model_path, name=name, legs_only=legs_only)
     output = Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)
+    model = Path(profile["robot"]["urdf_path"])
+    profile["robot"]["urdf_path"] = os.path.relpath(model, output.parent.resolve())
     output.write_text(json.dumps(profile, indent=2) + "\n")
     return report
 
