@@ -1,10 +1,105 @@
-"""Shared test fixtures: paths to ../shared/data, skipped when absent."""
+"""Shared test fixtures: a hermetic compiled-program cache, the shipped G1 profile and its
+retargeter built once per session, and paths to ../shared/data (skipped when absent).
 
+The suite never reads or writes the user's cache (~/.cache/omniretarget_jax): every run starts
+with an empty cache in a temporary folder of its own, as a fresh machine does, and removes it at
+the end. Within the run the cache is shared, also by the CLI subprocesses the tests start
+(JAX_COMPILATION_CACHE_DIR is inherited), so a program compiled once is loaded from disk later.
+"""
+
+from __future__ import annotations
+
+import copy
+import ctypes
+import ctypes.util
+import gc
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+_CACHE_ENV = "JAX_COMPILATION_CACHE_DIR"
+
+
+def pytest_configure(config):
+    """Point JAX's persistent cache (and the solver's exported programs under it) at a new
+    temporary folder before anything compiles."""
+    directory = tempfile.mkdtemp(prefix="omniretarget-jax-tests-cache-")
+    config._omniretarget_cache = (directory, os.environ.get(_CACHE_ENV))
+    os.environ[_CACHE_ENV] = directory
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", directory)
+    jax.monitoring.register_event_duration_secs_listener(_count_compile)
+
+
+def pytest_unconfigure(config):
+    directory, previous = getattr(config, "_omniretarget_cache", (None, None))
+    if directory is None:
+        return
+    shutil.rmtree(directory, ignore_errors=True)
+    if previous is None:
+        os.environ.pop(_CACHE_ENV, None)
+    else:
+        os.environ[_CACHE_ENV] = previous
+
+
+_COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration",
+                   "/jax/core/compile/backend_compile_duration")  # fmt: skip
+_compile_seconds: dict[str, list[float]] = {}  # test id -> [seconds tracing, lowering and compiling, programs]
+_current_test = ["(collection)"]
+
+
+def _count_compile(event: str, seconds: float, **_) -> None:
+    if event in _COMPILE_EVENTS:
+        entry = _compile_seconds.setdefault(_current_test[0], [0.0, 0])
+        entry[0] += seconds
+        entry[1] += event == _COMPILE_EVENTS[-1]
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """Charge JAX's tracing and compiling to the running test (for the summary below)."""
+    _current_test[0] = item.nodeid
+    yield
+    _current_test[0] = "(between tests)"
+
+
+def pytest_terminal_summary(terminalreporter):
+    """The tests that spent most time tracing and compiling JAX programs (module fixtures are
+    charged to the first test that uses them)."""
+    if not _compile_seconds:
+        return
+    total = sum(s for s, _ in _compile_seconds.values())
+    programs = sum(n for _, n in _compile_seconds.values())
+    terminalreporter.write_sep("=", f"JAX compile time: {total:.0f} s for {programs} programs; the 15 largest")
+    for test, (seconds, count) in sorted(_compile_seconds.items(), key=lambda kv: -kv[1][0])[:15]:
+        terminalreporter.write_line(f"{seconds:8.1f} s {count:5d} programs  {test}")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_module_memory():
+    """After each test module: collect what it dropped, clear JAX's in-memory caches of jitted
+    functions, and hand the freed heap back to the system (glibc's malloc_trim). Compiling
+    leaves most of its ~0.7 GB per program in freed but retained heap; without the trim the
+    pytest process grows by that much for every distinct program of the session."""
+    yield
+    import jax
+
+    gc.collect()
+    jax.clear_caches()
+    gc.collect()
+    _malloc_trim()
+
+
+def _malloc_trim() -> None:
+    try:
+        ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc: nothing to trim
+        pass
 
 
 def shared_path(*parts: str) -> Path:
@@ -18,3 +113,26 @@ def shared_path(*parts: str) -> Path:
 @pytest.fixture
 def g1_urdf_path() -> Path:
     return shared_path("robots", "unitree_g1_urdf", "g1_29dof.urdf")
+
+
+@pytest.fixture(scope="session")
+def _g1_profile() -> dict:
+    from omniretarget_jax.robot import load_robot_config
+
+    return load_robot_config()
+
+
+@pytest.fixture
+def g1_profile(_g1_profile) -> dict:
+    """The shipped G1 profile (its default source, SMPL-X), a copy the test may change."""
+    return copy.deepcopy(_g1_profile)
+
+
+@pytest.fixture(scope="session")
+def g1_retargeter(_g1_profile):
+    """The shipped G1 retargeter with its default settings (hard constraints, flat ground),
+    built once per session and shared: its compiled solvers are kept between modules. Tests
+    must not change it."""
+    from omniretarget_jax.retargeter import from_profile
+
+    return from_profile(copy.deepcopy(_g1_profile))
