@@ -1,16 +1,19 @@
 """The eval command line: reports, dataset summary, plots, rejected clips and bad input."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
+from conftest import shared_path
 from matplotlib.image import imread
 from robot_tracking import DEMO_SECONDS, ROBOT_MODELS, retargeter
 
+from omniretarget_jax import from_profile
 from omniretarget_jax.cli import main
 from omniretarget_jax.data_sources.config import load_source_config
 from omniretarget_jax.demo import demo_motion
-from omniretarget_jax.export import write_atomic_npz, write_seed_npz
+from omniretarget_jax.export import read_seed_npz, write_atomic_npz, write_seed_npz
 from omniretarget_jax.metrics import evaluator_from_profile
 from omniretarget_jax.robot.profile import load_robot_config
 
@@ -47,6 +50,8 @@ def test_eval_one_result_with_its_source(clip, capsys):
     code = main(["eval", str(npz), "--source-config", str(root / "walk.yaml"), "--output", str(out),
                  "--robot-config", str(root / "strict.json")])  # fmt: skip
     assert code == 0
+    captured = capsys.readouterr()
+    assert "no preparation record" in captured.err  # written by write_seed_npz, not retarget
     report = json.loads((out / "walk_retargeted.json").read_text())
     expected = evaluator_from_profile(retargeter(str(G1)), load_robot_config(G1)).evaluate(result).figures
     for name in ("tracking_error_mean_m", "contact_preservation", "foot_sliding_duration", "penetration_max_depth_m"):
@@ -57,7 +62,7 @@ def test_eval_one_result_with_its_source(clip, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["clips"] == 1 and summary["rejected"][0]["clip"] == "walk_retargeted"
     assert summary["rejected"][0]["reasons"][0].startswith("contact_preservation ")
-    printed = capsys.readouterr().out
+    printed = captured.out
     assert "| tracking_error_mean_m | 1 |" in printed and "Rejected clips:" in printed
     assert (out / "summary.md").read_text().startswith("1 clips: 0 accepted, 1 rejected")
 
@@ -104,3 +109,86 @@ def test_eval_bad_input_is_named(clip, tmp_path, capsys):
     short = write_seed_npz(tmp_path / "short.npz", result.qpos[:40], result.joint_names, result.framerate)
     assert main(["eval", str(short), "--source-config", str(root / "walk.yaml"), "--output", str(tmp_path / "q")]) == 1
     assert "40 frames" in capsys.readouterr().err
+
+
+# -- a climbing clip on its terrain: eval prepares the source from the preparation record -------
+
+
+def climbing_clip(folder, start: float, seconds: float):
+    """seconds of the shared climbing clip seq_0 from start (joints_120fps.npy with its
+    meta.json) in folder; its terrain."""
+    source = shared_path("mocap_climb", "seq_0")
+    folder.mkdir(parents=True, exist_ok=True)
+    first = int(start * 120)
+    np.save(folder / "climb.npy", np.load(source / "joints_120fps.npy")[first : first + int(seconds * 120) + 1])
+    shutil.copy(source / "meta.json", folder / "meta.json")
+    return folder / "climb.npy", source / "terrain.obj"
+
+
+@pytest.fixture(scope="module")
+def climb(tmp_path_factory):
+    """2 s of climbing seq_0 on the 0.5 m box (from 4.5 s; 61 frames at the solver rate),
+    retargeted by the CLI on its terrain, scaled with the clip."""
+    root = tmp_path_factory.mktemp("climb")
+    motion, terrain = climbing_clip(root, 4.5, 2.0)
+    config = root / "climb.yaml"
+    config.write_text(f"type: joint_positions\nmotion: climb.npy\nsource: mocap\nterrain: {terrain}\n")
+    argv = ["retarget", "--source-config", str(config), "--output", str(root / "climb"),
+            "--output-scaled-terrain", str(root / "scaled.obj")]  # fmt: skip
+    assert main(argv) == 0
+    return root, config, terrain
+
+
+def test_eval_prepares_a_climbing_clip_as_the_retargeter_did(climb, capsys):
+    root, config, terrain = climb
+    record = json.loads((root / "climb_retargeted_preparation.json").read_text())
+    assert record["version"] == 1 and record["terrain_scaling"] is True
+    assert record["source"]["terrain"] == str(terrain) and record["source"]["source"] == "mocap"
+    out = root / "eval"
+    assert main(["eval", str(root / "climb_retargeted.npz"), "--output", str(out), "--no-plots"]) == 0
+    report = json.loads((out / "climb_retargeted.json").read_text())
+
+    motion = load_source_config(config).load()
+    profile = load_robot_config(G1, source="mocap")
+    in_process = from_profile(profile, source_target_names=motion.target_names, terrain_mesh_path=str(terrain))
+    result = in_process.retarget(motion, enable_terrain_scaling=True)
+    np.testing.assert_array_equal(read_seed_npz(root / "climb_retargeted.npz")[0], result.qpos)
+    expected = evaluator_from_profile(in_process, profile).evaluate(result, in_process.solved_terrain(result.prepared))
+    assert report["settings"]["terrain"] == "mesh" and report["scale"] == pytest.approx(result.scale, abs=1e-12)
+    compared = 0
+    for name, value in expected.figures.items():
+        if isinstance(value, float):
+            assert report["figures"][name] == pytest.approx(value, abs=1e-6), name
+            compared += 1
+        else:
+            assert report["figures"][name] == value, name
+    assert compared > 10 and report["figures"]["contact_preservation"] is not None
+    print(f"climb seq_0, 4.5-6.5 s: contact preservation {expected.figures['contact_preservation']:.3f}, "
+          f"tracking error {expected.figures['tracking_error_mean_m'] * 100:.2f} cm")  # fmt: skip
+
+
+def test_eval_checks_the_preparation_record(climb, tmp_path, capsys):
+    root, config, _ = climb
+    npz = shutil.copy(root / "climb_retargeted.npz", tmp_path / "climb_retargeted.npz")
+    record = json.loads((root / "climb_retargeted_preparation.json").read_text())
+    path = tmp_path / "climb_retargeted_preparation.json"
+
+    def evaluate(changed: dict, *flags) -> tuple[int, str]:
+        path.write_text(json.dumps({**record, **changed}))
+        code = main(["eval", str(npz), "--output", str(tmp_path / "o"), "--no-plots", *flags])
+        return code, capsys.readouterr().err
+
+    code, err = evaluate({"version": 2})
+    assert code == 2 and str(path) in err and "'version'" in err
+    code, err = evaluate({"terrain_scaling": "yes"})
+    assert code == 2 and "'terrain_scaling'" in err
+    code, err = evaluate({"source": {**record["source"], "units": "parsec"}})
+    assert code == 2 and "parsec" in err
+    code, err = evaluate({"scale": record["scale"] * 1.01})
+    assert code == 1 and str(path) in err and "'scale'" in err and "changed since" in err
+    other = tmp_path / "other.yaml"
+    other.write_text(f"type: joint_positions\nmotion: {root / 'climb.npy'}\nsource: smplx\n")
+    code, err = evaluate({}, "--source-config", str(other))
+    assert code == 2 and "'source'" in err and str(path) in err
+    code, err = evaluate({}, "--terrain", str(root / "scaled.obj"))
+    assert code == 2 and "--terrain" in err
