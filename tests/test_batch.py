@@ -15,6 +15,7 @@ import pytest
 from omniretarget_jax import batch as engine, dataset, demo_motion, from_profile, load_robot_config
 from omniretarget_jax.batch import batch_sizes_for, run_batch
 from omniretarget_jax.cli import main
+from omniretarget_jax.cli.batch import Progress
 from omniretarget_jax.demo import carry_box
 from omniretarget_jax.export import remove_stale_temporaries
 from omniretarget_jax.metrics import QualityReport
@@ -215,7 +216,10 @@ def test_converter_converts_a_folder_and_reports_the_corrupt_clip(tmp_path, clip
     assert [f["path"] for f in failures] == ["misc/corrupt.npy"]
     assert "corrupt.npy" in failures[0]["error"]
     assert failures[0]["traceback"].startswith("Traceback") and "corrupt.npy" in failures[0]["traceback"]
-    printed = capsys.readouterr().out
+    captured = capsys.readouterr()
+    assert "failed: misc/corrupt.npy: ValueError: " in captured.err and "corrupt.npy" in captured.err
+    assert "0 frames/s" not in captured.err
+    printed = captured.out
     assert "4 clips converted" in printed and "1 failed" in printed
     assert "clips fail the profile's quality thresholds" in printed
     # A second run skips the finished clips and retries only the bad one.
@@ -297,6 +301,18 @@ def test_bad_output_flags_are_refused(tmp_path, capsys):
     flags = ["batch", "--input", str(tmp_path / "in"), "--output", str(tmp_path / "out")]
     assert main([*flags, "--beyondmimic-fps", "0"]) == 2
     assert "--beyondmimic-fps" in capsys.readouterr().err
+
+
+def test_progress_after_a_failure_reports_no_rate(capsys):
+    """Frames/s and the time left come from the converted clips only: none after a failure alone."""
+    progress = Progress(3)
+    progress.update(0, failed=True)
+    first = capsys.readouterr().err
+    assert first.startswith("[1/3 clips, 1 failed]") and "frames/s" not in first and "ETA" not in first
+    progress.last_print = float("-inf")
+    progress.update(61)
+    second = capsys.readouterr().err
+    assert second.startswith("[2/3 clips, 1 failed] ") and " frames/s, ETA " in second and " 0 frames/s" not in second
 
 
 def test_remove_stale_temporaries_keeps_live_writers(tmp_path):

@@ -180,25 +180,30 @@ class ClipWriter:
 
 
 class Progress:
-    """A one-line progress report on stderr: clips done, frames/s, estimated time left."""
+    """A one-line progress report on stderr: clips done (and failed), frames/s and the time
+    left, estimated from the clips converted so far (none before the first)."""
 
     def __init__(self, total: int):
-        self.total, self.done, self.frames = total, 0, 0
+        self.total, self.done, self.failed, self.frames = total, 0, 0, 0
         self.started = time.perf_counter()
         self.last_print = 0.0
         self.interactive = sys.stderr.isatty()
 
-    def update(self, frames: int) -> None:
+    def update(self, frames: int, failed: bool = False) -> None:
+        """One clip done: converted with `frames` frames, or failed."""
         self.done += 1
+        self.failed += failed
         self.frames += frames
         now = time.perf_counter()
         if self.done < self.total and now - self.last_print < (0.2 if self.interactive else 10.0):
             return
         self.last_print = now
-        elapsed = now - self.started
-        rate = self.frames / max(elapsed, 1e-9)
-        eta = elapsed / self.done * (self.total - self.done)
-        line = f"[{self.done}/{self.total} clips] {rate:,.0f} frames/s, ETA {eta:,.0f} s"
+        line = f"[{self.done}/{self.total} clips" + (f", {self.failed} failed]" if self.failed else "]")
+        converted = self.done - self.failed
+        if converted:
+            elapsed = now - self.started
+            eta = elapsed / converted * (self.total - self.done)
+            line += f" {self.frames / max(elapsed, 1e-9):,.0f} frames/s, ETA {eta:,.0f} s"
         print(("\r" + line) if self.interactive else line, end="" if self.interactive else "\n", file=sys.stderr)
         if self.interactive and self.done == self.total:
             print(file=sys.stderr)
@@ -276,9 +281,9 @@ def batch_main(argv: list[str]) -> int:
     def fail(clip: Path, error: BaseException) -> None:
         nonlocal failed
         dataset.append_failure(failures_path, str(clip), error)
-        progress.note(f"failed: {clip}: {error}")
+        progress.note(f"failed: {clip}: {type(error).__name__}: {error}")
         failed += 1
-        progress.update(0)
+        progress.update(0, failed=True)
 
     items = run_batch(
         retargeter,
