@@ -3,6 +3,7 @@
 import json
 import os
 import pickle
+import shutil
 import signal
 import subprocess
 import sys
@@ -11,6 +12,7 @@ import time
 import jax
 import numpy as np
 import pytest
+from conftest import shared_path
 
 from omniretarget_jax import batch as engine, dataset, demo_motion, from_profile, load_robot_config
 from omniretarget_jax.batch import batch_sizes_for, run_batch
@@ -19,6 +21,7 @@ from omniretarget_jax.cli.batch import Progress
 from omniretarget_jax.demo import carry_box
 from omniretarget_jax.export import remove_stale_temporaries
 from omniretarget_jax.metrics import QualityReport
+from omniretarget_jax.preparation_record import read_record, record_path
 from omniretarget_jax.prepare import PreparedClip
 from omniretarget_jax.solve.buckets import (
     pad_problem,
@@ -288,7 +291,7 @@ def test_resuming_checks_every_selected_format(tmp_path, clips):
     assert dataset.is_complete(stem, ("seed", "csv")) and dataset.is_complete(stem)
     assert dataset.sidecar_path(out / "misc" / "clip0_retargeted.csv") == dataset.sidecar_path(stem)
     assert sorted(p.name for p in stem.parent.iterdir()) == [
-        "clip0_retargeted.csv", "clip0_retargeted.json", "clip0_retargeted.npz"
+        "clip0_retargeted.csv", "clip0_retargeted.json", "clip0_retargeted.npz", "clip0_retargeted_preparation.json"
     ]
     (out / "walks" / "clip1_retargeted.csv").write_text("0.1,0.2\n")  # a damaged output
     assert not dataset.is_complete(out / "walks" / "clip1_retargeted", ("csv",))
@@ -303,6 +306,39 @@ def test_bad_output_flags_are_refused(tmp_path, capsys):
     assert "--beyondmimic-fps" in capsys.readouterr().err
 
 
+def test_bad_source_flags_are_refused_before_any_clip(tmp_path, capsys):
+    """Flag errors exit 2 and convert nothing: an unknown source type, a glob that matches no
+    clip, adapter options the adapter lacks, a bad frame rate, clashing source flags, a batch
+    source config that names one motion or maps a target the clips lack."""
+    (tmp_path / "in").mkdir()
+    np.save(tmp_path / "in" / "clip.npy", demo_motion(duration=1.0).positions)
+    flags = ["batch", "--input", str(tmp_path / "in"), "--output", str(tmp_path / "out"), "--workers", "0"]
+
+    def refused(*more: str) -> str:
+        assert main([*flags, *more]) == 2
+        assert not (tmp_path / "out").exists()
+        return capsys.readouterr().err
+
+    err = refused("--source-type", "fbx")
+    assert "'fbx'" in err and "joint_positions" in err
+    err = refused("--glob", "**/*.bvh")
+    assert "'**/*.bvh' matches no clip" in err and str(tmp_path / "in") in err
+    with pytest.deprecated_call():
+        err = refused("--source-options", '{"nonsense": 1}')
+    assert "--source-options is deprecated" in err and "nonsense" in err and "clip.npy" in err
+    assert "--framerate must be > 0" in refused("--framerate", "0")
+    assert "--source 'walking'" in refused("--source", "walking")
+    config = tmp_path / "batch.yaml"
+    config.write_text("type: smplx\n")
+    assert "--source-type" in refused("--source-config", str(config), "--source-type", "bvh")
+    config.write_text("type: smplx\nmotion: clip.npy\n")
+    err = refused("--source-config", str(config))
+    assert str(config) in err and "'motion'" in err
+    config.write_text("type: smplx\njoint_mapping: {Nose: pelvis}\n")  # applied to the profile's entry
+    err = refused("--source-config", str(config))
+    assert str(config) in err and "'joint_mapping'" in err and "['Nose']" in err
+
+
 def test_progress_after_a_failure_reports_no_rate(capsys):
     """Frames/s and the time left come from the converted clips only: none after a failure alone."""
     progress = Progress(3)
@@ -313,6 +349,70 @@ def test_progress_after_a_failure_reports_no_rate(capsys):
     progress.update(61)
     second = capsys.readouterr().err
     assert second.startswith("[2/3 clips, 1 failed] ") and " frames/s, ETA " in second and " 0 frames/s" not in second
+
+
+# -- other sources than SMPL-X, with the shipped G1 profile ---------------------------------------
+
+
+def cut_climbing_clips(root, seconds: float = 2.0) -> list:
+    """The first seconds of both shared climbing clips, each with its meta.json, under root/seq_k."""
+    paths = []
+    for name in ("seq_0", "seq_1"):
+        source = shared_path("mocap_climb", name)
+        (root / name).mkdir(parents=True)
+        np.save(root / name / "climb.npy", np.load(source / "joints_120fps.npy")[: int(seconds * 120) + 1])
+        shutil.copy(source / "meta.json", root / name / "meta.json")
+        paths.append(root / name / "climb.npy")
+    return paths
+
+
+def test_converter_converts_the_climbing_clips_with_the_profiles_mocap_entry(tmp_path, capsys):
+    """--source-type joint_positions picks the G1 profile's entry of that type (mocap, the
+    53-name convention); each clip gets its preparation record, from which eval scores it
+    as the converter did."""
+    paths = cut_climbing_clips(tmp_path / "in")
+    out = tmp_path / "out"
+    code = main(["batch", "--input", str(tmp_path / "in"), "--output", str(out), "--workers", "0",
+                 "--source-type", "joint_positions"])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    for path in paths:
+        stem = out / path.parent.name / "climb_retargeted"
+        assert dataset.is_complete(stem)
+        report = QualityReport.from_dict(json.loads(dataset.sidecar_path(stem).read_text()))
+        assert report.frames == 61 and report.figures["tracking_error_mean_m"] < 0.08
+        record = read_record(record_path(stem))
+        assert record.source.type == "joint_positions" and record.source.source == "mocap"
+        assert record.source.motion == path and record.terrain_scaling is False
+    capsys.readouterr()
+    stem = out / "seq_1" / "climb_retargeted"
+    assert main(["eval", f"{stem}.npz", "--output", str(tmp_path / "eval"), "--no-plots"]) == 0
+    evaluated = json.loads((tmp_path / "eval" / "climb_retargeted.json").read_text())["figures"]
+    converted = json.loads(dataset.sidecar_path(stem).read_text())["figures"]
+    assert evaluated.keys() == converted.keys()
+    for name, value in converted.items():
+        assert evaluated[name] == (value if not isinstance(value, float) else pytest.approx(value, abs=1e-6)), name
+
+
+def test_converter_converts_a_bvh_clip_with_a_source_config(tmp_path, capsys):
+    """A batch source config (type bvh, the profile's bvh entry) and --framerate, on the first
+    60 frames of the Mixamo sample."""
+    lines = shared_path("bvh", "mixamo_sample.bvh").read_text().splitlines()
+    start = lines.index("MOTION") + 3
+    assert lines[start - 2] == "Frames: 69"
+    (tmp_path / "in").mkdir()
+    cut = [*lines[: start - 2], "Frames: 60", *lines[start - 1 : start + 60]]
+    (tmp_path / "in" / "mixamo.bvh").write_text("\n".join(cut) + "\n")
+    config = tmp_path / "bvh.yaml"
+    config.write_text("type: bvh\nsource: bvh\n")
+    out = tmp_path / "out"
+    code = main(["batch", "--input", str(tmp_path / "in"), "--output", str(out), "--workers", "0", "--glob", "*.bvh",
+                 "--source-config", str(config), "--framerate", "30"])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    stem = out / "mixamo_retargeted"
+    report = QualityReport.from_dict(json.loads(dataset.sidecar_path(stem).read_text()))
+    assert report.frames == 60 and report.figures["tracking_error_mean_m"] < 0.08
+    record = read_record(record_path(stem))
+    assert record.source.type == "bvh" and record.source.source == "bvh" and record.source.framerate == 30.0
 
 
 def test_remove_stale_temporaries_keeps_live_writers(tmp_path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
@@ -11,7 +12,8 @@ from typing import Literal
 
 import tyro
 
-from .retarget import OutputFormat, check_output_flags
+from .retarget import OutputFormat, check_output_flags, warn_deprecated, with_contact_flags, with_source_entry
+from .sources import choose_source, config_entry, target_names_for
 
 
 @dataclass
@@ -36,11 +38,21 @@ class BatchArgs:
     """URDF or MJCF of the profile's robot to load instead of the profile's model file (the
     profile's mapping and settings are kept; bodies it names must exist in this file)."""
     glob: str = "**/*.npy"
-    """Clip file pattern under --input."""
-    source_type: str = "smplx"
-    """Source adapter for every clip (see omniretarget_jax.data_sources)."""
-    source_options: str = "{}"
-    """Adapter options as a JSON object, e.g. '{"model_directory": "models"}'."""
+    """Clip file pattern under --input (an error when it matches no clip)."""
+    source_config: Path | None = None
+    """YAML source configuration of every clip, as for `retarget` but without the `motion` key:
+    adapter type, adapter options, the profile source entry for the joint mapping, framerate,
+    terrain (templates in configs/)."""
+    source_type: str | None = None
+    """Without --source-config: the source adapter of every clip (default: the --source entry's
+    type, else smplx; see omniretarget_jax.data_sources)."""
+    source: str | None = None
+    """Without --source-config: the robot-profile source entry for the joint mapping, or an
+    adapter type (default: the profile's entry of --source-type)."""
+    framerate: float | None = None
+    """Frame rate of every source clip, overriding what the files or the source config say."""
+    source_options: str | None = None
+    """Deprecated, use --source-config (adapter option keys): adapter options as a JSON object."""
     num_shards: int = 1
     """Split the sorted clip list into this many shards..."""
     shard_index: int = 0
@@ -54,7 +66,8 @@ class BatchArgs:
     max_batch: int | None = None
     """Clips per device call (default: 32 on CPU, 512 on accelerators)."""
     terrain: Path | None = None
-    """One terrain mesh for every clip (.obj, .stl, .ply, .gltf, .glb). Default: flat ground."""
+    """One terrain mesh for every clip (.obj, .stl, .ply, .gltf, .glb), overriding the source
+    config's `terrain`. Default: flat ground."""
     scale_terrain: bool = False
     """Scale the terrain with each clip (its source-to-robot scale, about the origin)."""
     penetration_resolver: Literal["hard_constraint", "xyz_nudge", "none"] | None = None
@@ -62,6 +75,30 @@ class BatchArgs:
     profiles: hard_constraint)."""
     replace_cylinders_with_capsules: bool = False
     """Swap the robot's cylinder collision geoms for capsules before its sphere model is built."""
+
+
+@dataclass(frozen=True)
+class ClipSource:
+    """One clip of a batch (a job of run_batch): loaded by its source config, its targets named
+    as target_names_for names them, which must be the batch's names (those of its first clip,
+    the retargeter's source_target_names, to which the source config's joint_mapping,
+    height_estimation and base_orientation were fitted). naming: the batch profile's
+    joint_mapping and source_target_names; entry: the profile source entry."""
+
+    config: object  # SourceConfig
+    naming: dict
+    entry: str | None
+    names: tuple[str, ...]
+
+    def load(self):
+        motion = self.config.load()
+        names = target_names_for(self.naming, motion, self.entry)
+        if names != self.names:
+            raise ValueError(
+                f"{motion.source}: its targets {list(names)} are not those of the batch's first clip "
+                f"{list(self.names)}; convert clips of another skeleton in a batch of their own"
+            )
+        return dataclasses.replace(motion, target_names=names)
 
 
 @dataclass(frozen=True)
@@ -84,8 +121,9 @@ class WorkerRobot:
 @dataclass
 class ClipWriter:
     """The converter's finishing step, run in the batch workers: writes clip `index`'s outputs
-    in every selected format and its quality-report sidecar, returns {"frames", "accepted",
-    "report_s"}.
+    in every selected format, its preparation record (when sources, one SourceConfig per clip,
+    are given; record_settings: PreparationRecord.of's settings) and its quality-report
+    sidecar, returns {"frames", "accepted", "report_s"}.
 
     Picklable without its retargeter and Evaluator: setup() builds the Evaluator once per
     process, from the lead's model (a WorkerRobot, when the lead process had a retargeter) or
@@ -103,6 +141,8 @@ class ClipWriter:
     retargeter: object = None
     evaluator: object = None
     robot: WorkerRobot | None = None
+    sources: list | None = None
+    record_settings: dict = field(default_factory=dict)
     _shared: object = field(default=None, init=False, repr=False)  # robot.model_file's folder (lead)
 
     def __getstate__(self) -> dict:
@@ -165,6 +205,7 @@ class ClipWriter:
     def __call__(self, index: int, result) -> dict:
         from .. import dataset
         from ..export import write_atomic_text, write_outputs
+        from ..preparation_record import PreparationRecord, record_path
 
         clip = self.clips[index]
         stem = dataset.output_stem(self.output, clip)
@@ -172,6 +213,9 @@ class ClipWriter:
             stem, self.formats, self.evaluator.model, result.qpos, result.framerate,
             beyondmimic_fps=self.beyondmimic_fps, csv_fps=self.csv_fps,
         )
+        if self.sources is not None:
+            record = PreparationRecord.of(result.prepared, self.sources[index], **self.record_settings)
+            write_atomic_text(record_path(stem), record.to_json())
         started = time.perf_counter()
         report = self.evaluator.evaluate(result, self.solved_terrain(result.prepared), clip=str(clip))
         report_s = time.perf_counter() - started
@@ -213,40 +257,90 @@ class Progress:
         print(("\n" if self.interactive and self.done else "") + message, file=sys.stderr)
 
 
+def batch_source(args: BatchArgs):
+    """(SourceConfig of every clip, without a motion; profile source entry name or None) from
+    --source-config, or else --source-type, --source and the deprecated --source-options; with
+    --framerate and --terrain folded in. ValueError naming the flag for bad or clashing flags."""
+    from ..data_sources.config import SourceConfig, load_source_config
+
+    if args.source_config is not None:
+        given = [flag for flag, value in (("--source-type", args.source_type), ("--source", args.source),
+                                          ("--source-options", args.source_options)) if value is not None]
+        if given:
+            raise ValueError(f"--source-config cannot be combined with {', '.join(given)} (the config's keys say that)")
+        config = load_source_config(args.source_config, batch=True)
+        entry = config_entry(args.robot_config, config)
+    else:
+        options = {}
+        if args.source_options is not None:
+            warn_deprecated("--source-options", "--source-config FILE.yaml (the adapter option keys)", "batch")
+            try:
+                options = json.loads(args.source_options)
+            except json.JSONDecodeError as error:
+                raise ValueError(f"--source-options: invalid JSON: {error}") from None
+            if not isinstance(options, dict):
+                raise ValueError(f"--source-options must be a JSON object, got {args.source_options!r}")
+        default_type = None if args.source is not None else "smplx"
+        source_type, entry = choose_source(args.robot_config, args.source, args.source_type or default_type)
+        config = SourceConfig(type=source_type, motion=None, options=options, source=entry)
+    if args.framerate is not None:
+        if not args.framerate > 0:
+            raise ValueError(f"--framerate must be > 0, got {args.framerate}")
+        config = dataclasses.replace(config, framerate=args.framerate)
+    return dataclasses.replace(config, terrain=args.terrain or config.terrain), entry
+
+
+def first_motion(configs: list):
+    """The clip of the first config that loads (None when none does: each will fail on its own,
+    with its reason). The batch's profile and target names follow it."""
+    for config in configs:
+        try:
+            return config.load()
+        except Exception:  # noqa: BLE001 - that clip fails in the run, with its reason
+            continue
+    return None
+
+
 def batch_main(argv: list[str]) -> int:
     """Convert the clips; exit 0 when every clip converted, 1 when any failed, 2 on bad flags."""
     args = tyro.cli(BatchArgs, args=argv, prog="omniretarget-jax batch")
     from .. import dataset
     from ..batch import run_batch
-    from ..data_sources import create_data_source
     from ..export import remove_stale_temporaries
     from ..metrics import evaluator_from_profile
     from ..retargeter import from_profile
     from ..robot.profile import load_robot_config
-    from .retarget import with_contact_flags
 
     try:
         check_output_flags(args.beyondmimic_fps, args.csv_fps)
-        options = json.loads(args.source_options)
-        if not isinstance(options, dict):
-            raise ValueError("--source-options must be a JSON object")
-        clips = (
-            dataset.read_job_list(args.job_list, args.input)
-            if args.job_list
-            else dataset.find_clips(args.input, args.glob)
-        )
+        template, entry = batch_source(args)
+        if args.job_list:
+            clips = dataset.read_job_list(args.job_list, args.input)
+        else:
+            clips = dataset.find_clips(args.input, args.glob)
+            if not clips:
+                raise ValueError(f"--glob {args.glob!r} matches no clip under {args.input}")
+        if clips:  # the adapter's options, checked once (constructing an adapter reads no file)
+            template.with_motion(args.input / clips[0]).data_source()
         clips = dataset.shard(clips, args.num_shards, args.shard_index)
-        if args.scale_terrain and args.terrain is None:
-            raise ValueError("--scale-terrain needs --terrain")
+        if args.scale_terrain and template.terrain is None:
+            raise ValueError("--scale-terrain needs --terrain (or the source config's terrain)")
         profile = with_contact_flags(
-            load_robot_config(args.robot_config, robot_model=args.robot_model),
+            load_robot_config(args.robot_config, source=entry, robot_model=args.robot_model),
             args.penetration_resolver,
             args.replace_cylinders_with_capsules,
         )
-        terrain = None if args.terrain is None else str(args.terrain)
-        retargeter = from_profile(profile, terrain_mesh_path=terrain)
+        todo = [c for c in clips if not dataset.is_complete(dataset.output_stem(args.output, c), args.format)]
+        sources = [template.with_motion(args.input / clip) for clip in todo]
+        motion = first_motion(sources)
+        names = profile.get("source_target_names")
+        if motion is not None:
+            profile = with_source_entry(profile, template, motion)
+            names = target_names_for(profile, motion, entry)
+        terrain = None if template.terrain is None else str(template.terrain)
+        retargeter = from_profile(profile, source_target_names=names, terrain_mesh_path=terrain)
         evaluator = evaluator_from_profile(retargeter, profile)
-    except (ValueError, FileNotFoundError, json.JSONDecodeError) as error:
+    except (ValueError, FileNotFoundError) as error:
         print(f"omniretarget-jax batch: error: {error}", file=sys.stderr)
         return 2
 
@@ -258,25 +352,24 @@ def batch_main(argv: list[str]) -> int:
         stale = remove_stale_temporaries(args.output)
         if stale:
             print(f"removed {stale} temporary files of an interrupted run")
-    todo = [c for c in clips if not dataset.is_complete(dataset.output_stem(args.output, c), args.format)]
     skipped = len(clips) - len(todo)
     print(f"{len(clips)} clips in shard {args.shard_index}/{args.num_shards}: {skipped} already done, {len(todo)} to convert")
-    jobs, failed = [], 0
-    for clip in todo:
-        try:
-            jobs.append(create_data_source(args.source_type, args.input / clip, options))
-        except (ValueError, TypeError) as error:
-            jobs.append(None)
-            dataset.append_failure(failures_path, str(clip), error)
-            failed += 1
-    runnable = [i for i, job in enumerate(jobs) if job is not None]
+    naming = {"joint_mapping": profile["joint_mapping"], "source_target_names": profile.get("source_target_names")}
+    jobs = [ClipSource(config, naming, entry, tuple(retargeter.source_target_names)) for config in sources]
+    settings = {
+        "terrain_scaling": args.scale_terrain,
+        "robot_config": args.robot_config,
+        "robot_model": args.robot_model,
+        "penetration_resolver": args.penetration_resolver,
+        "replace_cylinders_with_capsules": args.replace_cylinders_with_capsules,
+    }
     writer = ClipWriter(
-        args.output, [todo[i] for i in runnable], profile, terrain,
-        args.format, args.beyondmimic_fps, args.csv_fps, retargeter, evaluator,
+        args.output, todo, profile, terrain, args.format, args.beyondmimic_fps, args.csv_fps,
+        retargeter, evaluator, sources=sources, record_settings=settings,
     )
-    progress = Progress(len(runnable))
+    progress = Progress(len(jobs))
     started = time.perf_counter()
-    frames, rejected, evaluating = 0, 0, 0.0
+    frames, rejected, evaluating, failed = 0, 0, 0.0, 0
 
     def fail(clip: Path, error: BaseException) -> None:
         nonlocal failed
@@ -287,7 +380,7 @@ def batch_main(argv: list[str]) -> int:
 
     items = run_batch(
         retargeter,
-        [jobs[i] for i in runnable],
+        jobs,
         workers=args.workers,
         max_batch=args.max_batch,
         enable_terrain_scaling=args.scale_terrain,

@@ -117,11 +117,11 @@ LEGACY_FLAGS = {
 }
 
 
-def warn_deprecated(flag: str, replacement: str) -> None:
+def warn_deprecated(flag: str, replacement: str, command: str = "retarget") -> None:
     """A DeprecationWarning for a legacy flag, also printed to stderr (Python hides them)."""
     message = f"{flag} is deprecated; use {replacement}"
     warnings.warn(message, DeprecationWarning, stacklevel=3)
-    print(f"omniretarget-jax retarget: warning: {message}", file=sys.stderr)
+    print(f"omniretarget-jax {command}: warning: {message}", file=sys.stderr)
 
 
 def resolve_source(args: RetargetArgs):
