@@ -71,6 +71,21 @@ def test_foot_sliding_counts_contact_frames_where_the_robot_foot_moves():
     assert foot_sliding(moving, moving, framerate=30.0).stance_frames == (3, 3)
 
 
+def test_foot_sliding_stance_from_the_horizontal_source_step():
+    """A source toe that lifts 2 cm in a frame while moving 0.5 cm horizontally is in contact
+    (METHOD.md section 4: horizontal motion <= 1 cm): a robot toe sliding 3 cm sideways in
+    that frame is sliding; the source's vertical motion does not take the frame out."""
+    source = np.zeros((3, 2, 3))
+    source[:, 0, 2] = [0.0, 0.02, 0.04]  # lifts 2 cm per frame
+    source[:, 0, 0] = [0.0, 0.005, 0.01]  # while moving 0.5 cm forward
+    robot = np.zeros((3, 2, 3))
+    robot[:, 0, 1] = [0.0, 0.03, 0.03]  # slides 3 cm sideways, then stands
+    figures = foot_sliding(robot, source, framerate=30.0)
+    assert figures.stance_frames == (2, 2)
+    assert figures.sliding[:, 0].tolist() == [False, True, False]
+    assert figures.sliding_frames == 1 and figures.duration == pytest.approx(0.25)
+
+
 def test_contact_preservation_of_known_distances():
     source = np.array([[0.0, 0.5], [0.05, 0.5], [0.09, 0.08]])
     robot = np.array([[0.02, 0.0], [0.3, 0.0], [0.1, 0.2]])

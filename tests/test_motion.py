@@ -397,3 +397,17 @@ def test_estimate_source_height():
     assert estimate_source_height(known, "head", ["l_foot"]) == 1.62
     with pytest.raises(KeyError):
         estimate_source_height(m, "Head", ["l_foot"])
+
+
+def test_stance_flags_from_the_horizontal_step():
+    """A toe that lifts 2 cm in a frame while it moves 0.6 cm horizontally is in stance (its 3-D
+    step, 2.1 cm, is not what counts); one moving 1.5 cm horizontally is not."""
+    from omniretarget_jax.prepare import stance_flags
+
+    p = np.zeros((4, 2, 3))
+    p[:, 0, 2] = [0.0, 0.02, 0.04, 0.04]  # left toe lifts 2 cm per frame ...
+    p[:, 0, 0] = [0.0, 0.006, 0.012, 0.027]  # ... moving 0.6 cm, then 1.5 cm forward
+    p[:, 1, 1] = [0.0, 0.0, 0.0, 0.009]  # right toe: still, then 0.9 cm sideways
+    m = MotionData(p, ("toe_l", "toe_r"), 30.0)
+    flags = stance_flags(m, ["toe_l", "toe_r"], speed=0.3)  # 1 cm per frame at 30 frames/s
+    assert flags.tolist() == [[0.0, 0.0], [1.0, 1.0], [1.0, 1.0], [0.0, 1.0]]

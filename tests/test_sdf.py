@@ -368,3 +368,28 @@ def test_ground_plane_samples_skip_box_insides():
     inside = np.all(np.abs(pts[on_ground, :2]) < 0.2 - 1e-9, axis=1)
     assert not inside.any()
     assert not np.any(np.isclose(pts[~on_ground, 2], 0.0))  # bottom faces skipped
+
+
+def test_terrain_support_is_the_surface_straight_below():
+    """terrain_support on a 0.3 m box and a 2 m wall standing on the floor: beside the wall the
+    floor (not the wall's face), on the box its top (also from 5 cm inside it), inside the wall
+    the floor (its top, 1.5 m above, is no support); without the floor NaN where nothing is."""
+    from omniretarget_jax.scene.terrain import terrain_support
+
+    box = trimesh.creation.box(extents=[0.4, 0.4, 0.3], transform=trimesh.transformations.translation_matrix([0.0, 0.0, 0.15]))
+    wall = trimesh.creation.box(extents=[0.2, 2.0, 2.0], transform=trimesh.transformations.translation_matrix([1.0, 0.0, 1.0]))
+    scene = trimesh.util.concatenate([box, wall])
+    points = np.array([
+        [0.85, 0.0, 0.05],  # beside the wall, 5 cm from its face
+        [0.0, 0.1, 0.31],  # on the box
+        [0.0, 0.1, 0.25],  # 5 cm inside the box's top
+        [1.0, 0.0, 0.5],  # inside the wall, its top 1.5 m above
+        [0.0, 0.0, -0.05],  # under the floor, below the box
+    ])
+    np.testing.assert_allclose(terrain_support(scene, points, ground_plane=True), [0.0, 0.3, 0.3, 0.0, 0.0], atol=1e-9)
+    open_box = terrain_support(box, points, ground_plane=False)
+    np.testing.assert_allclose(open_box[1:3], [0.3, 0.3], atol=1e-9)
+    assert np.isnan(open_box[[0, 3, 4]]).all()  # no surface over their xy, the top too far above
+    # a face a little below a point (within reach) is its support, one far above is not
+    assert terrain_support(scene, [[1.0, 0.0, 1.95]], ground_plane=True)[0] == pytest.approx(2.0)
+    assert terrain_support(None, [[3.0, 1.0, 0.7]], ground_plane=False)[0] == 0.0  # flat ground
