@@ -230,6 +230,55 @@ def test_xyz_nudge_moves_only_the_base_and_lifts_the_feet(stairs_path):
     assert np.all(after >= before - 1e-9)
 
 
+# -- a wall ------------------------------------------------------------------------------------
+
+WALL = dict(side=-0.45, thickness=1.0, height=2.0)  # face 37 cm beside the right foot (source scale)
+KICK = (20, 40)  # frames of the kick: the right leg swings 60 degrees sideways into the wall
+
+
+def kick_into_the_wall(motion, frames=KICK, degrees=-60.0):
+    """The clip with its right knee, ankle and toe turned about the right hip (about +x) by
+    degrees sin^2 over frames (start, end), the foot into the wall."""
+    p = motion.positions.copy()
+    t = np.arange(len(p))
+    inside = (t > frames[0]) & (t < frames[1])
+    angle = np.radians(degrees) * np.where(inside, np.sin(np.pi * (t - frames[0]) / (frames[1] - frames[0])) ** 2, 0.0)
+    hip = p[:, motion.index_of("R_Hip")]
+    c, s = np.cos(angle), np.sin(angle)
+    for name in ("R_Knee", "R_Ankle", "R_Foot"):
+        r = p[:, motion.index_of(name)] - hip
+        p[:, motion.index_of(name), 1] = hip[:, 1] + c * r[:, 1] - s * r[:, 2]
+        p[:, motion.index_of(name), 2] = hip[:, 2] + s * r[:, 1] + c * r[:, 2]
+    return dataclasses.replace(motion, positions=p)
+
+
+def test_a_foot_in_a_wall_moves_neither_the_grounding_nor_the_stance_feet(tmp_path):
+    """A clip standing beside a wall kicks into it (its soles up to 15-20 cm deep,
+    robot-sized): the grounding follows the floor under the stance feet (in every frame with a
+    source foot in stance on the floor, the robot's lowest such sole is within 2 cm of the
+    floor), and a warning names the kick's frames. Grounding by the deepest sole lifts the
+    whole clip."""
+    from omniretarget_jax.post import sole_probe_positions
+
+    path = write_terrain(generate.wall(**WALL), tmp_path / "wall.obj")
+    motion = kick_into_the_wall(demo_motion(FRAMES / 30.0))
+    retargeter = retargeter_for(path, "hard_constraint")
+    with pytest.warns(UserWarning, match=r"soles go up to \d+ cm into the scene") as caught:
+        result = retargeter.retarget(motion)
+    message = next(str(w.message) for w in caught if "into the scene" in str(w.message))
+    first, last = (int(f) for f in message.rsplit(": ", 1)[1].split("-"))
+    assert KICK[0] < first <= 30 <= last < KICK[1]  # the deep frames are the kick's middle
+    assert abs(result.prepared.ground_offset) < 0.02
+    probes = sole_probe_positions(retargeter.model, result.qpos, {name: local for name, _, local in retargeter.contact.probes})
+    lowest = np.stack([probes[name][..., 2].min(axis=1) for name in retargeter.contact.feet], axis=1)  # (T, 2)
+    source = result.prepared.motion
+    on_floor = source.positions[:, source.indices_of(["L_Foot", "R_Foot"]), 2] < 0.05  # not the kick's slow top
+    stance = result.prepared.problem.stance.astype(bool) & on_floor
+    standing = np.where(stance, lowest, np.inf).min(axis=1)[stance.any(axis=1)]  # the lowest stance sole
+    print(f"wall: ground offset {result.prepared.ground_offset * 1000:.1f} mm, lowest stance sole {standing.min() * 1000:.1f} to {standing.max() * 1000:.1f} mm")
+    assert len(standing) > 80 and np.abs(standing).max() <= 0.02
+
+
 # -- the climbing clips -------------------------------------------------------------------------
 
 

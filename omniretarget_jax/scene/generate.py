@@ -5,6 +5,7 @@
                                             landing of one metre
     slope(angle, length, width, start)      a ramp rising along +x, then a landing of one metre
     step(height, depth, width, start)       one box of that height
+    wall(side, thickness, height, length)   a wall along x whose face is at y = side
 
 height(mesh, xy (..., 2)) -> z (...) gives a terrain's top at xy (0 off it).
 """
@@ -51,6 +52,13 @@ def slope(angle_degrees: float = 10.0, length: float = 1.2, width: float = 1.2, 
 def step(height: float = 0.15, depth: float = 1.0, width: float = 1.2, start: float = -0.5) -> trimesh.Trimesh:
     """One box of that height over x in [start, start + depth], y in [-width / 2, width / 2]."""
     return _box([start, -width / 2, 0.0], [start + depth, width / 2, height])
+
+
+def wall(side: float = -0.45, thickness: float = 1.0, height: float = 2.0, length: float = 4.0) -> trimesh.Trimesh:
+    """A wall along x (x in [-length / 2, length / 2]) of that height, its face at y = side
+    and its body thickness beyond it, away from y = 0 (side < 0: y in [side - thickness, side])."""
+    far = side - thickness if side < 0 else side + thickness
+    return _box([-length / 2, min(side, far), 0.0], [length / 2, max(side, far), height])
 
 
 def height(mesh: trimesh.Trimesh, xy: np.ndarray) -> np.ndarray:
