@@ -129,10 +129,13 @@ def g1_profile(_g1_profile) -> dict:
 
 
 @pytest.fixture(scope="session")
-def g1_retargeter(_g1_profile):
+def g1_retargeter():
     """The shipped G1 retargeter with its default settings (hard constraints, flat ground),
-    built once per session and shared: its compiled solvers are kept between modules. Tests
-    must not change it."""
-    from omniretarget_jax.retargeter import from_profile
+    built once per session and shared (robot_tracking.retargeter's, so the modules that use
+    that helper share it too): its compiled solvers are kept between modules. Tests must not
+    change it."""
+    from robot_tracking import retargeter
 
-    return from_profile(copy.deepcopy(_g1_profile))
+    from omniretarget_jax.robot.profile import default_profile_path
+
+    return retargeter(str(default_profile_path()))

@@ -22,8 +22,8 @@ from omniretarget_jax.robot.kinematics import positions
 from omniretarget_jax.robot.profile import load_robot_config
 
 ROBOT_MODELS = Path(__file__).resolve().parents[1] / "robot_models"
-DEMO_SECONDS = 3.0
-STILL_FRAMES = 90  # the T-pose clip as long as the demo clip: one compiled solver serves both
+DEMO_SECONDS = 2.0  # 60 frames: the 64-frame bucket of the session G1 retargeter (conftest.py)
+STILL_FRAMES = 60  # the T-pose clip in the demo clip's bucket: one compiled solver serves both
 
 
 def shipped_profiles() -> list[Path]:

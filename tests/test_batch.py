@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from conftest import shared_path
 
-from omniretarget_jax import batch as engine, dataset, demo_motion, from_profile, load_robot_config
+from omniretarget_jax import batch as engine, dataset, demo_motion
 from omniretarget_jax.batch import batch_sizes_for, run_batch
 from omniretarget_jax.cli import main
 from omniretarget_jax.cli.batch import Progress
@@ -34,8 +34,8 @@ from omniretarget_jax.solve.buckets import (
 
 
 @pytest.fixture(scope="module")
-def retargeter():
-    return from_profile(load_robot_config())
+def retargeter(g1_retargeter):
+    return g1_retargeter
 
 
 @pytest.fixture(scope="module")

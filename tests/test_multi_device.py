@@ -20,12 +20,12 @@ print(json.dumps([r.qpos.tolist() for r in results]))
 """
 
 
-def test_clips_sharded_over_four_devices_match_one_device():
+def test_clips_sharded_over_four_devices_match_one_device(g1_retargeter):
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
     completed = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, check=True)
     sharded = [np.asarray(q) for q in json.loads(completed.stdout.strip().splitlines()[-1])]
-    from omniretarget_jax import demo_motion, from_profile, load_robot_config
+    from omniretarget_jax import demo_motion
 
-    retargeter = from_profile(load_robot_config())
+    retargeter = g1_retargeter
     for clip, q in zip([demo_motion(duration=d) for d in (2.0, 2.05, 1.9)], sharded):
         np.testing.assert_allclose(q[:, 7:], retargeter.retarget(clip).qpos[:, 7:], rtol=0, atol=1e-4)

@@ -235,7 +235,7 @@ def test_scaled_object_files(tmp_path):
 
 def test_evaluator_reports_the_object_figures():
     rt = retargeter(str(G1))
-    result = rt.retarget(carry_box(duration=3.0))  # 90 frames: the bucket of robot_tracking's clips
+    result = rt.retarget(carry_box(duration=2.0))  # 60 frames: the bucket of robot_tracking's clips
     report = evaluate(rt, result)
     figures = report.figures
     assert figures["object_contact_frames"] == 180  # both wrists, every frame

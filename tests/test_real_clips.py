@@ -31,23 +31,21 @@ NEAR_LIMIT = 0.05  # rad
 NEAR_LIMIT_SHARE = 0.05
 
 
-def hard_g1(source=None, **options):
-    profile = load_robot_config(source=source)
-    profile["retargeting"] = {**profile["retargeting"], "penetration_resolver": "hard_constraint"}
-    return from_profile(profile, **options)
+def g1(source=None, **options):
+    """The shipped G1 profile's retargeter (its default: the hard constraints)."""
+    return from_profile(load_robot_config(source=source), **options)
 
 
 @pytest.fixture(scope="module")
-def runs():
+def runs(g1_retargeter):
     """name -> (retargeter, result) of both climbing clips, whole, and the demo clip."""
     out = {}
     for seq in CLIPS:
         folder = shared_path("mocap_climb", seq)
         motion = create_data_source("joint_positions", folder / "joints_120fps.npy").load()
-        retargeter = hard_g1("mocap", source_target_names=motion.target_names, terrain_mesh_path=str(folder / "terrain.obj"))
+        retargeter = g1("mocap", source_target_names=motion.target_names, terrain_mesh_path=str(folder / "terrain.obj"))
         out[seq] = retargeter, retargeter.retarget(motion, enable_terrain_scaling=True)
-    retargeter = hard_g1()
-    out["demo"] = retargeter, retargeter.retarget(demo_motion())
+    out["demo"] = g1_retargeter, g1_retargeter.retarget(demo_motion(duration=2.0))
     return out
 
 

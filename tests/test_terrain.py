@@ -1,7 +1,8 @@
 """Retargeting on terrain meshes: loading errors through the API and the CLI, the scaled terrain
 written by --output-scaled-terrain, the scaled SDF lookup, terrain samples in the interaction
 mesh, the hard constraints on a step and on stairs, xyz_nudge through the retargeter, and a
-climbing clip (skipped without ../shared/data).
+clip kicking into a wall (grounding on the floor). The shipped climbing clips are in
+test_real_clips.py.
 
 Compiles are few: the stairs clips are 96 frames (one bucket) and each retargeter is built
 once per module; sphere depths are measured with exact libigl distances on the host.
@@ -14,7 +15,6 @@ import dataclasses
 import mujoco
 import numpy as np
 import pytest
-from conftest import shared_path
 
 from omniretarget_jax import mesh
 from omniretarget_jax.cli import main
@@ -277,23 +277,3 @@ def test_a_foot_in_a_wall_moves_neither_the_grounding_nor_the_stance_feet(tmp_pa
     standing = np.where(stance, lowest, np.inf).min(axis=1)[stance.any(axis=1)]  # the lowest stance sole
     print(f"wall: ground offset {result.prepared.ground_offset * 1000:.1f} mm, lowest stance sole {standing.min() * 1000:.1f} to {standing.max() * 1000:.1f} mm")
     assert len(standing) > 80 and np.abs(standing).max() <= 0.02
-
-
-# -- the climbing clips -------------------------------------------------------------------------
-
-
-def test_climbing_onto_boxes_without_penetration_or_sliding():
-    from omniretarget_jax.data_sources import create_data_source
-
-    folder = shared_path("mocap_climb", "seq_0")
-    motion = create_data_source("joint_positions", folder / "joints_120fps.npy").load()
-    motion = dataclasses.replace(motion, positions=motion.positions[: 4 * 120 + 1])  # the first 4 s
-    retargeter = retargeter_for(folder / "terrain.obj", "hard_constraint", source="mocap", names=motion.target_names)
-    result = retargeter.retarget(motion, enable_terrain_scaling=True)
-    clearance = sphere_clearance(retargeter, retargeter.contact, result)
-    source = result.prepared.motion
-    toes = source.positions[:, [source.index_of("LeftToeBase"), source.index_of("RightToeBase")]]
-    stance = np.linalg.norm(np.diff(toes, axis=0), axis=-1) <= 0.01
-    moved = np.linalg.norm(np.diff(sole_toes(retargeter, retargeter.contact, result)[..., :2], axis=0), axis=-1)
-    print(f"climb seq_0, 4 s: lowest sphere {clearance.min() * 1000:.2f} mm, largest stance-toe step {moved[stance].max() * 1000:.2f} mm")
-    assert clearance.min() >= -0.005 and moved[stance].max() <= 0.01
