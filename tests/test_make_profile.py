@@ -2,7 +2,7 @@
 on every shipped robot, the G1 URDF works end to end, and non-humanoids are refused.
 
 "As well": the generated profile's mean demo-clip tracking error is at most 1.2 x the
-hand-written profile's (both measured here, with demo_motion(duration=3.0)).
+hand-written profile's (both measured here, with robot_tracking's demo clip).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import shutil
 import numpy as np
 import pytest
 from humanoid_urdf import write_humanoid_urdf
-from robot_tracking import clip_errors, shipped_profiles, tracking_errors
+from robot_tracking import DEMO_SECONDS, clip_errors, shipped_profiles, tracking_errors
 
 from omniretarget_jax.body.conventions import CONVENTIONS, convention_entry
 from omniretarget_jax.body.names import SMPLX_BODY_JOINTS
@@ -38,7 +38,7 @@ def test_generated_profile_tracks_like_hand_written(path, tmp_path):
 
     rt = from_profile(generated)
     assert rt.validate_joint_mapping() == []
-    result = rt.retarget(demo_motion(duration=3.0))
+    result = rt.retarget(demo_motion(duration=DEMO_SECONDS))
     generated_error = tracking_errors(rt, result).mean()
     _, hand_errors = clip_errors(str(path), "demo")
     assert generated_error <= TOLERANCE * hand_errors.mean(), (
