@@ -82,16 +82,21 @@ def pytest_terminal_summary(terminalreporter):
 
 @pytest.fixture(autouse=True, scope="module")
 def _release_module_memory():
-    """After each test module: collect what it dropped, clear JAX's in-memory caches of jitted
-    functions, and hand the freed heap back to the system (glibc's malloc_trim). Compiling
-    leaves most of its ~0.7 GB per program in freed but retained heap; without the trim the
-    pytest process grows by that much for every distinct program of the session."""
+    """After each test module: collect what it dropped (its retargeters and their compiled
+    programs) and hand the freed heap back to the system (glibc's malloc_trim). Compiling a
+    solver leaves most of its ~0.7 GB in freed but retained heap; without the trim the pytest
+    process grows by that much for every distinct program of the session. (jax.clear_caches()
+    frees little more, and makes later modules trace their programs again.)"""
     yield
-    import jax
+    gc.collect()
+    _malloc_trim()
 
-    gc.collect()
-    jax.clear_caches()
-    gc.collect()
+
+@pytest.fixture(autouse=True)
+def _trim_after_each_test():
+    """After each test: hand the heap its compiles freed back to the system (a few ms), so a
+    module that compiles several programs does not hold all their garbage at once."""
+    yield
     _malloc_trim()
 
 
