@@ -91,3 +91,17 @@ def test_cli_reports_a_missing_motion_file_and_writes_nothing(tmp_path, capsys):
 def test_cli_rejects_an_unknown_subcommand(capsys):
     assert main(["convert-everything"]) == 2
     assert "convert-everything" in capsys.readouterr().err
+
+
+def test_top_level_help_lists_every_subcommand(capsys):
+    assert main(["--help"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    for name in ("retarget", "batch", "eval", "make-profile"):
+        assert sum(line.split()[:1] == [name] and len(line.split()) > 1 for line in lines) == 1, name
+
+
+def test_version_is_the_installed_package_version(capsys):
+    from importlib.metadata import version
+
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out == f"omniretarget-jax {version('omniretarget-jax')}\n"
