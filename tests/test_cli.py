@@ -105,3 +105,13 @@ def test_version_is_the_installed_package_version(capsys):
 
     assert main(["--version"]) == 0
     assert capsys.readouterr().out == f"omniretarget-jax {version('omniretarget-jax')}\n"
+
+
+@pytest.mark.parametrize("command", [[], ["retarget"], ["batch"], ["eval"], ["make-profile"]])
+def test_help_prints_only_the_help(command):
+    """stdout of `omniretarget-jax [SUBCOMMAND] --help` is the help alone (no mjx import notice)."""
+    code = "import sys; from omniretarget_jax.cli import main; sys.exit(main(sys.argv[1:]))"
+    done = subprocess.run([sys.executable, "-c", code, *command, "--help"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith(f"usage: omniretarget-jax {command[0] if command else '['}"), done.stdout[:200]
+    assert "Failed to import" not in done.stdout + done.stderr

@@ -13,14 +13,30 @@ an ancestor of b: a_j x (p_k - anchor_j); a slide joint j: a_j.
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import io
 from dataclasses import dataclass, field
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+
+
+def import_mjx():
+    """`mujoco.mjx`, its import-time stdout notices discarded.
+
+    mujoco-mjx prints `Failed to import warp: ...` (and `mujoco_warp`) on stdout when NVIDIA Warp
+    is missing; the JAX backend used here does not need it, and the command line's stdout carries
+    only what the project means to say.
+    """
+    with contextlib.redirect_stdout(io.StringIO()):
+        from mujoco import mjx
+    return mjx
+
+
+mjx = import_mjx()
 
 
 @jax.tree_util.register_dataclass
