@@ -12,7 +12,8 @@ by `retarget` and `batch` so that `eval` prepares it again exactly.
 
 source: the source config as it was used (source_config_from_dict reads it; the --framerate and
 --terrain flags folded in). terrain_scaling: the terrain was scaled with the clip. robot: the
-robot profile and model files (null: the shipped profile, the profile's model) and the contact
+robot profile (its file, also for a shipped profile given by name) and model files (null: the
+shipped G1 profile, the profile's model) and the contact
 flags that overrode the profile. scale, ground_offset (PreparedClip), frames, framerate (the
 result's): what the preparation gave, checked when it is made again.
 """
@@ -25,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .data_sources.config import SourceConfig, source_config_from_dict
+from .robot.profile import resolve_profile_path
 
 FORMAT = "omniretarget-jax preparation"
 VERSION = 1
@@ -70,7 +72,7 @@ class PreparationRecord:
                 "source": self.source.to_dict(),
                 "terrain_scaling": self.terrain_scaling,
                 "robot": {
-                    "config": path(self.robot_config),
+                    "config": None if self.robot_config is None else str(resolve_profile_path(self.robot_config)),
                     "model": path(self.robot_model),
                     "penetration_resolver": self.penetration_resolver,
                     "replace_cylinders_with_capsules": self.replace_cylinders_with_capsules,

@@ -115,3 +115,16 @@ def test_help_prints_only_the_help(command):
     assert done.returncode == 0, done.stderr
     assert done.stdout.startswith(f"usage: omniretarget-jax {command[0] if command else '['}"), done.stdout[:200]
     assert "Failed to import" not in done.stdout + done.stderr
+
+
+@pytest.mark.parametrize("command", ["retarget", "eval"])
+def test_help_names_the_shipped_profiles(command, capsys):
+    from omniretarget_jax.robot import default_profile_path
+
+    names = [path.stem for path in default_profile_path().parent.parent.glob("*/*.json")]
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    text = " ".join(capsys.readouterr().out.replace("│", " ").split())
+    assert len(names) == 6
+    for name in names:
+        assert name in text, name

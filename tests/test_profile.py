@@ -266,3 +266,40 @@ def test_unknown_profile_keys_name_the_file_key_and_closest_key(robot_dir, schem
 def test_notes_are_free_text(robot_dir):
     profile = {**nested_profile("robot/humanoid.urdf"), "notes": "hand-tuned", "make_profile_report": ["a"]}
     assert load_robot_config(write_json(robot_dir / "notes.json", profile))["name"] == "humanoid"
+
+
+@pytest.mark.parametrize("name", ["unitree_h1", "booster_t1"])
+def test_shipped_profile_by_name(name, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # a name, not a file of the current folder
+    shipped = Path(default_profile_path()).parent.parent / name / f"{name}.json"
+    assert load_robot_config(name) == load_robot_config(shipped)
+    assert load_robot_config(name)["name"] == name
+
+
+def test_missing_profile_lists_the_shipped_names(tmp_path):
+    with pytest.raises(FileNotFoundError, match="unitree_h2") as err:
+        load_robot_config("unitree_h2")
+    for name in ("unitree_g1", "unitree_h1", "booster_t1", "robotis_op3"):
+        assert name in str(err.value)
+
+
+def test_a_file_wins_over_a_shipped_name(robot_dir, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    write_json(tmp_path / "unitree_h1", flat_profile("robot/humanoid.urdf"))
+    assert load_robot_config("unitree_h1")["profile_path"] == str(tmp_path / "unitree_h1")
+
+
+def test_a_shipped_name_reaches_the_source_entries_and_the_preparation_record(tmp_path, monkeypatch):
+    from omniretarget_jax.cli.sources import profile_source_types
+    from omniretarget_jax.data_sources.config import SourceConfig
+    from omniretarget_jax.preparation_record import PreparationRecord, read_record
+
+    monkeypatch.chdir(tmp_path)
+    shipped = load_robot_config("unitree_h1")["profile_path"]
+    assert profile_source_types("unitree_h1") == profile_source_types(Path(shipped)) != {}
+    record = PreparationRecord(
+        SourceConfig("joint_positions", tmp_path / "clip.npy"), False, Path("unitree_h1"), None, None, False,
+        1.0, 0.0, 10, 30.0,
+    )
+    (tmp_path / "r.json").write_text(record.to_json())
+    assert read_record(tmp_path / "r.json").robot_config == Path(shipped)

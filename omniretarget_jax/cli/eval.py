@@ -34,6 +34,8 @@ from typing import Annotated
 
 import tyro
 
+from ..robot.profile import robot_config_help
+
 
 @dataclass
 class EvalArgs:
@@ -49,9 +51,9 @@ class EvalArgs:
     (default: flat ground z = 0); with the source, its preparation's terrain is used."""
     output: Path = Path("quality")
     """Folder for the reports, summary.json, summary.md and the plots."""
-    robot_config: Path | None = None
-    """Robot profile JSON (default: the preparation record's, else the shipped Unitree G1
-    profile): robot, limits, thresholds."""
+    robot_config: Annotated[
+        Path | None, tyro.conf.arg(help=robot_config_help("the preparation record's, else the shipped Unitree G1 profile"))
+    ] = None
     robot_model: Path | None = None
     """URDF or MJCF of the profile's robot to load instead of the profile's model file (default:
     the preparation record's)."""

@@ -14,6 +14,7 @@ from typing import Annotated, Literal
 
 import tyro
 
+from ..robot.profile import robot_config_help
 from .sources import choose_source, config_entry, target_names_for
 
 OutputFormat = Literal["seed", "beyondmimic", "csv"]  # export.FORMATS
@@ -36,8 +37,7 @@ _LOADED = time.perf_counter()
 class RetargetArgs:
     """Retarget one clip onto a robot, on flat ground or a terrain mesh."""
 
-    robot_config: Path | None = None
-    """Robot profile JSON (default: the shipped Unitree G1 profile)."""
+    robot_config: Annotated[Path | None, tyro.conf.arg(help=robot_config_help())] = None
     robot_model: Path | None = None
     """URDF or MJCF of the profile's robot to load instead of the profile's model file (the
     profile's mapping and settings are kept; bodies it names must exist in this file)."""

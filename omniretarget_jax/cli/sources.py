@@ -16,10 +16,10 @@ from pathlib import Path
 def profile_source_types(profile_path: Path | None) -> dict:
     """{entry name: adapter type} of a nested profile's source entries ({} for flat profiles or
     unreadable files, which load_robot_config then reports)."""
-    from ..robot.profile import default_profile_path
+    from ..robot.profile import resolve_profile_path
 
     try:
-        raw = json.loads(Path(profile_path or default_profile_path()).read_text())
+        raw = json.loads(resolve_profile_path(profile_path).read_text())
     except (OSError, ValueError):
         return {}
     entries = raw.get("source") if isinstance(raw, dict) and isinstance(raw.get("robot"), dict) else None

@@ -81,7 +81,35 @@ BASE_ORIENTATION_KEYS = ("pelvis", "left_hip", "right_hip", "spine")
 
 def default_profile_path() -> Path:
     """The shipped Unitree G1 profile."""
-    return Path(str(importlib.resources.files("robot_models"))) / "unitree_g1" / "unitree_g1.json"
+    return shipped_profiles()["unitree_g1"]
+
+
+def shipped_profiles() -> dict[str, Path]:
+    """{name: path} of the shipped profiles, robot_models/<name>/<name>.json."""
+    root = Path(str(importlib.resources.files("robot_models")))
+    return {path.stem: path for path in sorted(root.glob("*/*.json")) if path.stem == path.parent.name}
+
+
+def robot_config_help(default: str = "the shipped Unitree G1 profile") -> str:
+    """The --robot-config flag's help: a profile file or a shipped profile's name."""
+    return f"Robot profile JSON, or a shipped profile's name ({', '.join(shipped_profiles())}); None: {default}."
+
+
+def resolve_profile_path(value: str | Path | None) -> Path:
+    """The absolute profile file of a --robot-config value: None gives the shipped G1 profile; an
+    existing file is itself; else a shipped profile's name (unitree_h1) is its file.
+    FileNotFoundError naming the value and the shipped names when it is none of these."""
+    if value is None:
+        return default_profile_path()
+    path = Path(value).expanduser().resolve()
+    if path.is_file():
+        return path
+    shipped = shipped_profiles()
+    if str(value) in shipped:
+        return shipped[str(value)]
+    raise FileNotFoundError(
+        f"robot profile not found: {path} (neither a file nor a shipped profile's name: {list(shipped)})"
+    )
 
 
 def resolve_model_path(value: str, base_dir: Path) -> Path:
@@ -114,7 +142,8 @@ def load_robot_config(
 ) -> dict:
     """Load a flat or nested robot profile (JSON) and return the normalised flat dict.
 
-    path: the profile file (default: the shipped G1 profile). source: the nested-schema source
+    path: the profile file or a shipped profile's name (unitree_h1; default: the shipped G1
+    profile). source: the nested-schema source
     entry to use (name or type); ignored by flat profiles, which have one mapping.
     robot_model: a URDF or MJCF of the same robot to load instead of the profile's model file
     (a path or ``pkg://``); the profile's mapping and settings are kept, urdf_path becomes this
@@ -122,9 +151,7 @@ def load_robot_config(
     Raises FileNotFoundError for a missing profile or model file, ValueError (naming the
     profile file and the key) for invalid JSON or content, or for bodies robot_model lacks.
     """
-    path = Path(path).expanduser().resolve() if path is not None else default_profile_path()
-    if not path.is_file():
-        raise FileNotFoundError(f"robot profile not found: {path}")
+    path = resolve_profile_path(path)
     text = path.read_text()
     try:
         raw = json.loads(text)
