@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
+import secrets
 from pathlib import Path
 from typing import Callable
 
@@ -103,15 +103,26 @@ def _temporary_prefix(path: Path) -> str:
     return f".{path.name}.{os.getpid()}."
 
 
+def _create_temporary(path: Path) -> Path:
+    """A new empty temporary beside path, .name.PID.RANDOM.tmp, created with mode 0o666 less the
+    umask (as open() creates a file), so the renamed file has a new file's permissions."""
+    while True:
+        temporary = path.parent / f"{_temporary_prefix(path)}{secrets.token_hex(4)}.tmp"
+        try:
+            os.close(os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except FileExistsError:
+            continue
+        return temporary
+
+
 def write_atomic_file(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
     """Call write(temporary) to fill a temporary file beside path (hidden, ending in .tmp),
     then rename it onto path; the temporary is removed if write fails."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=_temporary_prefix(path), suffix=".tmp")
-    os.close(handle)
+    temporary = _create_temporary(path)
     try:
-        write(Path(temporary))
+        write(temporary)
         os.replace(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)

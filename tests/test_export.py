@@ -12,6 +12,8 @@ from omniretarget_jax.export import (
     output_paths,
     read_csv,
     resample_qpos,
+    write_atomic_npz,
+    write_atomic_text,
     write_outputs,
 )
 from omniretarget_jax.robot.model import joint_info, load_robot_model
@@ -127,3 +129,25 @@ def test_damaged_or_missing_outputs_are_not_readable(tmp_path):
 def test_beyondmimic_fps_must_be_whole(g1):
     with pytest.raises(ValueError, match="whole number"):
         beyondmimic_arrays(g1, trajectory(g1, 10, 30.0), 30.0, fps=47.5)
+
+
+@pytest.mark.parametrize("umask, mode", [(0o022, 0o644), (0o077, 0o600), (0o002, 0o664)])
+def test_written_files_get_a_new_files_permissions(tmp_path, umask, mode):
+    import os
+    import stat
+
+    import trimesh
+
+    from omniretarget_jax.scene.terrain import write_terrain
+
+    old = os.umask(umask)
+    try:
+        written = [
+            write_atomic_text(tmp_path / "a.txt", "x"),
+            write_atomic_npz(tmp_path / "b.npz", x=np.zeros(2)),
+            write_terrain(trimesh.creation.box(), tmp_path / "c.obj"),
+        ]
+    finally:
+        os.umask(old)
+    for path in written:
+        assert stat.S_IMODE(path.stat().st_mode) == mode, path

@@ -6,8 +6,6 @@ a glTF exported +Y up must be rotated before use.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -88,16 +86,9 @@ def write_terrain(mesh: trimesh.Trimesh, path: str | Path) -> Path:
         data = mesh.export(file_type=suffix[1:])
     if isinstance(data, str):
         data = data.encode("utf-8")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from ..export import write_atomic  # export imports motion, which imports scene
+
+    write_atomic(path, lambda stream: stream.write(data))
     return path
 
 
