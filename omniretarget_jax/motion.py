@@ -360,9 +360,12 @@ def resample_weights(
     last = int(num_frames) - 1
     count = int(np.floor(last / ratio + 1e-9)) + 1
     if count < 2:
+        needed = int(np.ceil(ratio * (1 - 1e-9))) + 1  # the least T with count >= 2
         raise ValueError(
-            f"{source}: clip of {num_frames} frames at {framerate} fps is too"
-            f" short to resample to {new_framerate} fps (needs at least 2 frames)"
+            f"{source}: clip of {num_frames} frames at {framerate:g} fps is too short to resample to"
+            f" {new_framerate:g} fps: it spans {last / framerate:.4g} s and gives {count} frame, and a"
+            f" motion needs at least 2 (one 1/{new_framerate:g} s step); at {framerate:g} fps that is"
+            f" at least {needed} frames"
         )
     u = np.arange(count) * ratio
     nearest = np.round(u)

@@ -50,8 +50,9 @@ def _joint(name: str, parent: str, child: str, xyz: str, limits=None, axis="0 1 
     return text + "</joint>"
 
 
-def write_humanoid_urdf(directory: Path) -> Path:
-    """Write humanoid.urdf and meshes/foot.stl into directory; return the URDF path."""
+def write_humanoid_urdf(directory: Path, legs: bool = True, arms: bool = True) -> Path:
+    """Write humanoid.urdf and meshes/foot.stl into directory; return the URDF path. legs,
+    arms: False leaves out the thighs, shins and feet or the upper arms, forearms and hands."""
     directory = Path(directory)
     (directory / "meshes").mkdir(parents=True, exist_ok=True)
     trimesh.creation.box(extents=(0.2, 0.08, 0.05)).export(directory / "meshes" / "foot.stl")
@@ -71,16 +72,18 @@ def write_humanoid_urdf(directory: Path) -> Path:
             _link(thigh, '<cylinder radius="0.04" length="0.3"/>', "0 0 -0.15"),
             _link(shin, '<cylinder radius="0.035" length="0.3"/>', "0 0 -0.15"),
             _link(foot, '<mesh filename="meshes/foot.stl"/>', "0.03 0 -0.025", 0.5),
-            _link(upper, '<cylinder radius="0.03" length="0.25"/>', "0 0 -0.125", 0.8),
-            _link(fore, '<cylinder radius="0.025" length="0.18"/>', "0 0 -0.09", 0.5),
-            _link(hand, '<sphere radius="0.04"/>', "0 0 0", 0.3),
             _joint(f"{side}_hip_joint", "pelvis", thigh, f"0 {0.08 * sign} -0.05", (-1.5, 1.0)),
             _joint(f"{side}_knee_joint", thigh, shin, "0 0 -0.3", knee),
             _joint(f"{side}_ankle_joint", shin, foot, "0 0 -0.3", (-0.8, 0.8)),
+        ] if legs else []
+        parts += [
+            _link(upper, '<cylinder radius="0.03" length="0.25"/>', "0 0 -0.125", 0.8),
+            _link(fore, '<cylinder radius="0.025" length="0.18"/>', "0 0 -0.09", 0.5),
+            _link(hand, '<sphere radius="0.04"/>', "0 0 0", 0.3),
             _joint(f"{side}_shoulder_joint", "torso", upper, f"0 {0.17 * sign} 0.28", (-3.0, 3.0)),
             _joint(f"{side}_elbow_joint", upper, fore, "0 0 -0.25", (0.0, 2.5)),
             _joint(f"{side}_wrist_joint", fore, hand, "0 0 -0.2"),
-        ]
+        ] if arms else []
     path = directory / "humanoid.urdf"
     body = "\n".join(parts)
     path.write_text(f'<?xml version="1.0"?>\n<robot name="test_humanoid">\n{body}\n</robot>\n')

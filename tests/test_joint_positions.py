@@ -158,7 +158,7 @@ def test_missing_and_unreadable_files(tmp_path):
     (tmp_path / "junk.npz").write_bytes(b"PK\x03\x04 broken")
     assert "cannot read" in load_error(tmp_path / "junk.npz")
     (tmp_path / "clip.csv").write_text("1,2,3")
-    assert ".npy or .npz" in load_error(tmp_path / "clip.csv")
+    assert "'joint_positions' source reads .npy or .npz files, not '.csv'" in load_error(tmp_path / "clip.csv")
 
 
 def test_missing_keys_and_names(tmp_path):

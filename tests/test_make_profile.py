@@ -107,3 +107,25 @@ def test_shipped_entries_follow_the_conventions(path):
         expected, _ = convention_entry(convention, entries["smplx"]["joint_mapping"])
         assert entries[convention.name] == expected, convention.name
         assert load_robot_config(path, source=convention.type)["joint_mapping"] == expected["joint_mapping"]
+
+
+@pytest.mark.parametrize("legs_only", [False, True])
+def test_a_robot_without_legs_is_refused_for_its_legs(tmp_path, legs_only):
+    """Arms hanging to the lowest point are not taken for legs, with or without --legs-only."""
+    path = write_humanoid_urdf(tmp_path / "robot", legs=False)
+    with pytest.raises(NotHumanoidError, match="no legs") as info:
+        make_profile(path, legs_only=legs_only)
+    assert str(path) in str(info.value) and "(left_forearm, right_forearm)" in str(info.value) and "arms" in str(info.value)
+    flags = ["make-profile", str(path), "--output", str(tmp_path / "p.json")] + (["--legs-only"] if legs_only else [])
+    assert main(flags) != 0 and not (tmp_path / "p.json").exists()
+
+
+def test_a_robot_without_arms_gets_a_lower_body_profile_with_legs_only(tmp_path):
+    path = write_humanoid_urdf(tmp_path / "robot", arms=False)
+    with pytest.raises(NotHumanoidError, match="no pair of arms.*--legs-only"):
+        make_profile(path)
+    profile, report = make_profile(path, legs_only=True)
+    mapping = profile["source"][0]["joint_mapping"]
+    assert mapping["L_Knee"] == "left_shin" and "L_Wrist" not in mapping and "Spine2" not in mapping
+    spine1 = next(line for line in report if line.split()[:1] == ["Spine1"])
+    assert "Spine2" in spine1 and "not mapped either" in spine1 and "one spine target" not in spine1

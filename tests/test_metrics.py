@@ -389,3 +389,18 @@ def test_evaluate_without_the_source(demo):
     assert robot_only.scale is None and not robot_only.settings["source"]
     with pytest.raises(ValueError, match="prepared source"):
         evaluator.evaluate_motion(result.qpos[:50], result.framerate, result.prepared)
+    with pytest.raises(ValueError, match=r"demo: the quality report needs at least 3 frames .*, the motion has 2$"):
+        evaluator.evaluate_motion(result.qpos[:2], result.framerate, clip="demo")
+
+
+def test_summary_table_has_no_rows_for_figures_no_clip_has():
+    from omniretarget_jax.metrics import FIGURES
+
+    figures = {name: None for name in FIGURES}
+    figures.update(tracking_error_mean_m=0.02, penetration_max_depth_m=0.001)
+    reports = [QualityReport(clip, 10, 30.0, 1.0, dict(figures)) for clip in ("a", "b")]
+    table = summary_table(summarize(reports))
+    rows = [line.split("|")[1].strip() for line in table.splitlines() if line.startswith("| ") and "---" not in line]
+    assert sorted(rows) == ["figure", "penetration_max_depth_m", "tracking_error_mean_m"]
+    assert "object_penetration_max_depth_m" in table.splitlines()[-1] and "No clip has:" in table
+    assert not any(line.startswith("| object_") for line in table.splitlines())

@@ -234,8 +234,14 @@ def test_resample_unaligned_end_and_too_short():
     np.testing.assert_allclose(r.positions[:, 0, 0], [0, 1 / 3, 2 / 3, 1], atol=1e-12)
     r = resample(m, 7.0)  # 0 .. 6/7, 1.0 is not on the grid
     assert r.num_frames == 8
-    with pytest.raises(ValueError, match="too short to resample"):
-        resample(_linear_motion(2, 120.0), 30.0)
+    for frames in (2, 4):
+        with pytest.raises(ValueError, match=f"clip of {frames} frames at 120 fps is too short to resample to 30 fps") as info:
+            resample(_linear_motion(frames, 120.0), 30.0)
+        assert "gives 1 frame" in str(info.value) and "at 120 fps that is at least 5 frames" in str(info.value)
+    assert resample(_linear_motion(5, 120.0), 30.0).num_frames == 2  # the least that resamples
+    with pytest.raises(ValueError, match="at 75 fps that is at least 4 frames"):
+        resample(_linear_motion(3, 75.0), 30.0)
+    assert resample(_linear_motion(4, 75.0), 30.0).num_frames == 2
     with pytest.raises(ValueError, match="framerate"):
         resample(m, 0.0)
 

@@ -501,7 +501,7 @@ def bad_cases(tmp_path: Path) -> list[tuple[Path, str]]:
         cases.append((path, match))
 
     good = np.zeros((4, 22, 3))
-    npy("wrong_shape.npy", np.zeros((4, 22, 2)), r"must have shape \(N, N, 3\)")
+    npy("wrong_shape.npy", np.zeros((4, 22, 2)), r"'positions' must have shape \(T, J, 3\) \(T frames, J joints\), got \(4, 22, 2\)")
     npy("nan.npy", np.where(np.arange(3) == 1, np.nan, good), "NaN or infinite")
     npy("one_frame.npy", np.zeros((1, 22, 3)), "at least 2 frames")
     npy("zero_frames.npy", np.zeros((0, 22, 3)), "at least 2 frames")
@@ -519,8 +519,24 @@ def bad_cases(tmp_path: Path) -> list[tuple[Path, str]]:
     cases.append((garbage_npy, "cannot read"))
     text = tmp_path / "motion.txt"
     text.write_text("1 2 3")
-    cases.append((text, "are .npy or .npz"))
+    cases.append((text, "'smplx' source reads .npy or .npz files, not '.txt'"))
     return cases
+
+
+def test_an_amc_file_read_as_smplx_names_the_asf_source_and_how_to_choose_it(tmp_path):
+    from omniretarget_jax.data_sources.registry import FILE_FORMATS
+
+    path = tmp_path / "07_01.amc"
+    path.write_text(":FULLY-SPECIFIED\n")
+    with pytest.raises(ValueError) as info:
+        SmplxDataSource(path).load()
+    message = str(info.value)
+    assert str(path) in message and "not '.amc'" in message
+    assert "a .amc file is read by the 'asf' source" in message
+    assert "--source-config" in message and "--source-type" in message and "--source " in message
+    assert sorted(FILE_FORMATS) == registered_sources()
+    for kind, (endings, _) in FILE_FORMATS.items():
+        assert f"{kind}: {' '.join(endings)}" in message
 
 
 def test_bad_joint_position_files(tmp_path):
@@ -538,7 +554,7 @@ def test_bad_joint_position_files(tmp_path):
     [
         ({"poses": None, "pose_body": None, "root_orient": None}, "neither joint positions"),
         ({"poses": None, "root_orient": None}, "missing key 'root_orient'"),
-        ({"trans": np.zeros((4, 2))}, r"'trans' must have shape \(N, 3\)"),
+        ({"trans": np.zeros((4, 2))}, r"'trans' must have shape \(T, 3\) \(T frames\)"),
         ({"poses": np.zeros((4, 156))}, r"'poses' must have shape \(4, 165\)"),
         ({"trans": np.full((4, 3), np.inf)}, "'trans' has 12 NaN or infinite"),
         ({"poses": np.full((4, 165), np.nan)}, "'poses' has .* NaN"),

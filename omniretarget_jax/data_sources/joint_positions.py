@@ -32,7 +32,7 @@ import numpy as np
 
 from ..motion import DEFAULT_FRAMERATE, MotionData
 from .base import DataSource
-from .registry import register
+from .registry import register, unsupported_file
 
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 UP_AXES = ("y", "z")
@@ -146,7 +146,7 @@ class JointPositionSource(DataSource):
         elif suffix == ".npy":
             positions, names, info = self._read_npy(path)
         else:
-            raise ValueError(f"{path}: joint positions are read from .npy or .npz files, not {suffix!r}")
+            raise unsupported_file(path, "joint_positions")
 
         if self.joint_names is not None:
             names = self.joint_names

@@ -13,6 +13,31 @@ from .base import DataSource
 
 _ADAPTERS: dict[str, type[DataSource]] = {}
 
+# The shipped adapters' motion files: adapter type -> (file endings, what the files hold).
+FILE_FORMATS = {
+    "smplx": ((".npy", ".npz"), "SMPL-X joint positions or AMASS stage-ii parameters"),
+    "joint_positions": ((".npy", ".npz"), "joint positions with their names"),
+    "bvh": ((".bvh",), "BVH motion capture"),
+    "asf": ((".amc",), "Acclaim/CMU motion capture, beside its .asf skeleton"),
+    "omomo": ((".p", ".pkl"), "OMOMO human-object sequences"),
+}
+
+
+def unsupported_file(path: str | Path, source_type: str) -> ValueError:
+    """The error for a motion file the source_type adapter does not read: the formats each
+    adapter reads and how to choose one (a source config's type, retarget's --source, batch's
+    --source-type)."""
+    suffix = Path(path).suffix.lower()
+    endings, _ = FILE_FORMATS[source_type]
+    fitting = [kind for kind, (ends, _) in FILE_FORMATS.items() if suffix in ends]
+    hint = f" a {suffix} file is read by the {' or '.join(map(repr, fitting))} source;" if fitting else ""
+    listed = "; ".join(f"{kind}: {' '.join(ends)} ({what})" for kind, (ends, what) in FILE_FORMATS.items())
+    return ValueError(
+        f"{path}: the {source_type!r} source reads {' or '.join(endings)} files, not {suffix or 'no ending'!r};"
+        f"{hint} choose the source with a source config's `type` (configs/<type>_template.yaml,"
+        f" --source-config), retarget's --source or batch's --source-type. Supported: {listed}"
+    )
+
 
 def register(name: str):
     """Class decorator: make the adapter available to create_data_source under name."""

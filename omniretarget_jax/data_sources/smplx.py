@@ -41,12 +41,13 @@ from ..body.smplx_model import GENDERS, find_model_file, fit_length, load_smplx_
 from ..motion import DEFAULT_FRAMERATE, MotionData, default_target_names
 from ..rotations import quat_exp
 from .base import DataSource
-from .registry import register
+from .registry import register, unsupported_file
 
 NUM_BODY = len(SMPLX_BODY_JOINTS)
 FRAMERATE_KEYS = ("mocap_frame_rate", "framerate", "mocap_framerate")
 # Stage-ii pose parts in SMPL-X joint order: key -> values per frame (3 per joint).
 POSE_PARTS = {"root_orient": 3, "pose_body": 63, "pose_jaw": 3, "pose_eye": 6, "pose_hand": 90}
+DIMENSIONS = {"T": "frames", "J": "joints", "B": "shape coefficients", "P": "pose values"}  # shape letters: any size
 
 
 @register("smplx")
@@ -105,7 +106,7 @@ class SmplxDataSource(DataSource):
             finally:
                 data.close()
         else:
-            raise ValueError(f"{path}: SMPL-X motion files are .npy or .npz, got {path.suffix!r}")
+            raise unsupported_file(path, "smplx")
 
         num_targets = fields["positions"].shape[1]
         names = fields.pop("target_names", None) or default_target_names(num_targets)
@@ -134,7 +135,7 @@ class SmplxDataSource(DataSource):
                 " other genders)"
             )
 
-        trans = _array(path, data, "trans", (None, 3))
+        trans = _array(path, data, "trans", ("T", 3))
         num_frames = _check_frames(path, trans.shape[0])
         if "poses" in data.files:
             poses = _array(path, data, "poses", (num_frames, 165))
@@ -153,7 +154,7 @@ class SmplxDataSource(DataSource):
         file_gender = _string(path, data, "gender").lower() if "gender" in data.files else None
         file_betas = np.zeros(0)
         if "betas" in data.files:
-            file_betas = _array(path, data, "betas", (None,))
+            file_betas = _array(path, data, "betas", ("B",))
             if "num_betas" in data.files:
                 file_betas = file_betas[: int(_array(path, data, "num_betas", ()))]
         framerate = _framerate(path, data)
@@ -211,14 +212,14 @@ def _load_npy(path: Path) -> dict:
         positions = np.load(path, allow_pickle=False)
     except Exception as exc:
         raise ValueError(f"{path}: cannot read as a .npy array: {exc}") from None
-    positions = _checked(path, "positions", positions, (None, None, 3))
+    positions = _checked(path, "positions", positions, ("T", "J", 3))
     _check_frames(path, positions.shape[0])
     return {"positions": positions, "framerate": DEFAULT_FRAMERATE, "metadata": {"format": "npy"}}
 
 
 def _load_global(path: Path, data) -> dict:
     """An .npz with global_joint_positions (T, J, 3): the MotionData fields."""
-    positions = _array(path, data, "global_joint_positions", (None, None, 3))
+    positions = _array(path, data, "global_joint_positions", ("T", "J", 3))
     num_frames = _check_frames(path, positions.shape[0])
     metadata: dict[str, Any] = {"format": "smplx_global_joint_positions"}
     orientations = None
@@ -229,7 +230,7 @@ def _load_global(path: Path, data) -> dict:
     if "trans" in data.files:
         translations = _array(path, data, "trans", (num_frames, 3))
     if "full_pose" in data.files:
-        pose = _array(path, data, "full_pose", (num_frames, None))
+        pose = _array(path, data, "full_pose", (num_frames, "P"))
         if pose.shape[1] % 3 or pose.shape[1] < 3 * NUM_BODY:
             raise ValueError(
                 f"{path}: full_pose must have shape (T, 3 K) with K >= {NUM_BODY} joints,"
@@ -257,7 +258,8 @@ def _open_npz(path: Path):
 
 
 def _array(path: Path, data, key: str, shape: tuple) -> np.ndarray:
-    """data[key] as finite float64 of the given shape (None: any size); errors name file, key."""
+    """data[key] as finite float64 of the given shape (a DIMENSIONS letter: any size); errors
+    name file, key."""
     if key not in data.files:
         raise ValueError(f"{path}: missing key {key!r}; keys present: {sorted(data.files)}")
     try:
@@ -274,10 +276,12 @@ def _checked(path: Path, key: str, value: Any, shape: tuple) -> np.ndarray:
         dtype = np.asarray(value).dtype
         raise ValueError(f"{path}: {key!r} is not numeric (dtype {dtype})") from None
     if array.ndim != len(shape) or any(
-        want is not None and got != want for got, want in zip(array.shape, shape)
+        isinstance(want, int) and got != want for got, want in zip(array.shape, shape)
     ):
-        expected = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
-        raise ValueError(f"{path}: {key!r} must have shape {expected}, got {array.shape}")
+        expected = "(" + ", ".join(map(str, shape)) + ")"
+        named = [f"{s} {DIMENSIONS[s]}" for s in shape if isinstance(s, str)]
+        legend = f" ({', '.join(named)})" if named else ""
+        raise ValueError(f"{path}: {key!r} must have shape {expected}{legend}, got {array.shape}")
     bad = ~np.isfinite(array)
     if bad.any():
         where = tuple(int(i) for i in np.argwhere(bad)[0])

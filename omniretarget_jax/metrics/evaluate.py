@@ -128,8 +128,12 @@ class Evaluator:
         """The report of a trajectory qpos (T, 7 + DOF) at framerate; prepared: the clip's
         PreparedClip (same frames and rate), or None to evaluate without the source."""
         qpos = np.asarray(qpos, dtype=np.float64)
-        if qpos.ndim != 2 or qpos.shape[1] != self.model.nq or len(qpos) < 3:
-            raise ValueError(f"{clip}: qpos must have shape (T >= 3, {self.model.nq}), got {qpos.shape}")
+        if qpos.ndim != 2 or qpos.shape[1] != self.model.nq:
+            raise ValueError(f"{clip}: qpos must have shape (T, {self.model.nq}) for this robot, got {qpos.shape}")
+        if len(qpos) < 3:
+            raise ValueError(
+                f"{clip}: the quality report needs at least 3 frames (joint accelerations), the motion has {len(qpos)}"
+            )
         if prepared is not None and prepared.problem.num_frames != len(qpos):
             raise ValueError(
                 f"{clip}: the motion has {len(qpos)} frames, its prepared source {prepared.problem.num_frames}"

@@ -171,8 +171,9 @@ def summarize(reports: list[QualityReport]) -> dict:
 
 
 def summary_table(summary: dict) -> str:
-    """The summary as a Markdown table (figure, clips, mean, worst, worst clip, failing) and
-    the list of rejected clips."""
+    """The summary as a Markdown table (figure, clips, mean, worst, worst clip, failing) of the
+    figures some clip has, a line naming those no clip has (object_* without an object), and the
+    list of rejected clips."""
     def number(v):
         return "-" if v is None else (f"{v:d}" if isinstance(v, int) else f"{v:.4g}")
 
@@ -183,10 +184,14 @@ def summary_table(summary: dict) -> str:
         "| --- | ---: | ---: | ---: | --- | ---: |",
     ]
     for name, row in summary["figures"].items():
-        lines.append(
-            f"| {name} | {row['clips']} | {number(row['mean'])} | {number(row['worst'])} | "
-            f"{row['worst_clip'] or '-'} | {row['failing']} |"
-        )
+        if row["clips"]:
+            lines.append(
+                f"| {name} | {row['clips']} | {number(row['mean'])} | {number(row['worst'])} | "
+                f"{row['worst_clip'] or '-'} | {row['failing']} |"
+            )
+    absent = [name for name, row in summary["figures"].items() if not row["clips"]]
+    if absent:
+        lines += ["", f"No clip has: {', '.join(absent)}"]
     if summary["rejected"]:
         lines += ["", "Rejected clips:"]
         lines += [f"- {r['clip']}: {'; '.join(r['reasons'])}" for r in summary["rejected"]]

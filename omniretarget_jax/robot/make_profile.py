@@ -9,7 +9,8 @@ Topology, at the default pose (+x forward, +y left, +z up, as in MuJoCo and ROS)
 - a chain end is a moving body (one with hinge or slide joints) with no moving descendants;
 - legs: the chain ends whose geometry reaches the ground, one per side (y sign); the pelvis is
   their lowest common ancestor. Two separate ground-reaching chains on one side (a quadruped)
-  or no leg on a side is refused;
+  or no leg on a side is refused, and so are chains that start partway down the trunk (the
+  trunk reaching more than TRUNK_BELOW_HIPS of the hip height below them): arms, not legs;
 - arms: of the other chain ends, the one per side with the longest chain; the torso is the
   two arms' lowest common ancestor. No arms is refused unless ``legs_only``;
 - head: the highest body (by its geometry) outside the limbs, pelvis and torso.
@@ -61,6 +62,10 @@ ELBOW_FRACTION = 0.39  # human shoulder-to-elbow over shoulder-to-fingertip
 WRIST_FRACTION = 0.58  # human elbow-to-wrist over elbow-to-fingertip (robots without wrists)
 GROUND_TOLERANCE = 0.05  # a leg's geometry ends within this fraction of the height of the ground
 SPINE_TARGET = "Spine2"
+# Legs start at the bottom of the trunk: the legs' branch body and its ancestors reach at most
+# this fraction of the hip height below the hips (0.11 at most on the shipped robots; arms hanging
+# beside a trunk: 0.78 on tests/humanoid_urdf.py without legs).
+TRUNK_BELOW_HIPS = 0.4
 ARM_TARGETS = ("L_Shoulder", "R_Shoulder", "L_Elbow", "R_Elbow", "L_Wrist", "R_Wrist", SPINE_TARGET)
 PRIORITY = (
     "Pelvis", "L_Hip", "R_Hip", "L_Knee", "R_Knee", "L_Ankle", "R_Ankle", "L_Shoulder", "R_Shoulder",
@@ -170,8 +175,10 @@ def make_profile(model_path: str | Path, name: str | None = None, legs_only: boo
             why = "no separate head body"
         elif target in ("L_Foot", "R_Foot"):
             why = "no body beyond the ankle"
-        else:
+        elif SPINE_TARGET in chosen:
             why = f"not used (one spine target, {SPINE_TARGET}, and no neck or collar targets)"
+        else:
+            why = f"not used (no spine target: {SPINE_TARGET}, the one used, is not mapped either; no neck or collar targets)"
         report.append(f"  {target:10s} {why}")
 
     priors = {}
@@ -421,6 +428,16 @@ def _find_legs(robot: _Robot, path: Path) -> dict:
             )
         chain = robot.ancestors(foot)
         legs[side] = list(reversed(chain[: chain.index(pelvis)]))
+    hips = min(robot.xpos(legs[s][0])[2] for s in SIDES)
+    trunk = robot.points(robot.ancestors(pelvis))
+    if len(trunk) and hips - trunk[:, 2].min() > TRUNK_BELOW_HIPS * hips:
+        ends = [robot.name(legs[s][-1]) for s in SIDES]
+        raise NotHumanoidError(
+            f"{path}: not a biped humanoid: no legs. The two chains reaching the ground ({', '.join(ends)})"
+            f" branch from {robot.name(pelvis)} {hips:.2f} m above it, and the trunk ({robot.name(pelvis)} and"
+            f" its parents) reaches down to {trunk[:, 2].min():.2f} m beside them, as it does between hanging"
+            " arms; legs start at the bottom of the trunk"
+        )
     return legs
 
 
