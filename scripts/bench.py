@@ -120,6 +120,9 @@ import tempfile
 import time
 from pathlib import Path
 
+# The reference implementation's speed, working install (shared/METHOD.md section 1).
+REFERENCE_SPEED = "0.47 to 0.86 s per frame (1.2 to 2.1 frames/s), one core, G1 on the climbing clips with its constraints"
+
 
 def cli_ready_seconds(cache_dir: str, output_dir: str) -> float:
     """Run the retarget CLI once; return its 'ready to solve after' figure (seconds)."""
@@ -188,7 +191,7 @@ def core(args) -> dict:
         "cli_ready_to_solve_s (first run, empty cache)": cli_cold,
         "cli_ready_to_solve_s (second run, cached)": cli_warm,
         "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-        "reference (shared/METHOD.md, 2-core CPU)": "6 to 8 frames/s",
+        "reference (shared/METHOD.md section 1)": REFERENCE_SPEED,
         "first_clip_mean_energy": float(first.diagnostics["energy"].mean()),
     }
 
