@@ -7,7 +7,15 @@ import trimesh
 from omniretarget_jax.cli import main
 from omniretarget_jax.demo import demo_motion
 from omniretarget_jax.robot.profile import load_robot_config
-from omniretarget_jax.viz.video import KEYPOINT_RGBA, gl_context, render_frames, scene_model, write_mp4
+from omniretarget_jax.viz.video import (
+    KEYPOINT_RGBA,
+    camera_view,
+    gl_context,
+    render_frames,
+    robot_boxes,
+    scene_model,
+    write_mp4,
+)
 
 imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg", reason="the video extra is not installed")
 WIDTH, HEIGHT = 320, 240
@@ -82,3 +90,51 @@ def test_cli_saves_a_video(gl, tmp_path, capsys):
     assert f"video: {video} (15 frames" in capsys.readouterr().out
     reader = imageio_ffmpeg.read_frames(str(video))
     assert next(reader)["fps"] == 30 and sum(1 for _ in reader) == 15
+
+
+def test_a_terrain_clip_has_a_floor_under_the_terrain(robot_path):
+    step = trimesh.creation.box(extents=(1.0, 1.0, 0.3), transform=trimesh.transformations.translation_matrix((1.5, 0, 0.1)))
+    model = scene_model(robot_path, step, width=WIDTH, height=HEIGHT)
+    floor = model.geom("or_floor")
+    assert floor.type == 0 and floor.bodyid == 0  # mjGEOM_PLANE, a world geom
+    assert -0.052 < floor.pos[2] < step.vertices[:, 2].min()  # just under the box bottom, z = -0.05
+    assert model.geom("or_terrain").type == 7
+
+
+def test_robot_boxes_hold_every_body_of_every_frame(robot_path):
+    import mujoco
+
+    model = scene_model(robot_path, width=WIDTH, height=HEIGHT)
+    qpos = standing(model, 4)
+    qpos[:, 7:] = np.random.default_rng(0).uniform(model.jnt_range[1:, 0], model.jnt_range[1:, 1], size=(4, model.nq - 7))
+    boxes = robot_boxes(model, qpos)
+    data = mujoco.MjData(model)
+    for q, (lower, upper) in zip(qpos, boxes):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        assert np.all(data.xpos[1:] >= lower) and np.all(data.xpos[1:] <= upper)
+        assert upper[2] - lower[2] > 0.5
+
+
+@pytest.mark.parametrize("aspect", [4 / 3, 0.5])
+def test_camera_view_sees_the_whole_box_from_any_direction(aspect):
+    rng = np.random.default_rng(3)
+    fovy = 45.0
+    tan_y = np.tan(np.deg2rad(fovy) / 2)
+    tan_x = aspect * tan_y
+    for _ in range(50):
+        lower = rng.uniform(-3, 3, size=3)
+        upper = lower + rng.uniform(0.1, 4, size=3)
+        lookat, distance = camera_view(lower, upper, fovy, aspect)
+        forward = rng.normal(size=3)
+        forward /= np.linalg.norm(forward)
+        right = np.cross(forward, [0.0, 0.0, 1.0])
+        right /= np.linalg.norm(right)
+        up = np.cross(right, forward)
+        eye = lookat - distance * forward
+        corners = np.array([[(lower, upper)[i][0], (lower, upper)[j][1], (lower, upper)[k][2]]
+                            for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+        v = corners - eye
+        depth = v @ forward
+        assert np.all(depth > 0)
+        assert np.all(np.abs(v @ right) <= tan_x * depth) and np.all(np.abs(v @ up) <= tan_y * depth)

@@ -1,11 +1,17 @@
 """Offscreen video of a retargeted clip: the robot, the terrain and the source keypoints,
 rendered by MuJoCo and encoded to mp4 (H.264) by ffmpeg through imageio-ffmpeg.
 
-The render model is the robot's MjSpec plus static world geoms: a checkered floor plane at
-z = 0 (flat ground) or the terrain mesh, and a sky. Only world geoms are added, so its qpos
-layout is the robot's (7 + DOF). Keypoints are drawn per frame as spheres appended to the
-MuJoCo scene (mjvScene user geoms). The camera looks at the robot's base from a fixed
-distance, azimuth and elevation, following it in x and y.
+The render model is the robot's MjSpec plus static world geoms: a checkered floor plane (at
+z = 0, or under the terrain's lowest point), the terrain mesh when there is one, and a sky.
+Only world geoms are added, so its qpos layout is the robot's (7 + DOF). Keypoints are drawn per
+frame as spheres appended to the MuJoCo scene (mjvScene user geoms).
+
+Camera, at a fixed azimuth and elevation: it sees a box whole from a distance d = margin r /
+sin(a / 2) of the box's centre, r the half diagonal and a the smaller of the vertical and
+horizontal fields of view (camera_view). On flat ground it follows the robot, looking at the
+centre of the box around its geoms in each frame (robot_boxes), at the distance that holds the
+largest of them; on a terrain it stays still, holding the robot's boxes of every frame and the
+terrain.
 
 Headless OpenGL: MUJOCO_GL selects the backend (egl, osmesa or glfw); unset means egl, which
 needs libEGL (on machines without a GPU, Mesa's software renderer works); osmesa needs
@@ -27,6 +33,38 @@ from ..export import write_atomic_file
 from ..robot.model import load_robot_spec
 
 KEYPOINT_RGBA = (1.0, 0.45, 0.1, 1.0)
+TERRAIN_RGBA = (0.62, 0.58, 0.52, 1.0)
+FLOOR_BELOW_TERRAIN = 1e-3  # metres: the floor plane under a terrain's lowest point (no z-fighting)
+FRAMING_MARGIN = 1.1
+
+
+def robot_boxes(model: mujoco.MjModel, qpos: np.ndarray) -> np.ndarray:
+    """(T, 2, 3) lower and upper corners, per row of qpos (T, nq), of the box around the
+    bounding spheres of the robot's geoms (those of bodies other than the world): centre
+    x_g +- rbound_g."""
+    data = mujoco.MjData(model)
+    robot = model.geom_bodyid > 0
+    radius = model.geom_rbound[robot][:, None]
+    boxes = np.empty((len(qpos), 2, 3))
+    for t, q in enumerate(np.asarray(qpos, dtype=np.float64)):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        centres = data.geom_xpos[robot]
+        boxes[t] = (centres - radius).min(axis=0), (centres + radius).max(axis=0)
+    return boxes
+
+
+def camera_view(lower, upper, fovy: float, aspect: float, margin: float = FRAMING_MARGIN) -> tuple[np.ndarray, float]:
+    """(lookat (3,), distance) of a camera that sees the box [lower, upper] whole from any
+    direction: lookat c = (lower + upper) / 2, distance margin r / sin(a / 2) with r = |upper -
+    lower| / 2 and a the smaller of fovy (degrees, vertical) and the horizontal field of view
+    2 atan(aspect tan(fovy / 2)), aspect = width / height: the box's bounding sphere lies in the
+    cone of half-angle a / 2 about the view direction."""
+    lower, upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+    half_y = np.deg2rad(fovy) / 2
+    half = min(half_y, np.arctan(aspect * np.tan(half_y)))
+    radius = max(np.linalg.norm(upper - lower) / 2, 1e-3)
+    return (lower + upper) / 2, float(margin * radius / np.sin(half))
 
 
 def scene_model(robot_path: str | os.PathLike, terrain=None, *, width: int = 640, height: int = 480) -> mujoco.MjModel:
@@ -52,22 +90,24 @@ def scene_model(robot_path: str | os.PathLike, terrain=None, *, width: int = 640
     )
     floor = spec.add_material(name="or_floor", texrepeat=[1.0, 1.0], texuniform=True, reflectance=0.0)
     floor.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "or_floor"
-    if terrain is None:
-        spec.worldbody.add_geom(
-            name="or_floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 0.05], material="or_floor",
-            contype=0, conaffinity=0,
-        )
-    else:
+    floor_z = 0.0
+    if terrain is not None:
         vertices = np.asarray(terrain.vertices, dtype=np.float64)
         faces = np.asarray(terrain.faces, dtype=np.int32)
+        floor_z = min(0.0, float(vertices[:, 2].min())) - FLOOR_BELOW_TERRAIN
+        spec.add_material(name="or_terrain", rgba=list(TERRAIN_RGBA), reflectance=0.0)
         spec.add_mesh(
             name="or_terrain", uservert=vertices.ravel().tolist(), userface=faces.ravel().tolist(),
             inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL,
         )
         spec.worldbody.add_geom(
-            name="or_terrain", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="or_terrain", material="or_floor",
+            name="or_terrain", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="or_terrain", material="or_terrain",
             contype=0, conaffinity=0,
         )
+    spec.worldbody.add_geom(
+        name="or_floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 0.05], material="or_floor",
+        pos=[0.0, 0.0, floor_z], contype=0, conaffinity=0,
+    )
     try:
         return spec.compile()
     except Exception as error:
@@ -99,7 +139,7 @@ def render_frames(
     *,
     width: int = 640,
     height: int = 480,
-    distance: float = 3.0,
+    scenery: np.ndarray | None = None,
     azimuth: float = 135.0,
     elevation: float = -15.0,
     keypoint_radius: float = 0.025,
@@ -107,8 +147,9 @@ def render_frames(
     """Yield one (height, width, 3) uint8 RGB image per row of qpos (T, nq) of the render
     model (scene_model), with keypoints (T, J, 3) drawn as spheres when given.
 
-    Camera: looks at (base x, base y, 0.8 m) from distance metres, at azimuth and elevation
-    degrees. The OpenGL context lives while the generator does.
+    Camera (camera_view), at azimuth and elevation degrees: scenery None follows the robot;
+    scenery (N, 3) points (the terrain's) fixes it on the robot's boxes of every frame and those
+    points. The OpenGL context lives while the generator does.
     """
     qpos = np.asarray(qpos, dtype=np.float64)
     if qpos.ndim != 2 or qpos.shape[1] != model.nq:
@@ -122,6 +163,17 @@ def render_frames(
             f"{width} x {height} pixels exceed the model's offscreen buffer "
             f"{model.vis.global_.offwidth} x {model.vis.global_.offheight} (see scene_model)"
         )
+    boxes = robot_boxes(model, qpos)
+    fovy, aspect = float(model.vis.global_.fovy), width / height
+    if scenery is None:
+        lookats = boxes.mean(axis=1)  # (T, 3)
+        distance = max(camera_view(lower, upper, fovy, aspect)[1] for lower, upper in boxes)
+    else:
+        scenery = np.asarray(scenery, dtype=np.float64).reshape(-1, 3)
+        lower = np.minimum(boxes[:, 0].min(axis=0), scenery.min(axis=0, initial=np.inf))
+        upper = np.maximum(boxes[:, 1].max(axis=0), scenery.max(axis=0, initial=-np.inf))
+        lookat, distance = camera_view(lower, upper, fovy, aspect)
+        lookats = np.broadcast_to(lookat, (len(qpos), 3))
     context = gl_context(width, height)
     mjr = None
     try:
@@ -141,7 +193,7 @@ def render_frames(
             data.qpos[:] = q
             mujoco.mj_kinematics(model, data)
             mujoco.mj_camlight(model, data)
-            camera.lookat[:] = (q[0], q[1], 0.8)
+            camera.lookat[:] = lookats[t]
             mujoco.mjv_updateScene(model, data, option, perturb, camera, mujoco.mjtCatBit.mjCAT_ALL, scene)
             for point in () if keypoints is None else keypoints[t]:
                 mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_SPHERE, size, point, rotation, rgba)
@@ -201,6 +253,9 @@ def save_video(
     height: int = 480,
 ) -> Path:
     """Render qpos (T, 7 + DOF) of the robot at robot_path, on terrain (None: flat ground; a
-    trimesh.Trimesh otherwise), with keypoints (T, J, 3), to an mp4 at framerate."""
+    trimesh.Trimesh otherwise, kept whole in view), with keypoints (T, J, 3), to an mp4 at
+    framerate."""
     model = scene_model(robot_path, terrain, width=width, height=height)
-    return write_mp4(path, render_frames(model, qpos, keypoints, width=width, height=height), framerate)
+    scenery = None if terrain is None else np.asarray(terrain.vertices)
+    frames = render_frames(model, qpos, keypoints, width=width, height=height, scenery=scenery)
+    return write_mp4(path, frames, framerate)
