@@ -60,20 +60,47 @@ def test_viewer_serves_the_robot_and_follows_the_slider(viewer, g1_clip):
     points = scene.get_handle_by_name("/source/keypoints").points  # viser keeps them in float16
     np.testing.assert_allclose(points, result.prepared.motion.positions[12], atol=2e-3)
     edges = scene.get_handle_by_name("/interaction_mesh")
-    expected = interaction_mesh_segments(result.prepared.problem.targets[12], rt.config.ground_grid_size, rt.config.ground_grid_margin)
+    expected = interaction_mesh_segments(
+        result.prepared.problem.targets, 12, rt.config.ground_grid_size, rt.config.ground_grid_margin,
+        rt.config.topology_interval,
+    )
     np.testing.assert_allclose(edges.points, expected, atol=1e-6)
 
     viewer.show_mesh.value = False
     assert scene.get_handle_by_name("/interaction_mesh") is None
 
 
+def has_point(ends: np.ndarray, point: np.ndarray) -> bool:
+    return bool(np.any(np.all(np.isclose(ends, point), axis=1)))
+
+
 def test_interaction_mesh_links_every_keypoint():
-    targets = np.random.default_rng(1).uniform([-0.3, -0.3, 0.1], [0.3, 0.3, 1.5], size=(14, 3))
-    segments = interaction_mesh_segments(targets, 4, 0.3)
+    targets = np.random.default_rng(1).uniform([-0.3, -0.3, 0.1], [0.3, 0.3, 1.5], size=(1, 14, 3))
+    segments = interaction_mesh_segments(targets, 0, 4, 0.3)
     assert segments.shape[1:] == (2, 3)
     ends = segments.reshape(-1, 3)
-    assert all(np.any(np.all(np.isclose(ends, t), axis=1)) for t in targets)
+    assert all(has_point(ends, t) for t in targets[0])
     assert np.all(ends[:, 2] >= 0.0)
+
+
+def test_interaction_mesh_is_the_solvers_on_terrain_and_object_clips():
+    """Terrain samples replace the ground grid, object points join, and frame t has the
+    topology of its topology frame drawn between its own vertices."""
+    from omniretarget_jax import mesh
+
+    rng = np.random.default_rng(2)
+    targets = rng.uniform([-0.3, -0.3, 0.5], [0.3, 0.3, 1.5], size=(6, 14, 3))
+    targets += np.linspace(0, 0.5, 6)[:, None, None] * [1.0, 0.0, 0.0]  # walking along x
+    terrain = np.repeat(rng.uniform([-1, -1, 0.2], [1, 1, 0.4], size=(1, 20, 3)), 6, axis=0)
+    objects = rng.uniform([-0.5, -0.5, 0.8], [0.5, 0.5, 1.2], size=(6, 8, 3))
+    segments = interaction_mesh_segments(targets, 5, 4, 0.3, 4, terrain, objects)
+    ends = segments.reshape(-1, 3)
+    assert all(has_point(ends, p) for p in np.concatenate([targets[5], objects[5]]))
+    assert sum(has_point(ends, p) for p in terrain[5]) >= 10
+    assert not has_point(ends, mesh.ground_grid(targets[5:6], 4, 0.3)[0, 0])  # no ground grid
+    vertices = mesh.mesh_vertices(targets, 4, 0.3, 1, terrain, objects)
+    edges = np.unique(np.sort(mesh.delaunay_edges(vertices[4]), axis=1), axis=0)  # frame 5's topology frame
+    np.testing.assert_allclose(segments, vertices[5][edges])
 
 
 def test_mismatched_keypoints_are_refused(g1_clip):
@@ -107,3 +134,21 @@ def test_cli_vis_serves_until_interrupted(tmp_path):
         assert process.wait(timeout=30) == 0
     finally:
         process.kill()
+
+
+def test_a_terrain_clip_shows_the_ground_grid_and_the_terrain(tmp_path):
+    import trimesh
+    from humanoid_urdf import write_humanoid_urdf
+
+    from omniretarget_jax.robot.model import load_robot_model
+
+    model = load_robot_model(write_humanoid_urdf(tmp_path / "robot"))
+    qpos = np.zeros((3, model.nq))
+    qpos[:, 2], qpos[:, 3] = 0.7, 1.0
+    box = trimesh.creation.box(extents=(1.0, 1.0, 0.3))
+    viewer = MotionViewer(model, qpos, 30.0, terrain=box, port=free_port())
+    try:
+        assert viewer.server.scene.get_handle_by_name("/ground") is not None
+        assert viewer.server.scene.get_handle_by_name("/terrain") is not None
+    finally:
+        viewer.stop()

@@ -4,15 +4,17 @@ interaction mesh of the current frame.
 
 Scene tree:
 
-    /ground or /terrain              grid at z = 0, or the terrain mesh
+    /ground                          grid at z = 0
+    /terrain                         the terrain mesh, on a terrain clip
     /robot/<body>                    one frame per robot body, posed by MuJoCo forward
     /robot/<body>/geom_<g>             kinematics (robot.bodies.body_poses); its visible geoms
                                        (groups 0-2) as meshes in the body frame
     /source/keypoints                the source keypoints of the frame (J points)
-    /interaction_mesh                the edges of the frame's Delaunay tetrahedralisation of the
-                                       K mapped source targets and the ground grid under them
-                                       (mesh.delaunay_edges, mesh.ground_grid), as the solver
-                                       builds it
+    /interaction_mesh                the frame's interaction mesh as the solver used it: the
+                                       edges of the Delaunay tetrahedralisation of its topology
+                                       frame's vertices (the K mapped source targets, then the
+                                       ground grid under them or the terrain samples, then the
+                                       object points; mesh.mesh_vertices)
 
 The server runs in threads of this process until stop(); run() blocks and plays the clip.
 """
@@ -66,22 +68,42 @@ def geom_colour(model: mujoco.MjModel, geom: int) -> tuple[int, int, int]:
     return tuple(int(round(255 * c)) for c in rgba[:3])
 
 
-def interaction_mesh_segments(targets: np.ndarray, grid_size: int, grid_margin: float) -> np.ndarray:
-    """Segments (E, 2, 3) of one frame's interaction mesh: the unique edges of the Delaunay
-    tetrahedralisation of targets (K, 3) and the grid_size x grid_size ground grid at z = 0
-    under them (grown by grid_margin)."""
-    vertices = np.concatenate([targets, mesh.ground_grid(targets, grid_size, grid_margin)], axis=0)
-    edges = np.unique(np.sort(mesh.delaunay_edges(vertices), axis=1), axis=0)
-    return vertices[edges]
+def interaction_mesh_segments(
+    targets: np.ndarray,
+    t: int,
+    grid_size: int,
+    grid_margin: float,
+    topology_interval: int = 1,
+    scene_points: np.ndarray | None = None,
+    object_points: np.ndarray | None = None,
+) -> np.ndarray:
+    """Segments (E, 2, 3) of frame t's interaction mesh as the solver uses it: the unique edges
+    of the Delaunay tetrahedralisation of the vertices of frame t0 = t - t mod
+    topology_interval, between frame t's vertices. A frame's vertices (mesh.mesh_vertices):
+    targets (T, K, 3), then scene_points (T, S, 3) (terrain samples; None: the grid_size x
+    grid_size ground grid at z = 0 under the targets, grown by grid_margin), then
+    object_points (T, N, 3) when given."""
+
+    def frame_vertices(i: int) -> np.ndarray:
+        def pick(points):
+            return None if points is None else np.asarray(points, dtype=np.float64)[i : i + 1]
+
+        return mesh.mesh_vertices(pick(targets), grid_size, grid_margin, 1, pick(scene_points), pick(object_points))[0]
+
+    topology_frame = t - t % int(topology_interval)
+    edges = np.unique(np.sort(mesh.delaunay_edges(frame_vertices(topology_frame)), axis=1), axis=0)
+    return frame_vertices(t)[edges]
 
 
 class MotionViewer:
     """A viser server showing qpos (T, nq) of model at framerate.
 
     source_points: (T, J, 3) source keypoints to draw, or None; mesh_targets: (T, K, 3) the
-    mapped source targets whose interaction mesh to draw, or None; grid_size, grid_margin: the
-    solver's ground grid (SolverConfig.ground_grid_size, ground_grid_margin); terrain: None
-    for flat ground, else a trimesh.Trimesh in world coordinates.
+    mapped source targets whose interaction mesh to draw, or None; grid_size, grid_margin,
+    topology_interval: the solver's (SolverConfig.ground_grid_size, ground_grid_margin,
+    topology_interval); scene_points (T, S, 3): the terrain samples the solver meshed (None: the
+    ground grid); object_points (T, N, 3): the object's, or None; terrain: None for flat
+    ground, else a trimesh.Trimesh in world coordinates, drawn on the ground grid.
     """
 
     def __init__(
@@ -94,6 +116,9 @@ class MotionViewer:
         mesh_targets: np.ndarray | None = None,
         grid_size: int = 6,
         grid_margin: float = 0.3,
+        topology_interval: int = 1,
+        scene_points: np.ndarray | None = None,
+        object_points: np.ndarray | None = None,
         terrain=None,
         host: str = "127.0.0.1",
         port: int = 8080,
@@ -103,7 +128,9 @@ class MotionViewer:
         except ImportError as error:
             raise RuntimeError("the viewer needs viser: pip install 'omniretarget-jax[viewer]'") from error
         qpos = np.asarray(qpos, dtype=np.float64)
-        for label, points in (("source_points", source_points), ("mesh_targets", mesh_targets)):
+        checked = ("source_points", source_points), ("mesh_targets", mesh_targets), ("scene_points", scene_points), (
+            "object_points", object_points)
+        for label, points in checked:
             if points is not None and (np.ndim(points) != 3 or len(points) != len(qpos) or np.shape(points)[2] != 3):
                 raise ValueError(f"{label} must have shape ({len(qpos)}, N, 3), got {np.shape(points)}")
         self.framerate = float(framerate)
@@ -112,12 +139,13 @@ class MotionViewer:
         self.source_points = source_points
         self.mesh_targets = mesh_targets
         self.grid_size, self.grid_margin = int(grid_size), float(grid_margin)
+        self.topology_interval = int(topology_interval)
+        self.scene_points, self.object_points = scene_points, object_points
 
         self.server = viser.ViserServer(host=host, port=port, label="omniretarget-jax", verbose=False)
         scene = self.server.scene
-        if terrain is None:
-            scene.add_grid("/ground", width=20.0, height=20.0, cell_size=0.5, plane="xy")
-        else:
+        scene.add_grid("/ground", width=20.0, height=20.0, cell_size=0.5, plane="xy")
+        if terrain is not None:
             scene.add_mesh_simple("/terrain", np.asarray(terrain.vertices), np.asarray(terrain.faces), color=(150, 150, 150))
         names = body_names(model)
         self.bodies = [scene.add_frame(f"/robot/{names[b]}", show_axes=False) for b in range(1, model.nbody)]
@@ -146,7 +174,8 @@ class MotionViewer:
     @classmethod
     def from_result(cls, retargeter, result, *, terrain=None, host: str = "127.0.0.1", port: int = 8080) -> "MotionViewer":
         """The viewer of a RetargetResult of an OmniRetargeter: its robot, solved qpos, scaled
-        source keypoints and mapped targets, and the retargeter's ground grid."""
+        source keypoints and mapped targets, and the interaction mesh's settings and scene
+        points (terrain samples, object points) of its preparation."""
         return cls(
             retargeter.model,
             result.qpos,
@@ -155,6 +184,9 @@ class MotionViewer:
             mesh_targets=result.prepared.problem.targets,
             grid_size=retargeter.config.ground_grid_size,
             grid_margin=retargeter.config.ground_grid_margin,
+            topology_interval=retargeter.config.topology_interval,
+            scene_points=result.prepared.scene_points,
+            object_points=result.prepared.motion.object_points,
             terrain=terrain,
             host=host,
             port=port,
@@ -174,7 +206,10 @@ class MotionViewer:
             if self.keypoints is not None:
                 self.keypoints.points = np.asarray(self.source_points[t], np.float32)
             if self.mesh_targets is not None and self.show_mesh.value:
-                segments = interaction_mesh_segments(np.asarray(self.mesh_targets[t]), self.grid_size, self.grid_margin)
+                segments = interaction_mesh_segments(
+                    self.mesh_targets, t, self.grid_size, self.grid_margin, self.topology_interval,
+                    self.scene_points, self.object_points,
+                )
                 self.server.scene.add_line_segments("/interaction_mesh", segments, colors=MESH_COLOUR, thickness=0.004)
             elif self.server.scene.get_handle_by_name("/interaction_mesh") is not None:
                 self.server.scene.remove_by_name("/interaction_mesh")
