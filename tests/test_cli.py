@@ -53,7 +53,9 @@ def test_cli_writes_every_selected_format(clip_npy, tmp_path, capsys):
     flags = ["retarget", "--motion", str(clip_npy), "--output", str(tmp_path / "walk.npz")]
     assert main([*flags, "--format", "beyondmimic", "csv", "--beyondmimic-fps", "60"]) == 0
     printed = capsys.readouterr().out
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["walk_retargeted.csv", "walk_retargeted_beyondmimic.npz"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "walk_retargeted.csv", "walk_retargeted_beyondmimic.npz", "walk_retargeted_preparation.json"
+    ]
     assert f"wrote: {tmp_path / 'walk_retargeted.csv'}" in printed
     data = np.load(tmp_path / "walk_retargeted_beyondmimic.npz")
     assert data["fps"].tolist() == [60] and data["joint_pos"].shape == (119, 29)  # 59 / 30 s at 60 frames/s
