@@ -21,9 +21,7 @@ from omniretarget_jax.metrics import evaluate
 from omniretarget_jax.metrics.geometry import body_points, collision_surface
 from omniretarget_jax.metrics.objects import body_object_distance, object_relation
 from omniretarget_jax.motion import MotionData, ground, resample, scale
-from omniretarget_jax.retargeter import from_profile
 from omniretarget_jax.robot.bodies import body_frames
-from omniretarget_jax.robot.profile import load_robot_config
 from omniretarget_jax.scene.objects import ObjectTrack, load_object_mesh, object_grid, sample_object_points
 from omniretarget_jax.solve.constraints import object_distance
 from omniretarget_jax.solve.problem import ObjectPose
@@ -233,8 +231,8 @@ def test_scaled_object_files(tmp_path):
         np.testing.assert_allclose(world, expected, atol=1e-5)  # .obj keeps ~6 digits
 
 
-def test_evaluator_reports_the_object_figures():
-    rt = retargeter(str(G1))
+def test_evaluator_reports_the_object_figures(g1_retargeter):
+    rt = g1_retargeter
     result = rt.retarget(carry_box(duration=2.0))  # 60 frames: the bucket of robot_tracking's clips
     report = evaluate(rt, result)
     figures = report.figures
@@ -269,10 +267,8 @@ def test_object_distance_matches_the_posed_mesh_and_its_gradient():
         np.testing.assert_allclose(gradient[:, axis], (up - down) / (2 * step), atol=2e-2)
 
 
-def test_hard_constraint_keeps_the_robot_out_of_the_box():
-    profile = load_robot_config(G1)
-    profile["retargeting"] = {**profile["retargeting"], "penetration_resolver": "hard_constraint"}
-    rt = from_profile(profile)
+def test_hard_constraint_keeps_the_robot_out_of_the_box(g1_retargeter):
+    rt = g1_retargeter  # the default resolver: the hard constraints
     motion = carry_box(duration=2.0)
     result = rt.retarget(motion)
     assert result.prepared.problem.object is not None
