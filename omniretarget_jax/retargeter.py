@@ -100,7 +100,9 @@ class OmniRetargeter:
     closed (watertight) mesh is taken as solids standing on the floor z = 0, an open one as the
     floor itself. joint_mapping: source target name -> robot body name. robot_height: metres, detected from
     the default pose when None. retargeting: solver settings (SolverConfig fields) and scene
-    settings. link_offset_config: {body: [dx, dy, dz]} body-frame offsets of mapped points.
+    settings. link_offset_config: {body: [dx, dy, dz]} body-frame offsets of mapped points;
+    target_offsets: {source target: [dx, dy, dz]} the offset of one target's point in place of
+    its body's (robot.mapping.build_mapping).
     """
 
     def __init__(
@@ -114,6 +116,7 @@ class OmniRetargeter:
         base_orientation=None,
         retargeting=None,
         link_offset_config=None,
+        target_offsets=None,
     ):
         if not joint_mapping:
             raise ValueError("joint_mapping is required: source target name -> robot body name")
@@ -135,7 +138,7 @@ class OmniRetargeter:
         if problems:
             raise ValueError(f"joint mapping for {self.robot_path}: " + "; ".join(problems))
         self.mapping: KeypointMapping = build_mapping(
-            self.joint_mapping, self.source_target_names, self.model, link_offset_config
+            self.joint_mapping, self.source_target_names, self.model, link_offset_config, target_offsets
         )
         self.robot_height = float(robot_height) if robot_height else detect_robot_height(self.model)
         self.height_estimation = height_estimation
@@ -408,6 +411,7 @@ def from_profile(profile: dict, **overrides) -> OmniRetargeter:
         base_orientation=profile.get("base_orientation"),
         retargeting=profile.get("retargeting"),
         link_offset_config=profile.get("link_offset_config"),
+        target_offsets=profile.get("target_offsets"),
     )
     kwargs.update(overrides)
     return OmniRetargeter(**kwargs)

@@ -100,13 +100,19 @@ def test_written_profile_names_its_model_relative_to_itself(tmp_path):
 
 @pytest.mark.parametrize("path", shipped_profiles(), ids=lambda p: p.parent.name)
 def test_shipped_entries_follow_the_conventions(path):
-    """Every shipped profile's mocap, bvh and cmu entries are its smplx mapping renamed."""
+    """Every shipped profile's mocap, bvh and cmu entries are its smplx mapping renamed, plus
+    the targets an entry gives their own points (target_offsets: G1's mocap toes)."""
     raw = json.loads(path.read_text())
     entries = {e["name"]: e for e in raw["source"]}
     for convention in CONVENTIONS:
         expected, _ = convention_entry(convention, entries["smplx"]["joint_mapping"])
-        assert entries[convention.name] == expected, convention.name
-        assert load_robot_config(path, source=convention.type)["joint_mapping"] == expected["joint_mapping"]
+        entry = dict(entries[convention.name])
+        own = entry.pop("target_offsets", {})
+        entry["joint_mapping"] = {t: b for t, b in entry["joint_mapping"].items() if t not in own}
+        assert entry == expected, convention.name
+        mapping = load_robot_config(path, source=convention.type)["joint_mapping"]
+        assert {t: b for t, b in mapping.items() if t not in own} == expected["joint_mapping"]
+
 
 
 @pytest.mark.parametrize("legs_only", [False, True])

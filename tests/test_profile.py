@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from humanoid_urdf import write_humanoid_urdf
 
@@ -20,6 +21,7 @@ KEYS = {
     "name", "urdf_path", "joint_mapping", "robot_height", "source_target_names",
     "height_estimation", "base_orientation", "link_offset_config", "retargeting", "profile_path",
     "robot_model", "joint_velocity_limits", "joint_acceleration_limits", "quality_thresholds",
+    "target_offsets",
 }  # fmt: skip
 NAMES = ["Pelvis", "L_Hip", "R_Hip", "Torso", "Head", "L_Hand", "R_Hand", "L_Foot", "R_Foot"]
 MAPPING = {"Pelvis": "pelvis", "L_Hip": "left_thigh", "R_Hip": "right_thigh", "Torso": "torso"}
@@ -130,7 +132,7 @@ def test_minimal_flat_profile_defaults(robot_dir):
     assert cfg["name"] == "mini"
     assert cfg["retargeting"] == {}
     for key in ("robot_height", "source_target_names", "height_estimation", "base_orientation",
-                "link_offset_config"):  # fmt: skip
+                "link_offset_config", "target_offsets"):  # fmt: skip
         assert cfg[key] is None
 
 
@@ -144,6 +146,39 @@ def test_source_selection(robot_dir):
     del data["active_source"]
     path = write_json(robot_dir / "first.json", data)
     assert load_robot_config(path)["joint_mapping"] == OTHER_MAPPING  # the first entry
+
+
+def test_target_offsets_give_two_targets_on_one_body_their_own_points(robot_dir):
+    """target_offsets (a source key) replaces a target's link_offset_config: the feet and toes
+    on one body map to two points; another target on that body keeps the body's offset."""
+    from omniretarget_jax.robot.mapping import build_mapping
+
+    data = flat_profile("robot/humanoid.urdf")
+    data["joint_mapping"] = {**MAPPING, "L_Foot": "torso", "R_Foot": "torso"}
+    data["target_offsets"] = {"L_Foot": [0.1, 0, -0.02]}
+    cfg = load_robot_config(write_json(robot_dir / "toes.json", data))
+    assert cfg["target_offsets"] == {"L_Foot": [0.1, 0.0, -0.02]}
+    model = load_robot_model(cfg["urdf_path"])
+    mapping = build_mapping(cfg["joint_mapping"], NAMES, model, cfg["link_offset_config"], cfg["target_offsets"])
+    offsets = dict(zip(mapping.target_names, mapping.offsets.tolist()))
+    assert offsets["L_Foot"] == [0.1, 0.0, -0.02]
+    assert offsets["R_Foot"] == offsets["Torso"] == [0.0, 0.0, 0.2]
+
+    for bad, match in (({"Head": [0, 0, 0]}, "'Head', which joint_mapping does not map"), ({"L_Foot": [0, 0]}, "'L_Foot' must be")):
+        data["target_offsets"] = bad
+        path = write_json(robot_dir / "bad_toes.json", data)
+        with pytest.raises(ValueError, match=match) as err:
+            load_robot_config(path)
+        assert str(path) in str(err.value) and "target_offsets" in str(err.value)
+
+
+def test_g1_mocap_entry_tracks_the_toes():
+    """The G1 mocap entry maps the toe targets to the ankle roll links, 12 cm ahead of and
+    4 cm below the ankle points, so the robot's feet pitch as the source's do."""
+    cfg = load_robot_config(source="mocap")
+    assert cfg["joint_mapping"]["LeftToeBase"] == cfg["joint_mapping"]["LeftFoot"] == "left_ankle_roll_link"
+    toe, ankle = np.array(cfg["target_offsets"]["LeftToeBase"]), np.array(cfg["link_offset_config"]["left_ankle_roll_link"])
+    assert toe - ankle == pytest.approx([0.12, 0.0, -0.04])
 
 
 def test_pkg_model_path():

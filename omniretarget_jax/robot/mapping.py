@@ -24,10 +24,14 @@ def build_mapping(
     source_target_names: list[str] | tuple[str, ...],
     model: mujoco.MjModel,
     link_offset_config: dict | None = None,
+    target_offsets: dict | None = None,
 ) -> KeypointMapping:
     """Check joint_mapping (source name -> body name) against the source names and the model.
 
     link_offset_config: {body name: [dx, dy, dz]} body-frame offsets in metres.
+    target_offsets: {source target: [dx, dy, dz]}, that target's offset in its body's frame,
+    in place of its body's link_offset_config (two targets on one body, e.g. ankle and toe);
+    entries of targets joint_mapping does not map are not used.
     Raises ValueError naming an unknown target, a body the model lacks or a bad offset.
     """
     if not joint_mapping:
@@ -40,6 +44,10 @@ def build_mapping(
             raise ValueError(f"link_offset_config names body {body!r}, which the robot model lacks")
         if np.shape(offset) != (3,) or not np.all(np.isfinite(np.asarray(offset, float))):
             raise ValueError(f"link_offset_config[{body!r}] must be 3 finite numbers, got {offset!r}")
+    target_offsets = dict(target_offsets or {})
+    for target, offset in target_offsets.items():
+        if np.shape(offset) != (3,) or not np.all(np.isfinite(np.asarray(offset, float))):
+            raise ValueError(f"target_offsets[{target!r}] must be 3 finite numbers, got {offset!r}")
     targets, body_names, offsets = [], [], []
     for target, body in joint_mapping.items():
         if target not in known_targets:
@@ -52,7 +60,8 @@ def build_mapping(
             )
         targets.append(target)
         body_names.append(body)
-        offsets.append(np.asarray(offsets_config.get(body, (0.0, 0.0, 0.0)), dtype=float))
+        offset = target_offsets[target] if target in target_offsets else offsets_config.get(body, (0.0, 0.0, 0.0))
+        offsets.append(np.asarray(offset, dtype=float))
     return KeypointMapping(tuple(targets), tuple(body_names), np.stack(offsets))
 
 

@@ -46,11 +46,13 @@ relative to the profile file's folder.
 
 link_offset_config: ``{"<robot body name>": [dx, dy, dz]}``, the offset (metres) of the mapped
 point from the body's origin, in the body's frame. One offset per body, so two source targets
-mapped to one body share its point.
+mapped to one body share its point, unless a source key target_offsets
+``{"<source target>": [dx, dy, dz]}`` gives a target its own offset in its body's frame (G1's
+``mocap`` entry: the toe targets on the ankle_roll_link, ahead of the ankle's point).
 
 The normalised dict has the keys: name, urdf_path (absolute, existing), joint_mapping,
 robot_height (float or None), source_target_names (list or None), height_estimation,
-base_orientation, link_offset_config (dicts or None), joint_velocity_limits,
+base_orientation, link_offset_config, target_offsets (dicts or None), joint_velocity_limits,
 joint_acceleration_limits (number, dict or None), quality_thresholds (dict or None),
 retargeting (dict), profile_path, robot_model (the user's model file that replaced the
 profile's, or None).
@@ -72,7 +74,10 @@ ROBOT_KEYS = (
     "name", "urdf_path", "model_path", "robot_height", "link_offset_config",
     "joint_velocity_limits", "joint_acceleration_limits", "quality_thresholds",
 )  # fmt: skip
-SOURCE_KEYS = ("joint_mapping", "source_target_names", "smplx_joint_names", "height_estimation", "base_orientation")
+SOURCE_KEYS = (
+    "joint_mapping", "source_target_names", "smplx_joint_names", "height_estimation", "base_orientation",
+    "target_offsets",
+)  # fmt: skip
 NOTE_KEYS = ("notes", "make_profile_report")  # free text, not read
 NESTED_KEYS = ("robot", "retargeting", "active_source", "source")
 HEIGHT_ESTIMATION_KEYS = ("head", "feet", "head_top_offset")
@@ -235,6 +240,18 @@ def load_robot_config(
             if not _is_vec3(offset):
                 raise fail("link_offset_config", f"entry {body!r} must be a list of 3 numbers")
         optional["link_offset_config"] = {b: [float(x) for x in o] for b, o in offsets.items()}
+
+    targets = get("target_offsets", layers=source_layers)
+    if targets is not None:
+        if not isinstance(targets, dict):
+            raise fail("target_offsets", "must be an object")
+        for target, offset in targets.items():
+            if target not in mapping:
+                raise fail("target_offsets", f"names {target!r}, which joint_mapping does not map")
+            if not _is_vec3(offset):
+                raise fail("target_offsets", f"entry {target!r} must be a list of 3 numbers")
+        targets = {t: [float(x) for x in o] for t, o in targets.items()}
+    optional["target_offsets"] = targets
 
     for key in ("joint_velocity_limits", "joint_acceleration_limits"):
         value = get(key)
