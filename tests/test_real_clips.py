@@ -6,7 +6,10 @@ profile and its hard constraints (skipped without ../shared/data):
   frame where the source toe moved at most 1 cm horizontally) is 0;
 - no joint that moves no mapped point (robot.mapping.untracked_joints) spends more than 5% of
   the frames within 0.05 rad of a limit;
-- no collision sphere ends more than 5 mm inside the boxes or the floor.
+- no collision sphere ends more than 5 mm inside the boxes or the floor;
+- the robot's ankle points stay within 10 cm of their targets in all but 2% of the frames (a
+  swing foot caught at a box edge, then held there by the sticking through its stance, reads
+  12-15 cm for 200 frames of seq_1 when the feet's pitch is free).
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from omniretarget_jax.scene import terrain_distance
 CLIPS = ("seq_0", "seq_1")
 NEAR_LIMIT = 0.05  # rad
 NEAR_LIMIT_SHARE = 0.05
+ANKLE_ERROR, ANKLE_ERROR_SHARE = 0.10, 0.02  # m, share of frames
 
 
 def g1(source=None, **options):
@@ -82,14 +86,7 @@ def test_untracked_joints_stay_off_their_limits(runs, clip):
     assert near.mean(axis=0).max() <= NEAR_LIMIT_SHARE
 
 
-SEQ_1_DEEP = pytest.mark.xfail(
-    strict=True,
-    reason="seq_1 frame 409 (source soles up to 10 cm inside the tall box, frames 396-411, since "
-    "grounding on the floor): a sphere 9.9 mm inside the box, the solver's violation 11.9 mm",
-)
-
-
-@pytest.mark.parametrize("clip", ["seq_0", pytest.param("seq_1", marks=SEQ_1_DEEP)])
+@pytest.mark.parametrize("clip", CLIPS)
 def test_no_sphere_deep_in_the_boxes(runs, clip):
     import mujoco
 
@@ -106,3 +103,23 @@ def test_no_sphere_deep_in_the_boxes(runs, clip):
     depth = -(clearance.reshape(centres.shape[:2]) - np.asarray(spheres.radii)).min()
     print(f"{clip}: deepest collision sphere {depth * 1000:.2f} mm")
     assert depth <= 0.005
+
+
+@pytest.mark.parametrize("clip", CLIPS)
+def test_ankles_follow_their_targets(runs, clip):
+    import mujoco
+
+    retargeter, result = runs[clip]
+    mapping = retargeter.mapping
+    index = [mapping.target_names.index(name) for name in ("LeftFoot", "RightFoot")]
+    bodies = [mujoco.mj_name2id(retargeter.model, mujoco.mjtObj.mjOBJ_BODY, mapping.body_names[i]) for i in index]
+    data = mujoco.MjData(retargeter.model)
+    points = []
+    for q in result.qpos:
+        data.qpos[:] = q
+        mujoco.mj_kinematics(retargeter.model, data)
+        points.append(data.xpos[bodies] + np.einsum("kij,kj->ki", data.xmat[bodies].reshape(-1, 3, 3), mapping.offsets[index]))
+    error = np.linalg.norm(np.asarray(points) - result.prepared.problem.targets[:, index], axis=-1)  # (T, 2)
+    share = float((error > ANKLE_ERROR).any(axis=1).mean())
+    print(f"{clip}: ankle error max {error.max() * 100:.1f} cm, over {ANKLE_ERROR * 100:.0f} cm in {share:.4f} of the frames")
+    assert share <= ANKLE_ERROR_SHARE
