@@ -114,7 +114,6 @@ def test_shipped_entries_follow_the_conventions(path):
         assert {t: b for t, b in mapping.items() if t not in own} == expected["joint_mapping"]
 
 
-
 @pytest.mark.parametrize("legs_only", [False, True])
 def test_a_robot_without_legs_is_refused_for_its_legs(tmp_path, legs_only):
     """Arms hanging to the lowest point are not taken for legs, with or without --legs-only."""
