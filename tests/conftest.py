@@ -1,5 +1,6 @@
 """Shared test fixtures: a hermetic compiled-program cache, the shipped G1 profile and its
-retargeter built once per session, and paths to ../shared/data (skipped when absent).
+retargeter built once per session, the small test humanoid's (small_robot.py) profile and
+retargeters built once per session, and paths to ../shared/data (skipped when absent).
 
 The suite never reads or writes the user's cache (~/.cache/omniretarget_jax): every run starts
 with an empty cache in a temporary folder of its own, as a fresh machine does, and removes it at
@@ -144,3 +145,37 @@ def g1_retargeter():
     from omniretarget_jax.robot.profile import default_profile_path
 
     return retargeter(str(default_profile_path()))
+
+
+@pytest.fixture(scope="session")
+def _small_profile(tmp_path_factory) -> dict:
+    from small_robot import small_profile
+
+    return small_profile(tmp_path_factory.mktemp("small_robot"))
+
+
+@pytest.fixture
+def small_profile(_small_profile) -> dict:
+    """The small test humanoid's profile (small_robot.py), a copy the test may change."""
+    return copy.deepcopy(_small_profile)
+
+
+def _small_retargeter(profile: dict, resolver: str):
+    from omniretarget_jax.retargeter import from_profile
+
+    retargeting = {**profile["retargeting"], "penetration_resolver": resolver}
+    return from_profile(copy.deepcopy(profile), retargeting=retargeting)
+
+
+@pytest.fixture(scope="session")
+def small_retargeter(_small_profile):
+    """The small test humanoid's retargeter with hard constraints on flat ground, built once per
+    session and shared. Tests must not change it."""
+    return _small_retargeter(_small_profile, "hard_constraint")
+
+
+@pytest.fixture(scope="session")
+def small_unconstrained(_small_profile):
+    """The small test humanoid's retargeter without constraints (penetration_resolver "none":
+    its merit is the energy alone), built once per session and shared. Tests must not change it."""
+    return _small_retargeter(_small_profile, "none")

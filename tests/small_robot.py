@@ -1,0 +1,28 @@
+"""The small test humanoid of humanoid_urdf.py (11 revolute joints, 15 mapped bodies, 91
+collision spheres) with the profile make-profile writes for it, for solver unit tests: a
+compiled solver of it costs about half a G1 one (about 12 s against 25 s of tracing and
+compiling on a quiet core).
+
+conftest.py builds it once per session (fixtures small_profile, small_retargeter,
+small_unconstrained).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from humanoid_urdf import write_humanoid_urdf
+
+from omniretarget_jax.robot import load_robot_config
+from omniretarget_jax.robot.make_profile import make_profile
+
+
+def small_profile(directory: Path) -> dict:
+    """Write the humanoid and its generated profile "mini" (every shipped setting, hard
+    constraints) into directory; return the loaded flat profile (its SMPL-X source)."""
+    directory = Path(directory)
+    profile, _ = make_profile(write_humanoid_urdf(directory / "robot"), name="mini")
+    path = directory / "mini.json"
+    path.write_text(json.dumps(profile))
+    return load_robot_config(path)
