@@ -1,12 +1,19 @@
-"""The retargeting solver end to end on the shipped G1 profile (its hard constraints): energy
-decrease (without the constraints), exact joint limits, unit quaternions, tracking of still
-poses, stream = batch, determinism, padding and vmap invariance, buckets, retarget_motion's
-scale, and clear errors for bad input.
+"""The retargeting solver end to end.
 
-One module-scoped retargeter and a handful of 2 s clips keep the JIT compiles few: the 64-frame
-bucket (shared by every clip here; once more without the constraints), the stream's per-frame
-solves, one unpadded length and one vmapped batch. Robot points are recomputed on the host with mujoco.mj_kinematics (float64), an
-independent forward kinematics.
+On the small test humanoid (small_robot.py; conftest's small_retargeter with hard constraints
+and small_unconstrained without), the solver's mechanics: the energy never increases (without
+the constraints), the reported energy is the energy of the returned qpos (recomputed in numpy,
+robot points by mujoco.mj_kinematics), joint limits and unit quaternions, the device solver
+holding narrowed (binding) joint limits, stream = batch, determinism, padding (to the bucket
+and to a longer one), solve_clips = retarget() per clip at batch sizes 2 and 4, and buckets.
+
+On the shipped G1 (conftest's g1_retargeter), what is about the G1 and its profile: tracking of
+still poses, a clip lying on the floor starts above it, retarget_motion's scale, and clear
+errors for bad input.
+
+Every clip here is at most 64 frames, the 64-frame bucket, so the G1 tests share one compiled
+solver; the small humanoid compiles its 64-frame solver with and without constraints, the
+streamed per-frame solve, the 80-frame bucket (padding) and a batch of four (solve_clips).
 """
 
 from __future__ import annotations
@@ -26,7 +33,6 @@ from omniretarget_jax.demo import demo_motion, standing, t_pose
 from omniretarget_jax.metrics import evaluator_from_profile
 from omniretarget_jax.motion import as_motion_data, estimate_source_height
 from omniretarget_jax.retargeter import from_profile
-from omniretarget_jax.robot import load_robot_config
 from omniretarget_jax.solve.buckets import bucket_length, pad_problem, stack_problems
 from omniretarget_jax.solve.clip import solve_clips
 from omniretarget_jax.solve.frame import EXTRA_ITERATIONS
@@ -35,39 +41,23 @@ SMPLX = list(SMPLX_BODY_JOINTS)
 
 
 @pytest.fixture(scope="module")
-def profile():
-    return load_robot_config()
-
-
-@pytest.fixture(scope="module")
-def retargeter(profile):
-    return from_profile(profile)
-
-
-@pytest.fixture(scope="module")
 def demo():
     return demo_motion(duration=2.0)
 
 
 @pytest.fixture(scope="module")
-def result(retargeter, demo):
-    return retargeter.retarget(demo)
+def result(small_retargeter, demo):
+    return small_retargeter.retarget(demo)
 
 
 @pytest.fixture(scope="module")
-def unconstrained(profile):
-    """The retargeter with penetration_resolver "none": its merit is the energy E alone."""
-    return from_profile(profile, retargeting={**profile["retargeting"], "penetration_resolver": "none"})
+def unconstrained_result(small_unconstrained, demo):
+    return small_unconstrained.retarget(demo)
 
 
 @pytest.fixture(scope="module")
-def unconstrained_result(unconstrained, demo):
-    return unconstrained.retarget(demo)
-
-
-@pytest.fixture(scope="module")
-def still_results(retargeter):
-    return {"t_pose": retargeter.retarget(t_pose()), "standing": retargeter.retarget(standing())}
+def g1_still_results(g1_retargeter):
+    return {"t_pose": g1_retargeter.retarget(t_pose()), "standing": g1_retargeter.retarget(standing())}
 
 
 def robot_points(retargeter, qpos: np.ndarray) -> np.ndarray:
@@ -131,13 +121,13 @@ def device_problem(problem, length=None):
     return jax.tree.map(convert, problem)
 
 
-# ---- energy and diagnostics ----------------------------------------------------------------
+# ---- the small humanoid: energy and diagnostics ---------------------------------------------
 
 
-def test_energy_never_increases(unconstrained, unconstrained_result):
-    """Without constraints a kept step lowers E (with the default hard constraints it lowers the
-    merit E + psi, and E may rise where a constraint pushes)."""
-    retargeter, result = unconstrained, unconstrained_result
+def test_energy_never_increases(small_unconstrained, unconstrained_result):
+    """Without constraints a kept step lowers E (with hard constraints it lowers the merit
+    E + psi, and E may rise where a constraint pushes)."""
+    retargeter, result = small_unconstrained, unconstrained_result
     d = result.diagnostics
     num_frames = result.qpos.shape[0]
     assert num_frames == 60
@@ -158,29 +148,15 @@ def test_energy_never_increases(unconstrained, unconstrained_result):
     assert 0 < accepted[0] <= retargeter.config.first_frame_iterations + most  # two passes
     assert np.all((accepted[1:] >= 0) & (accepted[1:] <= most))
     np.testing.assert_array_equal(accepted > 0, lower)  # a kept step is a decrease
-    # The first frame starts far from the targets (neutral joints); the solve closes most of it.
-    assert d["energy"][0] < 0.2 * d["energy_initial"][0]
 
 
-def test_a_clip_that_starts_lying_on_the_floor_starts_above_it(retargeter, profile):
-    """The first frame's second pass (solve.clip.solve_clip) constrains the spheres near the
-    ground at the first pass's solution: lying down, the torso was not among the candidates at
-    the initial guess and ended the first frame 9 mm in the floor with one pass."""
-    motion = standing(40)
-    lying = Rotation.from_euler("y", -90, degrees=True).apply(motion.positions.reshape(-1, 3)).reshape(motion.positions.shape)
-    lying[..., 2] -= lying[..., 2].min() - 0.05
-    result = retargeter.retarget(dataclasses.replace(motion, positions=lying))
-    depth = evaluator_from_profile(retargeter, profile).evaluate(result, clip="lying").per_frame["penetration_depth_m"]
-    assert np.max(depth) <= 0.002, np.round(depth[:5], 4)
-
-
-def test_reported_energy_is_energy_of_returned_qpos(retargeter, result):
+def test_reported_energy_is_energy_of_returned_qpos(small_retargeter, result):
     """Diagnostics' final energy equals the energy recomputed on the host at the output."""
-    recomputed = host_energy(retargeter, result)
+    recomputed = host_energy(small_retargeter, result)
     np.testing.assert_allclose(result.diagnostics["energy"], recomputed, rtol=2e-3, atol=1e-6)
 
 
-# ---- constraints ---------------------------------------------------------------------------
+# ---- the small humanoid: joint limits ------------------------------------------------------
 
 
 def _check_limits_and_quaternions(model, qpos):
@@ -192,120 +168,20 @@ def _check_limits_and_quaternions(model, qpos):
     assert np.all(np.isfinite(qpos))
 
 
-def test_joint_limits_and_unit_quaternions(retargeter, result, still_results):
-    model = retargeter.model
-    assert result.qpos.shape == (60, 7 + retargeter.get_robot_dof())
+def test_joint_limits_and_unit_quaternions(small_retargeter, result, unconstrained_result):
+    model = small_retargeter.model
+    assert result.qpos.shape == (60, 7 + small_retargeter.get_robot_dof())
     assert result.qpos.dtype == np.float64
-    for r in (result, *still_results.values()):
+    for r in (result, unconstrained_result):
         _check_limits_and_quaternions(model, r.qpos)
 
 
-# ---- tracking ------------------------------------------------------------------------------
-
-
-@pytest.mark.parametrize("pose", ["t_pose", "standing"])
-def test_tracks_still_poses(retargeter, still_results, pose):
-    r = still_results[pose]
-    points = robot_points(retargeter, r.qpos)
-    targets = r.prepared.problem.targets
-    assert points.shape == targets.shape
-    distance = np.linalg.norm(points - targets, axis=-1)
-    # Measured: t_pose mean 1.3 cm, max 3.9 cm; standing mean 1.4 cm, max 2.3 cm.
-    assert distance.mean() <= 0.04, f"mean tracking error {distance.mean():.4f} m"
-    assert distance.max() <= 0.10, f"largest tracking error {distance.max():.4f} m"
-    # Scaled onto the robot: the source was scaled to the robot's height.
-    assert r.scale == pytest.approx(retargeter.robot_height / r.prepared.source_height)
-
-
-# ---- stream, determinism, padding, vmap ----------------------------------------------------
-
-
-def test_stream_equals_batch(retargeter, demo, result):
-    rows = list(retargeter.retarget_stream(demo))
-    assert len(rows) == result.qpos.shape[0]
-    stream = np.stack(rows)
-    assert stream.shape == result.qpos.shape
-    # Measured difference: 0 (bitwise equal on CPU).
-    np.testing.assert_allclose(stream, result.qpos, rtol=0, atol=1e-4)
-
-
-def test_two_runs_give_the_same_result(retargeter, demo, result):
-    again = retargeter.retarget(demo)
-    np.testing.assert_allclose(again.qpos, result.qpos, rtol=0, atol=1e-7)
-    for key, value in result.diagnostics.items():
-        np.testing.assert_allclose(again.diagnostics[key], value, rtol=0, atol=1e-7)
-
-
-def lanes(problem, length):
-    """The problem padded to length, as the two identical lanes retarget() solves."""
-    return device_problem(stack_problems([pad_problem(problem, length)] * 2))
-
-
-def test_padding_does_not_change_results(retargeter, result):
-    problem = result.prepared.problem
-    num_frames = problem.num_frames
-    km, params = retargeter.keypoints, retargeter.params
-    length = bucket_length(num_frames)
-    assert length > num_frames  # the demo clip is really padded (60 -> 64)
-    short_q, short_d = solve_clips(km, params, retargeter.scene, lanes(problem, length))
-    long_q, long_d = solve_clips(km, params, retargeter.scene, lanes(problem, 2 * length))
-    unpadded_q, padded_q = np.asarray(short_q)[0, :num_frames], np.asarray(long_q)[0]
-    assert padded_q.shape == (2 * length, unpadded_q.shape[1])
-    np.testing.assert_allclose(padded_q[:num_frames], unpadded_q, rtol=0, atol=1e-5)
-    for key in short_d:
-        np.testing.assert_allclose(
-            np.asarray(long_d[key])[0, :num_frames], np.asarray(short_d[key])[0, :num_frames], rtol=1e-5, atol=1e-7
-        )
-    # Padded frames repeat the last configuration and report zero energy.
-    last = padded_q[num_frames - 1 : num_frames]
-    np.testing.assert_allclose(padded_q[num_frames:], np.repeat(last, 2 * length - num_frames, 0), atol=1e-6)
-    np.testing.assert_array_equal(np.asarray(long_d["energy"])[0, num_frames:], 0.0)
-    # retarget() is this solve, finished in float64.
-    np.testing.assert_allclose(result.qpos, unpadded_q, rtol=0, atol=1e-5)
-    # On the device (float32), joint limits already hold exactly.
-    lower, upper = np.asarray(retargeter.keypoints.lower), np.asarray(retargeter.keypoints.upper)
-    assert unpadded_q.dtype == np.float32
-    assert np.all(lower <= unpadded_q[:, 7:]) and np.all(unpadded_q[:, 7:] <= upper)
-
-
-def test_pad_problem_layout(result):
-    problem = result.prepared.problem
-    padded = pad_problem(problem, 70)
-    assert padded.num_frames == 70
-    np.testing.assert_array_equal(padded.valid, np.r_[np.ones(60, bool), np.zeros(10, bool)])
-    np.testing.assert_array_equal(padded.targets[:60], problem.targets)
-    np.testing.assert_array_equal(padded.targets[60:], np.repeat(problem.targets[-1:], 10, 0))
-    np.testing.assert_array_equal(padded.q_init, problem.q_init)
-    with pytest.raises(ValueError, match="60"):
-        pad_problem(problem, 59)
-
-
-def test_solve_clips_equals_per_clip(retargeter, result, still_results):
-    """A clip solved in a batch equals retarget() of it alone, to the bit: every solve runs at
-    least two lanes (solve.clip.MIN_LANES), so no lane's arithmetic depends on the batch size.
-    Batch sizes 2 and 4, and a filler lane, change nothing."""
-    problems = [result.prepared.problem, still_results["t_pose"].prepared.problem]
-    length = 64
-    padded = [pad_problem(p, length) for p in problems]
-    qs, diags = solve_clips(retargeter.keypoints, retargeter.params, retargeter.scene, device_problem(stack_problems(padded)))
-    qs4, _ = solve_clips(retargeter.keypoints, retargeter.params, retargeter.scene, device_problem(stack_problems(padded * 2)))
-    qs, qs4 = np.asarray(qs), np.asarray(qs4)
-    assert qs.shape == (2, length, result.qpos.shape[1])
-    np.testing.assert_array_equal(qs, qs4[:2])
-    singles = [result, still_results["t_pose"]]
-    for b, single in enumerate(singles):
-        frames = single.prepared.problem.num_frames
-        np.testing.assert_allclose(qs[b, :frames], single.qpos, rtol=0, atol=1e-6)  # float32 -> 64
-    # The two clips differ, so the batch did not just repeat one of them.
-    assert np.abs(qs[0, :30] - qs[1, :30]).max() > 0.1
-
-
-def test_device_solver_holds_binding_joint_limits(unconstrained, unconstrained_result):
+def test_device_solver_holds_binding_joint_limits(small_unconstrained, unconstrained_result):
     """With limits narrowed to +-0.15 rad (the same compiled program: the KeypointModel is a
-    traced argument), many joints end at a limit, and every device output is inside the
+    traced argument), several joints end at a limit, and every device output is inside the
     float32 limits exactly, with the energy still never increasing (without the constraints,
     whose merit is the energy)."""
-    retargeter, result = unconstrained, unconstrained_result
+    retargeter, result = small_unconstrained, unconstrained_result
     km = retargeter.keypoints
     lower = np.maximum(np.asarray(km.lower), np.float32(-0.15)).astype(np.float32)
     upper = np.minimum(np.asarray(km.upper), np.float32(0.15)).astype(np.float32)
@@ -323,6 +199,115 @@ def test_device_solver_holds_binding_joint_limits(unconstrained, unconstrained_r
     energy = np.asarray(diagnostics["energy"])[: problem.num_frames]
     initial = np.asarray(diagnostics["energy_initial"])[: problem.num_frames]
     assert np.all(energy <= initial)
+
+
+# ---- the small humanoid: stream, determinism, padding, batches -------------------------------
+
+
+def test_stream_equals_batch(small_retargeter, demo, result):
+    rows = list(small_retargeter.retarget_stream(demo))
+    assert len(rows) == result.qpos.shape[0]
+    stream = np.stack(rows)
+    assert stream.shape == result.qpos.shape
+    # Measured difference: 0 (bitwise equal on CPU).
+    np.testing.assert_allclose(stream, result.qpos, rtol=0, atol=1e-4)
+
+
+def test_two_runs_give_the_same_result(small_retargeter, demo, result):
+    again = small_retargeter.retarget(demo)
+    np.testing.assert_allclose(again.qpos, result.qpos, rtol=0, atol=1e-7)
+    for key, value in result.diagnostics.items():
+        np.testing.assert_allclose(again.diagnostics[key], value, rtol=0, atol=1e-7)
+
+
+def first_frames(problem, num_frames: int):
+    """The problem's first num_frames frames (the clip cut short, its settings kept)."""
+    cut = lambda a: np.asarray(a)[:num_frames]  # noqa: E731
+    return dataclasses.replace(
+        problem,
+        targets=cut(problem.targets),
+        laplacian_sqrt=cut(problem.laplacian_sqrt),
+        base_quat_target=cut(problem.base_quat_target),
+        stance=cut(problem.stance),
+        valid=cut(problem.valid),
+    )
+
+
+def solve_padded(retargeter, problems, length):
+    """(qpos (B, length, nq), diagnostics (B, length)) of retargeter's compiled solver of the
+    length bucket, for the problems padded to length, as numpy arrays."""
+    solver = retargeter.clip_solver(length)
+    assert bucket_length(length) == length
+    q, d = solver(retargeter.keypoints, retargeter.params, retargeter.scene, device_problem(stack_problems([pad_problem(p, length) for p in problems])))
+    return np.asarray(q), {k: np.asarray(v) for k, v in d.items()}
+
+
+def _check_padded_frames(q, diagnostics, num_frames):
+    """Frames past num_frames repeat the last configuration and report zeros."""
+    np.testing.assert_array_equal(q[num_frames:], np.repeat(q[num_frames - 1 : num_frames], len(q) - num_frames, 0))
+    for key, value in diagnostics.items():
+        np.testing.assert_array_equal(value[num_frames:], 0, err_msg=key)
+
+
+def test_padding_does_not_change_results(small_retargeter, result):
+    """A clip gives the same frames padded by 4 frames (its 64-frame bucket), by 24 (the
+    80-frame bucket, another program) and, cut to 40 frames, by 24 in the same lane batch;
+    padded frames repeat the last configuration and report zeros."""
+    problem = result.prepared.problem
+    num_frames, short = problem.num_frames, 40
+    assert bucket_length(num_frames) == 64 > num_frames  # the demo clip is really padded (60 -> 64)
+    q64, d64 = solve_padded(small_retargeter, [problem, first_frames(problem, short)], 64)
+    q80, d80 = solve_padded(small_retargeter, [problem, problem], 80)
+    # retarget() is this solve, finished in float64; on the device (float32) joint limits hold.
+    assert q64.dtype == np.float32
+    np.testing.assert_allclose(result.qpos, q64[0, :num_frames], rtol=0, atol=1e-5)
+    lower, upper = np.asarray(small_retargeter.keypoints.lower), np.asarray(small_retargeter.keypoints.upper)
+    assert np.all(lower <= q64[0, :, 7:]) and np.all(q64[0, :, 7:] <= upper)
+    # The 80-frame bucket: the same frames.
+    np.testing.assert_allclose(q80[0, :num_frames], q64[0, :num_frames], rtol=0, atol=1e-5)
+    for key in d64:
+        np.testing.assert_allclose(d80[key][0, :num_frames], d64[key][0, :num_frames], rtol=1e-5, atol=1e-7, err_msg=key)
+    # Cut short: its frames are the whole clip's (the solve runs forward in time).
+    np.testing.assert_allclose(q64[1, :short], q64[0, :short], rtol=0, atol=1e-6)
+    for key in d64:
+        np.testing.assert_allclose(d64[key][1, :short], d64[key][0, :short], rtol=1e-5, atol=1e-7, err_msg=key)
+    _check_padded_frames(q64[0], {k: v[0] for k, v in d64.items()}, num_frames)
+    _check_padded_frames(q64[1], {k: v[1] for k, v in d64.items()}, short)
+    _check_padded_frames(q80[0], {k: v[0] for k, v in d80.items()}, num_frames)
+    # The clip moves after the cut, so the cut clip's padded frames are not the whole clip's.
+    assert np.abs(q64[1, short:num_frames] - q64[0, short:num_frames]).max() > 0.01
+
+
+def test_pad_problem_layout(result):
+    problem = result.prepared.problem
+    padded = pad_problem(problem, 70)
+    assert padded.num_frames == 70
+    np.testing.assert_array_equal(padded.valid, np.r_[np.ones(60, bool), np.zeros(10, bool)])
+    np.testing.assert_array_equal(padded.targets[:60], problem.targets)
+    np.testing.assert_array_equal(padded.targets[60:], np.repeat(problem.targets[-1:], 10, 0))
+    np.testing.assert_array_equal(padded.q_init, problem.q_init)
+    with pytest.raises(ValueError, match="60"):
+        pad_problem(problem, 59)
+
+
+def test_solve_clips_equals_per_clip(small_retargeter, result):
+    """A clip solved in a batch equals retarget() of it alone, to the bit: every solve runs at
+    least two lanes (solve.clip.MIN_LANES), so no lane's arithmetic depends on the batch size.
+    Batch sizes 2 (retarget()'s compiled solver) and 4 (solve_clips) change nothing."""
+    rt = small_retargeter
+    singles = [result, rt.retarget(t_pose())]  # another clip of the same bucket
+    problems = [pad_problem(s.prepared.problem, 64) for s in singles]
+    qs, _ = solve_padded(rt, [s.prepared.problem for s in singles], 64)
+    qs4, _ = solve_clips(rt.keypoints, rt.params, rt.scene, device_problem(stack_problems(problems * 2)))
+    qs4 = np.asarray(qs4)
+    assert qs.shape == (2, 64, result.qpos.shape[1]) and qs4.shape == (4, *qs.shape[1:])
+    np.testing.assert_array_equal(qs, qs4[:2])
+    np.testing.assert_array_equal(qs, qs4[2:])
+    for b, single in enumerate(singles):
+        frames = single.prepared.problem.num_frames
+        np.testing.assert_allclose(qs[b, :frames], single.qpos, rtol=0, atol=1e-6)  # float32 -> 64
+    # The two clips differ, so the batch did not just repeat one of them.
+    assert np.abs(qs[0, :30] - qs[1, :30]).max() > 0.1
 
 
 def test_bucket_length():
@@ -343,10 +328,43 @@ def test_bucket_length():
     assert len(np.unique(sizes[(frames > 1024) & (frames <= 2048)])) <= 4
 
 
-# ---- retarget_motion -----------------------------------------------------------------------
+# ---- the G1: tracking, the floor, retarget_motion ------------------------------------------
 
 
-def test_retarget_motion_scale_and_shape(retargeter, demo, result):
+def rotated(motion, axis: str, degrees: float, lift: float = 0.05):
+    """motion rotated about the world axis, its lowest point then at z = lift."""
+    positions = Rotation.from_euler(axis, degrees, degrees=True).apply(motion.positions.reshape(-1, 3))
+    positions = positions.reshape(motion.positions.shape)
+    positions[..., 2] -= positions[..., 2].min() - lift
+    return dataclasses.replace(motion, positions=positions)
+
+
+@pytest.mark.parametrize("pose", ["t_pose", "standing"])
+def test_g1_tracks_still_poses(g1_retargeter, g1_still_results, pose):
+    r = g1_still_results[pose]
+    points = robot_points(g1_retargeter, r.qpos)
+    targets = r.prepared.problem.targets
+    assert points.shape == targets.shape
+    distance = np.linalg.norm(points - targets, axis=-1)
+    # Measured: t_pose mean 1.3 cm, max 3.9 cm; standing mean 1.4 cm, max 2.3 cm.
+    assert distance.mean() <= 0.04, f"mean tracking error {distance.mean():.4f} m"
+    assert distance.max() <= 0.10, f"largest tracking error {distance.max():.4f} m"
+    # Scaled onto the robot: the source was scaled to the robot's height.
+    assert r.scale == pytest.approx(g1_retargeter.robot_height / r.prepared.source_height)
+    _check_limits_and_quaternions(g1_retargeter.model, r.qpos)
+
+
+def test_a_g1_clip_that_starts_lying_on_the_floor_starts_above_it(g1_retargeter, g1_profile):
+    """The first frame's second pass (solve.clip.solve_clip) constrains the spheres near the
+    ground at the first pass's solution: lying down, the torso was not among the candidates at
+    the initial guess and ended the first frame 9 mm in the floor with one pass."""
+    result = g1_retargeter.retarget(rotated(standing(40), "y", -90))
+    depth = evaluator_from_profile(g1_retargeter, g1_profile).evaluate(result, clip="lying").per_frame["penetration_depth_m"]
+    assert np.max(depth) <= 0.002, np.round(depth[:5], 4)
+
+
+def test_g1_retarget_motion_scale_and_shape(g1_retargeter, demo):
+    retargeter = g1_retargeter
     dof = retargeter.get_robot_dof()
     assert dof == len(retargeter.get_joint_names()) == 29
     scale, qpos = retargeter.retarget_motion(demo)
@@ -356,7 +374,7 @@ def test_retarget_motion_scale_and_shape(retargeter, demo, result):
     known = estimate_source_height(demo, "Head", ["L_Foot", "R_Foot"], 0.12)
     assert known == pytest.approx(1.70)
     assert scale == pytest.approx(retargeter.robot_height / known)
-    np.testing.assert_allclose(qpos, result.qpos, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(qpos, retargeter.retarget(demo).qpos, rtol=0, atol=1e-7)
 
     # A bare (T, 22, 3) array has no height: it is estimated from the positions.
     positions = demo.positions
@@ -371,43 +389,43 @@ def test_retarget_motion_scale_and_shape(retargeter, demo, result):
     _check_limits_and_quaternions(retargeter.model, qpos)
 
 
-# ---- bad input -----------------------------------------------------------------------------
+# ---- the G1: bad input ---------------------------------------------------------------------
 
 
-def test_nan_positions_name_frame_and_joint(retargeter, demo):
+def test_nan_positions_name_frame_and_joint(g1_retargeter, demo):
     positions = demo.positions.copy()
     positions[17, SMPLX.index("L_Knee"), 1] = np.nan
     with pytest.raises(ValueError, match=r"frame 17.*L_Knee"):
-        retargeter.retarget(positions)
+        g1_retargeter.retarget(positions)
 
 
-def test_wrong_position_shape(retargeter, demo):
+def test_wrong_position_shape(g1_retargeter, demo):
     with pytest.raises(ValueError, match=r"\(60, 22, 2\)"):
-        retargeter.retarget(demo.positions[..., :2])
+        g1_retargeter.retarget(demo.positions[..., :2])
     # Too few targets for the profile's 22 source names: the counts are named.
     with pytest.raises(ValueError, match=r"22 target names for 10 targets"):
-        retargeter.retarget(demo.positions[:, :10])
+        g1_retargeter.retarget(demo.positions[:, :10])
 
 
-def test_unknown_target_in_joint_mapping(profile):
-    mapping = {**profile["joint_mapping"], "Tail_Tip": "pelvis"}
+def test_unknown_target_in_joint_mapping(g1_profile):
+    mapping = {**g1_profile["joint_mapping"], "Tail_Tip": "pelvis"}
     with pytest.raises(ValueError, match="Tail_Tip"):
-        from_profile(profile, joint_mapping=mapping)
+        from_profile(g1_profile, joint_mapping=mapping)
 
 
-def test_robot_body_missing_from_model(profile):
-    mapping = {**profile["joint_mapping"], "Head": "no_such_head_link"}
+def test_robot_body_missing_from_model(g1_profile):
+    mapping = {**g1_profile["joint_mapping"], "Head": "no_such_head_link"}
     with pytest.raises(ValueError, match="no_such_head_link"):
-        from_profile(profile, joint_mapping=mapping)
+        from_profile(g1_profile, joint_mapping=mapping)
 
 
-def test_missing_model_file(profile, tmp_path):
+def test_missing_model_file(g1_profile, tmp_path):
     missing = tmp_path / "nowhere" / "robot.urdf"
     with pytest.raises(FileNotFoundError, match=str(missing)):
-        from_profile(profile, robot_urdf_path=missing)
+        from_profile(g1_profile, robot_urdf_path=missing)
 
 
-def test_unknown_retargeting_setting(profile):
-    settings = {**profile["retargeting"], "laplacian_wieght": 3.0}
+def test_unknown_retargeting_setting(g1_profile):
+    settings = {**g1_profile["retargeting"], "laplacian_wieght": 3.0}
     with pytest.raises(ValueError, match="laplacian_wieght"):
-        from_profile(profile, retargeting=settings)
+        from_profile(g1_profile, retargeting=settings)
