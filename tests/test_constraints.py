@@ -1,7 +1,8 @@
 """The per-frame constraints (solve/constraints.py): their Jacobian rows against central finite
-differences of g through retract, on the G1 with its collision spheres, sole probes and self
-pairs, on flat ground and on stairs; and the products G dq, G^T v, G^T diag(d) G that the solve
-forms from the shared rows against the dense G.
+differences of g through retract, on the small test humanoid (small_robot.py) with its
+collision spheres, sole probes and self pairs, on flat ground and on stairs, and on the G1 on
+flat ground; and the products G dq, G^T v, G^T diag(d) G that the solve forms from the shared
+rows against the dense G (small humanoid, flat ground and stairs).
 
 Float64 (jax.enable_x64 as a context manager, as in test_kinematics), the KeypointModel and the
 terrain grid built inside it.
@@ -14,8 +15,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from omniretarget_jax.retargeter import from_profile
-from omniretarget_jax.robot import load_robot_config
 from omniretarget_jax.robot.kinematics import make_keypoint_model, point_kinematics
 from omniretarget_jax.scene import generate, terrain_grid
 from omniretarget_jax.solve import constraints
@@ -26,21 +25,15 @@ FD_STEP = 1e-6
 JAC_TOL = 1e-6  # metres per unit tangent step
 
 
-@pytest.fixture(scope="module")
-def g1():
-    profile = load_robot_config()
-    profile["retargeting"] = {**profile["retargeting"], "penetration_resolver": "hard_constraint"}
-    return from_profile(profile)
-
-
 def _float64(a):
     a = jnp.asarray(a)
     return a.astype(jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating) else a
 
 
 def _setup(retargeter, terrain):
-    """(km, params, scene, q, probes_prev) in float64: a crouched, twisted G1 pose with its
-    soles near the surface, so that sphere, probe and pair rows all carry weight."""
+    """(km, params, scene, q, probes_prev) in float64: a random pose (joints ~ N(0, 0.5) rad
+    inside the limits) raised until its lowest sphere is 1 cm above z = 0, so that sphere,
+    probe and pair rows all carry weight."""
     contact = retargeter.contact
     km = make_keypoint_model(
         retargeter.model,
@@ -59,54 +52,67 @@ def _setup(retargeter, terrain):
     q = np.zeros(retargeter.model.nq)
     q[3] = 1.0
     q[7:] = np.clip(rng.normal(0.0, 0.5, retargeter.model.nq - 7), np.asarray(km.lower) + 1e-3, np.asarray(km.upper) - 1e-3)
-    q = jnp.asarray(q)
-    kin = point_kinematics(km, q)
     k, s = km.num_keypoints, km.num_spheres
-    q = q.at[2].add(-float(jnp.min(kin.points[k : k + s, 2] - km.sphere_radii)) + 0.01)
-    probes = point_kinematics(km, q).points[k + s :, :2]
-    probes_prev = probes + jnp.asarray(rng.normal(0.0, 5e-4, probes.shape))
-    return km, params, scene, q, probes_prev
+    points = np.asarray(_points(km, jnp.asarray(q)))
+    q[2] += 0.01 - np.min(points[k : k + s, 2] - np.asarray(km.sphere_radii))
+    probes = np.asarray(_points(km, jnp.asarray(q)))[k + s :, :2]
+    probes_prev = probes + rng.normal(0.0, 5e-4, probes.shape)
+    return km, params, scene, jnp.asarray(q), jnp.asarray(probes_prev)
 
 
-@pytest.mark.parametrize("terrain", [False, True], ids=["flat", "stairs"])
-def test_constraint_jacobian_matches_central_differences(g1, terrain):
+@jax.jit
+def _points(km, q):
+    """Every point of km (keypoints, sphere centres, probes) at q: (K + S + P, 3)."""
+    return point_kinematics(km, q).points
+
+
+@jax.jit
+def _linearised(km, params, scene, q, probes_prev):
+    """At q, with the candidates chosen there and both feet in stance: (g (M,), switches (M,),
+    shared rows U, G by jacobian_times column by column (M, nv), central differences
+    (g(retract(q, +h e_i)) - g(retract(q, -h e_i))) / 2h (M, nv)); one program per shape."""
+    stance = jnp.ones(2)
+    kin = point_kinematics(km, q)
+    centres = kin.points[km.num_keypoints : km.num_keypoints + km.num_spheres]
+    chosen = constraints.candidates(km, scene, kin.points, centres)
+
+    def values(q):
+        return constraints.evaluate(km, params, scene, point_kinematics(km, q), probes_prev, stance, chosen)
+
+    g, switches, rows = values(q)
+    nv = q.shape[0] - 1
+    steps = jnp.concatenate([jnp.eye(nv), -jnp.eye(nv)]) * FD_STEP
+    g_steps = jax.vmap(lambda step: values(retract(q, step))[0])(steps)
+    fd = ((g_steps[:nv] - g_steps[nv:]) / (2 * FD_STEP)).T
+    dense = jax.vmap(lambda e: constraints.jacobian_times(km, rows, e), out_axes=1)(jnp.eye(nv))
+    return g, switches, rows, dense, fd
+
+
+@pytest.mark.parametrize(
+    "robot, terrain", [("small", False), ("small", True), ("g1", False)], ids=["small-flat", "small-stairs", "g1-flat"]
+)
+def test_constraint_jacobian_matches_central_differences(request, robot, terrain):
     """Every column of G = dg/dq (scene spheres, both sides of every probe band, sphere pairs)
     against (g(retract(q, +h e_i)) - g(retract(q, -h e_i))) / 2h with the candidates fixed."""
+    retargeter = request.getfixturevalue(f"{robot}_retargeter")
     with jax.enable_x64(True):
-        km, params, scene, q, probes_prev = _setup(g1, terrain)
-        stance = jnp.ones(2)
-        kin = point_kinematics(km, q)
-        centres = kin.points[km.num_keypoints : km.num_keypoints + km.num_spheres]
-        chosen = constraints.candidates(km, scene, kin.points, centres)
-
-        def values(q):
-            return constraints.evaluate(km, params, scene, point_kinematics(km, q), probes_prev, stance, chosen)
-
-        g, switches, rows = values(q)
-        nv = q.shape[0] - 1
-        steps = jnp.concatenate([jnp.eye(nv), -jnp.eye(nv)]) * FD_STEP
-        perturbed = jax.vmap(retract, in_axes=(None, 0))(q, steps)
-        g_steps = jax.vmap(lambda p: values(p)[0])(perturbed)
-        fd = np.asarray((g_steps[:nv] - g_steps[nv:]) / (2 * FD_STEP)).T  # (M, nv)
-        jacobian = np.asarray(jax.vmap(lambda e: constraints.jacobian_times(km, rows, e), out_axes=1)(jnp.eye(nv)))
-    assert jacobian.shape == (g.shape[0], nv) and np.all(np.asarray(switches) == 1.0)
+        km, params, scene, q, probes_prev = _setup(retargeter, terrain)
+        g, switches, _, jacobian, fd = map(np.asarray, _linearised(km, params, scene, q, probes_prev))
+    nv = q.shape[0] - 1
+    assert jacobian.shape == (g.shape[0], nv) and np.all(switches == 1.0)
     np.testing.assert_allclose(jacobian, fd, rtol=0, atol=JAC_TOL)
     pairs = slice(g.shape[0] - constraints.num_pair_candidates(km), None)
     assert np.abs(fd[pairs, 6:]).max() > 0.1 and np.abs(fd[:, 3:6]).max() > 0.1  # not vacuous
     np.testing.assert_allclose(fd[pairs, :6], 0.0, atol=JAC_TOL)  # a pair's gap ignores the base
 
 
-def test_shared_rows_give_the_dense_products(g1):
+@pytest.mark.parametrize("terrain", [False, True], ids=["flat", "stairs"])
+def test_shared_rows_give_the_dense_products(small_retargeter, terrain):
     """G^T v and G^T diag(d) G from the rows U with a probe's two sides sharing a row equal the
     products with the dense G (built column by column with jacobian_times)."""
     with jax.enable_x64(True):
-        km, params, scene, q, probes_prev = _setup(g1, False)
-        kin = point_kinematics(km, q)
-        centres = kin.points[km.num_keypoints : km.num_keypoints + km.num_spheres]
-        chosen = constraints.candidates(km, scene, kin.points, centres)
-        g, _, rows = constraints.evaluate(km, params, scene, kin, probes_prev, jnp.ones(2), chosen)
-        nv = q.shape[0] - 1
-        dense = jax.vmap(lambda e: constraints.jacobian_times(km, rows, e), out_axes=1)(jnp.eye(nv))
+        km, params, scene, q, probes_prev = _setup(small_retargeter, terrain)
+        g, _, rows, dense, _ = _linearised(km, params, scene, q, probes_prev)
         rng = np.random.default_rng(5)
         v = jnp.asarray(rng.normal(size=g.shape[0]))
         d = jnp.asarray(rng.integers(0, 2, g.shape[0]).astype(float))
