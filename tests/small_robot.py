@@ -1,7 +1,7 @@
 """The small test humanoid of humanoid_urdf.py (11 revolute joints, 15 mapped bodies, 91
 collision spheres) with the profile make-profile writes for it, for solver unit tests: a
-compiled solver of it costs about half a G1 one (about 12 s against 25 s of tracing and
-compiling on a quiet core).
+compiled solver of it costs about half a G1 one (measured: 24 s against 49 s to trace and
+compile the 64-frame solver with hard constraints, on a loaded 2-core machine).
 
 conftest.py builds it once per session (fixtures small_profile, small_retargeter,
 small_unconstrained).

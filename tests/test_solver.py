@@ -51,6 +51,13 @@ def result(small_retargeter, demo):
 
 
 @pytest.fixture(scope="module")
+def lying_result(small_retargeter, demo):
+    """The demo clip lying on its back: the first frame starts upright (prepare's initial guess
+    keeps the source's yaw only), far from its solution."""
+    return small_retargeter.retarget(rotated(demo, "y", -90))
+
+
+@pytest.fixture(scope="module")
 def unconstrained_result(small_unconstrained, demo):
     return small_unconstrained.retarget(demo)
 
@@ -58,6 +65,14 @@ def unconstrained_result(small_unconstrained, demo):
 @pytest.fixture(scope="module")
 def g1_still_results(g1_retargeter):
     return {"t_pose": g1_retargeter.retarget(t_pose()), "standing": g1_retargeter.retarget(standing())}
+
+
+def rotated(motion, axis: str, degrees: float, lift: float = 0.05):
+    """motion rotated about the world axis, its lowest point then at z = lift."""
+    positions = Rotation.from_euler(axis, degrees, degrees=True).apply(motion.positions.reshape(-1, 3))
+    positions = positions.reshape(motion.positions.shape)
+    positions[..., 2] -= positions[..., 2].min() - lift
+    return dataclasses.replace(motion, positions=positions)
 
 
 def robot_points(retargeter, qpos: np.ndarray) -> np.ndarray:
@@ -204,8 +219,14 @@ def test_device_solver_holds_binding_joint_limits(small_unconstrained, unconstra
 # ---- the small humanoid: stream, determinism, padding, batches -------------------------------
 
 
-def test_stream_equals_batch(small_retargeter, demo, result):
-    rows = list(small_retargeter.retarget_stream(demo))
+@pytest.mark.parametrize("clip", ["demo", "lying"])
+def test_stream_equals_batch(small_retargeter, demo, result, lying_result, clip):
+    """retarget_stream's frames are retarget()'s, also where the first frame needs its
+    first_frame_iterations (the lying clip)."""
+    motion, result = (demo, result) if clip == "demo" else (rotated(demo, "y", -90), lying_result)
+    if clip == "lying":  # more steps kept on the first frame than any other frame may take
+        assert result.diagnostics["accepted"][0] > small_retargeter.config.iterations + EXTRA_ITERATIONS
+    rows = list(small_retargeter.retarget_stream(motion))
     assert len(rows) == result.qpos.shape[0]
     stream = np.stack(rows)
     assert stream.shape == result.qpos.shape
@@ -329,14 +350,6 @@ def test_bucket_length():
 
 
 # ---- the G1: tracking, the floor, retarget_motion ------------------------------------------
-
-
-def rotated(motion, axis: str, degrees: float, lift: float = 0.05):
-    """motion rotated about the world axis, its lowest point then at z = lift."""
-    positions = Rotation.from_euler(axis, degrees, degrees=True).apply(motion.positions.reshape(-1, 3))
-    positions = positions.reshape(motion.positions.shape)
-    positions[..., 2] -= positions[..., 2].min() - lift
-    return dataclasses.replace(motion, positions=positions)
 
 
 @pytest.mark.parametrize("pose", ["t_pose", "standing"])
