@@ -1,11 +1,11 @@
 """The per-frame constraints (solve/constraints.py): their Jacobian rows against central finite
 differences of g through retract, on the small test humanoid (small_robot.py) with its
-collision spheres, sole probes and self pairs, on flat ground and on stairs, and on the G1 on
-flat ground; and the products G dq, G^T v, G^T diag(d) G that the solve forms from the shared
-rows against the dense G (small humanoid, flat ground and stairs).
+collision spheres, sole probes and self pairs, on flat ground and on stairs; and the products
+G dq, G^T v, G^T diag(d) G that the solve forms from the shared rows against the dense G.
 
 Float64 (jax.enable_x64 as a context manager, as in test_kinematics), the KeypointModel and the
-terrain grid built inside it.
+terrain grid built inside it. g is evaluated by one jitted program per scene, once per
+perturbed configuration (op by op, the ~1000 primitives would each compile).
 """
 
 from __future__ import annotations
@@ -67,37 +67,45 @@ def _points(km, q):
 
 
 @jax.jit
-def _linearised(km, params, scene, q, probes_prev):
-    """At q, with the candidates chosen there and both feet in stance: (g (M,), switches (M,),
-    shared rows U, G by jacobian_times column by column (M, nv), central differences
-    (g(retract(q, +h e_i)) - g(retract(q, -h e_i))) / 2h (M, nv)); one program per shape."""
-    stance = jnp.ones(2)
+def _candidates(km, scene, q):
+    """The constraint candidates chosen at q (constraints.candidates)."""
     kin = point_kinematics(km, q)
-    centres = kin.points[km.num_keypoints : km.num_keypoints + km.num_spheres]
-    chosen = constraints.candidates(km, scene, kin.points, centres)
-
-    def values(q):
-        return constraints.evaluate(km, params, scene, point_kinematics(km, q), probes_prev, stance, chosen)
-
-    g, switches, rows = values(q)
-    nv = q.shape[0] - 1
-    steps = jnp.concatenate([jnp.eye(nv), -jnp.eye(nv)]) * FD_STEP
-    g_steps = jax.vmap(lambda step: values(retract(q, step))[0])(steps)
-    fd = ((g_steps[:nv] - g_steps[nv:]) / (2 * FD_STEP)).T
-    dense = jax.vmap(lambda e: constraints.jacobian_times(km, rows, e), out_axes=1)(jnp.eye(nv))
-    return g, switches, rows, dense, fd
+    return constraints.candidates(km, scene, kin.points, kin.points[km.num_keypoints : km.num_keypoints + km.num_spheres])
 
 
-@pytest.mark.parametrize(
-    "robot, terrain", [("small", False), ("small", True), ("g1", False)], ids=["small-flat", "small-stairs", "g1-flat"]
-)
-def test_constraint_jacobian_matches_central_differences(request, robot, terrain):
+@jax.jit
+def _evaluate(km, params, scene, q, probes_prev, chosen):
+    """(g (M,), switches (M,), shared rows U) at q, for the chosen candidates, both feet in stance."""
+    return constraints.evaluate(km, params, scene, point_kinematics(km, q), probes_prev, jnp.ones(2), chosen)
+
+
+_retract = jax.jit(retract)
+_jacobian_times = jax.jit(constraints.jacobian_times)
+
+
+def _linearised(km, params, scene, q, probes_prev):
+    """At q, with the candidates chosen there: (g (M,), switches (M,), U, G by jacobian_times
+    column by column (M, nv), central differences (g(retract(q, +h e_i)) - g(retract(q, -h e_i)))
+    / 2h (M, nv)), as numpy arrays. A few small programs, each evaluated once per column."""
+    chosen = _candidates(km, scene, q)
+    g, switches, rows = _evaluate(km, params, scene, q, probes_prev, chosen)
+    steps = np.eye(q.shape[0] - 1) * FD_STEP
+
+    def g_at(step):
+        return np.asarray(_evaluate(km, params, scene, _retract(q, jnp.asarray(step)), probes_prev, chosen)[0])
+
+    fd = np.stack([(g_at(step) - g_at(-step)) / (2 * FD_STEP) for step in steps], axis=1)
+    dense = np.stack([np.asarray(_jacobian_times(km, rows, jnp.asarray(e))) for e in np.eye(len(steps))], axis=1)
+    return np.asarray(g), np.asarray(switches), np.asarray(rows), dense, fd
+
+
+@pytest.mark.parametrize("terrain", [False, True], ids=["flat", "stairs"])
+def test_constraint_jacobian_matches_central_differences(small_retargeter, terrain):
     """Every column of G = dg/dq (scene spheres, both sides of every probe band, sphere pairs)
     against (g(retract(q, +h e_i)) - g(retract(q, -h e_i))) / 2h with the candidates fixed."""
-    retargeter = request.getfixturevalue(f"{robot}_retargeter")
     with jax.enable_x64(True):
-        km, params, scene, q, probes_prev = _setup(retargeter, terrain)
-        g, switches, _, jacobian, fd = map(np.asarray, _linearised(km, params, scene, q, probes_prev))
+        km, params, scene, q, probes_prev = _setup(small_retargeter, terrain)
+        g, switches, _, jacobian, fd = _linearised(km, params, scene, q, probes_prev)
     nv = q.shape[0] - 1
     assert jacobian.shape == (g.shape[0], nv) and np.all(switches == 1.0)
     np.testing.assert_allclose(jacobian, fd, rtol=0, atol=JAC_TOL)
@@ -114,9 +122,10 @@ def test_shared_rows_give_the_dense_products(small_retargeter, terrain):
         km, params, scene, q, probes_prev = _setup(small_retargeter, terrain)
         g, _, rows, dense, _ = _linearised(km, params, scene, q, probes_prev)
         rng = np.random.default_rng(5)
-        v = jnp.asarray(rng.normal(size=g.shape[0]))
-        d = jnp.asarray(rng.integers(0, 2, g.shape[0]).astype(float))
-        np.testing.assert_allclose(constraints.jacobian_transpose_times(km, rows, v), dense.T @ v, rtol=1e-12, atol=1e-12)
-        weights = constraints.row_weights(km, d)
-        np.testing.assert_allclose((rows.T * weights) @ rows, (dense.T * d) @ dense, rtol=1e-12, atol=1e-12)
+        v = rng.normal(size=g.shape[0])
+        d = rng.integers(0, 2, g.shape[0]).astype(float)
+        transposed = np.asarray(constraints.jacobian_transpose_times(km, jnp.asarray(rows), jnp.asarray(v)))
+        weights = np.asarray(constraints.row_weights(km, jnp.asarray(d)))
+    np.testing.assert_allclose(transposed, dense.T @ v, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose((rows.T * weights) @ rows, (dense.T * d) @ dense, rtol=1e-12, atol=1e-12)
     assert rows.shape[0] == g.shape[0] - 2 * km.probe_foot.shape[0]

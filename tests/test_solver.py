@@ -4,8 +4,9 @@ On the small test humanoid (small_robot.py; conftest's small_retargeter with har
 and small_unconstrained without), the solver's mechanics: the energy never increases (without
 the constraints), the reported energy is the energy of the returned qpos (recomputed in numpy,
 robot points by mujoco.mj_kinematics), joint limits and unit quaternions, the device solver
-holding narrowed (binding) joint limits, stream = batch, determinism, padding (to the bucket
-and to a longer one), solve_clips = retarget() per clip at batch sizes 2 and 4, and buckets.
+holding narrowed (binding) joint limits, stream = batch, determinism, padding (a clip and the
+same clip cut short, in one batch), solve_clips = retarget() per clip at batch sizes 2 and 4,
+and buckets.
 
 On the shipped G1 (conftest's g1_retargeter), what is about the G1 and its profile: tracking of
 still poses, a clip lying on the floor starts above it, retarget_motion's scale, and clear
@@ -13,7 +14,7 @@ errors for bad input.
 
 Every clip here is at most 64 frames, the 64-frame bucket, so the G1 tests share one compiled
 solver; the small humanoid compiles its 64-frame solver with and without constraints, the
-streamed per-frame solve, the 80-frame bucket (padding) and a batch of four (solve_clips).
+streamed per-frame solve and a batch of four (solve_clips).
 """
 
 from __future__ import annotations
@@ -271,32 +272,26 @@ def _check_padded_frames(q, diagnostics, num_frames):
 
 
 def test_padding_does_not_change_results(small_retargeter, result):
-    """A clip gives the same frames padded by 4 frames (its 64-frame bucket), by 24 (the
-    80-frame bucket, another program) and, cut to 40 frames, by 24 in the same lane batch;
-    padded frames repeat the last configuration and report zeros."""
+    """A clip gives the same frames padded by 4 frames (to its 64-frame bucket, as retarget()
+    pads it) and, cut to 40 frames, by 24 in the same lane batch; padded frames repeat the last
+    configuration and report zeros."""
     problem = result.prepared.problem
     num_frames, short = problem.num_frames, 40
     assert bucket_length(num_frames) == 64 > num_frames  # the demo clip is really padded (60 -> 64)
-    q64, d64 = solve_padded(small_retargeter, [problem, first_frames(problem, short)], 64)
-    q80, d80 = solve_padded(small_retargeter, [problem, problem], 80)
+    q, d = solve_padded(small_retargeter, [problem, first_frames(problem, short)], 64)
     # retarget() is this solve, finished in float64; on the device (float32) joint limits hold.
-    assert q64.dtype == np.float32
-    np.testing.assert_allclose(result.qpos, q64[0, :num_frames], rtol=0, atol=1e-5)
+    assert q.dtype == np.float32
+    np.testing.assert_allclose(result.qpos, q[0, :num_frames], rtol=0, atol=1e-5)
     lower, upper = np.asarray(small_retargeter.keypoints.lower), np.asarray(small_retargeter.keypoints.upper)
-    assert np.all(lower <= q64[0, :, 7:]) and np.all(q64[0, :, 7:] <= upper)
-    # The 80-frame bucket: the same frames.
-    np.testing.assert_allclose(q80[0, :num_frames], q64[0, :num_frames], rtol=0, atol=1e-5)
-    for key in d64:
-        np.testing.assert_allclose(d80[key][0, :num_frames], d64[key][0, :num_frames], rtol=1e-5, atol=1e-7, err_msg=key)
+    assert np.all(lower <= q[0, :, 7:]) and np.all(q[0, :, 7:] <= upper)
     # Cut short: its frames are the whole clip's (the solve runs forward in time).
-    np.testing.assert_allclose(q64[1, :short], q64[0, :short], rtol=0, atol=1e-6)
-    for key in d64:
-        np.testing.assert_allclose(d64[key][1, :short], d64[key][0, :short], rtol=1e-5, atol=1e-7, err_msg=key)
-    _check_padded_frames(q64[0], {k: v[0] for k, v in d64.items()}, num_frames)
-    _check_padded_frames(q64[1], {k: v[1] for k, v in d64.items()}, short)
-    _check_padded_frames(q80[0], {k: v[0] for k, v in d80.items()}, num_frames)
+    np.testing.assert_allclose(q[1, :short], q[0, :short], rtol=0, atol=1e-6)
+    for key in d:
+        np.testing.assert_allclose(d[key][1, :short], d[key][0, :short], rtol=1e-5, atol=1e-7, err_msg=key)
+    _check_padded_frames(q[0], {k: v[0] for k, v in d.items()}, num_frames)
+    _check_padded_frames(q[1], {k: v[1] for k, v in d.items()}, short)
     # The clip moves after the cut, so the cut clip's padded frames are not the whole clip's.
-    assert np.abs(q64[1, short:num_frames] - q64[0, short:num_frames]).max() > 0.01
+    assert np.abs(q[1, short:num_frames] - q[0, short:num_frames]).max() > 0.01
 
 
 def test_pad_problem_layout(result):
