@@ -34,8 +34,11 @@ from omniretarget_jax.solve.buckets import (
 
 
 @pytest.fixture(scope="module")
-def retargeter(g1_retargeter):
-    return g1_retargeter
+def retargeter(small_retargeter):
+    """The engine's tests run on the small test humanoid (conftest.py): the engine does not
+    depend on the robot, and its programs compile in half the G1's time. The converter's tests
+    below run the shipped G1 profile through the command line."""
+    return small_retargeter
 
 
 @pytest.fixture(scope="module")
