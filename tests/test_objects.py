@@ -236,14 +236,14 @@ def test_evaluator_reports_the_object_figures(g1_retargeter):
     result = rt.retarget(carry_box(duration=2.0))  # 60 frames: the bucket of robot_tracking's clips
     report = evaluate(rt, result)
     figures = report.figures
-    assert figures["object_contact_frames"] == 180  # both wrists, every frame
+    assert figures["object_contact_frames"] == 120  # both wrists, every frame
     assert figures["object_contact_preservation"] >= 0.95
-    # The largest of 180 wrist-box relation errors moves with the multiplier schedule (26 mm
+    # The largest of the wrist-box relation errors moves with the multiplier schedule (26 mm
     # with multiplier_interval 1000, 28 with 2, 32 with 3, the default); the mean is 20 mm in all.
     assert figures["object_relation_error_mean_m"] < 0.025 and figures["object_relation_error_max_m"] < 0.035
     assert 0.0 <= figures["object_penetration_max_depth_m"] < 0.05
-    assert report.per_frame["object_penetration_depth_m"].shape == (90,)
-    plain = evaluate(rt, rt.retarget(demo_motion(duration=3.0)))
+    assert report.per_frame["object_penetration_depth_m"].shape == (60,)
+    plain = evaluate(rt, rt.retarget(demo_motion(duration=2.0)))
     assert plain.figures["object_contact_preservation"] is None and plain.figures["object_penetration_duration"] is None
 
 
@@ -275,7 +275,7 @@ def test_hard_constraint_keeps_the_robot_out_of_the_box(g1_retargeter):
     figures = evaluate(rt, result).figures
     assert figures["object_penetration_max_depth_m"] < 0.01
     assert figures["object_contact_preservation"] >= 0.95
-    # The largest of 180 wrist-box relation errors moves with the multiplier schedule (26 mm
+    # The largest of the wrist-box relation errors moves with the multiplier schedule (26 mm
     # with multiplier_interval 1000, 28 with 2, 32 with 3, the default); the mean is 20 mm in all.
     assert figures["object_relation_error_mean_m"] < 0.025 and figures["object_relation_error_max_m"] < 0.035
     assert result.diagnostics["violation"].max() < 0.01
