@@ -33,6 +33,13 @@ terrain mesh, MuJoCo kinematics):
   sole probes) moved more than 1 cm horizontally;
 - self-penetration: frames where two spheres of the self-collision pairs overlap by more than
   1 cm, and the deepest overlap;
+and, for the climbing clips with hard_constraint, issue 23 item 6's figures by the quality report
+(metrics.evaluate, each clip against its own scaled source and terrain) beside the item's targets
+(ITEM6_TARGETS; the reference's figures on the issue's other whole clips A and B in
+ITEM6_REFERENCE): penetration max and duration, self-penetration max and share of frames,
+foot-sliding duration, contact preservation, tracking error mean and max, and floating frames
+(both robot feet more than 3 cm above every surface while a source foot point, sole or toe, is
+within 3 cm of one);
 and the speed of the flat-ground demo clip (the core benchmark's clip) with every constraint on
 against "none": frames/s end to end (retarget(): host preparation + solve) and of the solve,
 medians of --repeats runs alternating between the two.
@@ -394,6 +401,73 @@ def contact_figures(retargeter, contact, result, source_toes) -> dict:
     }
 
 
+# Issue 23 item 6: its targets on the shipped climbing clips (whole, with their boxes), and the
+# reference implementation's figures on the issue's unseen whole climbing clips A and B (753 and
+# 601 frames; other clips of the same kind, not seq_0 / seq_1; its table gives no other figures).
+ITEM6_TARGETS = {
+    "penetration_max_mm <= 5": lambda f: f["penetration_max_mm"] <= 5,
+    "penetration_duration == 0": lambda f: f["penetration_duration"] == 0,
+    "self_penetration_max_mm <= 10": lambda f: f["self_penetration_max_mm"] <= 10,
+    "foot_sliding_duration == 0": lambda f: f["foot_sliding_duration"] == 0,
+    "contact_preservation >= 0.9": lambda f: f["contact_preservation"] >= 0.9,
+    "tracking_error_mean_cm <= 3.5": lambda f: f["tracking_error_mean_cm"] <= 3.5,
+    "tracking_error_max_cm <= 15": lambda f: f["tracking_error_max_cm"] <= 15,
+    "floating_frames == 0": lambda f: f["floating_frames"] == 0,
+}
+ITEM6_REFERENCE = {
+    "whole clip A": {"floating_frames": 0, "contact_preservation": 0.96, "foot_sliding_duration": 0.0,
+                     "tracking_error_max_cm": 24.2, "self_penetration_max_mm": 75.0},
+    "whole clip B": {"floating_frames": 1, "contact_preservation": 0.96, "foot_sliding_duration": 0.0,
+                     "tracking_error_max_cm": 26.8},
+}
+
+
+def source_foot_distance(retargeter, prepared, toe_names) -> "np.ndarray":
+    """(T, P) signed distances to the terrain of the source's foot points: each foot target's
+    sole (the target lowered by its robot point's height above the sole, foot_keypoint_heights)
+    and the toe targets toe_names."""
+    import numpy as np
+
+    from omniretarget_jax.scene.terrain import terrain_distance
+
+    clip = prepared.motion
+    feet = list(retargeter.foot_keypoint_heights)
+    soles = clip.positions[:, clip.indices_of(feet)].copy()
+    soles[..., 2] -= np.array([retargeter.foot_keypoint_heights[n] for n in feet])
+    points = np.concatenate([soles, clip.positions[:, clip.indices_of(list(toe_names))]], axis=1)
+    distance = terrain_distance(prepared.terrain, points.reshape(-1, 3), retargeter.ground_plane)
+    return distance.reshape(points.shape[:2])
+
+
+def floating_frames(robot_clearance, source_distance, height: float = 0.03) -> int:
+    """Frames where both robot feet (clearance (T, 2)) are more than height above every surface
+    while a source foot point (source_distance (T, P)) is within height of one."""
+    return int(((robot_clearance.min(axis=1) > height) & (source_distance.min(axis=1) <= height)).sum())
+
+
+def item6_figures(retargeter, profile, result, toe_names) -> dict:
+    """Issue 23 item 6's figures of one result, by the quality report (metrics.evaluate against
+    the clip's own scaled source and terrain) and floating_frames."""
+    from omniretarget_jax.metrics.evaluate import evaluator_from_profile
+
+    report = evaluator_from_profile(retargeter, profile).evaluate(result, retargeter.solved_terrain(result.prepared))
+    f = report.figures
+    figures = {
+        "penetration_max_mm": round(1000 * f["penetration_max_depth_m"], 2),
+        "penetration_duration": round(f["penetration_duration"], 4),
+        "self_penetration_max_mm": round(1000 * f["self_penetration_max_depth_m"], 2),
+        "self_penetration_duration": round(f["self_penetration_duration"], 4),
+        "foot_sliding_duration": round(f["foot_sliding_duration"], 4),
+        "contact_preservation": round(f["contact_preservation"], 3),
+        "tracking_error_mean_cm": round(100 * f["tracking_error_mean_m"], 2),
+        "tracking_error_max_cm": round(100 * f["tracking_error_max_m"], 2),
+        "floating_frames": floating_frames(
+            report.per_frame["foot_clearance_m"], source_foot_distance(retargeter, result.prepared, toe_names)
+        ),
+    }
+    return {**figures, "targets met": {name: bool(test(figures)) for name, test in ITEM6_TARGETS.items()}}
+
+
 def terrain_cases(work: Path) -> list:
     """(name, terrain path, motion, profile source entry, source toe names) of the benchmark."""
     import trimesh  # noqa: F401 - generate needs it
@@ -439,6 +513,8 @@ def terrain(args) -> dict:
                 toes = clip.positions[:, [clip.index_of(n) for n in toe_names]]
                 figures[resolver] = contact_figures(retargeter, contact, result, toes)
                 figures[resolver]["solve_s"] = round(result.timings["solve"], 2)
+            if name.startswith("climb"):
+                figures["issue 23 item 6 (hard_constraint)"] = item6_figures(retargeter, profile, result, toe_names)
             grid = retargeter.grid
             figures["terrain"] = {
                 "grid_nodes": list(np.shape(grid.values)),
@@ -480,6 +556,7 @@ def terrain(args) -> dict:
         "clips (G1, hard_constraint against none, terrain scaled with the motion)": clips,
         "flat ground speed (demo clip, 300 frames)": {**speed, "slowdown (none / hard_constraint)": ratio},
         "targets met": targets,
+        "issue 23 item 6 reference (other clips)": ITEM6_REFERENCE,
         "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
     }
 

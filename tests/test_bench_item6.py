@@ -1,0 +1,26 @@
+"""scripts/bench.py terrain's issue 23 item 6 figures: floating frames and the targets."""
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+
+spec = importlib.util.spec_from_file_location("bench", Path(__file__).resolve().parents[1] / "scripts" / "bench.py")
+bench = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(bench)
+
+
+def test_floating_frames_counts_both_robot_feet_up_while_a_source_foot_is_down():
+    robot = np.array([[0.05, 0.04], [0.05, 0.01], [0.05, 0.04], [0.031, 0.2]])  # (T, 2) clearance
+    source = np.array([[0.2, 0.02, 0.3], [0.0, 0.0, 0.0], [0.2, 0.1, 0.04], [0.03, 0.5, 0.5]])  # (T, P)
+    # frame 0: both up, a source point down; 1: a robot foot down; 2: the source in the air too; 3: both up
+    assert bench.floating_frames(robot, source) == 2
+
+
+def test_item6_targets_name_the_failing_figure():
+    figures = {
+        "penetration_max_mm": 0.0, "penetration_duration": 0.0, "self_penetration_max_mm": 10.2,
+        "foot_sliding_duration": 0.0, "contact_preservation": 0.9, "tracking_error_mean_cm": 3.5,
+        "tracking_error_max_cm": 15.1, "floating_frames": 0,
+    }
+    failed = [name for name, test in bench.ITEM6_TARGETS.items() if not test(figures)]
+    assert failed == ["self_penetration_max_mm <= 10", "tracking_error_max_cm <= 15"]
