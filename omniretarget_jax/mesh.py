@@ -127,6 +127,16 @@ def ground_grid(keypoints: np.ndarray, size: int, margin: float, height: float =
     return np.concatenate([grid, np.full(grid.shape[:-1] + (1,), height)], axis=-1)
 
 
+def topology_frames(num_frames: int, topology_interval: int) -> np.ndarray:
+    """The frame (T',) at which each block of topology_interval frames (frames b n to
+    min((b + 1) n, T) - 1, T' = ceil(T / n)) is tetrahedralised: its middle frame
+    (start + end - 1) // 2, so that no frame is more than n / 2 frames from its topology's."""
+    if topology_interval < 1:
+        raise ValueError(f"topology_interval must be >= 1, got {topology_interval}")
+    starts = np.arange(0, num_frames, topology_interval)
+    return (starts + np.minimum(starts + topology_interval, num_frames) - 1) // 2
+
+
 def mesh_vertices(
     keypoints: np.ndarray,
     grid_size: int,
@@ -135,12 +145,11 @@ def mesh_vertices(
     scene_points: np.ndarray | None = None,
     object_points: np.ndarray | None = None,
 ) -> np.ndarray:
-    """The interaction-mesh vertices (T', V, 3) of every topology_interval-th frame of
+    """The interaction-mesh vertices (T', V, 3) of the topology_frames(T, topology_interval) of
     keypoints (T, K, 3): the keypoints, then the scene points, then the object points (see
     clip_laplacian_sqrt)."""
-    if topology_interval < 1:
-        raise ValueError(f"topology_interval must be >= 1, got {topology_interval}")
-    sampled = keypoints[::topology_interval]  # (T', K, 3)
+    frames = topology_frames(len(keypoints), topology_interval)
+    sampled = keypoints[frames]  # (T', K, 3)
     if scene_points is None:
         scene = [ground_grid(sampled, grid_size, grid_margin)]
     else:
@@ -148,13 +157,13 @@ def mesh_vertices(
             raise ValueError(
                 f"scene_points must have shape ({len(keypoints)}, S, 3), got {np.shape(scene_points)}"
             )
-        scene = [np.asarray(scene_points, dtype=float)[::topology_interval]]
+        scene = [np.asarray(scene_points, dtype=float)[frames]]
     if object_points is not None:
         if np.shape(object_points)[:1] != np.shape(keypoints)[:1] or np.shape(object_points)[-1:] != (3,):
             raise ValueError(
                 f"object_points must have shape ({len(keypoints)}, N, 3), got {np.shape(object_points)}"
             )
-        scene.append(np.asarray(object_points, dtype=float)[::topology_interval])
+        scene.append(np.asarray(object_points, dtype=float)[frames])
     return np.concatenate([sampled, *scene], axis=1)
 
 
@@ -189,8 +198,8 @@ def clip_laplacian_sqrt(
     points), or None.
 
     With uniform weights C depends only on the mesh topology, so topology_interval = n
-    tetrahedralises every n-th frame and keeps its C for the n - 1 frames after it (1: every
-    frame, as the reference). The Delaunay calls run in threads (frame_simplices); the
+    tetrahedralises one frame of every block of n frames, its middle one (topology_frames), and
+    gives its C to the whole block (1: every frame, as the reference). The Delaunay calls run in threads (frame_simplices); the
     Laplacians, H and C of all frames are then computed at once.
 
     A sampled frame's topology is recomputed, not checked for reuse: on the bench clips

@@ -168,8 +168,8 @@ def prepare_clip(
     keypoint_index = [motion.index_of(name) for name in mapping.target_names]
     keypoints = motion.positions[:, keypoint_index]  # (T, K, 3)
     if terrain is not None:
-        # drawn for the frames that are tetrahedralised (every topology_interval-th), each
-        # frame given the points of its topology frame
+        # drawn for the frames that are tetrahedralised (mesh.topology_frames), each frame
+        # given the points of its block's topology frame
         scene_points = terrain_samples_per_frame(
             terrain,
             keypoints,
@@ -177,7 +177,7 @@ def prepare_clip(
             radius=config.terrain_sample_radius,
             seed=0,
             ground_plane=ground_plane,
-            every=config.topology_interval,
+            frames=mesh.topology_frames(len(keypoints), config.topology_interval),
         )
         scene_points = np.repeat(scene_points, config.topology_interval, axis=0)[: len(keypoints)]
     laplacian_sqrt = mesh.clip_laplacian_sqrt(

@@ -203,3 +203,21 @@ def test_joggled_delaunay_of_keypoints_over_a_flat_grid():
     distances2 = ((vertices[None] - centres[:, None]) ** 2).sum(-1)  # (M', V)
     assert np.all(distances2 >= radii2[:, None] * (1.0 - 1e-9))
     assert solid.sum() >= len(keypoints)  # the keypoints' tetrahedra are not all slivers
+
+
+def test_topology_interval_tetrahedralises_the_middle_frame_of_each_block():
+    """Frames b n .. (b + 1) n - 1 all take the C of their middle frame (the last, shorter block
+    too): no frame's topology is more than n / 2 frames old or ahead."""
+    rng = np.random.default_rng(11)
+    keypoints = rng.uniform([-0.3, -0.3, 0.05], [0.3, 0.3, 1.5], (1, 15, 3))
+    keypoints = keypoints + rng.normal(0.0, 0.03, (10, 15, 3)).cumsum(axis=0)  # a moving clip
+    every = mesh.clip_laplacian_sqrt(keypoints, 10.0, 6, 0.3, workers=1)
+    blocks = mesh.clip_laplacian_sqrt(keypoints, 10.0, 6, 0.3, workers=1, topology_interval=4)
+    assert blocks.shape == every.shape
+    for t in range(10):
+        np.testing.assert_array_equal(blocks[t], every[[1, 5, 8][t // 4]])
+    np.testing.assert_array_equal(mesh.topology_frames(10, 4), [1, 5, 8])
+    np.testing.assert_array_equal(mesh.topology_frames(5, 1), np.arange(5))
+    assert np.abs(every[0] - every[1]).max() > 1e-3 and np.abs(every[4] - every[5]).max() > 1e-3
+    with pytest.raises(ValueError, match="topology_interval must be >= 1, got 0"):
+        mesh.topology_frames(10, 0)

@@ -348,15 +348,15 @@ def test_terrain_samples_per_frame_follow_the_motion():
     # consecutive frames share most of their points (the window moves 4 cm a frame)
     shared = [len({tuple(p) for p in out[f]} & {tuple(p) for p in out[f + 1]}) for f in range(39)]
     assert np.median(shared) >= 35
-    # the topology frames alone (every 4th, as prepare_clip asks), the footprint still the whole
+    # the topology frames alone (every 4th here), the footprint still the whole
     # clip's: where the first pool holds 30 points in 90% of the windows (here it does; 50 grow
     # it, by how short the sampled frames' windows fall), the same rows as every frame's
-    every = terrain_samples_per_frame(mesh, keypoints, 30, 0.3, 0, every=4)
+    every = terrain_samples_per_frame(mesh, keypoints, 30, 0.3, 0, frames=np.arange(0, 40, 4))
     assert every.shape == (10, 30, 3)
     np.testing.assert_array_equal(every, terrain_samples_per_frame(mesh, keypoints, 30, 0.3, 0)[::4])
-    assert terrain_samples_per_frame(mesh, keypoints, 50, 0.3, 0, every=4).shape == (10, 50, 3)
-    with pytest.raises(ValueError, match="every must be >= 1"):
-        terrain_samples_per_frame(mesh, keypoints, 50, 0.3, 0, every=0)
+    assert terrain_samples_per_frame(mesh, keypoints, 50, 0.3, 0, frames=np.arange(1, 40, 4)).shape == (10, 50, 3)
+    with pytest.raises(ValueError, match=r"frames must be frame indices \(T',\) in \[0, 40\)"):
+        terrain_samples_per_frame(mesh, keypoints, 50, 0.3, 0, frames=np.array([0, 40]))
 
 
 def test_ground_plane_samples_skip_box_insides():

@@ -152,3 +152,20 @@ def test_a_terrain_clip_shows_the_ground_grid_and_the_terrain(tmp_path):
         assert viewer.server.scene.get_handle_by_name("/terrain") is not None
     finally:
         viewer.stop()
+
+
+def test_interaction_mesh_drawn_is_the_topology_the_solver_uses():
+    """The edges drawn at frame t, as a uniform Laplacian over frame t's vertices, give the H
+    = C^T C of the solver's C for frame t (topology_interval 4: its block's middle frame)."""
+    from omniretarget_jax import mesh
+
+    rng = np.random.default_rng(3)
+    targets = rng.uniform([-0.3, -0.3, 0.5], [0.3, 0.3, 1.5], size=(1, 14, 3))
+    targets = targets + rng.normal(0.0, 0.03, (7, 14, 3)).cumsum(axis=0)
+    c = mesh.clip_laplacian_sqrt(targets, 10.0, 4, 0.3, workers=1, topology_interval=4)
+    for t in (0, 3, 4, 6):
+        vertices = mesh.mesh_vertices(targets[t : t + 1], 4, 0.3)[0]
+        ends = interaction_mesh_segments(targets, t, 4, 0.3, 4).reshape(-1, 3)
+        index = np.argmin(((ends[:, None] - vertices[None]) ** 2).sum(-1), axis=1).reshape(-1, 2)
+        laplacian = mesh.uniform_laplacian(len(vertices), index)
+        np.testing.assert_allclose(c[t].T @ c[t], mesh.energy_matrix(laplacian, 14, 10.0), atol=1e-9)

@@ -135,10 +135,10 @@ def terrain_samples_per_frame(
     skip_downward: bool = True,
     ground_plane: bool = False,
     max_pool: int = 50_000,
-    every: int = 1,
+    frames: np.ndarray | None = None,
 ) -> np.ndarray:
-    """(T', count, 3) samples following the motion, for its frames 0, every, 2 every, ...
-    (T' = ceil(T / every)): per frame, count points of one seeded pool (area-weighted samples
+    """(T', count, 3) samples following the motion, for its frames `frames` (T',) (indices;
+    None: all T): per frame, count points of one seeded pool (area-weighted samples
     over the whole clip's footprint) within radius of that frame's keypoints (T, K, 3).
 
     A frame takes its window's pool points in pool order, so a point stays selected while it
@@ -150,9 +150,10 @@ def terrain_samples_per_frame(
     kps = np.asarray(keypoints, dtype=np.float64)
     if kps.ndim != 3 or kps.shape[-1] != 3:
         raise ValueError(f"keypoints must have shape (T, K, 3), got {kps.shape}")
-    if every < 1:
-        raise ValueError(f"every must be >= 1, got {every}")
-    sampled = kps[::every]
+    frames = np.arange(len(kps)) if frames is None else np.asarray(frames)
+    if frames.ndim != 1 or not np.issubdtype(frames.dtype, np.integer) or np.any((frames < 0) | (frames >= len(kps))):
+        raise ValueError(f"frames must be frame indices (T',) in [0, {len(kps)}), got {frames!r}")
+    sampled = kps[frames]
     num_frames = sampled.shape[0]
     if count <= 0:
         return np.zeros((num_frames, 0, 3))

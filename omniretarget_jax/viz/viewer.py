@@ -78,8 +78,9 @@ def interaction_mesh_segments(
     object_points: np.ndarray | None = None,
 ) -> np.ndarray:
     """Segments (E, 2, 3) of frame t's interaction mesh as the solver uses it: the unique edges
-    of the Delaunay tetrahedralisation of the vertices of frame t0 = t - t mod
-    topology_interval, between frame t's vertices. A frame's vertices (mesh.mesh_vertices):
+    of the Delaunay tetrahedralisation of the vertices of frame t's topology frame (the middle
+    frame of its block of topology_interval frames, mesh.topology_frames), between frame t's
+    vertices. A frame's vertices (mesh.mesh_vertices):
     targets (T, K, 3), then scene_points (T, S, 3) (terrain samples; None: the grid_size x
     grid_size ground grid at z = 0 under the targets, grown by grid_margin), then
     object_points (T, N, 3) when given."""
@@ -90,7 +91,7 @@ def interaction_mesh_segments(
 
         return mesh.mesh_vertices(pick(targets), grid_size, grid_margin, 1, pick(scene_points), pick(object_points))[0]
 
-    topology_frame = t - t % int(topology_interval)
+    topology_frame = mesh.topology_frames(len(targets), int(topology_interval))[t // int(topology_interval)]
     edges = np.unique(np.sort(mesh.delaunay_edges(frame_vertices(topology_frame)), axis=1), axis=0)
     return frame_vertices(t)[edges]
 
