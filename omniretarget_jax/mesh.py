@@ -199,15 +199,18 @@ def clip_laplacian_sqrt(
 
     With uniform weights C depends only on the mesh topology, so topology_interval = n
     tetrahedralises one frame of every block of n frames, its middle one (topology_frames), and
-    gives its C to the whole block (1: every frame, as the reference). The Delaunay calls run in threads (frame_simplices); the
-    Laplacians, H and C of all frames are then computed at once.
+    gives its C to the whole block (1: every frame, as the reference). The Delaunay calls run
+    in threads (frame_simplices); the Laplacians, H and C of all frames are then computed at
+    once.
 
     A sampled frame's topology is recomputed, not checked for reuse: on the bench clips
     (scripts/bench.py topology) the tetrahedra of consecutive frames differ in 74% of the pairs
     (79% at 4 frames apart), the tetrahedra with a keypoint among them, and a fixed joggle that
     makes the Delaunay tetrahedralisation unique (ties of the ground grid broken the same way in
-    every frame) leaves these fractions as they are. Skipping the unchanged frames for free
-    would take interval 1 from 283 to 209 us/frame of Delaunay, against 74 at interval 4.
+    every frame) leaves these fractions as they are. The previous topology is still Delaunay
+    (no vertex inside a circumsphere of its non-flat tetrahedra) for 28% of the next frames and
+    22% of the frames 4 apart, and that test (circumcentres, then every vertex against every
+    sphere) costs about as much CPU in numpy as the Qhull call it would save.
     """
     vertices = mesh_vertices(keypoints, grid_size, grid_margin, topology_interval, scene_points, object_points)
     simplices = frame_simplices(vertices, workers)
