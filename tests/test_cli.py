@@ -119,7 +119,7 @@ def test_help_prints_only_the_help(command):
     assert "Failed to import" not in done.stdout + done.stderr
 
 
-@pytest.mark.parametrize("command", ["retarget", "eval"])
+@pytest.mark.parametrize("command", ["retarget", "batch", "eval"])
 def test_help_names_the_shipped_profiles(command, capsys):
     from omniretarget_jax.robot import default_profile_path
 

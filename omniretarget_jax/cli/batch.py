@@ -8,10 +8,11 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import tyro
 
+from ..robot.profile import robot_config_help
 from .retarget import OutputFormat, check_output_flags, warn_deprecated, with_contact_flags, with_source_entry
 from .sources import choose_source, config_entry, target_names_for
 
@@ -32,8 +33,7 @@ class BatchArgs:
     """Frame rate of the beyondmimic npz (resampled)."""
     csv_fps: float = 30.0
     """Frame rate of the csv (resampled)."""
-    robot_config: Path | None = None
-    """Robot profile JSON (default: the shipped Unitree G1 profile)."""
+    robot_config: Annotated[Path | None, tyro.conf.arg(help=robot_config_help())] = None
     robot_model: Path | None = None
     """URDF or MJCF of the profile's robot to load instead of the profile's model file (the
     profile's mapping and settings are kept; bodies it names must exist in this file)."""
