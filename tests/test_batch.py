@@ -398,7 +398,7 @@ def test_converter_converts_the_climbing_clips_with_the_profiles_mocap_entry(tmp
 
 def test_converter_converts_a_bvh_clip_with_a_source_config(tmp_path, capsys):
     """A batch source config (type bvh, the profile's bvh entry) and --framerate, on the first
-    60 frames of the Mixamo sample."""
+    60 frames of the Mixamo sample; without --glob the batch takes the type's files (*.bvh)."""
     lines = shared_path("bvh", "mixamo_sample.bvh").read_text().splitlines()
     start = lines.index("MOTION") + 3
     assert lines[start - 2] == "Frames: 69"
@@ -408,7 +408,7 @@ def test_converter_converts_a_bvh_clip_with_a_source_config(tmp_path, capsys):
     config = tmp_path / "bvh.yaml"
     config.write_text("type: bvh\nsource: bvh\n")
     out = tmp_path / "out"
-    code = main(["batch", "--input", str(tmp_path / "in"), "--output", str(out), "--workers", "0", "--glob", "*.bvh",
+    code = main(["batch", "--input", str(tmp_path / "in"), "--output", str(out), "--workers", "0",
                  "--source-config", str(config), "--framerate", "30"])  # fmt: skip
     assert code == 0, capsys.readouterr().err
     stem = out / "mixamo_retargeted"

@@ -37,8 +37,10 @@ class BatchArgs:
     robot_model: Path | None = None
     """URDF or MJCF of the profile's robot to load instead of the profile's model file (the
     profile's mapping and settings are kept; bodies it names must exist in this file)."""
-    glob: str = "**/*.npy"
-    """Clip file pattern under --input (an error when it matches no clip)."""
+    glob: str | None = None
+    """Clip file pattern under --input (an error when it matches no clip). Default: the source
+    type's first file ending, **/*.npy for smplx and joint_positions, **/*.bvh for bvh, **/*.amc
+    for asf."""
     source_config: Path | None = None
     """YAML source configuration of every clip, as for `retarget` but without the `motion` key:
     adapter type, adapter options, the profile source entry for the joint mapping, framerate,
@@ -301,6 +303,14 @@ def first_motion(configs: list):
     return None
 
 
+def default_glob(source_type: str) -> str:
+    """The clip pattern of a source type: **/*<its first file ending> (data_sources.registry.
+    FILE_FORMATS: .npy for smplx and joint_positions, .bvh, .amc, .p for omomo)."""
+    from ..data_sources.registry import FILE_FORMATS
+
+    return f"**/*{FILE_FORMATS[source_type][0][0]}"
+
+
 def batch_main(argv: list[str]) -> int:
     """Convert the clips; exit 0 when every clip converted, 1 when any failed, 2 on bad flags."""
     args = tyro.cli(BatchArgs, args=argv, prog="omniretarget-jax batch")
@@ -317,9 +327,10 @@ def batch_main(argv: list[str]) -> int:
         if args.job_list:
             clips = dataset.read_job_list(args.job_list, args.input)
         else:
-            clips = dataset.find_clips(args.input, args.glob)
+            pattern = args.glob or default_glob(template.type)
+            clips = dataset.find_clips(args.input, pattern)
             if not clips:
-                raise ValueError(f"--glob {args.glob!r} matches no clip under {args.input}")
+                raise ValueError(f"--glob {pattern!r} matches no clip under {args.input}")
         if clips:  # the adapter's options, checked once (constructing an adapter reads no file)
             template.with_motion(args.input / clips[0]).data_source()
         clips = dataset.shard(clips, args.num_shards, args.shard_index)
