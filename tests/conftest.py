@@ -81,23 +81,23 @@ def pytest_terminal_summary(terminalreporter):
         terminalreporter.write_line(f"{seconds:8.1f} s {count:5d} programs  {test}")
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _release_module_memory():
-    """After each test module: collect what it dropped (its retargeters and their compiled
-    programs) and hand the freed heap back to the system (glibc's malloc_trim). Compiling a
-    solver leaves most of its ~0.7 GB in freed but retained heap; without the trim the pytest
-    process grows by that much for every distinct program of the session. (jax.clear_caches()
-    frees little more, and makes later modules trace their programs again.)"""
-    yield
-    gc.collect()
-    _malloc_trim()
+HEAVY_COMPILE_SECONDS = 5.0  # a test that traced and compiled this long drops JAX's caches after it
 
 
 @pytest.fixture(autouse=True)
-def _trim_after_each_test():
-    """After each test: hand the heap its compiles freed back to the system (a few ms), so a
-    module that compiles several programs does not hold all their garbage at once."""
+def _release_memory(request):
+    """After each test: hand the heap back to the system (glibc's malloc_trim), and after a test
+    that compiled a solver, drop JAX's caches first. JAX keeps the traced and lowered form of
+    every program it compiled (about 0.7 GB for a G1 solver) in its caches for the life of the
+    process, and compiling leaves as much again in freed but retained heap: without this the
+    pytest process grew to 14 GB. Compiled solvers live on in their retargeters (the session's
+    among them); only jitted helpers are traced again, from the on-disk cache."""
     yield
+    import jax
+
+    if _compile_seconds.get(request.node.nodeid, (0.0, 0))[0] > HEAVY_COMPILE_SECONDS:
+        jax.clear_caches()
+        gc.collect()
     _malloc_trim()
 
 

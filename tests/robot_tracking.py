@@ -48,8 +48,15 @@ def clip_errors(profile: str, clip: str, robot_model: str | None = None):
     return result, tracking_errors(rt, result)
 
 
+_batch_positions = jax.jit(jax.vmap(positions, in_axes=(None, 0)))  # one program per robot, not op by op
+
+
+def mapped_points(rt, qpos: np.ndarray) -> np.ndarray:
+    """(T, K, 3) the robot's mapped points at qpos (T, nq) (MJX float32 kinematics)."""
+    return np.asarray(_batch_positions(rt.keypoints, jnp.asarray(qpos, jnp.float32)))
+
+
 def tracking_errors(rt, result) -> np.ndarray:
     """(T, K) distances between the robot's mapped points and the clip's targets."""
-    q = jnp.asarray(result.qpos, jnp.float32)
-    points = np.asarray(jax.vmap(lambda x: positions(rt.keypoints, x))(q))
+    points = mapped_points(rt, result.qpos)
     return np.linalg.norm(points - np.asarray(result.prepared.problem.targets), axis=-1)

@@ -217,10 +217,9 @@ def test_an_end_site_name_that_clashes_with_a_joint(tmp_path):
 
 
 def test_mixamo_sample_retargets_with_the_g1_mocap_mapping():
-    import jax
+    from robot_tracking import mapped_points
 
     from omniretarget_jax import from_profile, load_robot_config
-    from omniretarget_jax.robot.kinematics import positions
 
     motion = BvhSource(shared_path("bvh", "mixamo_sample.bvh")).load()
     motion = dataclasses.replace(motion, positions=motion.positions[:60], root_orientations=None,
@@ -228,7 +227,7 @@ def test_mixamo_sample_retargets_with_the_g1_mocap_mapping():
     retargeter = from_profile(load_robot_config(source="mocap"), source_target_names=motion.target_names)
     result = retargeter.retarget(motion)
     assert np.isfinite(result.qpos).all()
-    points = np.asarray(jax.vmap(lambda q: positions(retargeter.keypoints, q))(result.qpos.astype(np.float32)))
+    points = mapped_points(retargeter, result.qpos)
     error = np.linalg.norm(points - result.prepared.problem.targets, axis=-1).mean()
     assert error < 0.08, error
 

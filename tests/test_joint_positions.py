@@ -121,10 +121,9 @@ def test_climbing_clip():
 
 
 def test_climbing_clip_retargets_onto_the_g1_with_the_mocap_mapping():
-    import jax
+    from robot_tracking import mapped_points
 
     from omniretarget_jax import from_profile, load_robot_config
-    from omniretarget_jax.robot.kinematics import positions
 
     motion = create_data_source("joint_positions", shared_path("mocap_climb", "seq_0") / "joints_120fps.npy").load()
     motion = dataclasses.replace(motion, positions=motion.positions[: 2 * 120 + 1])  # the first 2 s
@@ -133,7 +132,7 @@ def test_climbing_clip_retargets_onto_the_g1_with_the_mocap_mapping():
     retargeter = from_profile(profile, source_target_names=motion.target_names)
     result = retargeter.retarget(motion)  # resampled to 30 frames/s, flat ground
     assert result.qpos.shape == (61, 7 + 29) and np.isfinite(result.qpos).all()
-    points = np.asarray(jax.vmap(lambda q: positions(retargeter.keypoints, q))(result.qpos.astype(np.float32)))
+    points = mapped_points(retargeter, result.qpos)
     targets = result.prepared.problem.targets
     error = np.linalg.norm(points - targets, axis=-1)
     print(f"climbing seq_0, first 2 s: mean tracking error {error.mean():.4f} m, max {error.max():.4f} m")

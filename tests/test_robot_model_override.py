@@ -3,10 +3,12 @@ the shipped G1 profile on Unitree's G1 URDF instead of the Menagerie MJCF."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from robot_tracking import clip_errors, retargeter
 
 from omniretarget_jax.cli import main
+from omniretarget_jax.demo import demo_motion
 from omniretarget_jax.robot import default_profile_path, load_robot_config
 
 
@@ -54,6 +56,7 @@ def test_cli_flag_reaches_the_profile(command, g1_urdf_without_knee, tmp_path, c
     flags = ["--robot-model", str(g1_urdf_without_knee)]
     if command == "batch":
         (tmp_path / "clips").mkdir()
+        np.save(tmp_path / "clips" / "walk.npy", demo_motion(duration=0.5).positions)  # a clip to convert
         flags += ["--input", str(tmp_path / "clips"), "--output", str(tmp_path / "out")]
     assert main([command, *flags]) in (1, 2)
     assert "left_knee_link" in capsys.readouterr().err
