@@ -206,10 +206,17 @@ def write_folder(root, clips, corrupt=True):
         (root / "misc" / "corrupt.npy").write_bytes(b"not a numpy file")
 
 
-def test_converter_converts_a_folder_and_reports_the_corrupt_clip(tmp_path, clips, capsys):
+@pytest.fixture
+def small_robot(small_profile) -> list[str]:
+    """--robot-config of the small test humanoid's profile file: the converter's mechanics
+    (files, failures, resuming, workers) do not depend on the robot."""
+    return ["--robot-config", small_profile["profile_path"]]
+
+
+def test_converter_converts_a_folder_and_reports_the_corrupt_clip(tmp_path, clips, capsys, small_robot):
     write_folder(tmp_path / "in", clips)
     out = tmp_path / "out"
-    code = main(["batch", "--input", str(tmp_path / "in"), "--output", str(out), "--workers", "0"])
+    code = main(["batch", "--input", str(tmp_path / "in"), "--output", str(out), "--workers", "0", *small_robot])
     assert code == 1  # one clip failed
     for i in range(len(clips)):
         stem = out / ("walks" if i % 2 else "misc") / f"clip{i}_retargeted"
@@ -229,11 +236,11 @@ def test_converter_converts_a_folder_and_reports_the_corrupt_clip(tmp_path, clip
     assert "4 clips converted" in printed and "1 failed" in printed
     assert "clips fail the profile's quality thresholds" in printed
     # A second run skips the finished clips and retries only the bad one.
-    assert main(["batch", "--input", str(tmp_path / "in"), "--output", str(out), "--workers", "0"]) == 1
+    assert main(["batch", "--input", str(tmp_path / "in"), "--output", str(out), "--workers", "0", *small_robot]) == 1
     assert "4 already done, 1 to convert" in capsys.readouterr().out
 
 
-def test_converter_in_worker_processes_writes_the_same_files(tmp_path, clips, monkeypatch):
+def test_converter_in_worker_processes_writes_the_same_files(tmp_path, clips, monkeypatch, small_robot):
     """Worker processes (forked from a fork server, the lead's model loaded from its binary
     file, the reports scored there from the clip files) write what the lead process alone
     writes; the fork server and the clip files are gone afterwards."""
@@ -242,7 +249,7 @@ def test_converter_in_worker_processes_writes_the_same_files(tmp_path, clips, mo
     (tmp_path / "clip_files").mkdir()
     monkeypatch.setattr(engine, "clip_file_folder", lambda: str(tmp_path / "clip_files"))
     write_folder(tmp_path / "in", clips[:3], corrupt=False)
-    flags = ["batch", "--input", str(tmp_path / "in"), "--format", "seed", "beyondmimic"]
+    flags = ["batch", "--input", str(tmp_path / "in"), "--format", "seed", "beyondmimic", *small_robot]
     assert main([*flags, "--output", str(tmp_path / "lead"), "--workers", "0"]) == 0
     assert main([*flags, "--output", str(tmp_path / "pool"), "--workers", "2", "--max-batch", "2"]) == 0
     assert getattr(forkserver._forkserver, "_forkserver_pid", None) is None
@@ -258,11 +265,11 @@ def test_converter_in_worker_processes_writes_the_same_files(tmp_path, clips, mo
             assert json.loads(lead.read_text()) == json.loads(pool.read_text())
 
 
-def test_killed_run_restarts_without_redoing_clips_or_partial_files(tmp_path, clips):
+def test_killed_run_restarts_without_redoing_clips_or_partial_files(tmp_path, clips, small_robot):
     write_folder(tmp_path / "in", clips * 2, corrupt=False)
     out = tmp_path / "out"
     command = [sys.executable, "-m", "omniretarget_jax", "batch", "--input", str(tmp_path / "in"),
-               "--output", str(out), "--workers", "0", "--max-batch", "2"]
+               "--output", str(out), "--workers", "0", "--max-batch", "2", *small_robot]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     deadline = time.time() + 120
     while time.time() < deadline and not list(out.rglob("*_retargeted.json")):
@@ -282,10 +289,10 @@ def test_killed_run_restarts_without_redoing_clips_or_partial_files(tmp_path, cl
     assert not list(out.rglob("*.tmp"))
 
 
-def test_resuming_checks_every_selected_format(tmp_path, clips):
+def test_resuming_checks_every_selected_format(tmp_path, clips, small_robot):
     write_folder(tmp_path / "in", clips[:2], corrupt=False)
     out = tmp_path / "out"
-    flags = ["batch", "--input", str(tmp_path / "in"), "--output", str(out), "--workers", "0"]
+    flags = ["batch", "--input", str(tmp_path / "in"), "--output", str(out), "--workers", "0", *small_robot]
     assert main(flags) == 0
     stem = out / "misc" / "clip0_retargeted"
     assert not dataset.is_complete(stem, ("seed", "csv"))
