@@ -140,11 +140,9 @@ def g1_retargeter():
     built once per session and shared (robot_tracking.retargeter's, so the modules that use
     that helper share it too): its compiled solvers are kept between modules. Tests must not
     change it."""
-    from robot_tracking import retargeter
+    from robot_tracking import G1_PROFILE, retargeter
 
-    from omniretarget_jax.robot.profile import default_profile_path
-
-    return retargeter(str(default_profile_path()))
+    return retargeter(G1_PROFILE)
 
 
 @pytest.fixture(scope="session")

@@ -3,8 +3,9 @@ robot-model-override tests.
 
 Tracking error: per frame and mapped point, the distance between the robot's point
 (robot.kinematics.positions at the solved qpos) and its scaled, grounded source target.
-Retargeters and results are cached per (profile, robot model) for the whole test session, so
-each robot's solver is compiled once however many test modules use it.
+Results are cached per (profile, robot model, clip) for the whole test session, and so is the
+solver of each robot in the run's compile cache, so each robot's solver is compiled once however
+many test modules use it.
 """
 
 from __future__ import annotations
@@ -31,9 +32,26 @@ def shipped_profiles() -> list[Path]:
     return sorted(ROBOT_MODELS.glob("*/*.json"))
 
 
-@functools.cache
+G1_PROFILE = str(ROBOT_MODELS / "unitree_g1" / "unitree_g1.json")
+
+
 def retargeter(profile: str, robot_model: str | None = None):
-    """The OmniRetargeter of a profile file (optionally with another model file)."""
+    """The OmniRetargeter of a profile file (optionally with another model file). The shipped
+    G1's is kept for the session (conftest.py's g1_retargeter); of the others the last two are
+    kept (each holds its compiled solvers, 0.2-0.4 GB), and one built again loads its solver
+    from the run's compile cache."""
+    if profile == G1_PROFILE and robot_model is None:
+        return _g1_retargeter()
+    return _retargeter(profile, robot_model)
+
+
+@functools.cache
+def _g1_retargeter():
+    return from_profile(load_robot_config(G1_PROFILE))
+
+
+@functools.lru_cache(maxsize=2)
+def _retargeter(profile: str, robot_model: str | None):
     return from_profile(load_robot_config(profile, robot_model=robot_model))
 
 

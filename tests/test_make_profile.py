@@ -2,7 +2,10 @@
 on every shipped robot, the G1 URDF works end to end, and non-humanoids are refused.
 
 "As well": the generated profile's mean demo-clip tracking error is at most 1.2 x the
-hand-written profile's (both measured here, with robot_tracking's demo clip).
+hand-written profile's (both measured here, with robot_tracking's demo clip), on the G1 (arms
+and legs) and the Berkeley humanoid (legs only); on the other shipped robots the generated
+profile is checked without a solve (it loads, its bodies exist, it maps the legs), each solve
+of a generated profile being a compiled program of its own (30-45 s of the suite's time).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from omniretarget_jax.robot import load_robot_config
 from omniretarget_jax.robot.make_profile import NotHumanoidError, make_profile, write_profile
 
 TOLERANCE = 1.2
+TRACKED = ("unitree_g1", "berkeley_humanoid")  # robots whose generated profile is solved here
 
 
 @pytest.mark.parametrize("path", shipped_profiles(), ids=lambda p: p.parent.name)
@@ -38,6 +42,8 @@ def test_generated_profile_tracks_like_hand_written(path, tmp_path):
 
     rt = from_profile(generated)
     assert rt.validate_joint_mapping() == []
+    if path.parent.name not in TRACKED:
+        return
     result = rt.retarget(demo_motion(duration=DEMO_SECONDS))
     generated_error = tracking_errors(rt, result).mean()
     _, hand_errors = clip_errors(str(path), "demo")
