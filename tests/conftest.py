@@ -14,6 +14,7 @@ import copy
 import ctypes
 import ctypes.util
 import gc
+import json
 import os
 import shutil
 import tempfile
@@ -27,10 +28,15 @@ _CACHE_ENV = "JAX_COMPILATION_CACHE_DIR"
 
 def pytest_configure(config):
     """Point JAX's persistent cache (and the solver's exported programs under it) at a new
-    temporary folder before anything compiles."""
-    directory = tempfile.mkdtemp(prefix="omniretarget-jax-tests-cache-")
-    config._omniretarget_cache = (directory, os.environ.get(_CACHE_ENV))
-    os.environ[_CACHE_ENV] = directory
+    temporary folder before anything compiles. The run's worker processes (pytest-xdist: two,
+    one test file each at a time) inherit the folder from the first process and share it."""
+    worker = hasattr(config, "workerinput")
+    if worker:
+        directory = os.environ[_CACHE_ENV]
+    else:
+        directory = tempfile.mkdtemp(prefix="omniretarget-jax-tests-cache-")
+        config._omniretarget_cache = (directory, os.environ.get(_CACHE_ENV))
+        os.environ[_CACHE_ENV] = directory
     import jax
 
     jax.config.update("jax_compilation_cache_dir", directory)
@@ -39,7 +45,7 @@ def pytest_configure(config):
 
 def pytest_unconfigure(config):
     directory, previous = getattr(config, "_omniretarget_cache", (None, None))
-    if directory is None:
+    if directory is None:  # a worker process: the first process removes the folder
         return
     shutil.rmtree(directory, ignore_errors=True)
     if previous is None:
@@ -69,6 +75,18 @@ def pytest_runtest_protocol(item, nextitem):
     _current_test[0] = "(between tests)"
 
 
+def pytest_sessionfinish(session):
+    """A worker process hands its compile times to the first process (pytest-xdist)."""
+    if hasattr(session.config, "workeroutput"):
+        session.config.workeroutput["compile_seconds"] = json.dumps(_compile_seconds)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+    """The first process gathers the workers' compile times (pytest-xdist)."""
+    _compile_seconds.update(json.loads(getattr(node, "workeroutput", {}).get("compile_seconds", "{}")))
+
+
 def pytest_terminal_summary(terminalreporter):
     """The tests that spent most time tracing and compiling JAX programs (module fixtures are
     charged to the first test that uses them)."""
@@ -81,7 +99,18 @@ def pytest_terminal_summary(terminalreporter):
         terminalreporter.write_line(f"{seconds:8.1f} s {count:5d} programs  {test}")
 
 
-HEAVY_COMPILE_SECONDS = 5.0  # a test that traced and compiled this long drops JAX's caches after it
+HEAVY_COMPILE_SECONDS = 2.0  # a test that traced and compiled this long drops JAX's caches after it
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_module_memory():
+    """After each module: drop JAX's caches of what the module compiled and collect (see below)."""
+    yield
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
+    _malloc_trim()
 
 
 @pytest.fixture(autouse=True)
