@@ -34,6 +34,9 @@ def pytest_configure(config):
     if worker:
         directory = os.environ[_CACHE_ENV]
     else:
+        # two malloc arenas in the worker processes (inherited) instead of one per thread: XLA
+        # compiles on many threads, and each arena keeps what it freed
+        os.environ.setdefault("MALLOC_ARENA_MAX", "2")
         directory = tempfile.mkdtemp(prefix="omniretarget-jax-tests-cache-")
         config._omniretarget_cache = (directory, os.environ.get(_CACHE_ENV))
         os.environ[_CACHE_ENV] = directory
