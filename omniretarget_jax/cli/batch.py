@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import sys
 import time
 from dataclasses import dataclass, field
@@ -13,7 +12,14 @@ from typing import Annotated, Literal
 import tyro
 
 from ..robot.profile import robot_config_help
-from .retarget import OutputFormat, check_output_flags, warn_deprecated, with_contact_flags, with_source_entry
+from .retarget import (
+    OutputFormat,
+    check_output_flags,
+    source_options,
+    warn_deprecated,
+    with_contact_flags,
+    with_source_entry,
+)
 from .sources import choose_source, config_entry, target_names_for
 
 
@@ -273,15 +279,9 @@ def batch_source(args: BatchArgs):
         config = load_source_config(args.source_config, batch=True)
         entry = config_entry(args.robot_config, config)
     else:
-        options = {}
         if args.source_options is not None:
             warn_deprecated("--source-options", "--source-config FILE.yaml (the adapter option keys)", "batch")
-            try:
-                options = json.loads(args.source_options)
-            except json.JSONDecodeError as error:
-                raise ValueError(f"--source-options: invalid JSON: {error}") from None
-            if not isinstance(options, dict):
-                raise ValueError(f"--source-options must be a JSON object, got {args.source_options!r}")
+        options = source_options(args.source_options)
         default_type = None if args.source is not None else "smplx"
         source_type, entry = choose_source(args.robot_config, args.source, args.source_type or default_type)
         config = SourceConfig(type=source_type, motion=None, options=options, source=entry)

@@ -151,14 +151,7 @@ def resolve_source(args: RetargetArgs):
 
     motion = one_of("motion", "smplx_motion")
     model_dir = one_of("model_dir", "smplx_model_dir")
-    options = {}
-    if args.source_options is not None:
-        try:
-            options = json.loads(args.source_options)
-        except json.JSONDecodeError as error:
-            raise ValueError(f"--source-options: invalid JSON: {error}") from None
-        if not isinstance(options, dict):
-            raise ValueError(f"--source-options must be a JSON object, got {args.source_options!r}")
+    options = source_options(args.source_options)
     if model_dir is not None:
         options["model_directory"] = str(model_dir)
     if motion is None:
@@ -169,6 +162,20 @@ def resolve_source(args: RetargetArgs):
     suffix_type = "bvh" if motion.suffix.lower() == ".bvh" else "smplx"
     source_type, profile_source = choose_source(args.robot_config, args.source, None if args.source else suffix_type)
     return SourceConfig(type=source_type, motion=motion, options=options, source=profile_source), profile_source
+
+
+def source_options(text: str | None) -> dict:
+    """The adapter options of the deprecated --source-options JSON object ({} when absent);
+    ValueError naming the flag for invalid JSON or another JSON value."""
+    if text is None:
+        return {}
+    try:
+        options = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ValueError(f"--source-options: invalid JSON: {error}") from None
+    if not isinstance(options, dict):
+        raise ValueError(f"--source-options must be a JSON object, got {text!r}")
+    return options
 
 
 def with_source_entry(profile: dict, config, motion) -> dict:
