@@ -3,6 +3,7 @@
 import json
 import os
 import pickle
+import re
 import shutil
 import signal
 import subprocess
@@ -231,7 +232,7 @@ def test_converter_converts_a_folder_and_reports_the_corrupt_clip(tmp_path, clip
     assert failures[0]["traceback"].startswith("Traceback") and "corrupt.npy" in failures[0]["traceback"]
     captured = capsys.readouterr()
     assert "failed: misc/corrupt.npy: ValueError: " in captured.err and "corrupt.npy" in captured.err
-    assert "0 frames/s" not in captured.err
+    assert not re.search(r"(?<![\d.])0 frames/s", captured.err), captured.err  # a rate of zero, not "230 frames/s"
     printed = captured.out
     assert "4 clips converted" in printed and "1 failed" in printed
     assert "clips fail the profile's quality thresholds" in printed
