@@ -223,6 +223,17 @@ def bench_clips(count: int, frames: int, seed: int = 0) -> list:
     return clips
 
 
+def converter_profile(settings: dict) -> dict:
+    """The shipped G1 profile as a JSON-ready dict with the `retargeting` settings that are not
+    None replaced: load_robot_config()'s dict less the keys it adds (where it was read from)."""
+    from omniretarget_jax import load_robot_config
+
+    config = {k: v for k, v in load_robot_config().items() if k not in ("profile_path", "robot_model")}
+    config["retargeting"] = {**config["retargeting"], **{k: v for k, v in settings.items() if v is not None}}
+    config["urdf_path"] = str(config["urdf_path"])
+    return config
+
+
 def batch(args) -> dict:
     """The dataset-converter figures (see the module docstring)."""
     import numpy as np
@@ -245,15 +256,12 @@ def batch(args) -> dict:
         for i, clip in enumerate(bench_clips(args.clips, args.frames)):
             np.save(inputs / f"clip{i:05d}.npy", clip)
         profile = Path(work) / "profile.json"
-        config = load_robot_config()
         settings = {
             "topology_interval": args.topology_interval,
             "ground_grid_size": args.grid,
             "penetration_resolver": args.resolver,
         }
-        config["retargeting"] = {**config["retargeting"], **{k: v for k, v in settings.items() if v is not None}}
-        config["urdf_path"] = str(config["urdf_path"])
-        profile.write_text(json.dumps(config))
+        profile.write_text(json.dumps(converter_profile(settings)))
         flags = ["--input", str(inputs), "--robot-config", str(profile)]
 
         started = time.perf_counter()

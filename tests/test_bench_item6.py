@@ -1,5 +1,6 @@
 """scripts/bench.py terrain's issue 23 item 6 figures: floating frames and the targets."""
 import importlib.util
+import json
 from pathlib import Path
 
 import numpy as np
@@ -24,3 +25,13 @@ def test_item6_targets_name_the_failing_figure():
     }
     failed = [name for name, test in bench.ITEM6_TARGETS.items() if not test(figures)]
     assert failed == ["self_penetration_max_mm <= 10", "tracking_error_max_cm <= 15"]
+
+
+def test_the_batch_benchmarks_profile_file_loads(tmp_path):
+    from omniretarget_jax import load_robot_config
+
+    path = tmp_path / "profile.json"
+    path.write_text(json.dumps(bench.converter_profile({"topology_interval": 8, "ground_grid_size": None})))
+    loaded = load_robot_config(path)
+    assert loaded["retargeting"]["topology_interval"] == 8
+    assert loaded["retargeting"].get("ground_grid_size") == load_robot_config()["retargeting"].get("ground_grid_size")
