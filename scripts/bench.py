@@ -885,6 +885,89 @@ def steady_cpu_ms(function, repeats: int = 5) -> float:
     return statistics.median(cpu_ms(function) for _ in range(repeats))
 
 
+def python_threads_cpu_s(run) -> tuple[float, float]:
+    """(CPU seconds of this process's Python threads, CPU seconds of the whole process) while
+    run() runs: the main thread and every threading.Thread (executor and pool threads
+    included), sampled every 20 ms from /proc (a thread that ends loses at most its last 20 ms);
+    the whole process adds XLA's own threads (on the CPU backend: the solve)."""
+    import threading
+
+    ticks = os.sysconf("SC_CLK_TCK")
+    seen: dict[int, float] = {}
+    stop = threading.Event()
+
+    def sample() -> None:
+        for thread in threading.enumerate():
+            if thread is sampler or thread.native_id is None:
+                continue
+            try:
+                fields = Path(f"/proc/self/task/{thread.native_id}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            seen[thread.native_id] = max(seen.get(thread.native_id, 0.0), (int(fields[11]) + int(fields[12])) / ticks)
+
+    def watch() -> None:
+        while not stop.wait(0.02):
+            sample()
+
+    sampler = threading.Thread(target=watch, daemon=True)
+    sample()
+    start = dict(seen)
+    started = time.process_time()
+    sampler.start()
+    try:
+        run()
+    finally:
+        sample()
+        stop.set()
+        sampler.join()
+    whole = time.process_time() - started
+    return sum(v - start.get(tid, 0.0) for tid, v in seen.items()), whole
+
+
+def converter_lead(retargeter, profile, jobs, workers: int, frames: int, work: str) -> dict:
+    """The lead process's CPU per clip inside the real converter: run_batch over jobs with
+    `workers` worker processes and the CLI's finishing step (ClipWriter, seed npz and sidecar),
+    a second run (the first compiles); its Python threads' CPU and the whole process's."""
+    from omniretarget_jax.batch import run_batch
+    from omniretarget_jax.cli.batch import ClipWriter
+
+    names = [Path(f"clip{i:05d}.npy") for i in range(len(jobs))]
+    runs = []
+    for run in range(2):
+        writer = ClipWriter(Path(work) / f"converter{run}", names, profile, None, retargeter=retargeter)
+        items = []
+        started = time.perf_counter()
+        python, whole = python_threads_cpu_s(lambda: items.extend(run_batch(retargeter, jobs, workers=workers, finish=writer)))
+        wall = time.perf_counter() - started
+        writer.close()
+        assert all(item.error is None for item in items), [item.error for item in items if item.error]
+        runs.append((python, whole, wall))
+    python, whole, wall = runs[-1]
+    return {
+        "workers": workers,
+        "clips": len(jobs),
+        "lead_python_threads_cpu_ms_per_clip": round(python / len(jobs) * 1e3, 3),
+        "lead_process_cpu_ms_per_clip (with XLA's threads: the solve on the CPU backend)": round(whole / len(jobs) * 1e3, 3),
+        "wall_s": round(wall, 2),
+        "frames_per_s": round(len(jobs) * frames / wall, 1),
+    }
+
+
+def host_bound(lead_ms_per_clip: float, host_us_per_frame: float | None, frames: int, cores: int) -> dict:
+    """Predicted end-to-end frames/s bound of a host of `cores` cores: min(the lead's bound,
+    frames / lead CPU per clip; the workers' bound, (cores - 1) * 1e6 / host us per frame
+    (preparation + finishing, bench.py prep's prepare_plus_finishing_us_per_frame))."""
+    lead = frames / lead_ms_per_clip * 1e3
+    workers = None if host_us_per_frame is None else (cores - 1) * 1e6 / host_us_per_frame
+    return {
+        "cores": cores,
+        "lead_bound_frames_per_s": round(lead),
+        "workers_bound_frames_per_s": None if workers is None else round(workers),
+        "end_to_end_bound_frames_per_s": round(lead if workers is None else min(lead, workers)),
+    }
+
+
 def lead(args) -> dict:
     """The lead process's CPU per clip by stage (see the module docstring)."""
     import pickle
@@ -898,6 +981,7 @@ def lead(args) -> dict:
         from omniretarget_jax import from_profile, load_robot_config
         from omniretarget_jax import batch as engine
         from omniretarget_jax.cli.batch import ClipWriter
+        from omniretarget_jax.cores import usable_cores
         from omniretarget_jax.data_sources import create_data_source
         from omniretarget_jax.metrics import evaluator_from_profile
         from omniretarget_jax.solve.buckets import bucket_length, stack_on_device
@@ -983,6 +1067,8 @@ def lead(args) -> dict:
         solved = cpu_ms(lambda: all(leaf.is_ready() for leaf in leaves), 1000)
         clip_rate = 100_000 / args.frames
         poll_per_clip = 2 * (woken + solved) + (poll + solved) * 200 / clip_rate
+        converter = converter_lead(retargeter, profile, jobs, max(2, usable_cores()), args.frames, work)
+        print(json.dumps(converter, indent=2), flush=True)
 
     per_clip = {
         "receive a prepared clip from a worker (pool, pipe, reading its clip file)": receive,
@@ -997,6 +1083,11 @@ def lead(args) -> dict:
         "poll: one solved()": solved,
         "poll per clip at 100k frames/s (2 wake-ups + 200 timeouts/s)": poll_per_clip,
     }
+    prep_file = Path("benchmarks/prep_cpu.json")
+    host_us = json.loads(prep_file.read_text())["prepare_plus_finishing_us_per_frame"] if prep_file.exists() else None
+    measured = converter["lead_python_threads_cpu_ms_per_clip"]
+    bound = host_bound(measured, host_us, args.frames, 16)
+    print(f"predicted end-to-end bound, 16 cores: {bound['end_to_end_bound_frames_per_s']:,} frames/s", flush=True)
     total = receive + stages["stack_on_device"] + stages["device_get"] + stages["result_from"] + hand_over + poll_per_clip
     return {
         "machine": machine(),
@@ -1004,6 +1095,9 @@ def lead(args) -> dict:
         "lead_cpu_ms_per_clip": {k: round(v, 3) for k, v in per_clip.items()},
         "lead_cpu_ms_per_clip_total (receive, stack_on_device, device_get, result_from, hand over, poll)": round(total, 3),
         "lead_frames_per_s_bound (frames per clip / total)": round(args.frames / total * 1e3),
+        "converter (run_batch with worker processes and ClipWriter, second run)": converter,
+        "host_us_per_frame (benchmarks/prep_cpu.json prepare_plus_finishing_us_per_frame)": host_us,
+        "predicted_bound_16_cores": bound,
         "once per run": {
             "from_profile_cpu_s": round(setup_retargeter, 2),
             "evaluator_cpu_s": round(setup_evaluator, 2),
