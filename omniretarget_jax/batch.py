@@ -1,17 +1,19 @@
 """Many clips at once: host preparation in worker processes, device solves of padded buckets.
 
-    jobs --(worker processes: load + prepare_clip)--> PreparedClip per clip
-         --group by bucket length L--> batches of B clips (B a power of two)
-         --jit(vmap(scan)) on all local devices (each its share of the batch)--> results per clip
+    jobs --(WorkerPool: RobotSetup(job), prepare.prepare_clip)--> clip files of PreparedClips
+         --Bucketer: by (bucket length L, has an object), batches of up to max_batch clips
+           (the first one smaller on accelerators, so that the device starts early)
+         --Launcher: jit(vmap(scan)) on all local devices, asynchronous, split in two on
+           out-of-memory--> solved batches, written once as whole arrays (solved files)
+         --Finisher (in the workers): RobotSetup.result_from, then the finishing step--> BatchItems
 
-The device works asynchronously: while one batch solves, the host keeps preparing and
-grouping the next ones. A batch that exhausts device memory is split in two and retried.
+The lead process prepares nothing once there are workers: it reads the prepared clips, stacks
+and launches the batches and hands solved rows over as (file, row) references. Without workers
+(two cores or fewer on the CPU backend) the lead prepares and finishes the clips itself while
+XLA solves the launched batches (it releases the GIL).
 
-With worker processes, a prepared clip travels as a file (clip files): the worker that prepares
-it pickles it into a folder of the run (in /dev/shm where it has room), the lead reads it there,
-and the worker that finishes the solved clip reads it there again and removes it, so the lead
-sends that worker the solved rows alone. A file read costs the lead a fraction of what the
-executor's pipes cost per byte, and the clip crosses no pipe.
+A clip file is written by the worker that prepares the clip (in /dev/shm where it has room),
+read by the lead, and read again and removed by the worker that finishes it.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import threading
 import traceback
 from collections import deque
 from concurrent.futures import Future, ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
@@ -38,56 +40,16 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .cores import usable_cores
-from .motion import as_motion_data
-from .prepare import PreparedClip, prepare_clip
-from .robot.mapping import KeypointMapping
+from .prepare import PreparedClip
 from .solve.buckets import bucket_length, problem_spec_like, stack_on_device
 from .solve.clip import MIN_LANES, solve_clips
 from .solve.programs import cached_compile, model_digest
-from .solve.problem import SolverConfig
 
 
-@dataclass(frozen=True)
-class Preparer:
-    """What host preparation needs of a retargeter; picklable, so it travels to workers."""
-
-    mapping: KeypointMapping
-    robot_height: float
-    neutral_joints: np.ndarray
-    foot_keypoint_heights: dict  # foot target name -> height (m) above the sole, see prepare_clip
-    config: SolverConfig
-    source_target_names: tuple[str, ...]
-    height_estimation: dict | None
-    base_orientation: dict | None
-    mesh_threads: int | None = None
-    terrain: object = None  # trimesh.Trimesh of the terrain, None for flat ground
-    ground_plane: bool = True
-    terrain_scaling: bool = False
-
-    def __call__(self, motion) -> PreparedClip:
-        """Load (if it is a file or a DataSource) and prepare one clip."""
-        motion = as_motion_data(motion, target_names=self.source_target_names)
-        return prepare_clip(
-            motion,
-            self.mapping,
-            robot_height=self.robot_height,
-            neutral_joints=self.neutral_joints,
-            foot_keypoint_heights=self.foot_keypoint_heights,
-            config=self.config,
-            height_estimation=self.height_estimation,
-            base_orientation=self.base_orientation,
-            mesh_threads=self.mesh_threads,
-            terrain=self.terrain,
-            ground_plane=self.ground_plane,
-            terrain_scaling=self.terrain_scaling,
-        )
-
-
-# This worker process's preparation and finishing steps (set once by host_worker_init; None
-# in the lead process).
+# This worker process's preparation step (a RobotSetup) and Finisher (set once by
+# host_worker_init; None in the lead process).
 _worker_preparer = None
-_worker_finish = None
-_worker_finish_ready = False
+_worker_finisher = None
 
 # Host workers run numpy single-threaded: they are one process per core already, and BLAS
 # thread pools of several processes on the same cores slow the preparation down by half.
@@ -96,13 +58,13 @@ SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM
 WORKER_MODULES = ["omniretarget_jax.batch", "omniretarget_jax.metrics", "omniretarget_jax.export"]
 
 
-def host_worker_init(finish=None, preparer=None) -> None:
+def host_worker_init(finisher=None, preparer=None) -> None:
     """Worker-process initialiser: JAX work on the host (the SMPL-X skeleton, a finishing
     step) stays on the CPU, so workers never claim accelerator memory; keeps `preparer` (run on
-    every job) and `finish` (set up on its first clip, so that preparation starts at once)."""
-    global _worker_preparer, _worker_finish, _worker_finish_ready
+    every preparation job) and `finisher` (run on every finishing job)."""
+    global _worker_preparer, _worker_finisher
     jax.config.update("jax_platforms", "cpu")
-    _worker_preparer, _worker_finish, _worker_finish_ready = preparer, finish, False
+    _worker_preparer, _worker_finisher = preparer, finisher
 
 
 # /dev/shm holds the clip files when it has this much room (bytes) free: a run keeps up to
@@ -147,17 +109,14 @@ def _prepare_in_worker(job, path: str | None = None) -> PreparedClip | str:
     return path
 
 
-def _finish_in_worker(index: int, result, path: str | None = None):
-    """The finishing step of a result; with a path, the result's PreparedClip is read from that
-    clip file (which is then removed) into result.prepared."""
-    global _worker_finish_ready
-    if not _worker_finish_ready:
-        _worker_finish.setup()
-        _worker_finish_ready = True
+def _finish_in_worker(index: int, rows: "SolvedRows", path: str | None, prepared: PreparedClip | None = None):
+    """The worker's Finisher on clip `index`: its solver rows read from the solved files, its
+    PreparedClip from its clip file at path (which is then removed) or as given."""
     if path is not None:
-        result = dataclasses.replace(result, prepared=read_clip(path))
+        prepared = read_clip(path)
         os.unlink(path)
-    return _worker_finish(index, result)
+    qpos, diagnostics = rows.read()
+    return _worker_finisher(index, qpos, diagnostics, prepared)
 
 
 def _run_each(function, calls: list[tuple]) -> list:
@@ -176,17 +135,16 @@ def _run_each(function, calls: list[tuple]) -> list:
 
 
 @contextlib.contextmanager
-def host_worker_pool(workers: int, preparer=None, finish=None, modules: Iterable[str] = ()):
+def host_worker_pool(workers: int, preparer=None, finisher=None, modules: Iterable[str] = ()):
     """A ProcessPoolExecutor of `workers` host processes (initialised by host_worker_init).
 
     Where the platform has it, the workers are forked from a fork server that has imported
-    this package (and `modules`, e.g. the module of `finish`) once, instead of each importing
+    this package (and `modules`, e.g. the module of a finishing step) once, instead of each importing
     it (seconds of CPU per worker); else they are spawned. Their numpy runs single-threaded
     (SINGLE_THREADED, unless the environment sets those variables). A fork server started
     here is stopped on exit, so that every run pays for its own workers.
 
-    Starting a worker blocks until the fork server has imported the modules: submit the first
-    jobs from a thread to overlap that with other work.
+    Starting a worker blocks until the fork server has imported the modules.
     """
     from multiprocessing import forkserver
 
@@ -204,7 +162,7 @@ def host_worker_pool(workers: int, preparer=None, finish=None, modules: Iterable
                 forkserver.ensure_running()
         else:
             context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=context, initializer=host_worker_init, initargs=(finish, preparer)) as pool:
+        with ProcessPoolExecutor(workers, mp_context=context, initializer=host_worker_init, initargs=(finisher, preparer)) as pool:
             yield pool
     finally:
         for key in environment:
@@ -333,8 +291,221 @@ class BatchSolver:
         return self.program(stacked)(stacked)
 
 
+def first_batch_size(max_batch: int, num_devices: int) -> int:
+    """Clips of the first batch: max_batch on the CPU backend (the solve shares the cores with
+    the preparation, and another batch size is another program), max_batch / 8 on accelerators
+    (at least MIN_LANES a device), so that the device starts after a fraction of the clips."""
+    if jax.default_backend() == "cpu":
+        return max_batch
+    return min(max_batch, max(num_devices * MIN_LANES, max_batch // 8))
+
+
+class Bucketer:
+    """Groups prepared clips by (bucket length, has an object) into batches: add() returns the
+    batches it fills, the first of `first` clips, later ones of max_batch; flush() the rest."""
+
+    def __init__(self, max_batch: int, first: int | None = None):
+        self.max_batch = max_batch
+        self.size = first or max_batch  # the size of the next full batch
+        self.pending: dict[tuple[int, bool], list[tuple[int, PreparedClip]]] = {}
+
+    @staticmethod
+    def key(prepared: PreparedClip) -> tuple[int, bool]:
+        """(bucket length, has an object): clips with an object problem stack only with each
+        other (another pytree, another program)."""
+        return bucket_length(prepared.problem.num_frames), prepared.problem.object is not None
+
+    def add(self, index: int, prepared: PreparedClip) -> list[tuple[list, int]]:
+        """[(clips [(index, PreparedClip)], bucket length)] of the batch this clip fills (or [])."""
+        key = self.key(prepared)
+        group = self.pending.setdefault(key, [])
+        group.append((index, prepared))
+        if len(group) < self.size:
+            return []
+        self.size = self.max_batch
+        return [(self.pending.pop(key), key[0])]
+
+    def flush(self) -> list[tuple[list, int]]:
+        """Every partly filled batch, in key order; none is left."""
+        batches = [(self.pending[key], key[0]) for key in sorted(self.pending)]
+        self.pending.clear()
+        return batches
+
+
+@dataclass
+class Solved:
+    """A launched batch's outcome: its clips [(index, PreparedClip)] and solver output
+    (qpos (B, L, nq), diagnostics {name: (B, L, ...)}) or the error that stopped it."""
+
+    clips: list
+    qpos: np.ndarray | None = None
+    diagnostics: dict | None = None
+    error: Exception | None = None
+
+    def rows(self) -> Iterator[tuple[int, PreparedClip, np.ndarray, dict]]:
+        """(index, PreparedClip, qpos (T, nq), diagnostics {name: (T, ...)}) of each clip."""
+        for row, (index, prepared) in enumerate(self.clips):
+            frames = prepared.problem.num_frames
+            yield index, prepared, self.qpos[row, :frames], {k: v[row, :frames] for k, v in self.diagnostics.items()}
+
+
 def _is_out_of_memory(error: Exception) -> bool:
     return "RESOURCE_EXHAUSTED" in str(error) or "Out of memory" in str(error)
+
+
+class Launcher:
+    """Solves batches asynchronously: launch() starts solve(clips, length, batch) (PreparedClips,
+    returning
+    device arrays (qpos, diagnostics) before they are computed), collect() gives the Solved
+    batches in launch order. A batch of several clips that runs out of device memory is split
+    in two and both halves relaunched. batch_size: clips -> padded lanes."""
+
+    def __init__(self, solve: Callable, batch_size: Callable[[int], int]):
+        self.solve = solve
+        self.batch_size = batch_size
+        self.in_flight: deque[tuple[list, int, object]] = deque()
+
+    @property
+    def busy(self) -> bool:
+        return bool(self.in_flight)
+
+    def launch(self, clips: list, length: int) -> None:
+        try:
+            outputs = self.solve([p for _, p in clips], length, self.batch_size(len(clips)))
+        except Exception as error:  # noqa: BLE001 - handled when collected
+            outputs = error
+        self.in_flight.append((clips, length, outputs))
+
+    @staticmethod
+    def _done(outputs) -> bool:
+        """Whether a launched batch is solved (or failed), without waiting for it."""
+        if isinstance(outputs, Exception):
+            return True
+        try:
+            return all(leaf.is_ready() for leaf in jax.tree.leaves(outputs))
+        except Exception:  # noqa: BLE001 - a failed computation: device_get raises it
+            return True
+
+    def collect(self, ready_only: bool = False) -> Iterator[Solved]:
+        """The launched batches' outcomes, in launch order (only those already solved when
+        ready_only; else waiting for each)."""
+        while self.in_flight and (not ready_only or self._done(self.in_flight[0][2])):
+            clips, length, outputs = self.in_flight.popleft()
+            try:
+                if isinstance(outputs, Exception):
+                    raise outputs
+                qpos, diagnostics = jax.device_get(outputs)
+            except Exception as error:  # noqa: BLE001 - split on out-of-memory, report others
+                if _is_out_of_memory(error) and len(clips) > 1:
+                    half = len(clips) // 2
+                    self.launch(clips[:half], length)
+                    self.launch(clips[half:], length)
+                else:
+                    yield Solved(clips, error=error)
+                continue
+            yield Solved(clips, qpos, diagnostics)
+
+
+@dataclass(frozen=True)
+class SolvedRows:
+    """One clip's rows in a solved batch written as whole arrays (write_solved): the files
+    <prefix>.<name>.npy of qpos and each diagnostic, row `row`, its first `frames` frames."""
+
+    prefix: str
+    names: tuple[str, ...]
+    row: int
+    frames: int
+
+    def read(self) -> tuple[np.ndarray, dict]:
+        """(qpos (frames, nq), {name: (frames, ...)}), read from the memory-mapped files."""
+        arrays = {n: np.array(np.load(f"{self.prefix}.{n}.npy", mmap_mode="r")[self.row, : self.frames]) for n in self.names}
+        qpos = arrays.pop("qpos")
+        return qpos, arrays
+
+
+def write_solved(prefix: str, solved: Solved) -> tuple[list[str], list[SolvedRows]]:
+    """Writes a solved batch's arrays once (<prefix>.qpos.npy, <prefix>.<diagnostic>.npy):
+    (the files, each clip's SolvedRows)."""
+    arrays = {"qpos": solved.qpos, **solved.diagnostics}
+    files = []
+    for name, array in arrays.items():
+        files.append(f"{prefix}.{name}.npy")
+        np.save(files[-1], array)
+    names = tuple(arrays)
+    rows = [SolvedRows(prefix, names, row, p.problem.num_frames) for row, (_, p) in enumerate(solved.clips)]
+    return files, rows
+
+
+@dataclass
+class Finisher:
+    """The finishing of one solved clip, in a worker process or in the lead:
+    setup.result_from(qpos (T, nq), diagnostics, prepared), then, with a finishing step,
+    finish(index, result) (after finish.setup(setup) once per process). Returns what finish
+    returned, else the RetargetResult."""
+
+    setup: object  # robot_setup.RobotSetup
+    finish: object = None
+    _ready: bool = field(default=False, repr=False)
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_ready": False}
+
+    def __call__(self, index: int, qpos, diagnostics: dict, prepared: PreparedClip):
+        result = self.setup.result_from(qpos, diagnostics, prepared)
+        if self.finish is None:
+            return result
+        if not self._ready:
+            self.finish.setup(self.setup)
+            self._ready = True
+        return self.finish(index, result)
+
+
+class WorkerPool:
+    """Host worker processes (host_worker_pool) running jobs of several calls (_run_each);
+    a finished job arrives on one queue as (tag, its outcome per call), so that the lead polls
+    one queue instead of every pending future. pending: jobs submitted and not yet arrived."""
+
+    def __init__(self, workers: int, preparer=None, finisher=None, modules: Iterable[str] = ()):
+        self._context = host_worker_pool(workers, preparer, finisher, modules)
+        self._done: queue.SimpleQueue = queue.SimpleQueue()
+        self.pending: dict[object, int] = {}  # tag -> calls, of the jobs not yet arrived
+
+    def __enter__(self) -> "WorkerPool":
+        self.pool = self._context.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._context.__exit__(*exc)
+
+    def submit(self, function, calls: list[tuple], tag) -> None:
+        """One job: function(*args) for each args of calls, in a worker; tag names it (unique
+        among the pending jobs)."""
+        try:
+            future = self.pool.submit(_run_each, function, calls)
+        except Exception as error:  # noqa: BLE001 - a broken pool: the calls fail
+            future = Future()
+            future.set_exception(error)
+        self.pending[tag] = len(calls)
+        future.add_done_callback(lambda done: self._done.put((tag, done)))
+
+    def arrived(self, timeout: float | None) -> list[tuple[object, list]]:
+        """[(tag, outcome per call: a value or an exception)] of the jobs finished since the
+        last call, waiting up to timeout seconds (None: without limit) for the first."""
+        try:
+            done = [self._done.get(timeout=timeout)]
+        except queue.Empty:
+            return []
+        while not self._done.empty():
+            done.append(self._done.get())
+        arrived = []
+        for tag, future in done:
+            count = self.pending.pop(tag)
+            try:
+                outcomes = future.result()
+            except Exception as error:  # noqa: BLE001 - e.g. a broken pool
+                outcomes = [error] * count
+            arrived.append((tag, outcomes))
+        return arrived
 
 
 @dataclass
@@ -363,174 +534,115 @@ def run_batch(
 
     enable_terrain_scaling: scale the retargeter's terrain by each clip's source-to-robot scale.
     finish: an optional picklable step run on each result in the worker processes (so that
-    writing outputs and quality reports does not hold up the device): finish.setup() once per
-    process, then finish(index, result) -> BatchItem.finished (BatchItem.result is then None).
+    writing outputs and quality reports does not hold up the device): finish.setup(robot) once
+    per process (robot: the retargeter's RobotSetup), then finish(index, result) ->
+    BatchItem.finished (BatchItem.result is then None).
     """
     jobs = list(jobs)
-    preparer = retargeter.preparer(enable_terrain_scaling)
+    setup = dataclasses.replace(retargeter.setup(enable_terrain_scaling), mesh_threads=1)
     solver = BatchSolver(
         retargeter.keypoints, retargeter.params, retargeter.scene, lambda: model_digest(retargeter.model)
     )
     max_batch = max_batch or default_max_batch()
     num_devices = len(solver.devices)
     workers = workers if workers is not None else default_workers(len(jobs))
-
-    pending: dict[int, list[tuple[int, PreparedClip]]] = {}
-    in_flight: list[tuple[list[tuple[int, PreparedClip]], int, int, object]] = []
-
-    def launch(group, length):
-        batch = batch_sizes_for(len(group), max_batch, num_devices)
-        try:
-            outputs = solver.launch([p for _, p in group], length, batch)
-        except Exception as error:  # noqa: BLE001 - failures are handled when collected
-            outputs = error
-        in_flight.append((group, length, batch, outputs))
-
-    def solved(outputs) -> bool:
-        """Whether a launched batch is done (or failed), without waiting for it."""
-        if isinstance(outputs, Exception):
-            return True
-        try:
-            return all(leaf.is_ready() for leaf in jax.tree.leaves(outputs))
-        except Exception:  # noqa: BLE001 - a failed computation: device_get raises it
-            return True
-
-    def collect(ready_only: bool = False) -> Iterator[BatchItem]:
-        """Results of the launched batches, in launch order (only those already solved when
-        ready_only)."""
-        while in_flight and (not ready_only or solved(in_flight[0][3])):
-            group, length, batch, outputs = in_flight.pop(0)
-            try:
-                if isinstance(outputs, Exception):
-                    raise outputs
-                qpos, diagnostics = jax.device_get(outputs)
-            except Exception as error:  # noqa: BLE001 - split on out-of-memory, report others
-                if _is_out_of_memory(error) and len(group) > 1:
-                    half = len(group) // 2
-                    launch(group[:half], length)
-                    launch(group[half:], length)
-                else:
-                    yield from (BatchItem(index, error=error) for index, _ in group)
-                continue
-            for row, (index, prepared) in enumerate(group):
-                frames = prepared.problem.num_frames
-                result = retargeter.result_from(
-                    qpos[row, :frames], {k: v[row, :frames] for k, v in diagnostics.items()}, prepared
-                )
-                yield BatchItem(index, result=result)
-
+    sizes = functools.partial(batch_sizes_for, max_batch=max_batch, num_devices=num_devices)
+    first = first_batch_size(max_batch, num_devices)
+    bucketer = Bucketer(max_batch, first)
+    launcher = Launcher(solver.launch, sizes)
     warmed = []
 
-    def add(index: int, prepared: PreparedClip):
-        # clips with an object problem stack only with each other (another pytree, program)
-        key = (bucket_length(prepared.problem.num_frames), prepared.problem.object is not None)
-        # With at least max_batch jobs, the first full batch's program, most likely, is compiled
-        # while clips are prepared; with fewer, the batch sizes depend on how the clips fall into
-        # buckets, and a guess would often compile a program that no batch uses.
-        if not warmed and len(jobs) >= max_batch:
-            warmed.append(key)
-            solver.warm_up(problem_spec_like(prepared.problem, batch_sizes_for(max_batch, max_batch, num_devices), key[0]))
-        group = pending.setdefault(key, [])
-        group.append((index, prepared))
-        if len(group) >= max_batch:
-            launch(pending.pop(key), key[0])
+    def add(index: int, prepared: PreparedClip) -> None:
+        # With at least a batch's worth of jobs, the first batches' programs, most likely, are
+        # compiled while clips are prepared; with fewer, the batch sizes depend on how the clips
+        # fall into buckets, and a guess would often compile a program that no batch uses.
+        if not warmed:
+            warmed.append(True)
+            for size in dict.fromkeys([first, max_batch]):
+                if len(jobs) >= size:
+                    solver.warm_up(problem_spec_like(prepared.problem, sizes(size), Bucketer.key(prepared)[0]))
+        for clips, length in bucketer.add(index, prepared):
+            launcher.launch(clips, length)
+
+    def flush() -> None:
+        for clips, length in bucketer.flush():
+            launcher.launch(clips, length)
 
     def report(item: BatchItem) -> BatchItem:
         if on_result:
             on_result(item)
         return item
 
-    def flush() -> None:
-        for key in sorted(pending):
-            launch(pending[key], key[0])
-        pending.clear()
-
     if workers <= 1 or len(jobs) <= 1:
-        if finish is not None:
-            finish.setup()
+        schedule = _in_process(jobs, retargeter.setup(enable_terrain_scaling), Finisher(setup, finish), add, flush, launcher)
+    else:
+        schedule = _with_workers(jobs, setup, finish, workers, add, flush, launcher)
+    for item in schedule:
+        yield report(item)
 
-        def finished(items: Iterable[BatchItem]) -> Iterator[BatchItem]:
-            for item in items:
-                if finish is not None and item.error is None:
-                    try:
-                        item = BatchItem(item.index, finished=finish(item.index, item.result))
-                    except Exception as error:  # noqa: BLE001
-                        item = BatchItem(item.index, error=error)
-                yield report(item)
 
-        # The lead prepares every clip; launched batches solve asynchronously (XLA releases
-        # the GIL), and each is finished as soon as it is solved, between two preparations.
-        # While a batch solves, the Delaunay calls run in the lead's thread alone.
-        single = dataclasses.replace(preparer, mesh_threads=1)
-        for index, job in enumerate(jobs):
+def _finished_in_process(finisher: Finisher, solved: Iterable[Solved], with_step: bool) -> Iterator[BatchItem]:
+    """Each solved clip through the Finisher in this process."""
+    for batch in solved:
+        if batch.error is not None:
+            yield from (BatchItem(index, error=batch.error) for index, _ in batch.clips)
+            continue
+        for index, prepared, qpos, diagnostics in batch.rows():
             try:
-                add(index, (single if in_flight else preparer)(job))
-            except Exception as error:  # noqa: BLE001 - a bad clip is reported, the batch goes on
-                yield report(BatchItem(index, error=error))
-            yield from finished(collect(ready_only=True))
-        flush()
-        yield from finished(collect())
-        return
+                outcome = finisher(index, qpos, diagnostics, prepared)
+            except Exception as error:  # noqa: BLE001 - that clip fails, the others go on
+                yield BatchItem(index, error=error)
+                continue
+            yield BatchItem(index, finished=outcome) if with_step else BatchItem(index, result=outcome)
 
-    # Worker processes, one mesh thread each: the processes already use every core. While they
-    # start (the first submit blocks until the fork server has imported the package, so the
-    # first jobs are submitted from a thread), the lead prepares clips itself; once a worker has
-    # delivered, the lead only feeds the device and routes clips, keeping two jobs (of up to
-    # CLIPS_PER_JOB clips) per worker queued so that finishing steps do not wait behind all the
-    # preparations. Futures report their completion on a queue (cheaper to poll than waiting
-    # on every pending future).
-    single = dataclasses.replace(preparer, mesh_threads=1)
+
+def _in_process(jobs: list, setup, finisher: Finisher, add, flush, launcher: Launcher) -> Iterator[BatchItem]:
+    """The lead prepares every clip; launched batches solve asynchronously (XLA releases the
+    GIL), and each is finished as soon as it is solved, between two preparations. While a batch
+    solves, the Delaunay calls run in the lead's thread alone (finisher.setup: one mesh thread)."""
+    with_step = finisher.finish is not None
+    if with_step:
+        finisher.finish.setup(finisher.setup)
+        finisher._ready = True
+    for index, job in enumerate(jobs):
+        try:
+            add(index, (finisher.setup if launcher.busy else setup)(job))
+        except Exception as error:  # noqa: BLE001 - a bad clip is reported, the batch goes on
+            yield BatchItem(index, error=error)
+        yield from _finished_in_process(finisher, launcher.collect(ready_only=True), with_step)
+    flush()
+    yield from _finished_in_process(finisher, launcher.collect(), with_step)
+
+
+def _with_workers(jobs: list, setup, finish, workers: int, add, flush, launcher: Launcher) -> Iterator[BatchItem]:
+    """Worker processes prepare (and, with a finishing step, finish) the clips; the lead only
+    reads the prepared clips, launches the batches and hands the solved ones over. It keeps two
+    jobs (of up to CLIPS_PER_JOB clips) per worker queued, so that finishing jobs do not wait
+    behind all the preparations."""
+    finisher = Finisher(setup, finish) if finish is not None else None
+    in_lead = Finisher(setup)  # without a finishing step: the results come back to the caller
     modules = [type(finish).__module__] if finish is not None else []
+    depth = 2 * workers
+    per_job = max(1, min(CLIPS_PER_JOB, len(jobs) // depth))
+    todo = deque(enumerate(jobs))
+    clip_files: dict[int, str] = {}  # clip index -> its clip file, until it is finished
+    solved_files: dict[int, list] = {}  # solved batch -> [its files, clips not yet finished]
+    batch_of: dict[int, int] = {}  # clip index -> its solved batch
+    preparing = 0  # preparation jobs pending
     with (
         tempfile.TemporaryDirectory(prefix="omniretarget-clips-", dir=clip_file_folder()) as folder,
-        host_worker_pool(workers, single, finish, modules) as pool,
+        WorkerPool(workers, setup, finisher, modules) as pool,
     ):
-        todo = deque(enumerate(jobs))
-        preparing: dict[Future, list[int]] = {}  # a worker job -> its clips' indices
-        finishing: dict[Future, list[int]] = {}
-        clip_files: dict[int, str] = {}  # clip index -> its clip file, until it is finished
-        completed: queue.SimpleQueue[Future] = queue.SimpleQueue()
-        queue_depth = 2 * workers
-        clips_per_job = max(1, min(CLIPS_PER_JOB, len(jobs) // queue_depth))
 
-        def submit(function, *args) -> Future:
-            try:
-                return pool.submit(function, *args)
-            except Exception as error:  # noqa: BLE001 - a broken pool: the clips fail
-                future = Future()
-                future.set_exception(error)
-                return future
+        def feed() -> None:
+            nonlocal preparing
+            while todo and preparing < depth:
+                job = [todo.popleft() for _ in range(min(per_job, len(todo)))]
+                calls = [(clip, os.path.join(folder, f"{index}.pkl")) for index, clip in job]
+                pool.submit(_prepare_in_worker, calls, ("prepare", tuple(i for i, _ in job)))
+                preparing += 1
 
-        def track(futures: dict[Future, list[int]], future: Future, indices: list[int]) -> None:
-            futures[future] = indices
-            future.add_done_callback(completed.put)
-
-        def next_job() -> list[tuple[int, object]]:
-            return [todo.popleft() for _ in range(min(clips_per_job, len(todo)))]
-
-        def prepare_in_worker(job: list[tuple[int, object]]) -> Future:
-            calls = [(clip, os.path.join(folder, f"{index}.pkl")) for index, clip in job]
-            return submit(_run_each, _prepare_in_worker, calls)
-
-        def arrived(timeout: float | None) -> list[Future]:
-            """The futures completed since the last call, waiting up to timeout seconds (None:
-            without limit) for the first."""
-            try:
-                done = [completed.get(timeout=timeout)]
-            except queue.Empty:
-                return []
-            while not completed.empty():
-                done.append(completed.get())
-            return done
-
-        def outcomes(future: Future, count: int) -> list:
-            """A worker job's outcome per clip (_run_each), its error for each if it failed."""
-            try:
-                return future.result()
-            except Exception as error:  # noqa: BLE001 - e.g. a broken pool
-                return [error] * count
-
-        def received(index: int, delivered: PreparedClip | str | Exception) -> PreparedClip:
+        def received(index: int, delivered) -> PreparedClip:
             """A worker's clip: read from its clip file (kept for the finishing step, else
             removed) or as it came; raises its preparation's error."""
             if isinstance(delivered, Exception):
@@ -544,87 +656,66 @@ def run_batch(
                 clip_files[index] = delivered
             return prepared
 
-        first = []
-        while todo and len(first) < queue_depth:
-            first.append(next_job())
-        starting: list[Future] = []
-        starter = threading.Thread(target=lambda: starting.extend(map(prepare_in_worker, first)))
-        starter.start()
-        workers_up = False
-
-        def finish_in_worker(calls: list[tuple]) -> None:
-            track(finishing, submit(_run_each, _finish_in_worker, calls), [index for index, _, _ in calls])
-
-        def hand_over(items: Iterable[BatchItem]) -> Iterator[BatchItem]:
-            """Solved clips go to the workers' finishing step, up to clips_per_job a job
-            (without their PreparedClip where it waits in a clip file); failures are
-            reported now."""
-            calls = []
-            for item in items:
-                if finish is None or item.error is not None:
-                    yield report(item)
+        def hand_over(solved: Iterable[Solved]) -> Iterator[BatchItem]:
+            """Solved batches: written once as whole arrays, their clips sent to the workers'
+            Finisher as (index, SolvedRows, clip file) in jobs of up to per_job clips; without
+            a finishing step, results made here. Failures are reported now."""
+            for batch in solved:
+                if batch.error is not None:
+                    for index, _ in batch.clips:
+                        with contextlib.suppress(OSError, KeyError):
+                            os.unlink(clip_files.pop(index))
+                        yield BatchItem(index, error=batch.error)
                     continue
-                path = clip_files.pop(item.index, None)
-                result = item.result if path is None else dataclasses.replace(item.result, prepared=None)
-                calls.append((item.index, result, path))
-                if len(calls) == clips_per_job:
-                    finish_in_worker(calls)
-                    calls = []
-            if calls:
-                finish_in_worker(calls)
+                if finisher is None:
+                    for index, prepared, qpos, diagnostics in batch.rows():
+                        yield BatchItem(index, result=in_lead(index, qpos, diagnostics, prepared))
+                    continue
+                number = len(solved_files)
+                files, rows = write_solved(os.path.join(folder, f"solved{number}"), batch)
+                solved_files[number] = [files, len(rows)]
+                calls = []
+                for (index, prepared), clip_rows in zip(batch.clips, rows):
+                    batch_of[index] = number
+                    path = clip_files.pop(index, None)
+                    calls.append((index, clip_rows, path, None if path else prepared))
+                for start in range(0, len(calls), per_job):
+                    part = calls[start : start + per_job]
+                    pool.submit(_finish_in_worker, part, ("finish", tuple(call[0] for call in part)))
 
+        def finished(index: int) -> None:
+            """Clip `index` is finished: its solved batch's files go with its last clip."""
+            entry = solved_files[batch_of.pop(index)]
+            entry[1] -= 1
+            if entry[1] == 0:
+                for path in entry[0]:
+                    with contextlib.suppress(OSError):
+                        os.unlink(path)
+
+        feed()
         while True:
-            started = not starter.is_alive()
-            if started and first:  # the first submissions are in
-                for future, job in zip(starting, first):
-                    track(preparing, future, [index for index, _ in job])
-                first = []
-            lead_prepares = bool(todo) and not (started and workers_up)
-            if lead_prepares:
-                index, job = todo.popleft()
-                try:
-                    add(index, single(job))
-                except Exception as error:  # noqa: BLE001 - a bad clip is reported, the batch goes on
-                    yield report(BatchItem(index, error=error))
-            elif started:
-                while todo and len(preparing) < queue_depth:
-                    job = next_job()
-                    track(preparing, prepare_in_worker(job), [index for index, _ in job])
-            all_prepared = started and not todo and not preparing
+            all_prepared = not todo and not preparing
             if all_prepared:
                 flush()
-            yield from hand_over(collect(ready_only=True))
-            if all_prepared and not finishing and not in_flight:
-                break
-            if not preparing and not finishing:
-                if not started:
-                    if not lead_prepares:
-                        starter.join(0.01)
-                elif in_flight:  # nothing else to wait for: wait for the device
-                    yield from hand_over(collect())
+            yield from hand_over(launcher.collect(ready_only=True))
+            if not pool.pending:
+                if not launcher.busy:
+                    break
+                yield from hand_over(launcher.collect())  # nothing else to wait for
                 continue
-            if lead_prepares:
-                timeout = 0.0
-            elif not started or in_flight:
-                timeout = 0.005  # keep polling the device and the starter
-            else:
-                timeout = None
-            for future in arrived(timeout):
-                if future in preparing:
-                    indices = preparing.pop(future)
-                    workers_up = True
-                    for index, delivered in zip(indices, outcomes(future, len(indices))):
+            for (kind, indices), outcomes in pool.arrived(0.005 if launcher.busy else None):
+                if kind == "prepare":
+                    preparing -= 1
+                    for index, delivered in zip(indices, outcomes):
                         try:
                             add(index, received(index, delivered))
-                        except Exception as error:  # noqa: BLE001
-                            yield report(BatchItem(index, error=error))
-                else:
-                    indices = finishing.pop(future)
-                    for index, outcome in zip(indices, outcomes(future, len(indices))):
-                        if isinstance(outcome, Exception):
-                            yield report(BatchItem(index, error=outcome))
-                        else:
-                            yield report(BatchItem(index, finished=outcome))
+                        except Exception as error:  # noqa: BLE001 - a bad clip is reported, the batch goes on
+                            yield BatchItem(index, error=error)
+                    continue
+                for index, outcome in zip(indices, outcomes):
+                    finished(index)
+                    yield BatchItem(index, error=outcome) if isinstance(outcome, Exception) else BatchItem(index, finished=outcome)
+            feed()
 
 
 def retarget_batch(retargeter, motions: Iterable, **options) -> list:

@@ -24,13 +24,14 @@ import numpy as np
 from .body.names import SMPLX_BODY_JOINTS
 from .keys import check_known_keys
 from .motion import as_motion_data, resample
-from .batch import Preparer, retarget_batch
-from .post import FootStabilization, sole_probe_positions, xyz_nudge
+from .batch import retarget_batch
+from .post import FootStabilization
 from .prepare import PreparedClip, solves_object
 from .robot.contact import build_contact_model, foot_keypoint_heights
 from .robot.kinematics import KeypointModel, make_keypoint_model
 from .robot.mapping import KeypointMapping, build_mapping, untracked_joints
 from .robot.model import detect_robot_height, joint_info, load_robot_model, neutral_joint_pose
+from .robot_setup import RobotSetup
 from .scene.sdf import SdfGrid, scaled_grid
 from .scene.terrain import Terrain, load_terrain, scale_terrain, terrain_grid
 from .solve.buckets import bucket_length, host_array, problem_spec, stack_on_device
@@ -173,6 +174,7 @@ class OmniRetargeter:
         # retarget()'s leading solver arguments, flattened once (see solve.programs.cached_compile)
         self._solver_leaves = jax.tree.leaves((self.keypoints, self.params, self.scene))
         self._solvers = {}
+        self._setup = None
         enable_compilation_cache()
 
     # -- robot information -------------------------------------------------------------------
@@ -196,27 +198,33 @@ class OmniRetargeter:
         return problems
 
     # -- retargeting -------------------------------------------------------------------------
-    def preparer(self, enable_terrain_scaling: bool = False) -> Preparer:
-        """The host-preparation step of this retargeter, as a picklable callable;
+    def setup(self, enable_terrain_scaling: bool = False) -> RobotSetup:
+        """This retargeter's host side (preparation and finishing), picklable, made once;
         enable_terrain_scaling: the terrain is scaled by each clip's source-to-robot scale."""
-        return Preparer(
-            mapping=self.mapping,
-            robot_height=self.robot_height,
-            neutral_joints=self.neutral_joints,
-            foot_keypoint_heights=self.foot_keypoint_heights,
-            config=self.config,
-            source_target_names=self.source_target_names,
-            height_estimation=self.height_estimation,
-            base_orientation=self.base_orientation,
-            terrain=self.terrain,
-            ground_plane=self.ground_plane,
-            terrain_scaling=bool(enable_terrain_scaling),
-        )
+        if self._setup is None:
+            self._setup = RobotSetup(
+                model=self.model,
+                joints=self.joints,
+                mapping=self.mapping,
+                robot_height=self.robot_height,
+                neutral_joints=self.neutral_joints,
+                foot_keypoint_heights=self.foot_keypoint_heights,
+                contact=self.contact,
+                foot_stabilization=self.foot_stabilization,
+                config=self.config,
+                source_target_names=self.source_target_names,
+                height_estimation=self.height_estimation,
+                base_orientation=self.base_orientation,
+                terrain=self.terrain,
+                grid=self.grid,
+                ground_plane=self.ground_plane,
+            )
+        return dataclasses.replace(self._setup, terrain_scaling=True) if enable_terrain_scaling else self._setup
 
     def prepare(self, motion, framerate: float | None = None, enable_terrain_scaling: bool = False) -> PreparedClip:
         """Host preparation of one clip (see prepare.prepare_clip)."""
         motion = as_motion_data(motion, target_names=self.source_target_names, framerate=framerate)
-        return self.preparer(enable_terrain_scaling)(motion)
+        return self.setup(enable_terrain_scaling)(motion)
 
     def scaled_terrain(self, scale: float):
         """The terrain mesh scaled by scale about the origin (a RetargetResult's scale when it
@@ -277,41 +285,13 @@ class OmniRetargeter:
         return retarget_batch(self, motions, **options)
 
     def result_from(self, qpos, diagnostics: dict, prepared: PreparedClip, timings: dict | None = None) -> RetargetResult:
-        """A RetargetResult from solver output rows (T, nq) of one clip (after the xyz_nudge
-        post-process when that is the penetration resolver)."""
-        qpos = self._finish(np.asarray(qpos, dtype=np.float64))
-        if self.config.penetration_resolver == "xyz_nudge":
-            qpos = self.nudge(qpos, prepared)
-        return RetargetResult(
-            qpos=qpos,
-            framerate=self.config.framerate,
-            scale=prepared.scale,
-            joint_names=self.joints.names,
-            diagnostics=dict(diagnostics),
-            prepared=prepared,
-            timings=dict(timings or {}),
-        )
+        """A RetargetResult from solver output rows (T, nq) of one clip (RobotSetup.result_from)."""
+        return self.setup().result_from(qpos, diagnostics, prepared, timings)
 
     def solved_terrain(self, prepared: PreparedClip) -> Terrain | None:
         """The scene.Terrain a prepared clip is solved against (its terrain scaled by
         problem.terrain_scale, with that scaled SDF grid); None on flat ground."""
         return solved_terrain(self.grid, self.ground_plane, prepared)
-
-    def nudge(self, qpos: np.ndarray, prepared: PreparedClip) -> np.ndarray:
-        """post.xyz_nudge of a solved clip (T, nq) on the terrain it was solved against, with
-        the profile's foot_stabilization settings: only the base translation moves."""
-        terrain = self.solved_terrain(prepared)
-        probes = {name: points for name, _, points in self.contact.probes}
-        soles = sole_probe_positions(self.model, qpos, probes)
-        nudged, _ = xyz_nudge(qpos, soles, terrain, self.foot_stabilization, self.config.framerate)
-        return nudged
-
-    def _finish(self, qpos: np.ndarray) -> np.ndarray:
-        """Unit quaternions and joint limits exactly, in float64 (the device works in float32)."""
-        qpos = qpos.copy()
-        qpos[..., 3:7] /= np.linalg.norm(qpos[..., 3:7], axis=-1, keepdims=True)
-        qpos[..., 7:] = np.clip(qpos[..., 7:], self.joints.lower, self.joints.upper)
-        return qpos
 
     def retarget_motion(
         self,
@@ -386,7 +366,7 @@ class OmniRetargeter:
             states, _ = solve_frames(structure, leaves, frame, states, smoothness[index], iterations[index])
             if index == 0:
                 continue
-            yield self._finish(np.asarray(states.q[0], dtype=np.float64))
+            yield self.setup().finish_qpos(np.asarray(states.q[0], dtype=np.float64))
 
 
 

@@ -97,7 +97,7 @@ frames solved as one batch (the CPU default, 32), G1, the default profile:
   that the file alone;
 - stack_on_device: padding, stacking, casting and putting a batch on the device (per clip);
 - device_get: the solved batch back on the host (per clip);
-- result_from: the RetargetResult of a clip;
+- write_solved: a solved batch's arrays written once for the finishing workers (per clip);
 - hand over: a solved clip sent to a worker's finishing step (ClipWriter; a real pool, jobs of
   batch.CLIPS_PER_JOB clips; its PreparedClip read there from the clip file), and of that the
   pickling of its arguments alone;
@@ -105,7 +105,11 @@ frames solved as one batch (the CPU default, 32), G1, the default profile:
   callback putting a future on it) and solved() of a launched batch; per clip at 100k
   frames/s: two wake-ups per clip (prepared, finished) and the 5 ms timeouts;
 and, once per run, the lead's set-up (from_profile, the Evaluator) and a clip prepared by the
-lead itself (as it does while the workers start). On the CPU backend the device is this
+lead (what each clip would cost it if it prepared them). Then the lead's CPU per clip inside
+the real converter (run_batch over the clips with worker processes and ClipWriter, the second
+run: its Python threads' CPU, sampled from /proc, and the whole process's, which adds XLA's
+threads) and the predicted end-to-end bound of a 16-core host: min(frames / lead CPU per clip,
+15 workers / benchmarks/prep_cpu.json's prepare_plus_finishing_us_per_frame). On the CPU backend the device is this
 process: device_get and the transfer in stack are host copies here.
 """
 
@@ -283,9 +287,9 @@ def batch(args) -> dict:
         workers = usable_cores()
         files = sorted(inputs.iterdir())
         with host_worker_pool(workers) as pool:  # the converter's worker processes
-            list(pool.map(retargeter.preparer(), files[:workers]))  # start the workers
+            list(pool.map(retargeter.setup(), files[:workers]))  # start the workers
             started = time.perf_counter()
-            list(pool.map(dataclasses.replace(retargeter.preparer(), mesh_threads=1), files, chunksize=4))
+            list(pool.map(dataclasses.replace(retargeter.setup(), mesh_threads=1), files, chunksize=4))
             prepare_only = time.perf_counter() - started
         print(f"host preparation alone: {frames / prepare_only:.0f} frames/s on {workers} workers", flush=True)
 
@@ -686,7 +690,7 @@ def prep(args) -> dict:
             files.append(inputs / f"clip{i:05d}.npy")
             np.save(files[-1], clip)
         jobs = [create_data_source("smplx", path, {}) for path in files]  # as the converter reads them
-        preparer = dataclasses.replace(retargeter.preparer(), mesh_threads=1)
+        preparer = dataclasses.replace(retargeter.setup(), mesh_threads=1)
         preparer(jobs[0])  # imports, first calls
 
         frames = args.clips * args.frames
@@ -756,7 +760,7 @@ def topology(args) -> dict:
         profile["retargeting"] = {**profile["retargeting"], "ground_grid_size": args.grid}
     retargeter = from_profile(profile)
     config = retargeter.config
-    preparer = dataclasses.replace(retargeter.preparer(), mesh_threads=1)
+    preparer = dataclasses.replace(retargeter.setup(), mesh_threads=1)
     keypoints = [preparer(clip).problem.targets for clip in bench_clips(args.clips, args.frames)]
     num_keypoints = keypoints[0].shape[1]
     frames = [mesh.mesh_vertices(k, config.ground_grid_size, config.ground_grid_margin) for k in keypoints]
@@ -845,7 +849,7 @@ def interval_quality(profile: dict, motions: list, terrain_path, intervals=(1, 4
         settings = copy.deepcopy(profile)
         settings["retargeting"] = {**settings["retargeting"], "topology_interval": interval}
         retargeter = from_profile(settings, source_target_names=names, terrain_mesh_path=terrain)
-        preparer = dataclasses.replace(retargeter.preparer(scaled), mesh_threads=1)
+        preparer = dataclasses.replace(retargeter.setup(scaled), mesh_threads=1)
         preparer(motions[0])  # one-time set-up (terrain caches) out of the timing
         started = time.process_time()
         prepared = [preparer(m) for m in motions]
@@ -940,7 +944,6 @@ def converter_lead(retargeter, profile, jobs, workers: int, frames: int, work: s
         started = time.perf_counter()
         python, whole = python_threads_cpu_s(lambda: items.extend(run_batch(retargeter, jobs, workers=workers, finish=writer)))
         wall = time.perf_counter() - started
-        writer.close()
         assert all(item.error is None for item in items), [item.error for item in items if item.error]
         runs.append((python, whole, wall))
     python, whole, wall = runs[-1]
@@ -1001,13 +1004,13 @@ def lead(args) -> dict:
         for name, clip in zip(names, bench_clips(args.clips, args.frames)):
             np.save(inputs / name, clip)
         jobs = [create_data_source("smplx", inputs / name, {}) for name in names]
-        preparer = dataclasses.replace(retargeter.preparer(), mesh_threads=1)
+        preparer = dataclasses.replace(retargeter.setup(), mesh_threads=1)
         lead_prepare = cpu_ms(lambda: preparer(jobs[0]), 3)
         writer = ClipWriter(Path(work) / "out", names, profile, None, ("seed",), 50, 30.0, retargeter, evaluator)
 
         folder = tempfile.mkdtemp(prefix="bench-clips-", dir=engine.clip_file_folder())
         paths = [f"{folder}/{i}.pkl" for i in range(len(jobs))]
-        with engine.host_worker_pool(1, preparer, writer, [ClipWriter.__module__]) as pool:
+        with engine.host_worker_pool(1, preparer, engine.Finisher(preparer, writer), [ClipWriter.__module__]) as pool:
             pool.submit(engine._prepare_in_worker, jobs[0]).result()  # the worker is up
             per_job = engine.CLIPS_PER_JOB  # clips per worker job, as run_batch sends them
             calls = list(zip(jobs, paths))
@@ -1025,23 +1028,15 @@ def lead(args) -> dict:
             outputs = jax.block_until_ready(solver.launch(prepared, length, batch))
             stages["device_get"] = steady_cpu_ms(lambda: jax.device_get(outputs)) / batch
             qpos, diagnostics = jax.device_get(outputs)
-
-            def result_from():
-                results = []
-                for row, clip in enumerate(prepared):
-                    frames = clip.problem.num_frames
-                    rows = {k: v[row, :frames] for k, v in diagnostics.items()}
-                    results.append(retargeter.result_from(qpos[row, :frames], rows, clip))
-                return results
-
-            stages["result_from"] = steady_cpu_ms(result_from) / batch
-            results = [dataclasses.replace(r, prepared=None) for r in result_from()]  # as hand_over sends them
+            solved = engine.Solved(list(enumerate(prepared)), qpos, diagnostics)
+            stages["write_solved"] = steady_cpu_ms(lambda: engine.write_solved(f"{folder}/solved", solved)) / batch
+            _, rows = engine.write_solved(f"{folder}/solved", solved)
             stages["pickle finishing arguments"] = statistics.median(
-                steady_cpu_ms(lambda: pickle.dumps((i, r, path)), 3) for i, (r, path) in enumerate(zip(results, paths))
+                steady_cpu_ms(lambda: pickle.dumps((i, r, path, None)), 3) for i, (r, path) in enumerate(zip(rows, paths))
             )
-            pool.submit(engine._finish_in_worker, 0, dataclasses.replace(results[0], prepared=prepared[0])).result()  # set up
+            pool.submit(engine._finish_in_worker, 0, rows[0], None, prepared[0]).result()  # set up
             hand_over = time.process_time()
-            calls = [(i, r, path) for i, (r, path) in enumerate(zip(results, paths))]
+            calls = [(i, r, path, None) for i, (r, path) in enumerate(zip(rows, paths))]
             done = [pool.submit(engine._run_each, engine._finish_in_worker, calls[i : i + per_job]) for i in range(0, len(calls), per_job)]
             assert all(isinstance(finished, dict) for future in done for finished in future.result())
             hand_over = (time.process_time() - hand_over) / batch * 1e3
@@ -1075,7 +1070,7 @@ def lead(args) -> dict:
         "  of which reading the clip file": unpickle,
         "stack_on_device (pad, stack, cast, transfer; per clip of the batch)": stages["stack_on_device"],
         "device_get (per clip of the batch)": stages["device_get"],
-        "result_from": stages["result_from"],
+        "write_solved (the solved batch's arrays, once; per clip)": stages["write_solved"],
         "hand over to a finishing worker (pool, pickling, pipe)": hand_over,
         "  of which pickling the finishing arguments": stages["pickle finishing arguments"],
         "poll: one timeout (completion queue, 5 ms)": poll,
@@ -1088,12 +1083,12 @@ def lead(args) -> dict:
     measured = converter["lead_python_threads_cpu_ms_per_clip"]
     bound = host_bound(measured, host_us, args.frames, 16)
     print(f"predicted end-to-end bound, 16 cores: {bound['end_to_end_bound_frames_per_s']:,} frames/s", flush=True)
-    total = receive + stages["stack_on_device"] + stages["device_get"] + stages["result_from"] + hand_over + poll_per_clip
+    total = receive + stages["stack_on_device"] + stages["device_get"] + stages["write_solved"] + hand_over + poll_per_clip
     return {
         "machine": machine(),
         "clips": f"{args.clips} clips x {args.frames} frames (bench_clips), one batch of {batch} padded to {length} frames, G1 default profile",
         "lead_cpu_ms_per_clip": {k: round(v, 3) for k, v in per_clip.items()},
-        "lead_cpu_ms_per_clip_total (receive, stack_on_device, device_get, result_from, hand over, poll)": round(total, 3),
+        "lead_cpu_ms_per_clip_total (receive, stack_on_device, device_get, write_solved, hand over, poll)": round(total, 3),
         "lead_frames_per_s_bound (frames per clip / total)": round(args.frames / total * 1e3),
         "converter (run_batch with worker processes and ClipWriter, second run)": converter,
         "host_us_per_frame (benchmarks/prep_cpu.json prepare_plus_finishing_us_per_frame)": host_us,
@@ -1106,7 +1101,7 @@ def lead(args) -> dict:
         "payload_bytes": {
             "clip file": len(pickle.dumps(prepared[0], protocol=pickle.HIGHEST_PROTOCOL)),
             "from a worker (pipe)": len(pickle.dumps(paths[0])),
-            "finishing arguments to a worker (pipe)": len(pickle.dumps((0, results[0], paths[0]))),
+            "finishing arguments to a worker (pipe)": len(pickle.dumps((0, rows[0], paths[0], None))),
         },
     }
 

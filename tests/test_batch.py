@@ -71,7 +71,7 @@ def test_worker_processes_give_the_same_results(retargeter, clips, tmp_path, mon
 
 
 def test_clip_that_cannot_go_in_a_clip_file_comes_back_itself(retargeter, clips, tmp_path, monkeypatch):
-    monkeypatch.setattr(engine, "_worker_preparer", retargeter.preparer())
+    monkeypatch.setattr(engine, "_worker_preparer", retargeter.setup())
     path = str(tmp_path / "0.pkl")
     assert engine._prepare_in_worker(clips[0], path) == path
     written = engine.read_clip(path)

@@ -97,7 +97,7 @@ def test_prepared_lowest_foot_target_at_its_height():
     # on a terrain scaled with the motion: the lowest sole point on it (its signed distance 0);
     # the step is deep, so the clip walks onto it and ends there, standing
     step = generate.step(height=0.2, depth=3.0, width=2.0, start=0.5)
-    preparer = dataclasses.replace(rt.preparer(enable_terrain_scaling=True), terrain=step)
+    preparer = dataclasses.replace(rt.setup(enable_terrain_scaling=True), terrain=step)
     on_step = preparer(on_terrain(motion, step))
     distance = lambda points: terrain_distance(on_step.terrain, points, True)  # noqa: E731
     clearance = foot_clearance(on_step, heights, distance)

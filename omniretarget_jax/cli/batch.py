@@ -109,23 +109,6 @@ class ClipSource:
         return dataclasses.replace(motion, target_names=names)
 
 
-@dataclass(frozen=True)
-class WorkerRobot:
-    """What the finishing step needs of the lead process's retargeter, for a worker process:
-    its compiled MuJoCo model as a binary file (mj_saveModel; loaded in a fraction of the time
-    that compiling the robot description takes, and without the solver's JAX set-up), what an
-    Evaluator reads (joints, mapping, height estimation, the contact model's feet) and the
-    terrain's SDF grid."""
-
-    model_file: str
-    joints: object
-    mapping: object
-    height_estimation: dict | None
-    feet: tuple[str, str]
-    grid: object
-    ground_plane: bool
-
-
 @dataclass
 class ClipWriter:
     """The converter's finishing step, run in the batch workers: writes clip `index`'s outputs
@@ -133,10 +116,10 @@ class ClipWriter:
     are given; record_settings: PreparationRecord.of's settings) and its quality-report
     sidecar, returns {"frames", "accepted", "report_s"}.
 
-    Picklable without its retargeter and Evaluator: setup() builds the Evaluator once per
-    process, from the lead's model (a WorkerRobot, when the lead process had a retargeter) or
-    else from the profile (load_robot_config() dict) and terrain path. The report is scored on
-    the terrain each clip was solved against. close() removes the lead's model file.
+    Picklable without its retargeter and Evaluator: setup(robot) builds the Evaluator once per
+    process, from the lead's RobotSetup (robot_setup.py: its model, joints, mapping, feet and
+    terrain grid) when given, else from the profile (load_robot_config() dict) and terrain
+    path. The report is scored on the terrain each clip was solved against.
     """
 
     output: Path
@@ -148,49 +131,21 @@ class ClipWriter:
     csv_fps: float = 30.0
     retargeter: object = None
     evaluator: object = None
-    robot: WorkerRobot | None = None
+    robot: object = None  # robot_setup.RobotSetup, given to setup()
     sources: list | None = None
     record_settings: dict = field(default_factory=dict)
-    _shared: object = field(default=None, init=False, repr=False)  # robot.model_file's folder (lead)
 
     def __getstate__(self) -> dict:
-        if self.robot is None and self.retargeter is not None:
-            self.robot = self._worker_robot()
-        return {**self.__dict__, "retargeter": None, "evaluator": None, "_shared": None}
+        return {**self.__dict__, "retargeter": None, "evaluator": None, "robot": None}
 
-    def _worker_robot(self) -> WorkerRobot:
-        import tempfile
-
-        import mujoco
-
-        retargeter = self.retargeter
-        self._shared = tempfile.TemporaryDirectory(prefix="omniretarget-robot-")
-        model_file = str(Path(self._shared.name) / "robot.mjb")
-        mujoco.mj_saveModel(retargeter.model, model_file, None)
-        return WorkerRobot(
-            model_file, retargeter.joints, retargeter.mapping, retargeter.height_estimation,
-            tuple(retargeter.contact.feet), retargeter.grid, retargeter.ground_plane,
-        )
-
-    def setup(self) -> None:
+    def setup(self, robot=None) -> None:
         if self.evaluator is not None:
             return
         from ..metrics import evaluator_from_profile
 
-        if self.robot is not None:
-            from types import SimpleNamespace
-
-            import mujoco
-
-            robot = self.robot
-            model = mujoco.MjModel.from_binary_path(robot.model_file)
-            lead = SimpleNamespace(
-                model=model,
-                joints=robot.joints,
-                mapping=robot.mapping,
-                height_estimation=robot.height_estimation,
-            )
-            self.evaluator = evaluator_from_profile(lead, self.profile, feet=robot.feet)
+        if robot is not None:
+            self.robot = robot
+            self.evaluator = evaluator_from_profile(robot, self.profile, feet=robot.feet)
         else:
             from ..retargeter import from_profile
 
@@ -198,17 +153,8 @@ class ClipWriter:
             self.evaluator = evaluator_from_profile(self.retargeter, self.profile)
 
     def solved_terrain(self, prepared):
-        """The terrain a clip was solved against (OmniRetargeter.solved_terrain)."""
-        if self.retargeter is not None:
-            return self.retargeter.solved_terrain(prepared)
-        from ..retargeter import solved_terrain
-
-        return solved_terrain(self.robot.grid, self.robot.ground_plane, prepared)
-
-    def close(self) -> None:
-        if self._shared is not None:
-            self._shared.cleanup()
-            self._shared = None
+        """The terrain a clip was solved against (RobotSetup.solved_terrain)."""
+        return (self.robot or self.retargeter.setup()).solved_terrain(prepared)
 
     def __call__(self, index: int, result) -> dict:
         from .. import dataset
@@ -397,18 +343,15 @@ def batch_main(argv: list[str]) -> int:
         enable_terrain_scaling=args.scale_terrain,
         finish=writer,
     )
-    try:
-        for item in items:
-            clip = writer.clips[item.index]
-            if item.error is not None:
-                fail(clip, item.error)
-                continue
-            frames += item.finished["frames"]
-            rejected += not item.finished["accepted"]
-            evaluating += item.finished["report_s"]
-            progress.update(item.finished["frames"])
-    finally:
-        writer.close()
+    for item in items:
+        clip = writer.clips[item.index]
+        if item.error is not None:
+            fail(clip, item.error)
+            continue
+        frames += item.finished["frames"]
+        rejected += not item.finished["accepted"]
+        evaluating += item.finished["report_s"]
+        progress.update(item.finished["frames"])
     elapsed = time.perf_counter() - started
     converted = len(todo) - failed
     print(

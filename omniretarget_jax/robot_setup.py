@@ -1,0 +1,130 @@
+"""A retargeter's host side, made once and picklable: what preparation and finishing need.
+
+Worker processes receive one RobotSetup (its MuJoCo model as a binary model file, written once
+per RobotSetup on its first pickling and loaded in a fraction of the time that compiling the
+robot description takes) instead of the retargeter's JAX state.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .motion import as_motion_data
+from .prepare import PreparedClip, prepare_clip
+from .robot.mapping import KeypointMapping
+from .solve.problem import SolverConfig
+
+
+@dataclass(frozen=True)
+class RobotSetup:
+    """The robot (model, joints, mapping, contact model, foot keypoint heights), the solver
+    settings and the terrain (mesh and SDF grid) of a retargeter; called on a clip it prepares
+    it (prepare.prepare_clip), result_from turns solver rows into a RetargetResult.
+
+    terrain_scaling and mesh_threads are the preparation's options (the terrain scaled by each
+    clip's source-to-robot scale; Delaunay threads, None: all cores)."""
+
+    model: object  # mujoco.MjModel; pickled as a model file (see __getstate__)
+    joints: object  # robot.model.JointInfo
+    mapping: KeypointMapping
+    robot_height: float
+    neutral_joints: np.ndarray
+    foot_keypoint_heights: dict  # foot target name -> height (m) above the sole, see prepare_clip
+    contact: object  # robot.contact.ContactModel
+    foot_stabilization: object  # post.FootStabilization
+    config: SolverConfig
+    source_target_names: tuple[str, ...]
+    height_estimation: dict | None
+    base_orientation: dict | None
+    terrain: object = None  # trimesh.Trimesh of the terrain, None for flat ground
+    grid: object = None  # its scene.sdf.SdfGrid
+    ground_plane: bool = True
+    terrain_scaling: bool = False
+    mesh_threads: int | None = None
+
+    @property
+    def feet(self) -> tuple[str, str]:
+        return tuple(self.contact.feet)
+
+    def __getstate__(self) -> dict:
+        """The fields, the model replaced by the path of its binary file (mj_saveModel), written
+        on the first pickling into a folder removed with this object."""
+        import mujoco
+
+        folder = self.__dict__.get("_model_folder")
+        if folder is None:
+            folder = tempfile.TemporaryDirectory(prefix="omniretarget-robot-")
+            mujoco.mj_saveModel(self.model, str(Path(folder.name) / "robot.mjb"), None)
+            object.__setattr__(self, "_model_folder", folder)
+        state = {k: v for k, v in self.__dict__.items() if k != "_model_folder"}
+        return {**state, "model": str(Path(folder.name) / "robot.mjb")}
+
+    def __setstate__(self, state: dict) -> None:
+        import mujoco
+
+        for key, value in state.items():
+            object.__setattr__(self, key, value)
+        object.__setattr__(self, "model", mujoco.MjModel.from_binary_path(state["model"]))
+
+    def __call__(self, motion) -> PreparedClip:
+        """Load (if it is a file or a DataSource) and prepare one clip."""
+        motion = as_motion_data(motion, target_names=self.source_target_names)
+        return prepare_clip(
+            motion,
+            self.mapping,
+            robot_height=self.robot_height,
+            neutral_joints=self.neutral_joints,
+            foot_keypoint_heights=self.foot_keypoint_heights,
+            config=self.config,
+            height_estimation=self.height_estimation,
+            base_orientation=self.base_orientation,
+            mesh_threads=self.mesh_threads,
+            terrain=self.terrain,
+            ground_plane=self.ground_plane,
+            terrain_scaling=self.terrain_scaling,
+        )
+
+    def finish_qpos(self, qpos: np.ndarray) -> np.ndarray:
+        """Unit quaternions and joint limits exactly, in float64 (the device works in float32)."""
+        qpos = np.array(qpos, dtype=np.float64)
+        qpos[..., 3:7] /= np.linalg.norm(qpos[..., 3:7], axis=-1, keepdims=True)
+        qpos[..., 7:] = np.clip(qpos[..., 7:], self.joints.lower, self.joints.upper)
+        return qpos
+
+    def solved_terrain(self, prepared: PreparedClip):
+        """The scene.Terrain a prepared clip is solved against (retargeter.solved_terrain)."""
+        from .retargeter import solved_terrain
+
+        return solved_terrain(self.grid, self.ground_plane, prepared)
+
+    def nudge(self, qpos: np.ndarray, prepared: PreparedClip) -> np.ndarray:
+        """post.xyz_nudge of a solved clip (T, nq) on the terrain it was solved against, with
+        the profile's foot_stabilization settings: only the base translation moves."""
+        from .post import sole_probe_positions, xyz_nudge
+
+        probes = {name: points for name, _, points in self.contact.probes}
+        soles = sole_probe_positions(self.model, qpos, probes)
+        nudged, _ = xyz_nudge(qpos, soles, self.solved_terrain(prepared), self.foot_stabilization, self.config.framerate)
+        return nudged
+
+    def result_from(self, qpos, diagnostics: dict, prepared: PreparedClip, timings: dict | None = None):
+        """A RetargetResult from solver output rows (T, nq) of one clip (after the xyz_nudge
+        post-process when that is the penetration resolver)."""
+        from .retargeter import RetargetResult
+
+        qpos = self.finish_qpos(qpos)
+        if self.config.penetration_resolver == "xyz_nudge":
+            qpos = self.nudge(qpos, prepared)
+        return RetargetResult(
+            qpos=qpos,
+            framerate=self.config.framerate,
+            scale=prepared.scale,
+            joint_names=self.joints.names,
+            diagnostics=dict(diagnostics),
+            prepared=prepared,
+            timings=dict(timings or {}),
+        )
