@@ -257,6 +257,8 @@ def batch(args) -> dict:
         }
         config["retargeting"] = {**config["retargeting"], **{k: v for k, v in settings.items() if v is not None}}
         config["urdf_path"] = str(config["urdf_path"])
+        for key in ("profile_path", "robot_model"):  # load_robot_config's additions, not profile keys
+            config.pop(key, None)
         profile.write_text(json.dumps(config))
         flags = ["--input", str(inputs), "--robot-config", str(profile)]
 

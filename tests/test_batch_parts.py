@@ -1,0 +1,147 @@
+"""The converter's scheduling parts, each alone: Bucketer, Launcher, WorkerPool, Finisher."""
+
+import operator
+import pickle
+from dataclasses import dataclass
+
+import numpy as np
+
+from omniretarget_jax import batch as engine
+
+
+@dataclass
+class FakeProblem:
+    num_frames: int
+    object: object = None
+
+
+@dataclass
+class FakeClip:
+    problem: FakeProblem
+
+
+def clip(frames: int, with_object: bool = False) -> FakeClip:
+    return FakeClip(FakeProblem(frames, object() if with_object else None))
+
+
+def test_bucketer_groups_by_length_and_object_and_flushes_the_rest():
+    bucketer = engine.Bucketer(max_batch=3, first=2)
+    assert bucketer.add(0, clip(60)) == []
+    assert bucketer.add(1, clip(60, with_object=True)) == []  # another bucket: with an object
+    first = bucketer.add(2, clip(62))  # same length bucket as clip 0: the first batch, of 2
+    assert [[i for i, _ in clips] for clips, _ in first] == [[0, 2]]
+    assert first[0][1] == engine.Bucketer.key(clip(60))[0]
+    assert bucketer.add(3, clip(60)) == [] and bucketer.add(4, clip(60)) == []  # later batches: 3
+    assert [[i for i, _ in c] for c, _ in bucketer.add(5, clip(61))] == [[3, 4, 5]]
+    bucketer.add(6, clip(200))
+    rest = bucketer.flush()
+    assert sorted(i for clips, _ in rest for i, _ in clips) == [1, 6]
+    assert bucketer.flush() == []
+
+
+class FakeSolve:
+    """solve(clips, length, batch): fails as XLA does when out of memory above `fits` clips,
+    else returns (qpos (batch, length, 1) holding each clip's frames, {"energy": ...})."""
+
+    def __init__(self, fits: int):
+        self.fits, self.sizes = fits, []
+
+    def __call__(self, clips, length, batch):
+        self.sizes.append(len(clips))
+        if len(clips) > self.fits:
+            raise RuntimeError("RESOURCE_EXHAUSTED: Out of memory while trying to allocate")
+        qpos = np.zeros((batch, length, 1), np.float32)
+        for row, prepared in enumerate(clips):
+            qpos[row] = prepared.problem.num_frames
+        return qpos, {"energy": qpos[..., 0] * 2}
+
+
+def test_launcher_splits_a_batch_that_runs_out_of_memory():
+    solve = FakeSolve(fits=1)
+    launcher = engine.Launcher(solve, batch_size=lambda n: max(2, n))
+    clips = [(i, clip(60 + i)) for i in range(4)]
+    launcher.launch(clips, 64)
+    solved = list(launcher.collect())
+    assert not launcher.busy and solve.sizes == [4, 2, 2, 1, 1, 1, 1]
+    rows = {index: (prepared, qpos, diagnostics) for batch in solved for index, prepared, qpos, diagnostics in batch.rows()}
+    assert sorted(rows) == [0, 1, 2, 3]
+    for index, (prepared, qpos, diagnostics) in rows.items():
+        assert qpos.shape == (60 + index, 1) and np.all(qpos == 60 + index)
+        np.testing.assert_array_equal(diagnostics["energy"], 2 * qpos[:, 0])
+
+
+def test_launcher_reports_other_errors_and_a_single_clip_out_of_memory():
+    def broken(clips, length, batch):
+        raise ValueError("bad batch")
+
+    launcher = engine.Launcher(broken, batch_size=lambda n: n)
+    launcher.launch([(0, clip(60)), (1, clip(60))], 64)
+    (solved,) = launcher.collect()
+    assert isinstance(solved.error, ValueError) and [i for i, _ in solved.clips] == [0, 1]
+    launcher = engine.Launcher(FakeSolve(fits=0), batch_size=lambda n: n)
+    launcher.launch([(0, clip(60))], 64)
+    (solved,) = launcher.collect()
+    assert "RESOURCE_EXHAUSTED" in str(solved.error)
+
+
+def test_solved_rows_read_back_each_clips_rows(tmp_path):
+    qpos = np.arange(2 * 5 * 3, dtype=np.float32).reshape(2, 5, 3)
+    solved = engine.Solved([(7, clip(4)), (9, clip(5))], qpos, {"energy": qpos[..., 0]})
+    files, rows = engine.write_solved(str(tmp_path / "solved0"), solved)
+    assert len(files) == 2
+    back, diagnostics = pickle.loads(pickle.dumps(rows[0])).read()
+    np.testing.assert_array_equal(back, qpos[0, :4])
+    np.testing.assert_array_equal(diagnostics["energy"], qpos[0, :4, 0])
+    np.testing.assert_array_equal(rows[1].read()[0], qpos[1])
+
+
+@dataclass
+class Halve:
+    """A trivial picklable robot set-up: result_from(qpos, diagnostics, prepared) -> qpos / 2."""
+
+    def result_from(self, qpos, diagnostics, prepared):
+        return qpos / 2
+
+
+@dataclass
+class Record:
+    """A trivial finishing step: setup(robot) keeps the robot, call -> (index, result sum)."""
+
+    robot: object = None
+
+    def setup(self, robot):
+        self.robot = robot
+
+    def __call__(self, index, result):
+        assert isinstance(self.robot, Halve)
+        return index, float(result.sum())
+
+
+def test_finisher_sets_the_step_up_once_with_the_robot_and_finishes():
+    finisher = engine.Finisher(Halve(), Record())
+    assert finisher(3, np.full(4, 2.0), {}, None) == (3, 4.0)
+    assert engine.Finisher(Halve())(0, np.full(2, 4.0), {}, None).tolist() == [2.0, 2.0]
+    assert pickle.loads(pickle.dumps(finisher))._ready is False  # set up again in each worker
+
+
+def test_worker_pool_runs_preparation_and_finishing_jobs(tmp_path):
+    qpos = np.full((2, 3, 1), 8.0, np.float32)
+    _, rows = engine.write_solved(str(tmp_path / "solved"), engine.Solved([(0, clip(3)), (1, clip(2))], qpos, {}))
+    with engine.WorkerPool(2, operator.neg, engine.Finisher(Halve(), Record()), [__name__]) as pool:
+        pool.submit(engine._prepare_in_worker, [(5, None), ("x", None)], ("prepare", (0, 1)))
+        pool.submit(engine._finish_in_worker, [(0, rows[0], None, "clip"), (1, rows[1], None, "clip")], ("finish", (0, 1)))
+        arrived = {}
+        while pool.pending:
+            arrived.update(pool.arrived(None))
+    assert arrived[("finish", (0, 1))] == [(0, 12.0), (1, 8.0)]
+    prepared = arrived[("prepare", (0, 1))]
+    assert prepared[0] == -5 and isinstance(prepared[1], TypeError)
+    assert "_run_each" in prepared[1].worker_traceback
+
+
+def test_a_pool_that_cannot_start_fails_its_jobs():
+    with engine.WorkerPool(1, operator.neg) as pool:
+        pool.pool.shutdown()
+        pool.submit(engine._prepare_in_worker, [(1, None), (2, None)], "job")
+        ((tag, outcomes),) = pool.arrived(None)
+    assert tag == "job" and all(isinstance(o, RuntimeError) for o in outcomes)
