@@ -272,9 +272,11 @@ def batch(args) -> dict:
         assert batch_main([*flags, "--output", f"{work}/out_cold"]) == 0
         cold = time.perf_counter() - started
         print(f"converter, first run: {frames / cold:.0f} frames/s", flush=True)
-        started, lead_cpu = time.perf_counter(), time.process_time()
-        assert batch_main([*flags, "--output", f"{work}/out_warm"]) == 0
-        warm, lead_cpu = time.perf_counter() - started, time.process_time() - lead_cpu
+        started = time.perf_counter()
+        codes = []
+        lead_python, lead_cpu = python_threads_cpu_s(lambda: codes.append(batch_main([*flags, "--output", f"{work}/out_warm"])))
+        warm = time.perf_counter() - started
+        assert codes == [0]
         print(f"converter, second run: {frames / warm:.0f} frames/s", flush=True)
 
         retargeter = from_profile(load_robot_config(profile))
@@ -333,6 +335,7 @@ def batch(args) -> dict:
         "converter_frames_per_s (first run, compiling)": round(frames / cold, 1),
         "converter_frames_per_s (second run, compiled)": round(frames / warm, 1),
         "converter_lead_process_cpu_s (second run)": round(lead_cpu, 1),
+        "converter_lead_python_threads_cpu_ms_per_clip (second run)": round(lead_python / args.clips * 1e3, 3),
         "converter_wall_s (second run)": round(warm, 1),
         "one_clip_loop_frames_per_s (same files, same run)": round(loop_fps, 1),
         "one_clip_loop_clips": len(loop_clips),
