@@ -29,3 +29,22 @@ def test_saved_program_gives_the_same_result():
     assert list(programs.glob("solve_clips-*.jaxexport"))
     again = from_profile(load_robot_config())  # a new retargeter loads it from disk
     np.testing.assert_array_equal(again.retarget(motion).qpos, fresh.qpos)
+
+
+def test_every_solver_file_keys_the_programs(tmp_path):
+    """A file added to solve/ (or edited there, or in a module it imports) changes the key."""
+    import shutil
+
+    from omniretarget_jax.solve import programs
+
+    package = Path(programs.__file__).resolve().parents[1]
+    names = {str(p.relative_to(package)) for p in programs.source_files()}
+    assert {f"solve/{p.name}" for p in (package / "solve").glob("*.py")} <= names
+    assert {"robot/kinematics.py", "rotations.py", "scene/sdf.py"} <= names
+    copy = tmp_path / "omniretarget_jax"
+    shutil.copytree(package, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    before = programs._source_digest(copy)
+    (copy / "solve" / "extra.py").write_text("X = 1\n")
+    added = programs._source_digest(copy)
+    (copy / "rotations.py").write_text((copy / "rotations.py").read_text() + "\n# edited\n")
+    assert len({before, added, programs._source_digest(copy)}) == 3

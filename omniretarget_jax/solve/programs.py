@@ -3,12 +3,13 @@
 JAX's persistent compilation cache skips XLA compilation, but every process still traces and
 lowers the vmapped scan (seconds). Here the lowered program is also saved, as a jax.export
 artifact of a function over the flat list of argument leaves, under a key made of the
-argument structure and shapes, the JAX version and the solver's source files. A later process
+argument structure and shapes, the JAX version and the solver's source files (source_files). A later process
 with the same key deserialises it and only compiles (a persistent-cache hit).
 """
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import os
 import re
@@ -17,16 +18,37 @@ from pathlib import Path
 import jax
 import numpy as np
 
-SOURCES = ("solve/clip.py", "solve/frame.py", "solve/constraints.py", "solve/problem.py", "robot/kinematics.py", "rotations.py", "scene/sdf.py")
+def source_files(package: Path | None = None) -> list[Path]:
+    """The files whose text keys the compiled programs: every .py file of the solve package
+    and, transitively, every module of the package they import relatively (robot/kinematics.py,
+    rotations.py, scene/sdf.py), sorted. package: the omniretarget_jax directory."""
+    package = Path(__file__).resolve().parents[1] if package is None else Path(package)
+    pending = sorted((package / "solve").glob("*.py"))
+    found: set[Path] = set()
+    while pending:
+        path = pending.pop()
+        if path in found or not path.is_file():
+            continue
+        found.add(path)
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ImportFrom) and node.level > 0:
+                base = path.parent
+                for _ in range(node.level - 1):
+                    base = base.parent
+                if node.module:
+                    base = base.joinpath(*node.module.split("."))
+                pending.append(base.with_suffix(".py"))
+                pending.append(base / "__init__.py")
+                pending.extend(base / f"{alias.name}.py" for alias in node.names)
+    return sorted(path for path in found if package in path.parents)
 
 
-def _source_digest() -> str:
-    package = Path(__file__).resolve().parents[1]
+def _source_digest(package: Path | None = None) -> str:
     digest = hashlib.sha256(jax.__version__.encode())
-    for name in SOURCES:
-        path = package / name
-        if path.is_file():
-            digest.update(path.read_bytes())
+    package = Path(__file__).resolve().parents[1] if package is None else Path(package)
+    for path in source_files(package):
+        digest.update(str(path.relative_to(package)).encode())
+        digest.update(path.read_bytes())
     return digest.hexdigest()
 
 
