@@ -37,12 +37,14 @@ to the gradient, where G = dg/dq (M, nv) and active marks mu - rho g > 0.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from ..robot.kinematics import KeypointModel, PointKinematics, directional_jacobian
 from ..scene.sdf import scaled_sdf_lookup, sdf_lookup
+from .layout import point_index, split_points
 from .problem import ObjectPose, Scene, SolverParams
 
 SPHERE_CANDIDATES = 32
@@ -59,6 +61,14 @@ class Candidates:
     spheres: jax.Array
     objects: jax.Array
     pairs: jax.Array
+
+
+class Evaluated(NamedTuple):
+    """The constraints at one iterate: values g (M,), switches (M,) and rows U (R, nv) of G."""
+
+    g: jax.Array
+    switches: jax.Array
+    rows: jax.Array
 
 
 def scene_distance(scene: Scene, points: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -130,8 +140,7 @@ def candidates(
     and at the centres extrapolated one frame ahead, 2 c - c_prev: a pair closing fast is taken
     before it is close.
     """
-    k, s = km.num_keypoints, km.num_spheres
-    now = points[k : k + s]
+    now = split_points(km, points).spheres
     ahead = 2.0 * now - previous
     nearest = lambda clearance, n: jax.lax.top_k(-clearance, n)[1].astype(jnp.int32)  # noqa: E731
     both = lambda measure: jnp.minimum(measure(now), measure(ahead))  # noqa: E731
@@ -187,9 +196,10 @@ def evaluate(
     both spheres adds nothing, and a joint moving only c_j gives -n^T J_j(c_j) = -n^T J_j(c_i)
     (its rotation column a . (r x n) is the same at both centres, r x n being equal).
     """
-    k, s = km.num_keypoints, km.num_spheres
+    s = km.num_spheres
     num_probes = km.probe_foot.shape[0]
-    centres = kin.points[k : k + s]
+    layout = split_points(km, kin.points)
+    centres = layout.spheres
     distance, gradient = scene_distance(scene, centres[chosen.spheres])
     g_pen = distance - km.sphere_radii[chosen.spheres] + params.penetration_tolerance
     spheres = chosen.spheres
@@ -200,7 +210,7 @@ def evaluate(
         spheres = jnp.concatenate([spheres, chosen.objects])
     cs = spheres.shape[0]
 
-    probes = kin.points[k + s :, :2]
+    probes = layout.probes[:, :2]
     delta = probes - probe_prev  # (P, 2)
     g_stick = jnp.concatenate([params.sticking_tolerance - delta, params.sticking_tolerance + delta]).reshape(-1)
     on_stick = jnp.tile(jnp.repeat(stance[km.probe_foot], 2), 2) * params.use_sticking  # as g_stick
@@ -213,8 +223,9 @@ def evaluate(
 
     axes_xy = jnp.tile(jnp.eye(3, dtype=centres.dtype)[:2], (num_probes, 1))  # (2P, 3)
     single = cs + 2 * num_probes  # rows of one point
-    index = jnp.concatenate([k + spheres, jnp.repeat(jnp.arange(k + s, k + s + num_probes), 2), k + i])
-    ancestors = jnp.concatenate([km.ancestors[index[:single]], km.ancestors[k + i] - km.ancestors[k + j]])
+    probe_rows = jnp.repeat(point_index(km, "probes", jnp.arange(num_probes)), 2)
+    index = jnp.concatenate([point_index(km, "spheres", spheres), probe_rows, point_index(km, "spheres", i)])
+    ancestors = jnp.concatenate([km.ancestors[index[:single]], km.ancestors[index[single:]] - km.ancestors[point_index(km, "spheres", j)]])
     directions = jnp.concatenate([gradient, axes_xy, direction])
     rows = directional_jacobian(km, kin, kin.points[index], ancestors, directions)
     moves_base = (jnp.arange(rows.shape[0]) < single).astype(rows.dtype)[:, None]
@@ -226,7 +237,7 @@ def evaluate(
         on_stick,
         jnp.full(g_self.shape, params.use_self_collision),
     ]).astype(g.dtype)
-    return g, switches, rows
+    return Evaluated(g, switches, rows)
 
 
 def _blocks(km: KeypointModel, values: jax.Array):

@@ -41,6 +41,7 @@ definite (lambda >= damping > 0), and XLA's LU solve runs a pivot loop of nv tin
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -49,6 +50,7 @@ import jax.scipy.linalg
 from ..robot.kinematics import KeypointModel, PointKinematics, point_jacobian, point_kinematics
 from ..rotations import quat_conjugate, quat_exp, quat_log, quat_multiply, quat_normalize
 from . import constraints
+from .layout import split_points
 from .problem import ObjectPose, Scene, SolverParams
 
 
@@ -103,6 +105,24 @@ def frame_energy(points, q, q_prev, targets, laplacian_sqrt, base_quat_target, p
     return laplacian + smoothness * smooth + params.orientation * orientation + prior
 
 
+class Iterate(NamedTuple):
+    """The state of a frame's Gauss-Newton loop: q (nq,), its PointKinematics kin and keypoint
+    Jacobian jac (K, 3, nv), objective E(q), merit E(q) + psi, cons the constraints at q
+    (constraints.Evaluated), the multipliers (M,), the damping lam, accepted (steps kept) and
+    predicted (nv,), the step that predicts the next active set."""
+
+    q: jax.Array
+    kin: PointKinematics
+    jac: jax.Array
+    objective: jax.Array
+    merit: jax.Array
+    cons: "constraints.Evaluated"
+    multipliers: jax.Array
+    lam: jax.Array
+    accepted: jax.Array
+    predicted: jax.Array
+
+
 LIFT_STEPS = 3
 
 # A frame whose constraints are still violated by more than EXTRA_VIOLATION (m) beyond their
@@ -126,12 +146,11 @@ def lifted_start(km: KeypointModel, scene: Scene, q: jax.Array) -> tuple[jax.Arr
     it once here, not once per step."""
     if km.num_spheres == 0:
         return q, point_kinematics(km, q)
-    k = km.num_keypoints
 
     def lift(i, carry):
         q, _ = carry
         kin = point_kinematics(km, q)
-        distance, _ = constraints.scene_distance(scene, kin.points[k : k + km.num_spheres])
+        distance, _ = constraints.scene_distance(scene, split_points(km, kin.points).spheres)
         depth = jnp.maximum(0.0, -jnp.min(distance - km.sphere_radii))
         return q.at[2].add(jnp.where(i < LIFT_STEPS, depth, 0.0)), kin
 
@@ -144,7 +163,7 @@ def initial_state(km: KeypointModel, scene: Scene, q: jax.Array, object_pose: Ob
     probes, zero multipliers, the candidates at q (object_pose: the moving object's pose at the
     first frame, with scene.object_grid)."""
     q, kin = lifted_start(km, scene, q)
-    centres = kin.points[km.num_keypoints : km.num_keypoints + km.num_spheres]
+    centres = split_points(km, kin.points).spheres
     multipliers = jnp.zeros(constraints.num_constraints(km, scene), q.dtype)
     motion = jnp.zeros(q.shape[0] - 1, q.dtype)
     return FrameState(q, kin, multipliers, constraints.candidates(km, scene, kin.points, centres, object_pose), motion)
@@ -166,8 +185,8 @@ def solve_frame(
     more than EXTRA_VIOLATION.
     """
     q_prev = state.q
-    k, s = km.num_keypoints, km.num_spheres
-    probes_prev = state.kinematics.points[k + s :, :2]
+    previous = split_points(km, state.kinematics.points)
+    probes_prev = previous.probes[:, :2]
     rho = params.constraint_penalty
     chosen = state.candidates
 
@@ -175,12 +194,10 @@ def solve_frame(
         """Objective, merit and the constraints (g, switches, rows of G) at q (kinematics kin)
         with the frame's candidates."""
         objective = frame_energy(
-            kin.points[:k], q, q_prev, frame.targets, frame.laplacian_sqrt, frame.base_quat_target, params, smoothness
+            split_points(km, kin.points).keypoints, q, q_prev, frame.targets, frame.laplacian_sqrt, frame.base_quat_target, params, smoothness
         )
-        g, switches, rows = constraints.evaluate(
-            km, params, scene, kin, probes_prev, frame.stance, chosen, frame.object_pose
-        )
-        return objective, objective + constraints.penalty(g, switches, multipliers, rho), (g, switches, rows)
+        cons = constraints.evaluate(km, params, scene, kin, probes_prev, frame.stance, chosen, frame.object_pose)
+        return objective, objective + constraints.penalty(cons.g, cons.switches, multipliers, rho), cons
 
     nv = q_prev.shape[0] - 1
     lam0 = jnp.asarray(params.damping, q_prev.dtype)
@@ -189,7 +206,7 @@ def solve_frame(
         """The Gauss-Newton model of E at q, E(q + dq) ~ E + 2 b.dq + dq.A dq with
         A = L^T L + diag(d): the rows L (3K, nv), d (nv,) and b (nv,)."""
         jl = jnp.einsum("kl,ldv->kdv", frame.laplacian_sqrt, jac).reshape(-1, nv)
-        rl = (frame.laplacian_sqrt @ (points[:k] - frame.targets)).reshape(-1)
+        rl = (frame.laplacian_sqrt @ (split_points(km, points).keypoints - frame.targets)).reshape(-1)
         diff = difference(q, q_prev)
         orient = quat_log(quat_multiply(q[3:7], quat_conjugate(frame.base_quat_target)))
         diag = smoothness * jnp.ones(nv)
@@ -224,69 +241,70 @@ def solve_frame(
         dq = -jax.scipy.linalg.cho_solve((factor, True), b_c)
         return dq * jnp.minimum(1.0, params.max_step / jnp.maximum(jnp.linalg.norm(dq), 1e-12))
 
-    def step(i, carry):
-        q, kin, jac, objective, merit, cons, multipliers, lam, accepted, predicted = carry
-        g, switches, rows = cons
-        a, b = normal_equations(q, kin.points, jac)
-        pull = multipliers - rho * g  # psi's force on each constraint, where it is active
+    def keypoint_jacobian(kin):
+        """J (K, 3, nv) of the keypoints at kin."""
+        return point_jacobian(km, kin, split_points(km, kin.points).keypoints, split_points(km, km.ancestors).keypoints)
+
+    def step(i, it: Iterate) -> Iterate:
+        g, switches, rows = it.cons
+        a, b = normal_equations(it.q, it.kin.points, it.jac)
+        pull = it.multipliers - rho * g  # psi's force on each constraint, where it is active
         active = switches * (pull > 0)
         if g.shape[0]:  # the active set of the predicted step (see the docstring)
-            crossing = pull - rho * constraints.jacobian_times(km, rows, predicted) > 0
+            crossing = pull - rho * constraints.jacobian_times(km, rows, it.predicted) > 0
             active = switches * (crossing | (pull > 0))
-        b_c, free = gradient(q, b, cons, pull, active)
-        dq = bounded(factored(a, cons, active, free, lam), b_c)
-        q_new = retract(q, dq)
+        b_c, free = gradient(it.q, b, it.cons, pull, active)
+        dq = bounded(factored(a, it.cons, active, free, it.lam), b_c)
+        q_new = retract(it.q, dq)
         q_new = q_new.at[7:].set(jnp.clip(q_new[7:], km.lower, km.upper))
         kin_new = point_kinematics(km, q_new)
-        jac_new = point_jacobian(km, kin_new, kin_new.points[:k], km.ancestors[:k])
-        objective_new, merit_new, cons_new = measure(q_new, kin_new, multipliers)
-        better = merit_new < merit - 1e-5 * jnp.abs(merit)
+        jac_new = keypoint_jacobian(kin_new)
+        objective_new, merit_new, cons_new = measure(q_new, kin_new, it.multipliers)
+        better = merit_new < it.merit - 1e-5 * jnp.abs(it.merit)
         pick = lambda new, old: jax.tree.map(lambda n, o: jnp.where(better, n, o), new, old)  # noqa: E731
         q, kin, jac, objective, cons = pick(
-            (q_new, kin_new, jac_new, objective_new, cons_new), (q, kin, jac, objective, cons)
+            (q_new, kin_new, jac_new, objective_new, cons_new), (it.q, it.kin, it.jac, it.objective, it.cons)
         )
         g, switches, _ = cons
         update = (i < iterations) & (i % params.multiplier_interval == 0)
-        updated = constraints.updated_multipliers(g, switches, multipliers, rho)
-        multipliers = jnp.where(update, updated, multipliers)
-        merit = objective + constraints.penalty(g, switches, multipliers, rho)
-        return (
-            q,
-            kin,
-            jac,
-            objective,
-            merit,
-            cons,
-            multipliers,
-            jnp.where(better, jnp.maximum(lam * 0.1, params.damping), lam * 10.0),
-            accepted + better.astype(jnp.int32),
-            dq,
+        updated = constraints.updated_multipliers(g, switches, it.multipliers, rho)
+        multipliers = jnp.where(update, updated, it.multipliers)
+        return Iterate(
+            q=q,
+            kin=kin,
+            jac=jac,
+            objective=objective,
+            merit=objective + constraints.penalty(g, switches, multipliers, rho),
+            cons=cons,
+            multipliers=multipliers,
+            lam=jnp.where(better, jnp.maximum(it.lam * 0.1, params.damping), it.lam * 10.0),
+            accepted=it.accepted + better.astype(jnp.int32),
+            predicted=dq,
         )
 
     kin = state.kinematics
-    jac = point_jacobian(km, kin, kin.points[:k], km.ancestors[:k])
     e_initial, merit, cons = measure(q_prev, kin, state.multipliers)
-    carry = (q_prev, kin, jac, e_initial, merit, cons, state.multipliers, lam0, jnp.int32(0), state.motion)
+    start = Iterate(
+        q_prev, kin, keypoint_jacobian(kin), e_initial, merit, cons, state.multipliers, lam0, jnp.int32(0), state.motion
+    )
 
     def more(loop):
         """Whether iteration i runs: the frame's iterations, then up to EXTRA_ITERATIONS more
         while a constraint is violated by more than EXTRA_VIOLATION."""
-        i, carry = loop
-        g, switches, _ = carry[5]  # the carry's constraints (cons)
-        violated = constraints.violation(g, switches) > EXTRA_VIOLATION
+        i, it = loop
+        violated = constraints.violation(it.cons.g, it.cons.switches) > EXTRA_VIOLATION
         return (i <= iterations) | ((iterations > 0) & (i <= iterations + EXTRA_ITERATIONS) & violated)
 
-    _, carry = jax.lax.while_loop(more, lambda loop: (loop[0] + 1, step(*loop)), (jnp.int32(1), carry))
-    q, kin, _, objective, _, cons, multipliers, _, accepted, _ = carry
-    g, switches, _ = cons
+    _, it = jax.lax.while_loop(more, lambda loop: (loop[0] + 1, step(*loop)), (jnp.int32(1), start))
+    q, kin, objective, multipliers = it.q, it.kin, it.objective, it.multipliers
+    g, switches, _ = it.cons
     multipliers = constraints.updated_multipliers(g, switches, multipliers, rho)
-    centres_prev = state.kinematics.points[k : k + s]
-    candidates = constraints.candidates(km, scene, kin.points, centres_prev, frame.object_pose)
+    candidates = constraints.candidates(km, scene, kin.points, previous.spheres, frame.object_pose)
     multipliers = constraints.carried_multipliers(km, multipliers, chosen, candidates)
     diagnostics = {
         "energy_initial": e_initial,
         "energy": objective,
-        "accepted": accepted,
+        "accepted": it.accepted,
         "violation": constraints.violation(g, switches),
     }
     return FrameState(q, kin, multipliers, candidates, difference(q, q_prev)), diagnostics
