@@ -155,13 +155,15 @@ def test_problem_spec_is_what_stack_on_device_puts_on_the_device(retargeter, cli
 def test_stack_on_device_equals_pad_stack_and_convert(retargeter, clips):
     """The one-copy stacking of a launch equals padding, stacking and converting each clip, filler
     lanes (repeats of the first clip) included."""
-    problems = [retargeter.prepare(clip, None, False).problem for clip in clips[:3]]
-    fused = stack_on_device(problems, 80, 4)
-    reference = to_device(stack_problems([pad_problem(p, 80) for p in [*problems, problems[0]]]))
-    for name in ("targets", "laplacian_sqrt", "base_quat_target", "stance", "valid", "q_init", "terrain_scale"):
-        a, b = np.asarray(getattr(fused, name)), np.asarray(getattr(reference, name))
-        assert a.dtype == b.dtype, name
-        np.testing.assert_array_equal(a, b, err_msg=name)
+    carried = retargeter.prepare(carry_box(duration=0.5), None, False).problem
+    for problems in ([retargeter.prepare(clip, None, False).problem for clip in clips[:3]], [carried] * 2):
+        fused = stack_on_device(problems, 80, 4)
+        reference = to_device(stack_problems([pad_problem(p, 80) for p in [*problems, *[problems[0]] * (4 - len(problems))]]))
+        assert jax.tree.structure(fused) == jax.tree.structure(reference)
+        for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(fused), jax.tree.leaves(reference)):
+            a, b = np.asarray(a), np.asarray(b)
+            assert a.dtype == b.dtype, path
+            np.testing.assert_array_equal(a, b, err_msg=str(path))
 
 
 def test_batch_sizes_are_powers_of_two():

@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ..scene.sdf import SdfGrid
-from .problem import ClipProblem, ObjectPose, ObjectProblem
+from .problem import ClipProblem, ObjectPose, ObjectProblem, frame_rules
 
 MIN_BUCKET = 64
 
@@ -26,29 +24,32 @@ def bucket_length(num_frames: int) -> int:
     return int(-(-num_frames // step) * step)
 
 
+def _padded(array, rule: str, length: int, out=None) -> np.ndarray:
+    """array padded along its frame axis to length by its frame rule (problem.frame_rules):
+    "repeat" its last frame, "invalid" False; a "clip" array as it is. Written into out
+    (an array of the padded shape) when given."""
+    array = np.asarray(array)
+    if rule == "clip":
+        shape = array.shape
+    elif len(array) > length:
+        raise ValueError(f"cannot pad {len(array)} frames to {length}")
+    else:
+        shape = (length, *array.shape[1:])
+    if out is None:
+        out = np.empty(shape, array.dtype)
+    if rule == "clip":
+        out[...] = array
+    else:
+        out[: len(array)] = array
+        out[len(array) :] = False if rule == "invalid" else array[-1]
+    return out
+
+
 def pad_problem(problem: ClipProblem, length: int) -> ClipProblem:
     """Pad the frame axis to length by repeating the last frame, marked invalid."""
-    num_frames = problem.num_frames
-    if length < num_frames:
-        raise ValueError(f"cannot pad {num_frames} frames to {length}")
-
-    def pad(array):
-        array = np.asarray(array)
-        tail = np.repeat(array[-1:], length - num_frames, axis=0)
-        return np.concatenate([array, tail], axis=0)
-
-    return ClipProblem(
-        targets=pad(problem.targets),
-        laplacian_sqrt=pad(problem.laplacian_sqrt),
-        base_quat_target=pad(problem.base_quat_target),
-        stance=pad(problem.stance),
-        valid=np.concatenate([np.asarray(problem.valid), np.zeros(length - num_frames, bool)]),
-        q_init=np.asarray(problem.q_init),
-        terrain_scale=np.asarray(problem.terrain_scale),
-        object=None if problem.object is None else dataclasses.replace(
-            problem.object, pose=jax.tree.map(pad, problem.object.pose)
-        ),
-    )
+    if length < problem.num_frames:
+        raise ValueError(f"cannot pad {problem.num_frames} frames to {length}")
+    return jax.tree.map(lambda rule, array: _padded(array, rule, length), frame_rules(problem), problem)
 
 
 def stack_problems(problems: list[ClipProblem]) -> ClipProblem:
@@ -60,6 +61,11 @@ def host_array(array) -> np.ndarray:
     """array as the device holds it: floating as float32, other dtypes as they are."""
     array = np.asarray(array)
     return array.astype(np.float32) if array.dtype.kind == "f" else array
+
+
+def device_dtype(dtype) -> np.dtype:
+    """The dtype that an array of dtype has on the device: float32 for floating."""
+    return np.dtype(np.float32) if np.dtype(dtype).kind == "f" else np.dtype(dtype)
 
 
 def to_device(problem: ClipProblem) -> ClipProblem:
@@ -76,41 +82,15 @@ def stack_on_device(problems: list[ClipProblem], length: int, batch: int, shardi
     cast in three copies); sharding: where jax.device_put puts them (None: the default device).
     """
     rows = list(problems) + [problems[0]] * (batch - len(problems))
+    spec = problem_spec_like(rows[0], batch, length)
 
-    def stacked(*arrays, frames: bool = False):
-        first = np.asarray(arrays[0])
-        shape = (length, *first.shape[1:]) if frames else first.shape
-        out = np.empty((batch, *shape), np.float32 if first.dtype.kind == "f" else first.dtype)
+    def stacked(spec, rule, *arrays):
+        out = np.empty(spec.shape, spec.dtype)
         for row, array in enumerate(arrays):
-            if frames:
-                num_frames = len(array)
-                out[row, :num_frames] = array
-                out[row, num_frames:] = array[-1]
-            else:
-                out[row] = array
+            _padded(array, rule, length, out[row, ...])
         return out
 
-    def framed(*arrays):
-        return stacked(*arrays, frames=True)
-
-    valid = np.zeros((batch, length), bool)
-    for row, problem in enumerate(rows):
-        valid[row, : problem.num_frames] = problem.valid
-    objects = [p.object for p in rows]
-    stacked_problem = ClipProblem(
-        targets=framed(*(p.targets for p in rows)),
-        laplacian_sqrt=framed(*(p.laplacian_sqrt for p in rows)),
-        base_quat_target=framed(*(p.base_quat_target for p in rows)),
-        stance=framed(*(p.stance for p in rows)),
-        valid=valid,
-        q_init=stacked(*(p.q_init for p in rows)),
-        terrain_scale=stacked(*(p.terrain_scale for p in rows)),
-        object=None if objects[0] is None else ObjectProblem(
-            grid=jax.tree.map(stacked, *(o.grid for o in objects)),
-            pose=jax.tree.map(framed, *(o.pose for o in objects)),
-        ),
-    )
-    return jax.device_put(stacked_problem, sharding)
+    return jax.device_put(jax.tree.map(stacked, spec, frame_rules(rows[0]), *rows), sharding)
 
 
 def problem_spec(
@@ -120,30 +100,32 @@ def problem_spec(
     stack_on_device puts them on the device, for K = num_keypoints, nq; object_grid_nodes: the
     n of an object's (n, n, n) grid, None without an object. What a program is compiled for
     before its clips are prepared."""
-
-    def spec(*dims, dtype=jnp.float32):
-        return jax.ShapeDtypeStruct((lanes, *dims), dtype)
-
     objects = None
     if object_grid_nodes is not None:
         n = object_grid_nodes
         objects = ObjectProblem(
-            grid=SdfGrid(origin=spec(3), spacing=spec(), values=spec(n, n, n)),
-            pose=ObjectPose(rotation=spec(length, 3, 3), translation=spec(length, 3), scale=spec(length)),
+            grid=SdfGrid(origin=np.zeros(3), spacing=np.zeros(()), values=np.zeros((n, n, n))),
+            pose=ObjectPose(rotation=np.zeros((1, 3, 3)), translation=np.zeros((1, 3)), scale=np.zeros(1)),
         )
-    return ClipProblem(
-        targets=spec(length, num_keypoints, 3),
-        laplacian_sqrt=spec(length, num_keypoints, num_keypoints),
-        base_quat_target=spec(length, 4),
-        stance=spec(length, 2),
-        valid=spec(length, dtype=jnp.bool_),
-        q_init=spec(nq),
-        terrain_scale=spec(),
+    one_frame = ClipProblem(
+        targets=np.zeros((1, num_keypoints, 3)),
+        laplacian_sqrt=np.zeros((1, num_keypoints, num_keypoints)),
+        base_quat_target=np.zeros((1, 4)),
+        stance=np.zeros((1, 2)),
+        valid=np.zeros(1, bool),
+        q_init=np.zeros(nq),
+        terrain_scale=np.zeros(()),
         object=objects,
     )
+    return problem_spec_like(one_frame, lanes, length)
 
 
 def problem_spec_like(problem: ClipProblem, lanes: int, length: int) -> ClipProblem:
-    """problem_spec of `lanes` problems like `problem` padded to `length` frames."""
-    nodes = None if problem.object is None else int(np.shape(problem.object.grid.values)[0])
-    return problem_spec(lanes, length, int(np.shape(problem.targets)[1]), int(np.shape(problem.q_init)[-1]), nodes)
+    """The shapes and dtypes (jax.ShapeDtypeStructs) of `lanes` problems like `problem` padded
+    to `length` frames, as stack_on_device puts them on the device."""
+
+    def spec(rule, array):
+        shape = np.shape(array) if rule == "clip" else (length, *np.shape(array)[1:])
+        return jax.ShapeDtypeStruct((lanes, *shape), device_dtype(np.asarray(array).dtype))
+
+    return jax.tree.map(spec, frame_rules(problem), problem)

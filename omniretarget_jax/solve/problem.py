@@ -5,6 +5,7 @@ Shapes: T frames (padded), K mapped points, DOF joints, nq = 7 + DOF.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import jax
@@ -30,8 +31,8 @@ class ObjectProblem:
     ObjectPose per frame ((T, 3, 3), (T, 3), (T,)). A point x is at the signed distance
     d_t(x) = c_t sdf(R_t^T (x - p_t) / c_t) from the object at frame t."""
 
-    grid: object
-    pose: ObjectPose
+    grid: object = field(metadata={"frames": "clip"})
+    pose: ObjectPose = field(metadata={"frames": "repeat"})
 
 
 @jax.tree_util.register_dataclass
@@ -50,20 +51,42 @@ class ClipProblem:
     terrain_scale:    () the factor s the scene's terrain is scaled by about the origin for
                       this clip (1.0 unless terrain scaling is on; flat ground ignores it).
     object:           the clip's ObjectProblem (robot-object non-penetration), or None.
+
+    Each field's metadata "frames" says whether it has the frame axis (frame_rules): padding,
+    stacking and the compiled shapes (solve/buckets.py) follow it, field by field nowhere else.
     """
 
-    targets: jax.Array | np.ndarray
-    laplacian_sqrt: jax.Array | np.ndarray
-    base_quat_target: jax.Array | np.ndarray
-    stance: jax.Array | np.ndarray
-    valid: jax.Array | np.ndarray
-    q_init: jax.Array | np.ndarray
-    terrain_scale: jax.Array | np.ndarray
+    targets: jax.Array | np.ndarray = field(metadata={"frames": "repeat"})
+    laplacian_sqrt: jax.Array | np.ndarray = field(metadata={"frames": "repeat"})
+    base_quat_target: jax.Array | np.ndarray = field(metadata={"frames": "repeat"})
+    stance: jax.Array | np.ndarray = field(metadata={"frames": "repeat"})
+    valid: jax.Array | np.ndarray = field(metadata={"frames": "invalid"})
+    q_init: jax.Array | np.ndarray = field(metadata={"frames": "clip"})
+    terrain_scale: jax.Array | np.ndarray = field(metadata={"frames": "clip"})
     object: ObjectProblem | None = None
 
     @property
     def num_frames(self) -> int:
         return self.targets.shape[-3]
+
+
+def frame_rules(tree):
+    """The pytree of tree (a ClipProblem) with each leaf replaced by how it is padded along
+    the frame axis, from its field's metadata "frames": "repeat" (per frame, padded with its
+    last frame), "invalid" (per frame, padded with False) or "clip" (no frame axis). A field
+    without the key holds a dataclass whose fields state theirs (ClipProblem.object)."""
+    if tree is None:
+        return None
+    rules = {}
+    for f in dataclasses.fields(tree):
+        value = getattr(tree, f.name)
+        if "frames" in f.metadata:
+            rules[f.name] = jax.tree.map(lambda _, rule=f.metadata["frames"]: rule, value)
+        elif value is None or dataclasses.is_dataclass(value):
+            rules[f.name] = frame_rules(value)
+        else:
+            raise TypeError(f"{type(tree).__name__}.{f.name} has no 'frames' metadata")
+    return dataclasses.replace(tree, **rules)
 
 
 @jax.tree_util.register_dataclass
