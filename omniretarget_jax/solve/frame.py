@@ -5,7 +5,8 @@ Objective of configuration q at one frame (mesh.py gives C, S):
 
     E(q) = |C (P(q) - S)|^2 + w_s |q - q_prev|^2 + w_o |log(R(q) R_t^T)|^2 + sum_j w_j (theta_j - c_j)^2
 
-(c: the default pose's joint angles, SolverParams.joint_prior_center)
+(c: the default pose's joint angles, SolverParams.joint_prior_center), each term a residual of
+solve/costs.py that gives its value and its Gauss-Newton rows,
 
 and the merit function E(q) + psi(g(q), mu). Each iteration linearises the tracked points,
 P(q + dq) ~ P(q) + J dq, and the constraints, g(q + dq) ~ g + G dq, solves (A + lambda I) dq = -b
@@ -48,8 +49,8 @@ import jax.numpy as jnp
 import jax.scipy.linalg
 
 from ..robot.kinematics import KeypointModel, PointKinematics, point_jacobian, point_kinematics
-from ..rotations import quat_conjugate, quat_exp, quat_log, quat_multiply, quat_normalize
-from . import constraints
+from . import constraints, costs
+from .costs import difference, retract
 from .layout import split_points
 from .problem import ObjectPose, Scene, SolverParams
 
@@ -82,27 +83,6 @@ class FrameState:
     multipliers: jax.Array
     candidates: constraints.Candidates
     motion: jax.Array
-
-
-def retract(q: jax.Array, dq: jax.Array) -> jax.Array:
-    """q (nq,) moved by the tangent vector dq (nv,): base rotation updated in the world frame."""
-    quat = quat_normalize(quat_multiply(quat_exp(dq[3:6]), q[3:7]))
-    return jnp.concatenate([q[:3] + dq[:3], quat, q[7:] + dq[6:]])
-
-
-def difference(q: jax.Array, q_ref: jax.Array) -> jax.Array:
-    """Tangent vector (nv,) from q_ref to q: retract(q_ref, difference(q, q_ref)) = q."""
-    rotation = quat_log(quat_multiply(q[3:7], quat_conjugate(q_ref[3:7])))
-    return jnp.concatenate([q[:3] - q_ref[:3], rotation, q[7:] - q_ref[7:]])
-
-
-def frame_energy(points, q, q_prev, targets, laplacian_sqrt, base_quat_target, params, smoothness):
-    """E(q) for mapped points (K, 3) at q; smoothness is w_s (0 on the first frame)."""
-    laplacian = jnp.sum(jnp.square(laplacian_sqrt @ (points - targets)))
-    smooth = jnp.sum(jnp.square(difference(q, q_prev)))
-    orientation = jnp.sum(jnp.square(quat_log(quat_multiply(q[3:7], quat_conjugate(base_quat_target)))))
-    prior = jnp.sum(params.joint_prior * jnp.square(q[7:] - params.joint_prior_center))
-    return laplacian + smoothness * smooth + params.orientation * orientation + prior
 
 
 class Iterate(NamedTuple):
@@ -190,29 +170,20 @@ def solve_frame(
     rho = params.constraint_penalty
     chosen = state.candidates
 
-    def measure(q, kin, multipliers):
+    def terms(q, kin, jac):
+        """The residual terms of the objective at q (kinematics kin, keypoint Jacobian jac)."""
+        context = costs.CostContext(q, q_prev, split_points(km, kin.points).keypoints, jac, frame, params, smoothness)
+        return [cost(context) for cost in costs.COSTS]
+
+    def measure(q, kin, jac, multipliers):
         """Objective, merit and the constraints (g, switches, rows of G) at q (kinematics kin)
         with the frame's candidates."""
-        objective = frame_energy(
-            split_points(km, kin.points).keypoints, q, q_prev, frame.targets, frame.laplacian_sqrt, frame.base_quat_target, params, smoothness
-        )
+        objective = costs.energy(terms(q, kin, jac))
         cons = constraints.evaluate(km, params, scene, kin, probes_prev, frame.stance, chosen, frame.object_pose)
         return objective, objective + constraints.penalty(cons.g, cons.switches, multipliers, rho), cons
 
     nv = q_prev.shape[0] - 1
     lam0 = jnp.asarray(params.damping, q_prev.dtype)
-
-    def normal_equations(q, points, jac):
-        """The Gauss-Newton model of E at q, E(q + dq) ~ E + 2 b.dq + dq.A dq with
-        A = L^T L + diag(d): the rows L (3K, nv), d (nv,) and b (nv,)."""
-        jl = jnp.einsum("kl,ldv->kdv", frame.laplacian_sqrt, jac).reshape(-1, nv)
-        rl = (frame.laplacian_sqrt @ (split_points(km, points).keypoints - frame.targets)).reshape(-1)
-        diff = difference(q, q_prev)
-        orient = quat_log(quat_multiply(q[3:7], quat_conjugate(frame.base_quat_target)))
-        diag = smoothness * jnp.ones(nv)
-        diag = diag.at[3:6].add(params.orientation).at[6:].add(params.joint_prior)
-        b = jl.T @ rl + smoothness * diff
-        return (jl, diag), b.at[3:6].add(params.orientation * orient).at[6:].add(params.joint_prior * (q[7:] - params.joint_prior_center))
 
     def gradient(q, b, cons, pull, active):
         """b_c (nv,) of the model with the constraints (M,) active, zero on the held joints (a
@@ -227,7 +198,7 @@ def solve_frame(
     def factored(a, cons, active, free, lam):
         """Lower Cholesky factor (nv, nv) of A_c = A + rho/2 G^T diag(active) G + lam I on the
         free coordinates (identity rows and columns on the held ones); A = (L, d) of
-        normal_equations. L and the active rows of G enter one product W^T W, W = [L;
+        costs.normal_equations. L and the active rows of G enter one product W^T W, W = [L;
         sqrt(rho/2 active) G]."""
         (jl, diag), (_, _, rows) = a, cons
         weights = jnp.sqrt(0.5 * rho * constraints.row_weights(km, active))
@@ -247,7 +218,8 @@ def solve_frame(
 
     def step(i, it: Iterate) -> Iterate:
         g, switches, rows = it.cons
-        a, b = normal_equations(it.q, it.kin.points, it.jac)
+        jl, diag, b = costs.normal_equations(terms(it.q, it.kin, it.jac), nv)
+        a = (jl, diag)
         pull = it.multipliers - rho * g  # psi's force on each constraint, where it is active
         active = switches * (pull > 0)
         if g.shape[0]:  # the active set of the predicted step (see the docstring)
@@ -259,7 +231,7 @@ def solve_frame(
         q_new = q_new.at[7:].set(jnp.clip(q_new[7:], km.lower, km.upper))
         kin_new = point_kinematics(km, q_new)
         jac_new = keypoint_jacobian(kin_new)
-        objective_new, merit_new, cons_new = measure(q_new, kin_new, it.multipliers)
+        objective_new, merit_new, cons_new = measure(q_new, kin_new, jac_new, it.multipliers)
         better = merit_new < it.merit - 1e-5 * jnp.abs(it.merit)
         pick = lambda new, old: jax.tree.map(lambda n, o: jnp.where(better, n, o), new, old)  # noqa: E731
         q, kin, jac, objective, cons = pick(
@@ -283,10 +255,9 @@ def solve_frame(
         )
 
     kin = state.kinematics
-    e_initial, merit, cons = measure(q_prev, kin, state.multipliers)
-    start = Iterate(
-        q_prev, kin, keypoint_jacobian(kin), e_initial, merit, cons, state.multipliers, lam0, jnp.int32(0), state.motion
-    )
+    jac = keypoint_jacobian(kin)
+    e_initial, merit, cons = measure(q_prev, kin, jac, state.multipliers)
+    start = Iterate(q_prev, kin, jac, e_initial, merit, cons, state.multipliers, lam0, jnp.int32(0), state.motion)
 
     def more(loop):
         """Whether iteration i runs: the frame's iterations, then up to EXTRA_ITERATIONS more
