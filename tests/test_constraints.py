@@ -80,7 +80,7 @@ def _evaluate(km, params, scene, q, probes_prev, chosen):
 
 
 _retract = jax.jit(retract)
-_jacobian_times = jax.jit(constraints.jacobian_times)
+_jacobian_times = jax.jit(constraints.jacobian_times, static_argnums=0)
 
 
 def _linearised(km, params, scene, q, probes_prev):
@@ -95,7 +95,8 @@ def _linearised(km, params, scene, q, probes_prev):
         return np.asarray(_evaluate(km, params, scene, _retract(q, jnp.asarray(step)), probes_prev, chosen)[0])
 
     fd = np.stack([(g_at(step) - g_at(-step)) / (2 * FD_STEP) for step in steps], axis=1)
-    dense = np.stack([np.asarray(_jacobian_times(km, rows, jnp.asarray(e))) for e in np.eye(len(steps))], axis=1)
+    layout = constraints.blocks(km, scene)
+    dense = np.stack([np.asarray(_jacobian_times(layout, rows, jnp.asarray(e))) for e in np.eye(len(steps))], axis=1)
     return np.asarray(g), np.asarray(switches), np.asarray(rows), dense, fd
 
 
@@ -124,8 +125,33 @@ def test_shared_rows_give_the_dense_products(small_retargeter, terrain):
         rng = np.random.default_rng(5)
         v = rng.normal(size=g.shape[0])
         d = rng.integers(0, 2, g.shape[0]).astype(float)
-        transposed = np.asarray(constraints.jacobian_transpose_times(km, jnp.asarray(rows), jnp.asarray(v)))
-        weights = np.asarray(constraints.row_weights(km, jnp.asarray(d)))
+        transposed = np.asarray(constraints.jacobian_transpose_times(constraints.blocks(km, scene), jnp.asarray(rows), jnp.asarray(v)))
+        weights = np.asarray(constraints.row_weights(constraints.blocks(km, scene), jnp.asarray(d)))
     np.testing.assert_allclose(transposed, dense.T @ v, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose((rows.T * weights) @ rows, (dense.T * d) @ dense, rtol=1e-12, atol=1e-12)
     assert rows.shape[0] == g.shape[0] - 2 * km.probe_foot.shape[0]
+
+
+def test_multipliers_follow_their_candidates(small_retargeter):
+    """carried_multipliers: a tracked family's multiplier moves with its candidate to its new
+    position, a candidate new to the family starts at 0, the untracked sticking family keeps its
+    own; the blocks' sizes are the stacked constraint count."""
+    with jax.enable_x64(True):
+        km, params, scene, q, probes_prev = _setup(small_retargeter, False)
+        layout = constraints.blocks(km, scene)
+        old = _candidates(km, scene, q)
+        assert sum(b.size for b in layout) == constraints.num_constraints(km, scene) == _evaluate(
+            km, params, scene, q, probes_prev, old
+        ).g.shape[0]
+        new = tuple(c[::-1].at[0].set(-1) if b.tracked and b.size else c for c, b in zip(old, layout))
+        mu = jnp.arange(1.0, constraints.num_constraints(km, scene) + 1.0)
+        carried = np.asarray(constraints.carried_multipliers(layout, mu, old, new))
+    offset = 0
+    for block in layout:
+        part, was = carried[offset : offset + block.size], np.asarray(mu[offset : offset + block.size])
+        if block.tracked and block.size:
+            np.testing.assert_array_equal(part, np.r_[0.0, was[::-1][1:]])
+        else:
+            np.testing.assert_array_equal(part, was)
+        offset += block.size
+    assert [b.size for b in layout if b.two_sided] == [4 * km.probe_foot.shape[0]]

@@ -30,13 +30,16 @@ Augmented Lagrangian for g >= 0 with multipliers mu >= 0 and penalty rho (method
 
     psi(g, mu) = sum_i (max(0, mu_i - rho g_i)^2 - mu_i^2) / (2 rho),   mu <- max(0, mu - rho g).
 
+Each family is a ConstraintFamily (count, candidates, evaluate -> (g, rows), switch); the
+solver stacks FAMILIES in their order and derives from their Blocks the products with G and
+the multipliers' carry-over. A new constraint is one family appended to FAMILIES.
+
 Its Gauss-Newton model adds rho G^T diag(active) G to the normal matrix and -G^T max(0, mu - rho g)
 to the gradient, where G = dg/dq (M, nv) and active marks mu - rho g > 0.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax
@@ -44,23 +47,11 @@ import jax.numpy as jnp
 
 from ..robot.kinematics import KeypointModel, PointKinematics, directional_jacobian
 from ..scene.sdf import scaled_sdf_lookup, sdf_lookup
-from .layout import point_index, split_points
+from .layout import PointLayout, point_index, split_points
 from .problem import ObjectPose, Scene, SolverParams
 
 SPHERE_CANDIDATES = 32
 PAIR_CANDIDATES = 48
-
-
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class Candidates:
-    """The constrained spheres of one frame: spheres (Cs,) and objects (Co,) int32 sphere
-    indices (nearest the scene, nearest the moving object; Co = 0 without one); pairs (Cp,),
-    int32 flat indices i S + j into the (S, S) pair matrix, closest first."""
-
-    spheres: jax.Array
-    objects: jax.Array
-    pairs: jax.Array
 
 
 class Evaluated(NamedTuple):
@@ -69,6 +60,43 @@ class Evaluated(NamedTuple):
     g: jax.Array
     switches: jax.Array
     rows: jax.Array
+
+
+class Rows(NamedTuple):
+    """R rows of a family's Jacobian, each a point's Jacobian along a direction,
+    n_r^T J(p_r) (kinematics.directional_jacobian): points p_r (R, 3), ancestors (R, DOF)
+    (the ancestor flags of the moving point, or a difference of two), directions n_r (R, 3)."""
+
+    points: jax.Array
+    ancestors: jax.Array
+    directions: jax.Array
+
+
+class Context(NamedTuple):
+    """What a family evaluates at an iterate: the robot km, params, scene, the iterate's
+    points split (layout: PointLayout of (N, 3)), the sole probes' xy at the frame before
+    probes_prev (P, 2), stance (2,) feet in stance, the object's pose at the frame (or None)."""
+
+    km: KeypointModel
+    params: SolverParams
+    scene: Scene
+    layout: PointLayout
+    probes_prev: jax.Array
+    stance: jax.Array
+    object_pose: ObjectPose | None
+
+
+class Block(NamedTuple):
+    """A family's place in the stacked constraints (static): size values of g, rows rows of U;
+    two_sided: g = [tol - d; tol + d] over d's rows (G = [-U; U], size = 2 rows), else G = U;
+    tracked: its multipliers follow its candidates from frame to frame; moves_base: its rows
+    have base columns."""
+
+    size: int
+    rows: int
+    two_sided: bool
+    tracked: bool
+    moves_base: bool
 
 
 def scene_distance(scene: Scene, points: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -99,27 +127,6 @@ def object_distance(grid, pose: ObjectPose, points: jax.Array) -> tuple[jax.Arra
     return jax.vmap(jax.value_and_grad(distance))(points)
 
 
-def num_sphere_candidates(km: KeypointModel) -> int:
-    """Cs: spheres constrained against the scene per frame."""
-    return min(SPHERE_CANDIDATES, km.num_spheres)
-
-
-def num_object_candidates(km: KeypointModel, scene: Scene) -> int:
-    """Co: spheres constrained against the moving object per frame (0 without one)."""
-    return num_sphere_candidates(km) if scene.object_grid is not None else 0
-
-
-def num_pair_candidates(km: KeypointModel) -> int:
-    """Cp: sphere pairs constrained per frame."""
-    return min(PAIR_CANDIDATES, km.self_pairs.shape[0])
-
-
-def num_constraints(km: KeypointModel, scene: Scene) -> int:
-    """M: scene candidates + object candidates + 4 per probe + pair candidates."""
-    cs, co, cp = num_sphere_candidates(km), num_object_candidates(km, scene), num_pair_candidates(km)
-    return cs + co + 4 * km.probe_foot.shape[0] + cp
-
-
 def sphere_gaps(km: KeypointModel, centres: jax.Array) -> jax.Array:
     """(S, S) gaps |c_i - c_j| - r_i - r_j of the sphere centres (S, 3). Written out per
     coordinate, one elementwise pass over S^2 entries: on the CPU much cheaper than gathering
@@ -129,11 +136,160 @@ def sphere_gaps(km: KeypointModel, centres: jax.Array) -> jax.Array:
     return distance - km.sphere_radii[:, None] - km.sphere_radii[None, :]
 
 
+def _nearest(clearance: jax.Array, n: int) -> jax.Array:
+    """The n indices (int32) of the smallest clearances."""
+    return jax.lax.top_k(-clearance, n)[1].astype(jnp.int32)
+
+
+class SceneSpheres:
+    """Non-penetration of the Cs candidate spheres nearest the scene: g = sdf(c_s) - r_s + tol_pen."""
+
+    two_sided, tracked, moves_base = False, True, True
+
+    @staticmethod
+    def count(km: KeypointModel, scene: Scene) -> int:
+        return min(SPHERE_CANDIDATES, km.num_spheres)
+
+    @staticmethod
+    def candidates(km, scene, now, ahead, object_pose) -> jax.Array:
+        clearance = lambda c: scene_distance(scene, c)[0] - km.sphere_radii  # noqa: E731
+        return _nearest(jnp.minimum(clearance(now), clearance(ahead)), SceneSpheres.count(km, scene))
+
+    @staticmethod
+    def evaluate(c: Context, chosen: jax.Array) -> tuple[jax.Array, Rows]:
+        distance, gradient = scene_distance(c.scene, c.layout.spheres[chosen])
+        g = distance - c.km.sphere_radii[chosen] + c.params.penetration_tolerance
+        index = point_index(c.km, "spheres", chosen)
+        return g, Rows(c.layout.spheres[chosen], c.km.ancestors[index], gradient)
+
+    @staticmethod
+    def switch(c: Context, size: int) -> jax.Array:
+        return jnp.full(size, c.params.use_penetration)
+
+
+class ObjectSpheres:
+    """Non-penetration of the Co candidate spheres nearest the moving object (none without one):
+    g = c_t sdf_obj(R_t^T (c_s - p_t) / c_t) - r_s + tol_obj, switched by use_penetration."""
+
+    two_sided, tracked, moves_base = False, True, True
+
+    @staticmethod
+    def count(km: KeypointModel, scene: Scene) -> int:
+        return min(SPHERE_CANDIDATES, km.num_spheres) if scene.object_grid is not None else 0
+
+    @staticmethod
+    def candidates(km, scene, now, ahead, object_pose) -> jax.Array:
+        clearance = lambda c: object_distance(scene.object_grid, object_pose, c)[0] - km.sphere_radii  # noqa: E731
+        return _nearest(jnp.minimum(clearance(now), clearance(ahead)), ObjectSpheres.count(km, scene))
+
+    @staticmethod
+    def evaluate(c: Context, chosen: jax.Array) -> tuple[jax.Array, Rows]:
+        distance, gradient = object_distance(c.scene.object_grid, c.object_pose, c.layout.spheres[chosen])
+        g = distance - c.km.sphere_radii[chosen] + c.params.object_penetration_tolerance
+        index = point_index(c.km, "spheres", chosen)
+        return g, Rows(c.layout.spheres[chosen], c.km.ancestors[index], gradient)
+
+    @staticmethod
+    def switch(c: Context, size: int) -> jax.Array:
+        return jnp.full(size, c.params.use_penetration)
+
+
+class Sticking:
+    """Foot sticking, four per sole probe p of a foot in stance, tol_stick -+ (xy_p - xy_p,prev):
+    g = [tol - d; tol + d] over d (P, 2) flattened, both sides on the rows of d (x, y per probe)."""
+
+    two_sided, tracked, moves_base = True, False, True
+
+    @staticmethod
+    def count(km: KeypointModel, scene: Scene) -> int:
+        return 4 * km.probe_foot.shape[0]
+
+    @staticmethod
+    def candidates(km, scene, now, ahead, object_pose) -> jax.Array:
+        return jnp.zeros(0, jnp.int32)
+
+    @staticmethod
+    def evaluate(c: Context, chosen: jax.Array) -> tuple[jax.Array, Rows]:
+        probes = c.layout.probes
+        num_probes = probes.shape[0]
+        delta = probes[:, :2] - c.probes_prev  # (P, 2)
+        tolerance = c.params.sticking_tolerance
+        g = jnp.concatenate([tolerance - delta, tolerance + delta]).reshape(-1)
+        index = jnp.repeat(point_index(c.km, "probes", jnp.arange(num_probes)), 2)
+        axes_xy = jnp.tile(jnp.eye(3, dtype=probes.dtype)[:2], (num_probes, 1))  # (2P, 3)
+        return g, Rows(jnp.repeat(probes, 2, axis=0), c.km.ancestors[index], axes_xy)
+
+    @staticmethod
+    def switch(c: Context, size: int) -> jax.Array:
+        return jnp.tile(jnp.repeat(c.stance[c.km.probe_foot], 2), 2) * c.params.use_sticking
+
+
+class SelfPairs:
+    """Self-collision of the Cp candidate sphere pairs (i, j) with the smallest gaps:
+    g = |c_i - c_j| - r_i - r_j + tol_self. A candidate is the flat index i S + j into the
+    (S, S) pair matrix. Its row is n^T (J(c_i) - J(c_j)), n = (c_i - c_j) / |c_i - c_j|, formed
+    as the Jacobian of c_i along n with ancestors A_i - A_j and no base columns: the base columns
+    are n - n = 0 and (c_i - c_j) x n = 0, a joint moving both spheres adds nothing, and a joint
+    moving only c_j gives -n^T J_j(c_j) = -n^T J_j(c_i) (its rotation column a . (r x n) is the
+    same at both centres, r x n being equal)."""
+
+    two_sided, tracked, moves_base = False, True, False
+
+    @staticmethod
+    def count(km: KeypointModel, scene: Scene) -> int:
+        return min(PAIR_CANDIDATES, km.self_pairs.shape[0])
+
+    @staticmethod
+    def candidates(km, scene, now, ahead, object_pose) -> jax.Array:
+        # the smaller gap of the two (S, S) matrices, then the Q pairs'
+        gaps = jnp.minimum(sphere_gaps(km, now), sphere_gaps(km, ahead)).reshape(-1)[km.self_pairs]
+        return km.self_pairs[_nearest(gaps, SelfPairs.count(km, scene))].astype(jnp.int32)
+
+    @staticmethod
+    def evaluate(c: Context, chosen: jax.Array) -> tuple[jax.Array, Rows]:
+        km, centres = c.km, c.layout.spheres
+        s = max(km.num_spheres, 1)
+        i, j = chosen // s, chosen % s
+        between = centres[i] - centres[j]
+        gap = jnp.linalg.norm(between, axis=-1)
+        g = gap - km.sphere_radii[i] - km.sphere_radii[j] + c.params.self_collision_tolerance
+        direction = between / jnp.maximum(gap, 1e-9)[:, None]
+        ancestors = km.ancestors[point_index(km, "spheres", i)] - km.ancestors[point_index(km, "spheres", j)]
+        return g, Rows(centres[i], ancestors, direction)
+
+    @staticmethod
+    def switch(c: Context, size: int) -> jax.Array:
+        return jnp.full(size, c.params.use_self_collision)
+
+
+FAMILIES = (SceneSpheres, ObjectSpheres, Sticking, SelfPairs)
+
+
+def blocks(km: KeypointModel, scene: Scene) -> tuple[Block, ...]:
+    """The Block of each of FAMILIES, in order."""
+    out = []
+    for family in FAMILIES:
+        size = family.count(km, scene)
+        out.append(Block(size, size // 2 if family.two_sided else size, family.two_sided, family.tracked, family.moves_base))
+    return tuple(out)
+
+
+def num_constraints(km: KeypointModel, scene: Scene) -> int:
+    """M: the families' values, stacked."""
+    return sum(block.size for block in blocks(km, scene))
+
+
+def num_pair_candidates(km: KeypointModel) -> int:
+    """Cp: sphere pairs constrained per frame."""
+    return min(PAIR_CANDIDATES, km.self_pairs.shape[0])
+
+
 def candidates(
     km: KeypointModel, scene: Scene, points: jax.Array, previous: jax.Array, object_pose: ObjectPose | None = None
-) -> Candidates:
-    """The spheres nearest the scene, those nearest the moving object at object_pose (with
-    scene.object_grid), and the tested pairs with the smallest gaps, for the next frame.
+) -> tuple[jax.Array, ...]:
+    """Each family's candidates for the next frame (int32 indices; empty for a family without
+    candidates or constraints): the spheres nearest the scene, those nearest the moving object
+    at object_pose (with scene.object_grid), the tested pairs with the smallest gaps.
 
     points (N, 3): all tracked points at this frame's solution; previous (S, 3): the sphere
     centres at the frame before. A sphere (pair) ranks by the smaller of its clearance (gap) now
@@ -142,32 +298,29 @@ def candidates(
     """
     now = split_points(km, points).spheres
     ahead = 2.0 * now - previous
-    nearest = lambda clearance, n: jax.lax.top_k(-clearance, n)[1].astype(jnp.int32)  # noqa: E731
-    both = lambda measure: jnp.minimum(measure(now), measure(ahead))  # noqa: E731
-    spheres = objects = pairs = jnp.zeros(0, jnp.int32)
-    if num_sphere_candidates(km):
-        clearance = both(lambda c: scene_distance(scene, c)[0] - km.sphere_radii)
-        spheres = nearest(clearance, num_sphere_candidates(km))
-    if num_object_candidates(km, scene):
-        clearance = both(lambda c: object_distance(scene.object_grid, object_pose, c)[0] - km.sphere_radii)
-        objects = nearest(clearance, num_object_candidates(km, scene))
-    if num_pair_candidates(km):  # the smaller gap of the two (S, S) matrices, then the Q pairs'
-        gaps = jnp.minimum(sphere_gaps(km, now), sphere_gaps(km, ahead)).reshape(-1)[km.self_pairs]
-        pairs = km.self_pairs[nearest(gaps, num_pair_candidates(km))]
-    return Candidates(spheres, objects, pairs.astype(jnp.int32))
+    return tuple(
+        family.candidates(km, scene, now, ahead, object_pose) if block.size and block.tracked else jnp.zeros(0, jnp.int32)
+        for family, block in zip(FAMILIES, blocks(km, scene))
+    )
 
 
-def carried_multipliers(km: KeypointModel, multipliers, old: Candidates, new: Candidates) -> jax.Array:
+def _split(values: jax.Array, sizes) -> list[jax.Array]:
+    """values split into consecutive parts of the given sizes."""
+    offsets, total = [], 0
+    for size in sizes[:-1]:
+        total += size
+        offsets.append(total)
+    return jnp.split(values, offsets)
+
+
+def carried_multipliers(layout: tuple[Block, ...], multipliers, old, new) -> jax.Array:
     """Multipliers (M,) for the candidates new, taken over from those of old: a sphere (pair)
-    keeps its multiplier while it stays a constrained candidate, a new one starts at 0."""
-    cs, co, cp = old.spheres.shape[0], old.objects.shape[0], old.pairs.shape[0]
-    spheres, objects, sticking, pairs = jnp.split(multipliers, [cs, cs + co, multipliers.shape[0] - cp])
+    keeps its multiplier while it stays a constrained candidate, a new one starts at 0; an
+    untracked family's multipliers stay as they are."""
     keep = lambda n, o, mu: (n[:, None] == o[None, :]).astype(mu.dtype) @ mu  # noqa: E731
+    parts = _split(multipliers, [block.size for block in layout])
     return jnp.concatenate([
-        keep(new.spheres, old.spheres, spheres),
-        keep(new.objects, old.objects, objects),
-        sticking,
-        keep(new.pairs, old.pairs, pairs),
+        keep(n, o, mu) if block.tracked else mu for block, mu, o, n in zip(layout, parts, old, new)
     ])
 
 
@@ -178,93 +331,61 @@ def evaluate(
     kin: PointKinematics,
     probe_prev,
     stance,
-    chosen: Candidates,
+    chosen,
     object_pose: ObjectPose | None = None,
-):
+) -> Evaluated:
     """All constraint values g (M,), their switches (M,) and the rows U (R, nv) of their
-    Jacobian G = dg/dq, R = M - 2P: the two sides of a probe's band, tol - d and tol + d, share
-    the row of d (G = [U_pen; -U_probe; U_probe; U_pair], see jacobian_times and friends).
+    Jacobian G = dg/dq: each family of FAMILIES evaluated and stacked in order, every row in one
+    kinematics.directional_jacobian product, base columns zero where the family has none; a
+    two-sided family's values share its rows (see jacobian_times).
 
     kin: the kinematics of all tracked points; probe_prev (P, 2) the sole probes' xy on the
-    previous frame; stance (2,) 1.0 for a foot in stance; chosen: this frame's candidates;
-    object_pose: the moving object's pose at this frame (with scene.object_grid), or None.
-    Every row is a point's Jacobian along one direction (kinematics.directional_jacobian),
-    all Cs + Co + 2P + Cp of them in one product: the distance gradient at a candidate sphere
-    (scene, then object), the x and y axes at a probe, and for a pair (i, j) the unit vector
-    n = (c_i - c_j) / |c_i - c_j| at c_i with ancestors A_i - A_j and no base columns:
-    n^T (J(c_i) - J(c_j)) has base columns n - n = 0 and (c_i - c_j) x n = 0, a joint moving
-    both spheres adds nothing, and a joint moving only c_j gives -n^T J_j(c_j) = -n^T J_j(c_i)
-    (its rotation column a . (r x n) is the same at both centres, r x n being equal).
+    previous frame; stance (2,) 1.0 for a foot in stance; chosen: this frame's candidates
+    (candidates); object_pose: the moving object's pose at this frame, or None.
     """
-    s = km.num_spheres
-    num_probes = km.probe_foot.shape[0]
-    layout = split_points(km, kin.points)
-    centres = layout.spheres
-    distance, gradient = scene_distance(scene, centres[chosen.spheres])
-    g_pen = distance - km.sphere_radii[chosen.spheres] + params.penetration_tolerance
-    spheres = chosen.spheres
-    if chosen.objects.shape[0]:
-        distance, object_gradient = object_distance(scene.object_grid, object_pose, centres[chosen.objects])
-        g_obj = distance - km.sphere_radii[chosen.objects] + params.object_penetration_tolerance
-        g_pen, gradient = jnp.concatenate([g_pen, g_obj]), jnp.concatenate([gradient, object_gradient])
-        spheres = jnp.concatenate([spheres, chosen.objects])
-    cs = spheres.shape[0]
-
-    probes = layout.probes[:, :2]
-    delta = probes - probe_prev  # (P, 2)
-    g_stick = jnp.concatenate([params.sticking_tolerance - delta, params.sticking_tolerance + delta]).reshape(-1)
-    on_stick = jnp.tile(jnp.repeat(stance[km.probe_foot], 2), 2) * params.use_sticking  # as g_stick
-
-    i, j = chosen.pairs // max(s, 1), chosen.pairs % max(s, 1)
-    between = centres[i] - centres[j]
-    gap = jnp.linalg.norm(between, axis=-1)
-    g_self = gap - km.sphere_radii[i] - km.sphere_radii[j] + params.self_collision_tolerance
-    direction = between / jnp.maximum(gap, 1e-9)[:, None]
-
-    axes_xy = jnp.tile(jnp.eye(3, dtype=centres.dtype)[:2], (num_probes, 1))  # (2P, 3)
-    single = cs + 2 * num_probes  # rows of one point
-    probe_rows = jnp.repeat(point_index(km, "probes", jnp.arange(num_probes)), 2)
-    index = jnp.concatenate([point_index(km, "spheres", spheres), probe_rows, point_index(km, "spheres", i)])
-    ancestors = jnp.concatenate([km.ancestors[index[:single]], km.ancestors[index[single:]] - km.ancestors[point_index(km, "spheres", j)]])
-    directions = jnp.concatenate([gradient, axes_xy, direction])
-    rows = directional_jacobian(km, kin, kin.points[index], ancestors, directions)
-    moves_base = (jnp.arange(rows.shape[0]) < single).astype(rows.dtype)[:, None]
-    rows = jnp.concatenate([rows[:, :6] * moves_base, rows[:, 6:]], axis=1)
-
-    g = jnp.concatenate([g_pen, g_stick, g_self])
-    switches = jnp.concatenate([
-        jnp.full(g_pen.shape, params.use_penetration),
-        on_stick,
-        jnp.full(g_self.shape, params.use_self_collision),
-    ]).astype(g.dtype)
-    return Evaluated(g, switches, rows)
+    context = Context(km, params, scene, split_points(km, kin.points), probe_prev, stance, object_pose)
+    values, switches, specs, moves_base = [], [], [], []
+    for family, block, indices in zip(FAMILIES, blocks(km, scene), chosen):
+        if block.size == 0:
+            continue
+        g, rows = family.evaluate(context, indices)
+        values.append(g)
+        switches.append(family.switch(context, block.size))
+        specs.append(rows)
+        moves_base.append(jnp.full(block.rows, float(block.moves_base)))
+    dtype, nv = kin.points.dtype, km.lower.shape[0] + 6
+    if not values:
+        return Evaluated(jnp.zeros(0, dtype), jnp.zeros(0, dtype), jnp.zeros((0, nv), dtype))
+    points, ancestors, directions = (jnp.concatenate(parts) for parts in zip(*specs))
+    rows = directional_jacobian(km, kin, points, ancestors, directions)
+    base = jnp.concatenate(moves_base).astype(rows.dtype)[:, None]
+    rows = jnp.concatenate([rows[:, :6] * base, rows[:, 6:]], axis=1)
+    g = jnp.concatenate(values)
+    return Evaluated(g, jnp.concatenate(switches).astype(g.dtype), rows)
 
 
-def _blocks(km: KeypointModel, values: jax.Array):
-    """values over the M constraints split as (scene and object spheres, probes' low sides,
-    probes' high sides, pairs)."""
-    m, two_p = values.shape[0], 2 * km.probe_foot.shape[0]
-    cs = m - 2 * two_p - num_pair_candidates(km)
-    return jnp.split(values, [cs, cs + two_p, cs + 2 * two_p])
-
-
-def jacobian_times(km: KeypointModel, rows: jax.Array, dq: jax.Array) -> jax.Array:
+def jacobian_times(layout: tuple[Block, ...], rows: jax.Array, dq: jax.Array) -> jax.Array:
     """G dq (M,) from the rows U (R, nv) of evaluate."""
-    u = rows @ dq
-    cs, two_p = u.shape[0] - 2 * km.probe_foot.shape[0] - num_pair_candidates(km), 2 * km.probe_foot.shape[0]
-    return jnp.concatenate([u[:cs], -u[cs : cs + two_p], u[cs:]])
+    u = _split(rows @ dq, [block.rows for block in layout])
+    return jnp.concatenate([jnp.concatenate([-part, part]) if block.two_sided else part for block, part in zip(layout, u)])
 
 
-def jacobian_transpose_times(km: KeypointModel, rows: jax.Array, v: jax.Array) -> jax.Array:
+def jacobian_transpose_times(layout: tuple[Block, ...], rows: jax.Array, v: jax.Array) -> jax.Array:
     """G^T v (nv,) for v (M,), from the rows U (R, nv) of evaluate."""
-    spheres, low, high, pairs = _blocks(km, v)
-    return rows.T @ jnp.concatenate([spheres, high - low, pairs])
+    return rows.T @ _row_values(layout, v, lambda low, high: high - low)
 
 
-def row_weights(km: KeypointModel, d: jax.Array) -> jax.Array:
-    """w (R,) with G^T diag(d) G = U^T diag(w) U for d (M,): a probe's two sides add."""
-    spheres, low, high, pairs = _blocks(km, d)
-    return jnp.concatenate([spheres, low + high, pairs])
+def row_weights(layout: tuple[Block, ...], d: jax.Array) -> jax.Array:
+    """w (R,) with G^T diag(d) G = U^T diag(w) U for d (M,): a two-sided row's sides add."""
+    return _row_values(layout, d, lambda low, high: low + high)
+
+
+def _row_values(layout: tuple[Block, ...], values: jax.Array, combine) -> jax.Array:
+    """values (M,) mapped onto the rows (R,): a two-sided family's halves combined."""
+    parts = _split(values, [block.size for block in layout])
+    return jnp.concatenate([
+        combine(*jnp.split(part, 2)) if block.two_sided else part for block, part in zip(layout, parts)
+    ])
 
 
 def penalty(g, switches, multipliers, rho):

@@ -73,15 +73,15 @@ class FrameData:
 @dataclass(frozen=True)
 class FrameState:
     """What one frame hands the next: q (nq,), the PointKinematics at q (its points: keypoints,
-    sphere centres, sole probes), the constraint multipliers (M,), the candidate spheres and
-    pairs for the next frame and its motion difference(q, q_prev) (nv,), the next frame's
-    first predicted step. The next frame starts at q with these kinematics: the program
+    sphere centres, sole probes), the constraint multipliers (M,), each constraint
+    family's candidates for the next frame (constraints.candidates) and its motion
+    difference(q, q_prev) (nv,), the next frame's first predicted step. The next frame starts at q with these kinematics: the program
     evaluates the forward kinematics only inside the iterations (and once for the first frame)."""
 
     q: jax.Array
     kinematics: PointKinematics
     multipliers: jax.Array
-    candidates: constraints.Candidates
+    candidates: tuple
     motion: jax.Array
 
 
@@ -169,6 +169,7 @@ def solve_frame(
     probes_prev = previous.probes[:, :2]
     rho = params.constraint_penalty
     chosen = state.candidates
+    layout = constraints.blocks(km, scene)
 
     def terms(q, kin, jac):
         """The residual terms of the objective at q (kinematics kin, keypoint Jacobian jac)."""
@@ -189,7 +190,7 @@ def solve_frame(
         """b_c (nv,) of the model with the constraints (M,) active, zero on the held joints (a
         joint at a limit whose gradient pushes outward), and the free coordinates (nv,) 0/1."""
         _, _, rows = cons
-        b_c = b - 0.5 * constraints.jacobian_transpose_times(km, rows, active * pull)
+        b_c = b - 0.5 * constraints.jacobian_transpose_times(layout, rows, active * pull)
         theta = q[7:]
         held = ((theta <= km.lower) & (b_c[6:] > 0)) | ((theta >= km.upper) & (b_c[6:] < 0))
         free = jnp.concatenate([jnp.ones(6, bool), ~held]).astype(b.dtype)
@@ -201,7 +202,7 @@ def solve_frame(
         costs.normal_equations. L and the active rows of G enter one product W^T W, W = [L;
         sqrt(rho/2 active) G]."""
         (jl, diag), (_, _, rows) = a, cons
-        weights = jnp.sqrt(0.5 * rho * constraints.row_weights(km, active))
+        weights = jnp.sqrt(0.5 * rho * constraints.row_weights(layout, active))
         stacked = jnp.concatenate([jl.T, rows.T * weights], axis=1)  # W^T (nv, 3K + R)
         a_c = stacked @ stacked.T + jnp.diag(diag)
         a_free = a_c * free[:, None] * free[None, :] + jnp.diag(1.0 - free) + lam * jnp.eye(nv)
@@ -223,7 +224,7 @@ def solve_frame(
         pull = it.multipliers - rho * g  # psi's force on each constraint, where it is active
         active = switches * (pull > 0)
         if g.shape[0]:  # the active set of the predicted step (see the docstring)
-            crossing = pull - rho * constraints.jacobian_times(km, rows, it.predicted) > 0
+            crossing = pull - rho * constraints.jacobian_times(layout, rows, it.predicted) > 0
             active = switches * (crossing | (pull > 0))
         b_c, free = gradient(it.q, b, it.cons, pull, active)
         dq = bounded(factored(a, it.cons, active, free, it.lam), b_c)
@@ -271,7 +272,7 @@ def solve_frame(
     g, switches, _ = it.cons
     multipliers = constraints.updated_multipliers(g, switches, multipliers, rho)
     candidates = constraints.candidates(km, scene, kin.points, previous.spheres, frame.object_pose)
-    multipliers = constraints.carried_multipliers(km, multipliers, chosen, candidates)
+    multipliers = constraints.carried_multipliers(layout, multipliers, chosen, candidates)
     diagnostics = {
         "energy_initial": e_initial,
         "energy": objective,
