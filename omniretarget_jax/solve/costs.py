@@ -105,15 +105,15 @@ def normal_equations(terms, nv: int):
     dense, b, diag = [], jnp.zeros(nv, dtype), jnp.zeros(nv, dtype)
     for term in terms:
         value = term.value.reshape(-1)
-        weighted = value if term.weight is None else term.weight.reshape(-1) * value if jnp.ndim(term.weight) else term.weight * value
+        weight = None if term.weight is None else jnp.broadcast_to(term.weight, term.value.shape).reshape(-1)
+        weighted = value if weight is None else weight * value
         if term.rows is not None:
             rows = term.rows.reshape(-1, nv)
-            dense.append(rows if term.weight is None else rows * jnp.sqrt(term.weight).reshape(-1, 1))
+            dense.append(rows if weight is None else rows * jnp.sqrt(weight)[:, None])
             b = b + rows.T @ weighted
         else:
             span = slice(term.start, term.start + value.shape[0])
-            weight = 1.0 if term.weight is None else term.weight
-            diag = diag.at[span].add(weight)
+            diag = diag.at[span].add(1.0 if weight is None else weight)
             b = b.at[span].add(weighted)
     rows = dense[0] if len(dense) == 1 else jnp.concatenate(dense)
     return rows, diag, b
