@@ -5,7 +5,8 @@ Objective of configuration q at one frame (mesh.py gives C, S):
 
     E(q) = |C (P(q) - S)|^2 + w_s |q - q_prev|^2 + w_o |log(R(q) R_t^T)|^2 + sum_j w_j (theta_j - c_j)^2
 
-(c: the default pose's joint angles, SolverParams.joint_prior_center)
+(c: the default pose's joint angles, SolverParams.joint_prior_center), each term a residual of
+solve/costs.py that gives its value and its Gauss-Newton rows,
 
 and the merit function E(q) + psi(g(q), mu). Each iteration linearises the tracked points,
 P(q + dq) ~ P(q) + J dq, and the constraints, g(q + dq) ~ g + G dq, solves (A + lambda I) dq = -b
@@ -41,14 +42,16 @@ definite (lambda >= damping > 0), and XLA's LU solve runs a pivot loop of nv tin
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg
 
 from ..robot.kinematics import KeypointModel, PointKinematics, point_jacobian, point_kinematics
-from ..rotations import quat_conjugate, quat_exp, quat_log, quat_multiply, quat_normalize
-from . import constraints
+from . import constraints, costs
+from .costs import difference, retract
+from .layout import split_points
 from .problem import ObjectPose, Scene, SolverParams
 
 
@@ -70,37 +73,34 @@ class FrameData:
 @dataclass(frozen=True)
 class FrameState:
     """What one frame hands the next: q (nq,), the PointKinematics at q (its points: keypoints,
-    sphere centres, sole probes), the constraint multipliers (M,), the candidate spheres and
-    pairs for the next frame and its motion difference(q, q_prev) (nv,), the next frame's
-    first predicted step. The next frame starts at q with these kinematics: the program
+    sphere centres, sole probes), the constraint multipliers (M,), each constraint
+    family's candidates for the next frame (constraints.candidates) and its motion
+    difference(q, q_prev) (nv,), the next frame's first predicted step. The next frame starts at q with these kinematics: the program
     evaluates the forward kinematics only inside the iterations (and once for the first frame)."""
 
     q: jax.Array
     kinematics: PointKinematics
     multipliers: jax.Array
-    candidates: constraints.Candidates
+    candidates: tuple
     motion: jax.Array
 
 
-def retract(q: jax.Array, dq: jax.Array) -> jax.Array:
-    """q (nq,) moved by the tangent vector dq (nv,): base rotation updated in the world frame."""
-    quat = quat_normalize(quat_multiply(quat_exp(dq[3:6]), q[3:7]))
-    return jnp.concatenate([q[:3] + dq[:3], quat, q[7:] + dq[6:]])
+class Iterate(NamedTuple):
+    """The state of a frame's Gauss-Newton loop: q (nq,), its PointKinematics kin and keypoint
+    Jacobian jac (K, 3, nv), objective E(q), merit E(q) + psi, cons the constraints at q
+    (constraints.Evaluated), the multipliers (M,), the damping lam, accepted (steps kept) and
+    predicted (nv,), the step that predicts the next active set."""
 
-
-def difference(q: jax.Array, q_ref: jax.Array) -> jax.Array:
-    """Tangent vector (nv,) from q_ref to q: retract(q_ref, difference(q, q_ref)) = q."""
-    rotation = quat_log(quat_multiply(q[3:7], quat_conjugate(q_ref[3:7])))
-    return jnp.concatenate([q[:3] - q_ref[:3], rotation, q[7:] - q_ref[7:]])
-
-
-def frame_energy(points, q, q_prev, targets, laplacian_sqrt, base_quat_target, params, smoothness):
-    """E(q) for mapped points (K, 3) at q; smoothness is w_s (0 on the first frame)."""
-    laplacian = jnp.sum(jnp.square(laplacian_sqrt @ (points - targets)))
-    smooth = jnp.sum(jnp.square(difference(q, q_prev)))
-    orientation = jnp.sum(jnp.square(quat_log(quat_multiply(q[3:7], quat_conjugate(base_quat_target)))))
-    prior = jnp.sum(params.joint_prior * jnp.square(q[7:] - params.joint_prior_center))
-    return laplacian + smoothness * smooth + params.orientation * orientation + prior
+    q: jax.Array
+    kin: PointKinematics
+    jac: jax.Array
+    objective: jax.Array
+    merit: jax.Array
+    cons: "constraints.Evaluated"
+    multipliers: jax.Array
+    lam: jax.Array
+    accepted: jax.Array
+    predicted: jax.Array
 
 
 LIFT_STEPS = 3
@@ -126,12 +126,11 @@ def lifted_start(km: KeypointModel, scene: Scene, q: jax.Array) -> tuple[jax.Arr
     it once here, not once per step."""
     if km.num_spheres == 0:
         return q, point_kinematics(km, q)
-    k = km.num_keypoints
 
     def lift(i, carry):
         q, _ = carry
         kin = point_kinematics(km, q)
-        distance, _ = constraints.scene_distance(scene, kin.points[k : k + km.num_spheres])
+        distance, _ = constraints.scene_distance(scene, split_points(km, kin.points).spheres)
         depth = jnp.maximum(0.0, -jnp.min(distance - km.sphere_radii))
         return q.at[2].add(jnp.where(i < LIFT_STEPS, depth, 0.0)), kin
 
@@ -144,7 +143,7 @@ def initial_state(km: KeypointModel, scene: Scene, q: jax.Array, object_pose: Ob
     probes, zero multipliers, the candidates at q (object_pose: the moving object's pose at the
     first frame, with scene.object_grid)."""
     q, kin = lifted_start(km, scene, q)
-    centres = kin.points[km.num_keypoints : km.num_keypoints + km.num_spheres]
+    centres = split_points(km, kin.points).spheres
     multipliers = jnp.zeros(constraints.num_constraints(km, scene), q.dtype)
     motion = jnp.zeros(q.shape[0] - 1, q.dtype)
     return FrameState(q, kin, multipliers, constraints.candidates(km, scene, kin.points, centres, object_pose), motion)
@@ -166,42 +165,32 @@ def solve_frame(
     more than EXTRA_VIOLATION.
     """
     q_prev = state.q
-    k, s = km.num_keypoints, km.num_spheres
-    probes_prev = state.kinematics.points[k + s :, :2]
+    previous = split_points(km, state.kinematics.points)
+    probes_prev = previous.probes[:, :2]
     rho = params.constraint_penalty
     chosen = state.candidates
+    layout = constraints.blocks(km, scene)
 
-    def measure(q, kin, multipliers):
+    def terms(q, kin, jac):
+        """The residual terms of the objective at q (kinematics kin, keypoint Jacobian jac)."""
+        context = costs.CostContext(q, q_prev, split_points(km, kin.points).keypoints, jac, frame, params, smoothness)
+        return [cost(context) for cost in costs.COSTS]
+
+    def measure(q, kin, jac, multipliers):
         """Objective, merit and the constraints (g, switches, rows of G) at q (kinematics kin)
         with the frame's candidates."""
-        objective = frame_energy(
-            kin.points[:k], q, q_prev, frame.targets, frame.laplacian_sqrt, frame.base_quat_target, params, smoothness
-        )
-        g, switches, rows = constraints.evaluate(
-            km, params, scene, kin, probes_prev, frame.stance, chosen, frame.object_pose
-        )
-        return objective, objective + constraints.penalty(g, switches, multipliers, rho), (g, switches, rows)
+        objective = costs.energy(terms(q, kin, jac))
+        cons = constraints.evaluate(km, params, scene, kin, probes_prev, frame.stance, chosen, frame.object_pose)
+        return objective, objective + constraints.penalty(cons.g, cons.switches, multipliers, rho), cons
 
     nv = q_prev.shape[0] - 1
     lam0 = jnp.asarray(params.damping, q_prev.dtype)
-
-    def normal_equations(q, points, jac):
-        """The Gauss-Newton model of E at q, E(q + dq) ~ E + 2 b.dq + dq.A dq with
-        A = L^T L + diag(d): the rows L (3K, nv), d (nv,) and b (nv,)."""
-        jl = jnp.einsum("kl,ldv->kdv", frame.laplacian_sqrt, jac).reshape(-1, nv)
-        rl = (frame.laplacian_sqrt @ (points[:k] - frame.targets)).reshape(-1)
-        diff = difference(q, q_prev)
-        orient = quat_log(quat_multiply(q[3:7], quat_conjugate(frame.base_quat_target)))
-        diag = smoothness * jnp.ones(nv)
-        diag = diag.at[3:6].add(params.orientation).at[6:].add(params.joint_prior)
-        b = jl.T @ rl + smoothness * diff
-        return (jl, diag), b.at[3:6].add(params.orientation * orient).at[6:].add(params.joint_prior * (q[7:] - params.joint_prior_center))
 
     def gradient(q, b, cons, pull, active):
         """b_c (nv,) of the model with the constraints (M,) active, zero on the held joints (a
         joint at a limit whose gradient pushes outward), and the free coordinates (nv,) 0/1."""
         _, _, rows = cons
-        b_c = b - 0.5 * constraints.jacobian_transpose_times(km, rows, active * pull)
+        b_c = b - 0.5 * constraints.jacobian_transpose_times(layout, rows, active * pull)
         theta = q[7:]
         held = ((theta <= km.lower) & (b_c[6:] > 0)) | ((theta >= km.upper) & (b_c[6:] < 0))
         free = jnp.concatenate([jnp.ones(6, bool), ~held]).astype(b.dtype)
@@ -210,10 +199,10 @@ def solve_frame(
     def factored(a, cons, active, free, lam):
         """Lower Cholesky factor (nv, nv) of A_c = A + rho/2 G^T diag(active) G + lam I on the
         free coordinates (identity rows and columns on the held ones); A = (L, d) of
-        normal_equations. L and the active rows of G enter one product W^T W, W = [L;
+        costs.normal_equations. L and the active rows of G enter one product W^T W, W = [L;
         sqrt(rho/2 active) G]."""
         (jl, diag), (_, _, rows) = a, cons
-        weights = jnp.sqrt(0.5 * rho * constraints.row_weights(km, active))
+        weights = jnp.sqrt(0.5 * rho * constraints.row_weights(layout, active))
         stacked = jnp.concatenate([jl.T, rows.T * weights], axis=1)  # W^T (nv, 3K + R)
         a_c = stacked @ stacked.T + jnp.diag(diag)
         a_free = a_c * free[:, None] * free[None, :] + jnp.diag(1.0 - free) + lam * jnp.eye(nv)
@@ -224,69 +213,70 @@ def solve_frame(
         dq = -jax.scipy.linalg.cho_solve((factor, True), b_c)
         return dq * jnp.minimum(1.0, params.max_step / jnp.maximum(jnp.linalg.norm(dq), 1e-12))
 
-    def step(i, carry):
-        q, kin, jac, objective, merit, cons, multipliers, lam, accepted, predicted = carry
-        g, switches, rows = cons
-        a, b = normal_equations(q, kin.points, jac)
-        pull = multipliers - rho * g  # psi's force on each constraint, where it is active
+    def keypoint_jacobian(kin):
+        """J (K, 3, nv) of the keypoints at kin."""
+        return point_jacobian(km, kin, split_points(km, kin.points).keypoints, split_points(km, km.ancestors).keypoints)
+
+    def step(i, it: Iterate) -> Iterate:
+        g, switches, rows = it.cons
+        jl, diag, b = costs.normal_equations(terms(it.q, it.kin, it.jac), nv)
+        a = (jl, diag)
+        pull = it.multipliers - rho * g  # psi's force on each constraint, where it is active
         active = switches * (pull > 0)
         if g.shape[0]:  # the active set of the predicted step (see the docstring)
-            crossing = pull - rho * constraints.jacobian_times(km, rows, predicted) > 0
+            crossing = pull - rho * constraints.jacobian_times(layout, rows, it.predicted) > 0
             active = switches * (crossing | (pull > 0))
-        b_c, free = gradient(q, b, cons, pull, active)
-        dq = bounded(factored(a, cons, active, free, lam), b_c)
-        q_new = retract(q, dq)
+        b_c, free = gradient(it.q, b, it.cons, pull, active)
+        dq = bounded(factored(a, it.cons, active, free, it.lam), b_c)
+        q_new = retract(it.q, dq)
         q_new = q_new.at[7:].set(jnp.clip(q_new[7:], km.lower, km.upper))
         kin_new = point_kinematics(km, q_new)
-        jac_new = point_jacobian(km, kin_new, kin_new.points[:k], km.ancestors[:k])
-        objective_new, merit_new, cons_new = measure(q_new, kin_new, multipliers)
-        better = merit_new < merit - 1e-5 * jnp.abs(merit)
+        jac_new = keypoint_jacobian(kin_new)
+        objective_new, merit_new, cons_new = measure(q_new, kin_new, jac_new, it.multipliers)
+        better = merit_new < it.merit - 1e-5 * jnp.abs(it.merit)
         pick = lambda new, old: jax.tree.map(lambda n, o: jnp.where(better, n, o), new, old)  # noqa: E731
         q, kin, jac, objective, cons = pick(
-            (q_new, kin_new, jac_new, objective_new, cons_new), (q, kin, jac, objective, cons)
+            (q_new, kin_new, jac_new, objective_new, cons_new), (it.q, it.kin, it.jac, it.objective, it.cons)
         )
         g, switches, _ = cons
         update = (i < iterations) & (i % params.multiplier_interval == 0)
-        updated = constraints.updated_multipliers(g, switches, multipliers, rho)
-        multipliers = jnp.where(update, updated, multipliers)
-        merit = objective + constraints.penalty(g, switches, multipliers, rho)
-        return (
-            q,
-            kin,
-            jac,
-            objective,
-            merit,
-            cons,
-            multipliers,
-            jnp.where(better, jnp.maximum(lam * 0.1, params.damping), lam * 10.0),
-            accepted + better.astype(jnp.int32),
-            dq,
+        updated = constraints.updated_multipliers(g, switches, it.multipliers, rho)
+        multipliers = jnp.where(update, updated, it.multipliers)
+        return Iterate(
+            q=q,
+            kin=kin,
+            jac=jac,
+            objective=objective,
+            merit=objective + constraints.penalty(g, switches, multipliers, rho),
+            cons=cons,
+            multipliers=multipliers,
+            lam=jnp.where(better, jnp.maximum(it.lam * 0.1, params.damping), it.lam * 10.0),
+            accepted=it.accepted + better.astype(jnp.int32),
+            predicted=dq,
         )
 
     kin = state.kinematics
-    jac = point_jacobian(km, kin, kin.points[:k], km.ancestors[:k])
-    e_initial, merit, cons = measure(q_prev, kin, state.multipliers)
-    carry = (q_prev, kin, jac, e_initial, merit, cons, state.multipliers, lam0, jnp.int32(0), state.motion)
+    jac = keypoint_jacobian(kin)
+    e_initial, merit, cons = measure(q_prev, kin, jac, state.multipliers)
+    start = Iterate(q_prev, kin, jac, e_initial, merit, cons, state.multipliers, lam0, jnp.int32(0), state.motion)
 
     def more(loop):
         """Whether iteration i runs: the frame's iterations, then up to EXTRA_ITERATIONS more
         while a constraint is violated by more than EXTRA_VIOLATION."""
-        i, carry = loop
-        g, switches, _ = carry[5]  # the carry's constraints (cons)
-        violated = constraints.violation(g, switches) > EXTRA_VIOLATION
+        i, it = loop
+        violated = constraints.violation(it.cons.g, it.cons.switches) > EXTRA_VIOLATION
         return (i <= iterations) | ((iterations > 0) & (i <= iterations + EXTRA_ITERATIONS) & violated)
 
-    _, carry = jax.lax.while_loop(more, lambda loop: (loop[0] + 1, step(*loop)), (jnp.int32(1), carry))
-    q, kin, _, objective, _, cons, multipliers, _, accepted, _ = carry
-    g, switches, _ = cons
+    _, it = jax.lax.while_loop(more, lambda loop: (loop[0] + 1, step(*loop)), (jnp.int32(1), start))
+    q, kin, objective, multipliers = it.q, it.kin, it.objective, it.multipliers
+    g, switches, _ = it.cons
     multipliers = constraints.updated_multipliers(g, switches, multipliers, rho)
-    centres_prev = state.kinematics.points[k : k + s]
-    candidates = constraints.candidates(km, scene, kin.points, centres_prev, frame.object_pose)
-    multipliers = constraints.carried_multipliers(km, multipliers, chosen, candidates)
+    candidates = constraints.candidates(km, scene, kin.points, previous.spheres, frame.object_pose)
+    multipliers = constraints.carried_multipliers(layout, multipliers, chosen, candidates)
     diagnostics = {
         "energy_initial": e_initial,
         "energy": objective,
-        "accepted": accepted,
+        "accepted": it.accepted,
         "violation": constraints.violation(g, switches),
     }
     return FrameState(q, kin, multipliers, candidates, difference(q, q_prev)), diagnostics
