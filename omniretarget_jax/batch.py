@@ -254,18 +254,22 @@ class BatchSolver:
 
     model_digest: solve.programs.model_digest of the robot model (or a callable that computes
     it, called once, where it is first needed), the salt of the programs kept on disk; empty:
-    the programs are jitted, not kept.
+    the programs are jitted, not kept. quality: a metrics.device.DeviceQuality, whose figures
+    of every batch without an object are computed on the device right after its solve.
     """
 
-    def __init__(self, keypoints, params, scene, model_digest: str | Callable[[], str] = ""):
+    def __init__(self, keypoints, params, scene, model_digest: str | Callable[[], str] = "", quality=None):
         self.keypoints = keypoints
         self.params = params
         self.scene = scene
+        self.quality = quality
         self.devices = jax.local_devices()
         self.mesh = Mesh(np.array(self.devices), ("clips",))
         if len(self.devices) > 1:  # robot, settings and scene replicated on every device
             replicated = NamedSharding(self.mesh, PartitionSpec())
-            self.keypoints, self.params, self.scene = jax.device_put((keypoints, params, scene), replicated)
+            self.keypoints, self.params, self.scene, self.quality = jax.device_put(
+                (keypoints, params, scene, quality), replicated
+            )
         # the programs' leading arguments, flattened once (see solve.programs.cached_compile)
         self._leaves = jax.tree.leaves((self.keypoints, self.params, self.scene))
         # On several devices each solves its own lanes: solve_clips mapped over the shards of
@@ -326,11 +330,14 @@ class BatchSolver:
             threading.Thread(target=self._program, args=(spec,), daemon=True).start()
 
     def launch(self, problems: list[PreparedClip], length: int, batch: int):
-        """Start the solve of up to `batch` clips padded to `length` frames (asynchronous);
-        the lanes past the clips are filler, their results discarded."""
+        """Start the solve of up to `batch` clips padded to `length` frames (asynchronous):
+        (qpos, diagnostics, quality figures or None); the lanes past the clips are filler,
+        their results discarded."""
         sharding = NamedSharding(self.mesh, PartitionSpec("clips")) if len(self.devices) > 1 else None
         stacked = stack_on_device([p.problem for p in problems], length, batch, sharding)
-        return self.program(stacked)(stacked)
+        qpos, diagnostics = self.program(stacked)(stacked)
+        with_figures = self.quality is not None and stacked.object is None
+        return qpos, diagnostics, self.quality.figures(qpos, stacked) if with_figures else None
 
 
 def _is_out_of_memory(error: Exception) -> bool:
@@ -357,6 +364,7 @@ def run_batch(
     on_result: Callable[[BatchItem], None] | None = None,
     enable_terrain_scaling: bool = False,
     finish=None,
+    quality=None,
 ) -> Iterator[BatchItem]:
     """Retarget every job (a MotionData, DataSource, array or .npy path); yield BatchItems as
     clips finish, in no particular order. Failures are yielded, not raised.
@@ -365,11 +373,13 @@ def run_batch(
     finish: an optional picklable step run on each result in the worker processes (so that
     writing outputs and quality reports does not hold up the device): finish.setup() once per
     process, then finish(index, result) -> BatchItem.finished (BatchItem.result is then None).
+    quality: a metrics.device.DeviceQuality: each result of a batch without an object carries
+    its quality figures (RetargetResult.quality_figures), computed on the device.
     """
     jobs = list(jobs)
     preparer = retargeter.preparer(enable_terrain_scaling)
     solver = BatchSolver(
-        retargeter.keypoints, retargeter.params, retargeter.scene, lambda: model_digest(retargeter.model)
+        retargeter.keypoints, retargeter.params, retargeter.scene, lambda: model_digest(retargeter.model), quality
     )
     max_batch = max_batch or default_max_batch()
     num_devices = len(solver.devices)
@@ -403,7 +413,7 @@ def run_batch(
             try:
                 if isinstance(outputs, Exception):
                     raise outputs
-                qpos, diagnostics = jax.device_get(outputs)
+                qpos, diagnostics, figures = jax.device_get(outputs)
             except Exception as error:  # noqa: BLE001 - split on out-of-memory, report others
                 if _is_out_of_memory(error) and len(group) > 1:
                     half = len(group) // 2
@@ -417,6 +427,8 @@ def run_batch(
                 result = retargeter.result_from(
                     qpos[row, :frames], {k: v[row, :frames] for k, v in diagnostics.items()}, prepared
                 )
+                if figures is not None:
+                    result = dataclasses.replace(result, quality_figures={k: v[row] for k, v in figures.items()})
                 yield BatchItem(index, result=result)
 
     warmed = []

@@ -81,6 +81,8 @@ class RetargetResult:
     diagnostics: per-frame solver figures, each (T,): energy_initial, energy, accepted.
     timings: wall seconds of "prepare" (host preparation and compilation, overlapped) and
     "solve" (the device solve), and "solve_started" (time.perf_counter() when it began).
+    quality_figures: the clip's quality figures computed on the device with its solve
+    (metrics.device.clip_figures, one numpy value each), when the batch computed them; else None.
     """
 
     qpos: np.ndarray
@@ -90,6 +92,7 @@ class RetargetResult:
     diagnostics: dict
     prepared: PreparedClip
     timings: dict
+    quality_figures: dict | None = None
 
 
 class OmniRetargeter:

@@ -940,7 +940,7 @@ def lead(args) -> dict:
             stages = {"stack_on_device": steady_cpu_ms(lambda: jax.block_until_ready(stack_on_device(problems, length, batch))) / batch}
             outputs = jax.block_until_ready(solver.launch(prepared, length, batch))
             stages["device_get"] = steady_cpu_ms(lambda: jax.device_get(outputs)) / batch
-            qpos, diagnostics = jax.device_get(outputs)
+            qpos, diagnostics, _ = jax.device_get(outputs)
 
             def result_from():
                 results = []

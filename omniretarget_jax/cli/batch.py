@@ -131,7 +131,10 @@ class ClipWriter:
     """The converter's finishing step, run in the batch workers: writes clip `index`'s outputs
     in every selected format, its preparation record (when sources, one SourceConfig per clip,
     are given; record_settings: PreparationRecord.of's settings) and its quality-report
-    sidecar, returns {"frames", "accepted", "report_s"}.
+    sidecar, returns {"frames", "accepted", "report_s"}. The sidecar is made from the figures
+    the device computed with the solve (result.quality_figures, turned into a report by
+    quality, a metrics.device.QualityLabels) where the clip has them and they cover it
+    (metrics.device.covers), else by the host Evaluator.
 
     Picklable without its retargeter and Evaluator: setup() builds the Evaluator once per
     process, from the lead's model (a WorkerRobot, when the lead process had a retargeter) or
@@ -149,6 +152,7 @@ class ClipWriter:
     retargeter: object = None
     evaluator: object = None
     robot: WorkerRobot | None = None
+    quality: object = None
     sources: list | None = None
     record_settings: dict = field(default_factory=dict)
     _shared: object = field(default=None, init=False, repr=False)  # robot.model_file's folder (lead)
@@ -224,8 +228,13 @@ class ClipWriter:
         if self.sources is not None:
             record = PreparationRecord.of(result.prepared, self.sources[index], **self.record_settings)
             write_atomic_text(record_path(stem), record.to_json())
+        from ..metrics.device import covers
+
         started = time.perf_counter()
-        report = self.evaluator.evaluate(result, self.solved_terrain(result.prepared), clip=str(clip))
+        if self.quality is not None and result.quality_figures is not None and covers(result.prepared):
+            report = self.quality.report(result.quality_figures, str(clip), result.framerate, result.scale)
+        else:
+            report = self.evaluator.evaluate(result, self.solved_terrain(result.prepared), clip=str(clip))
         report_s = time.perf_counter() - started
         write_atomic_text(dataset.sidecar_path(stem), report.to_json(per_frame=False))
         return {"frames": len(result.qpos), "accepted": report.accepted, "report_s": report_s}
@@ -318,6 +327,7 @@ def batch_main(argv: list[str]) -> int:
     from ..batch import run_batch
     from ..export import remove_stale_temporaries
     from ..metrics import evaluator_from_profile
+    from ..metrics.device import device_quality
     from ..retargeter import from_profile
     from ..robot.profile import load_robot_config
 
@@ -351,6 +361,10 @@ def batch_main(argv: list[str]) -> int:
         terrain = None if template.terrain is None else str(template.terrain)
         retargeter = from_profile(profile, source_target_names=names, terrain_mesh_path=terrain)
         evaluator = evaluator_from_profile(retargeter, profile)
+        try:
+            quality = device_quality(retargeter, evaluator)
+        except ValueError:  # settings the device figures do not cover (xyz_nudge): the host reports
+            quality = None
     except (ValueError, FileNotFoundError) as error:
         print(f"omniretarget-jax batch: error: {error}", file=sys.stderr)
         return 2
@@ -376,7 +390,8 @@ def batch_main(argv: list[str]) -> int:
     }
     writer = ClipWriter(
         args.output, todo, profile, terrain, args.format, args.beyondmimic_fps, args.csv_fps,
-        retargeter, evaluator, sources=sources, record_settings=settings,
+        retargeter, evaluator, quality=None if quality is None else quality.labels, sources=sources,
+        record_settings=settings,
     )
     progress = Progress(len(jobs))
     started = time.perf_counter()
@@ -396,6 +411,7 @@ def batch_main(argv: list[str]) -> int:
         max_batch=args.max_batch,
         enable_terrain_scaling=args.scale_terrain,
         finish=writer,
+        quality=quality,
     )
     try:
         for item in items:
