@@ -14,6 +14,7 @@ import jax
 import numpy as np
 import pytest
 from conftest import shared_path
+from quality_tolerances import TERRAIN_MESH_DEPTH, compare
 
 from omniretarget_jax import batch as engine, dataset, demo_motion
 from omniretarget_jax.batch import batch_sizes_for, run_batch
@@ -397,11 +398,11 @@ def test_converter_converts_the_climbing_clips_with_the_profiles_mocap_entry(tmp
     capsys.readouterr()
     stem = out / "seq_1" / "climb_retargeted"
     assert main(["eval", f"{stem}.npz", "--output", str(tmp_path / "eval"), "--no-plots"]) == 0
-    evaluated = json.loads((tmp_path / "eval" / "climb_retargeted.json").read_text())["figures"]
-    converted = json.loads(dataset.sidecar_path(stem).read_text())["figures"]
-    assert evaluated.keys() == converted.keys()
-    for name, value in converted.items():
-        assert evaluated[name] == (value if not isinstance(value, float) else pytest.approx(value, abs=1e-6)), name
+    evaluated = QualityReport.from_dict(json.loads((tmp_path / "eval" / "climb_retargeted.json").read_text()))
+    converted = QualityReport.from_dict(json.loads(dataset.sidecar_path(stem).read_text()))
+    # the converter's sidecar holds the device figures (metrics/device.py), eval the host's
+    assert converted.settings["evaluated_on"].startswith("device") and "evaluated_on" not in evaluated.settings
+    compare(evaluated, converted, TERRAIN_MESH_DEPTH)
 
 
 def test_converter_converts_a_bvh_clip_with_a_source_config(tmp_path, capsys):

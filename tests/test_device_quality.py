@@ -2,10 +2,8 @@
 demo clip (flat ground) and on 4 s of each shipped climbing clip with its boxes (skipped
 without ../shared/data), and their independence of padding.
 
-Tolerances (the device works in float32 and with the geometry metrics/device.py describes):
-figures of counts and labels equal; tracking, energy, joint and foot figures within float32
-round-off; terrain penetration depth within SUPPORT_ERROR on flat ground and TERRAIN_MESH_DEPTH
-on the boxes; self-penetration depth (sphere model against MuJoCo's geoms) within SELF_DEPTH.
+Tolerances: quality_tolerances.py. Each clip is compared as solved and sunk 3 cm into the
+ground, so that there is a terrain penetration to compare.
 """
 
 from __future__ import annotations
@@ -16,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import shared_path
+from quality_tolerances import SUPPORT_ERROR, TERRAIN_MESH_DEPTH, compare
 from robot_tracking import G1_PROFILE, clip_errors
 
 from omniretarget_jax.data_sources import create_data_source
@@ -27,30 +26,8 @@ from omniretarget_jax.robot import load_robot_config
 from omniretarget_jax.solve.buckets import bucket_length, stack_on_device
 from omniretarget_jax.solve.clip import MIN_LANES
 
-SUPPORT_ERROR = 0.0015  # m: the support-point subset's lowest point on flat ground (1.3 mm for G1)
-TERRAIN_MESH_DEPTH = 0.002  # m: subset points against the host's 1 cm surface samples on the boxes (measured: 1e-7)
-SELF_DEPTH = 0.01  # m: spheres against the collision geoms
 SINK = 0.03  # m
 CLIMB_WINDOWS = {"seq_0": (2.0, 6.0), "seq_1": (4.0, 8.0)}  # s: the climb onto the boxes
-
-EXACT = (
-    "stance_frames_left", "stance_frames_right", "contact_frames", "joint_limit_violations",
-    "joint_limit_worst_joint", "joint_speed_violations", "joint_acceleration_violations",
-    "joint_speed_peak_joint", "joint_acceleration_peak_joint", "foot_sliding_duration",
-)  # fmt: skip
-ROUND_OFF = {  # figure -> (relative, absolute) tolerance
-    "tracking_error_mean_m": (1e-4, 1e-6),
-    "tracking_error_max_m": (1e-4, 1e-6),
-    "laplacian_energy_mean": (1e-3, 1e-6),
-    "laplacian_energy_max": (1e-3, 1e-6),
-    "joint_limit_worst_violation_rad": (0.0, 1e-6),
-    "joint_limit_margin_min_rad": (0.0, 1e-5),
-    "joint_speed_peak_rad_s": (1e-4, 1e-4),
-    "joint_speed_peak_ratio": (1e-4, 1e-6),
-    "joint_acceleration_peak_rad_s2": (1e-3, 1e-2),
-    "joint_acceleration_peak_ratio": (1e-3, 1e-5),
-    "foot_sliding_max_speed_m_s": (1e-3, 1e-4),
-}
 
 
 def device_figures(quality, results: list, length: int | None = None, padding: float = 0.0) -> list[dict]:
@@ -67,30 +44,6 @@ def device_figures(quality, results: list, length: int | None = None, padding: f
         qpos[row, frames:] = result.qpos[-1] + padding
     figures = quality.figures(jnp.asarray(qpos), stacked)
     return [{k: np.asarray(v[row]) for k, v in figures.items()} for row in range(len(results))]
-
-
-def compare(host, device, depth_tolerance: float) -> None:
-    """Assert the device report's figures within the tolerances of the module docstring."""
-    h, d = host.figures, device.figures
-    assert h.keys() == d.keys()
-    assert host.frames == device.frames and host.accepted == device.accepted
-    for name in EXACT:
-        assert d[name] == h[name], name
-    for name, (rel, tol) in ROUND_OFF.items():
-        assert d[name] == pytest.approx(h[name], rel=rel, abs=tol), name
-    assert d["tracking_error_per_point_m"].keys() == h["tracking_error_per_point_m"].keys()
-    for point, value in h["tracking_error_per_point_m"].items():
-        assert d["tracking_error_per_point_m"][point] == pytest.approx(value, rel=1e-4, abs=1e-6), point
-    assert d["contact_preservation"] == pytest.approx(h["contact_preservation"], abs=2.0 / max(h["contact_frames"], 1))
-    assert d["penetration_max_depth_m"] == pytest.approx(h["penetration_max_depth_m"], abs=depth_tolerance)
-    assert d["self_penetration_max_depth_m"] == pytest.approx(h["self_penetration_max_depth_m"], abs=SELF_DEPTH)
-    for name in ("penetration_duration", "self_penetration_duration"):
-        assert d[name] == pytest.approx(h[name], abs=0.05), name
-    if h["penetration_max_depth_m"] > 2 * depth_tolerance:
-        assert d["penetration_worst_body"] == h["penetration_worst_body"]
-    for name, value in h.items():  # figures the report lacks (object ones), not labels of the models
-        if value is None and name != "self_penetration_worst_pair":
-            assert d[name] is None, name
 
 
 def check(quality, evaluator, result, terrain, clip: str, depth_tolerance: float) -> None:

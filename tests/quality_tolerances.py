@@ -1,0 +1,57 @@
+"""Tolerances of the device quality figures (metrics/device.py) against the host Evaluator's
+report, shared by test_device_quality.py and the converter tests: counts and labels equal;
+tracking, energy, joint and foot figures within float32 round-off; terrain penetration depth
+within SUPPORT_ERROR on flat ground and TERRAIN_MESH_DEPTH on the climbing boxes;
+self-penetration depth (the sphere model against MuJoCo's geoms) within SELF_DEPTH.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+SUPPORT_ERROR = 0.0015  # m: the support-point subset's lowest point on flat ground (1.3 mm for G1)
+TERRAIN_MESH_DEPTH = 0.002  # m: subset points against the host's 1 cm surface samples on the boxes (measured: 1e-7)
+SELF_DEPTH = 0.01  # m: spheres against the collision geoms
+
+EXACT = (
+    "stance_frames_left", "stance_frames_right", "contact_frames", "joint_limit_violations",
+    "joint_limit_worst_joint", "joint_speed_violations", "joint_acceleration_violations",
+    "joint_speed_peak_joint", "joint_acceleration_peak_joint", "foot_sliding_duration",
+)  # fmt: skip
+ROUND_OFF = {  # figure -> (relative, absolute) tolerance
+    "tracking_error_mean_m": (1e-4, 1e-6),
+    "tracking_error_max_m": (1e-4, 1e-6),
+    "laplacian_energy_mean": (1e-3, 1e-6),
+    "laplacian_energy_max": (1e-3, 1e-6),
+    "joint_limit_worst_violation_rad": (0.0, 1e-6),
+    "joint_limit_margin_min_rad": (0.0, 1e-5),
+    "joint_speed_peak_rad_s": (1e-4, 1e-4),
+    "joint_speed_peak_ratio": (1e-4, 1e-6),
+    "joint_acceleration_peak_rad_s2": (1e-3, 1e-2),
+    "joint_acceleration_peak_ratio": (1e-3, 1e-5),
+    "foot_sliding_max_speed_m_s": (1e-3, 1e-4),
+}
+
+
+def compare(host, device, depth_tolerance: float) -> None:
+    """Assert the device report's figures within the tolerances of the module docstring."""
+    h, d = host.figures, device.figures
+    assert h.keys() == d.keys()
+    assert host.frames == device.frames and host.accepted == device.accepted
+    for name in EXACT:
+        assert d[name] == h[name], name
+    for name, (rel, tol) in ROUND_OFF.items():
+        assert d[name] == pytest.approx(h[name], rel=rel, abs=tol), name
+    assert d["tracking_error_per_point_m"].keys() == h["tracking_error_per_point_m"].keys()
+    for point, value in h["tracking_error_per_point_m"].items():
+        assert d["tracking_error_per_point_m"][point] == pytest.approx(value, rel=1e-4, abs=1e-6), point
+    assert d["contact_preservation"] == pytest.approx(h["contact_preservation"], abs=2.0 / max(h["contact_frames"], 1))
+    assert d["penetration_max_depth_m"] == pytest.approx(h["penetration_max_depth_m"], abs=depth_tolerance)
+    assert d["self_penetration_max_depth_m"] == pytest.approx(h["self_penetration_max_depth_m"], abs=SELF_DEPTH)
+    for name in ("penetration_duration", "self_penetration_duration"):
+        assert d[name] == pytest.approx(h[name], abs=0.05), name
+    if h["penetration_max_depth_m"] > 2 * depth_tolerance:
+        assert d["penetration_worst_body"] == h["penetration_worst_body"]
+    for name, value in h.items():  # figures the report lacks (object ones), not labels of the models
+        if value is None and name != "self_penetration_worst_pair":
+            assert d[name] is None, name
