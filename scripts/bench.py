@@ -70,8 +70,11 @@ mesh_threads=1, time.process_time()), in microseconds per frame, on --clips benc
 --frames frames (the batch benchmark's clips, .npy files read by the smplx source): Preparer(job)
 whole and stage by stage (load, resample, height estimate, scale, ground, mesh vertices,
 Delaunay, adjacency / Laplacian / H, eigh square root, base orientation, stance), then, on the
-solved clips, the converter's finishing step (cli/batch.py ClipWriter: seed npz, quality report,
-JSON sidecar) whole and stage by stage.
+solved clips, the converter's finishing step (cli/batch.py ClipWriter: seed npz, quality report
+from the figures computed on the device with the solve, JSON sidecar) whole and stage by stage,
+with the host Evaluator's report beside it (what `eval` computes, and the sidecar before), and
+the device figures' own cost on this CPU (metrics/device.py batch_figures on the --clips clips
+as one batch, compiled: process CPU time over every XLA thread, and wall time).
 
 topology measures how often the interaction mesh's topology could be reused, on --clips bench
 clips of --frames frames prepared as the converter prepares them (flat ground): for frames n
@@ -672,7 +675,11 @@ def prep(args) -> dict:
         from omniretarget_jax.data_sources import create_data_source
         from omniretarget_jax.export import write_atomic_text, write_outputs
         from omniretarget_jax.metrics import evaluator_from_profile
+        from omniretarget_jax.metrics.device import device_quality
+        from omniretarget_jax.batch import run_batch
+        from omniretarget_jax.solve.buckets import bucket_length, stack_on_device
         from omniretarget_jax import dataset
+        import jax
 
         profile = load_robot_config()
         settings = {"topology_interval": args.topology_interval, "ground_grid_size": args.grid}
@@ -705,9 +712,15 @@ def prep(args) -> dict:
         prep_table["Preparer(job), whole"] = per_frame(total)
         print(json.dumps(prep_table, indent=2), flush=True)
 
-        results = retargeter.retarget_batch(jobs)  # the solve, not timed
-        writer = ClipWriter(Path(work) / "out", [Path(p.name) for p in files], profile, None, retargeter=retargeter, evaluator=evaluator)
-        finish, whole = {"metrics (Evaluator.evaluate)": 0.0, "npz write": 0.0, "JSON sidecar": 0.0}, 0.0
+        quality = device_quality(retargeter, evaluator)
+        items = sorted(run_batch(retargeter, jobs, quality=quality), key=lambda item: item.index)  # the solve, not timed
+        results = [item.result for item in items]
+        writer = ClipWriter(
+            Path(work) / "out", [Path(p.name) for p in files], profile, None, retargeter=retargeter,
+            evaluator=evaluator, quality=quality.labels,
+        )
+        finish = {"quality report from the device figures": 0.0, "npz write": 0.0, "JSON sidecar": 0.0}
+        host_report, whole = 0.0, 0.0
         for repeat in range(args.repeats):
             output = Path(work) / f"out{repeat}"  # new files every time, as the converter writes
             for index, result in enumerate(results):
@@ -715,12 +728,14 @@ def prep(args) -> dict:
                 started = time.process_time()
                 write_outputs(stem, ("seed",), evaluator.model, result.qpos, result.framerate)
                 npz = time.process_time()
-                report = evaluator.evaluate(result, writer.solved_terrain(result.prepared), clip=str(files[index]))
+                report = quality.labels.report(result.quality_figures, str(files[index]), result.framerate, result.scale)
                 metrics = time.process_time()
                 write_atomic_text(dataset.sidecar_path(stem), report.to_json(per_frame=False))
                 ended = time.process_time()
+                evaluator.evaluate(result, writer.solved_terrain(result.prepared), clip=str(files[index]))
+                host_report += time.process_time() - ended
                 finish["npz write"] += npz - started
-                finish["metrics (Evaluator.evaluate)"] += metrics - npz
+                finish["quality report from the device figures"] += metrics - npz
                 finish["JSON sidecar"] += ended - metrics
             writer.output = Path(work) / f"writer{repeat}"
             started = time.process_time()
@@ -730,7 +745,22 @@ def prep(args) -> dict:
         finish_table = {stage: per_frame(s) for stage, s in finish.items()}
         finish_table["sum of the stages"] = per_frame(sum(finish.values()))
         finish_table["ClipWriter(index, result), whole"] = per_frame(whole)
+        finish_table["host Evaluator.evaluate (eval; not in the converter)"] = per_frame(host_report)
         print(json.dumps(finish_table, indent=2), flush=True)
+
+        length = bucket_length(max(r.prepared.problem.num_frames for r in results))
+        stacked = stack_on_device([r.prepared.problem for r in results], length, len(results))
+        qpos = np.stack([np.concatenate([r.qpos, np.repeat(r.qpos[-1:], length - len(r.qpos), 0)]) for r in results])
+        qpos = jax.device_put(qpos.astype(np.float32))
+        jax.block_until_ready(quality.figures(qpos, stacked))  # compiled
+        cpu, wall = 0.0, 0.0
+        for _ in range(args.repeats):
+            started, started_wall = time.process_time(), time.perf_counter()
+            jax.block_until_ready(quality.figures(qpos, stacked))
+            cpu += time.process_time() - started
+            wall += time.perf_counter() - started_wall
+        device_table = {"CPU time (all threads)": per_frame(cpu), "wall": per_frame(wall)}
+        print(json.dumps(device_table, indent=2), flush=True)
 
     return {
         "machine": machine(),
@@ -740,6 +770,7 @@ def prep(args) -> dict:
         "host_prepare_us_per_frame": prep_table,
         "finishing_us_per_frame (seed npz + quality sidecar)": finish_table,
         "prepare_plus_finishing_us_per_frame": round(prep_table["Preparer(job), whole"] + finish_table["ClipWriter(index, result), whole"], 2),
+        f"device_quality_figures_us_per_frame (CPU backend, {len(results)} clips in one batch)": device_table,
     }
 
 
