@@ -267,9 +267,10 @@ class BatchSolver:
         self.mesh = Mesh(np.array(self.devices), ("clips",))
         if len(self.devices) > 1:  # robot, settings and scene replicated on every device
             replicated = NamedSharding(self.mesh, PartitionSpec())
-            self.keypoints, self.params, self.scene, self.quality = jax.device_put(
-                (keypoints, params, scene, quality), replicated
-            )
+            self.keypoints, self.params, self.scene = jax.device_put((keypoints, params, scene), replicated)
+            if quality is not None:
+                model, grid = jax.device_put((quality.model, quality.grid), replicated)
+                self.quality = dataclasses.replace(quality, model=model, grid=grid)
         # the programs' leading arguments, flattened once (see solve.programs.cached_compile)
         self._leaves = jax.tree.leaves((self.keypoints, self.params, self.scene))
         # On several devices each solves its own lanes: solve_clips mapped over the shards of
