@@ -3,11 +3,11 @@ sidecars), with the definitions of the host Evaluator (evaluate.py, METHOD.md se
 
 From the solved qpos (B, T, 7 + DOF) and the stacked ClipProblem (targets S, Laplacian square
 roots C, source stance, valid frames, terrain scale), one jit(vmap) program gives per clip
-(batch_figures) what QualityReport needs with per_frame=False; report() turns one clip's row
-into the QualityReport. Padded frames (valid False) count nowhere. The joints are clipped to
+(batch_figures) what QualityReport needs with per_frame=False; QualityLabels.report() turns one
+clip's row into the QualityReport. Padded frames (valid False) count nowhere. The joints are clipped to
 their limits and the base quaternion normalised first, as OmniRetargeter.result_from does.
 
-Where the device differs from the host Evaluator (tolerances checked by tests/test_device_quality.py):
+Where the device differs from the host Evaluator (tolerances: tests/quality_tolerances.py):
 
 - terrain penetration: the least of sdf(x) - r over a subset of the host's support points
   (geometry.collision_surface, spacing None): per body, the point farthest along each of
@@ -16,13 +16,13 @@ Where the device differs from the host Evaluator (tolerances checked by tests/te
   all its points, so on flat ground the depths are those of the host within that (and float32).
   On a terrain mesh the host takes surface samples every 1 cm, which also find a face or edge
   of a collision geom pressing on a terrain edge; the subset sees the geoms' extreme points
-  only, so its depth can be lower there (climbing clips: see the test's TERRAIN_MESH_DEPTH).
+  only, so its depth can be lower there (climbing clips, solved and sunk 3 cm: within 1e-7).
 - self-penetration: the solver's sphere model (robot.collision.robot_spheres) and its tested
   pairs (KeypointModel.self_pairs: bodies more than two joints apart, apart at the default
-  pose) instead of MuJoCo's contacts of the collision geoms; depth = max(0, -min gap) over
-  the pairs. A sphere reaches up to its geom's bulge outside it, and a geom point may lie up
+  pose; the host counts bodies more than one joint apart) instead of MuJoCo's contacts of the
+  collision geoms; depth = max(0, -min gap) over the pairs. A sphere reaches up to its geom's bulge outside it, and a geom point may lie up
   to its coverage tolerance outside its spheres (collision.py), so the depth differs from the
-  host's by up to about a centimetre where bodies touch (see the test's SELF_DEPTH).
+  host's by up to about a centimetre where bodies touch (climbing clips: 4 to 5 mm).
 - foot sliding: the source stance of the problem (prepare.stance_flags with the solver's
   stance_speed, which must equal the Evaluator's contact_step at 30 frames/s).
 - everything is float32: speeds and accelerations of joints within 1e-3 relative.
@@ -50,7 +50,7 @@ from .report import FIGURES, QualityReport
 mjx = import_mjx()
 
 SUPPORT_DIRECTIONS = 1000
-CHUNK = 128  # terrain points per chunk (one body's): one (T, 3) x (3, CHUNK) product each
+CHUNK = 128  # terrain points per chunk, all of one body
 PAD_RADIUS = -1e3  # radius of a chunk's empty slots (distance z + 1 km)
 
 
