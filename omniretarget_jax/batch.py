@@ -2,7 +2,6 @@
 
     jobs --(WorkerPool: RobotSetup(job), prepare.prepare_clip)--> clip files of PreparedClips
          --Bucketer: by (bucket length L, has an object), batches of up to max_batch clips
-           (the first one smaller on accelerators, so that the device starts early)
          --Launcher: jit(vmap(scan)) on all local devices, asynchronous, split in two on
            out-of-memory--> solved batches, written once as whole arrays (solved files)
          --Finisher (in the workers): RobotSetup.result_from, then the finishing step--> BatchItems
@@ -115,8 +114,8 @@ def _finish_in_worker(index: int, rows: "SolvedRows", path: str | None, prepared
     if path is not None:
         prepared = read_clip(path)
         os.unlink(path)
-    qpos, diagnostics = rows.read()
-    return _worker_finisher(index, qpos, diagnostics, prepared)
+    qpos, diagnostics, figures = rows.read()
+    return _worker_finisher(index, qpos, diagnostics, prepared, figures)
 
 
 def _run_each(function, calls: list[tuple]) -> list:
@@ -212,18 +211,23 @@ class BatchSolver:
 
     model_digest: solve.programs.model_digest of the robot model (or a callable that computes
     it, called once, where it is first needed), the salt of the programs kept on disk; empty:
-    the programs are jitted, not kept.
+    the programs are jitted, not kept. quality: a metrics.device.DeviceQuality, whose figures
+    of every batch without an object are computed on the device right after its solve.
     """
 
-    def __init__(self, keypoints, params, scene, model_digest: str | Callable[[], str] = ""):
+    def __init__(self, keypoints, params, scene, model_digest: str | Callable[[], str] = "", quality=None):
         self.keypoints = keypoints
         self.params = params
         self.scene = scene
+        self.quality = quality
         self.devices = jax.local_devices()
         self.mesh = Mesh(np.array(self.devices), ("clips",))
         if len(self.devices) > 1:  # robot, settings and scene replicated on every device
             replicated = NamedSharding(self.mesh, PartitionSpec())
             self.keypoints, self.params, self.scene = jax.device_put((keypoints, params, scene), replicated)
+            if quality is not None:
+                model, grid = jax.device_put((quality.model, quality.grid), replicated)
+                self.quality = dataclasses.replace(quality, model=model, grid=grid)
         # the programs' leading arguments, flattened once (see solve.programs.cached_compile)
         self._leaves = jax.tree.leaves((self.keypoints, self.params, self.scene))
         # On several devices each solves its own lanes: solve_clips mapped over the shards of
@@ -284,29 +288,22 @@ class BatchSolver:
             threading.Thread(target=self._program, args=(spec,), daemon=True).start()
 
     def launch(self, problems: list[PreparedClip], length: int, batch: int):
-        """Start the solve of up to `batch` clips padded to `length` frames (asynchronous);
-        the lanes past the clips are filler, their results discarded."""
+        """Start the solve of up to `batch` clips padded to `length` frames (asynchronous):
+        (qpos, diagnostics, quality figures or None); the lanes past the clips are filler,
+        their results discarded."""
         sharding = NamedSharding(self.mesh, PartitionSpec("clips")) if len(self.devices) > 1 else None
         stacked = stack_on_device([p.problem for p in problems], length, batch, sharding)
-        return self.program(stacked)(stacked)
-
-
-def first_batch_size(max_batch: int, num_devices: int) -> int:
-    """Clips of the first batch: max_batch on the CPU backend (the solve shares the cores with
-    the preparation, and another batch size is another program), max_batch / 8 on accelerators
-    (at least MIN_LANES a device), so that the device starts after a fraction of the clips."""
-    if jax.default_backend() == "cpu":
-        return max_batch
-    return min(max_batch, max(num_devices * MIN_LANES, max_batch // 8))
+        qpos, diagnostics = self.program(stacked)(stacked)
+        with_figures = self.quality is not None and stacked.object is None
+        return qpos, diagnostics, self.quality.figures(qpos, stacked) if with_figures else None
 
 
 class Bucketer:
     """Groups prepared clips by (bucket length, has an object) into batches: add() returns the
-    batches it fills, the first of `first` clips, later ones of max_batch; flush() the rest."""
+    batch of max_batch clips it fills; flush() the rest."""
 
-    def __init__(self, max_batch: int, first: int | None = None):
+    def __init__(self, max_batch: int):
         self.max_batch = max_batch
-        self.size = first or max_batch  # the size of the next full batch
         self.pending: dict[tuple[int, bool], list[tuple[int, PreparedClip]]] = {}
 
     @staticmethod
@@ -320,9 +317,8 @@ class Bucketer:
         key = self.key(prepared)
         group = self.pending.setdefault(key, [])
         group.append((index, prepared))
-        if len(group) < self.size:
+        if len(group) < self.max_batch:
             return []
-        self.size = self.max_batch
         return [(self.pending.pop(key), key[0])]
 
     def flush(self) -> list[tuple[list, int]]:
@@ -335,18 +331,22 @@ class Bucketer:
 @dataclass
 class Solved:
     """A launched batch's outcome: its clips [(index, PreparedClip)] and solver output
-    (qpos (B, L, nq), diagnostics {name: (B, L, ...)}) or the error that stopped it."""
+    (qpos (B, L, nq), diagnostics {name: (B, L, ...)}, quality figures {name: (B,)} or None)
+    or the error that stopped it."""
 
     clips: list
     qpos: np.ndarray | None = None
     diagnostics: dict | None = None
+    figures: dict | None = None
     error: Exception | None = None
 
-    def rows(self) -> Iterator[tuple[int, PreparedClip, np.ndarray, dict]]:
-        """(index, PreparedClip, qpos (T, nq), diagnostics {name: (T, ...)}) of each clip."""
+    def rows(self) -> Iterator[tuple[int, PreparedClip, np.ndarray, dict, dict | None]]:
+        """(index, PreparedClip, qpos (T, nq), diagnostics {name: (T, ...)}, figures {name:
+        value} or None) of each clip."""
         for row, (index, prepared) in enumerate(self.clips):
             frames = prepared.problem.num_frames
-            yield index, prepared, self.qpos[row, :frames], {k: v[row, :frames] for k, v in self.diagnostics.items()}
+            figures = None if self.figures is None else {k: v[row] for k, v in self.figures.items()}
+            yield index, prepared, self.qpos[row, :frames], {k: v[row, :frames] for k, v in self.diagnostics.items()}, figures
 
 
 def _is_out_of_memory(error: Exception) -> bool:
@@ -355,8 +355,8 @@ def _is_out_of_memory(error: Exception) -> bool:
 
 class Launcher:
     """Solves batches asynchronously: launch() starts solve(clips, length, batch) (PreparedClips,
-    returning
-    device arrays (qpos, diagnostics) before they are computed), collect() gives the Solved
+    returning device arrays (qpos, diagnostics, figures or None) before they are computed),
+    collect() gives the Solved
     batches in launch order. A batch of several clips that runs out of device memory is split
     in two and both halves relaunched. batch_size: clips -> padded lanes."""
 
@@ -394,7 +394,7 @@ class Launcher:
             try:
                 if isinstance(outputs, Exception):
                     raise outputs
-                qpos, diagnostics = jax.device_get(outputs)
+                qpos, diagnostics, figures = jax.device_get(outputs)
             except Exception as error:  # noqa: BLE001 - split on out-of-memory, report others
                 if _is_out_of_memory(error) and len(clips) > 1:
                     half = len(clips) // 2
@@ -403,45 +403,51 @@ class Launcher:
                 else:
                     yield Solved(clips, error=error)
                 continue
-            yield Solved(clips, qpos, diagnostics)
+            yield Solved(clips, qpos, diagnostics, figures)
 
 
 @dataclass(frozen=True)
 class SolvedRows:
     """One clip's rows in a solved batch written as whole arrays (write_solved): the files
-    <prefix>.<name>.npy of qpos and each diagnostic, row `row`, its first `frames` frames."""
+    <prefix>.<name>.npy of qpos and each diagnostic, row `row`, its first `frames` frames, and
+    <prefix>.figure.<name>.npy of each quality figure (figures: their names, None: none)."""
 
     prefix: str
     names: tuple[str, ...]
     row: int
     frames: int
+    figures: tuple[str, ...] | None = None
 
-    def read(self) -> tuple[np.ndarray, dict]:
-        """(qpos (frames, nq), {name: (frames, ...)}), read from the memory-mapped files."""
-        arrays = {n: np.array(np.load(f"{self.prefix}.{n}.npy", mmap_mode="r")[self.row, : self.frames]) for n in self.names}
-        qpos = arrays.pop("qpos")
-        return qpos, arrays
+    def read(self) -> tuple[np.ndarray, dict, dict | None]:
+        """(qpos (frames, nq), {name: (frames, ...)}, {figure: value} or None), read from the
+        memory-mapped files."""
+        load = lambda name: np.load(f"{self.prefix}.{name}.npy", mmap_mode="r")[self.row]  # noqa: E731
+        arrays = {n: np.array(load(n)[: self.frames]) for n in self.names}
+        figures = None if self.figures is None else {n: np.array(load(f"figure.{n}")) for n in self.figures}
+        return arrays.pop("qpos"), arrays, figures
 
 
 def write_solved(prefix: str, solved: Solved) -> tuple[list[str], list[SolvedRows]]:
-    """Writes a solved batch's arrays once (<prefix>.qpos.npy, <prefix>.<diagnostic>.npy):
-    (the files, each clip's SolvedRows)."""
+    """Writes a solved batch's arrays once (<prefix>.qpos.npy, <prefix>.<diagnostic>.npy,
+    <prefix>.figure.<figure>.npy): (the files, each clip's SolvedRows)."""
     arrays = {"qpos": solved.qpos, **solved.diagnostics}
+    figures = solved.figures
     files = []
-    for name, array in arrays.items():
+    for name, array in [*arrays.items(), *((f"figure.{k}", v) for k, v in (figures or {}).items())]:
         files.append(f"{prefix}.{name}.npy")
         np.save(files[-1], array)
-    names = tuple(arrays)
-    rows = [SolvedRows(prefix, names, row, p.problem.num_frames) for row, (_, p) in enumerate(solved.clips)]
+    names, figure_names = tuple(arrays), None if figures is None else tuple(figures)
+    rows = [SolvedRows(prefix, names, row, p.problem.num_frames, figure_names) for row, (_, p) in enumerate(solved.clips)]
     return files, rows
 
 
 @dataclass
 class Finisher:
     """The finishing of one solved clip, in a worker process or in the lead:
-    setup.result_from(qpos (T, nq), diagnostics, prepared), then, with a finishing step,
-    finish(index, result) (after finish.setup(setup) once per process). Returns what finish
-    returned, else the RetargetResult."""
+    setup.result_from(qpos (T, nq), diagnostics, prepared) (with the device's quality figures,
+    when given, as its quality_figures), then, with a finishing step, finish(index, result)
+    (after finish.setup(setup) once per process). Returns what finish returned, else the
+    RetargetResult."""
 
     setup: object  # robot_setup.RobotSetup
     finish: object = None
@@ -450,8 +456,10 @@ class Finisher:
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_ready": False}
 
-    def __call__(self, index: int, qpos, diagnostics: dict, prepared: PreparedClip):
+    def __call__(self, index: int, qpos, diagnostics: dict, prepared: PreparedClip, figures: dict | None = None):
         result = self.setup.result_from(qpos, diagnostics, prepared)
+        if figures is not None:
+            result = dataclasses.replace(result, quality_figures=figures)
         if self.finish is None:
             return result
         if not self._ready:
@@ -528,6 +536,7 @@ def run_batch(
     on_result: Callable[[BatchItem], None] | None = None,
     enable_terrain_scaling: bool = False,
     finish=None,
+    quality=None,
 ) -> Iterator[BatchItem]:
     """Retarget every job (a MotionData, DataSource, array or .npy path); yield BatchItems as
     clips finish, in no particular order. Failures are yielded, not raised.
@@ -537,30 +546,29 @@ def run_batch(
     writing outputs and quality reports does not hold up the device): finish.setup(robot) once
     per process (robot: the retargeter's RobotSetup), then finish(index, result) ->
     BatchItem.finished (BatchItem.result is then None).
+    quality: a metrics.device.DeviceQuality: each result of a batch without an object carries
+    its quality figures (RetargetResult.quality_figures), computed on the device.
     """
     jobs = list(jobs)
     setup = dataclasses.replace(retargeter.setup(enable_terrain_scaling), mesh_threads=1)
     solver = BatchSolver(
-        retargeter.keypoints, retargeter.params, retargeter.scene, lambda: model_digest(retargeter.model)
+        retargeter.keypoints, retargeter.params, retargeter.scene, lambda: model_digest(retargeter.model), quality
     )
     max_batch = max_batch or default_max_batch()
     num_devices = len(solver.devices)
     workers = workers if workers is not None else default_workers(len(jobs))
     sizes = functools.partial(batch_sizes_for, max_batch=max_batch, num_devices=num_devices)
-    first = first_batch_size(max_batch, num_devices)
-    bucketer = Bucketer(max_batch, first)
+    bucketer = Bucketer(max_batch)
     launcher = Launcher(solver.launch, sizes)
     warmed = []
 
     def add(index: int, prepared: PreparedClip) -> None:
-        # With at least a batch's worth of jobs, the first batches' programs, most likely, are
-        # compiled while clips are prepared; with fewer, the batch sizes depend on how the clips
-        # fall into buckets, and a guess would often compile a program that no batch uses.
-        if not warmed:
+        # With at least max_batch jobs, the first full batch's program, most likely, is compiled
+        # while clips are prepared; with fewer, the batch sizes depend on how the clips fall into
+        # buckets, and a guess would often compile a program that no batch uses.
+        if not warmed and len(jobs) >= max_batch:
             warmed.append(True)
-            for size in dict.fromkeys([first, max_batch]):
-                if len(jobs) >= size:
-                    solver.warm_up(problem_spec_like(prepared.problem, sizes(size), Bucketer.key(prepared)[0]))
+            solver.warm_up(problem_spec_like(prepared.problem, sizes(max_batch), Bucketer.key(prepared)[0]))
         for clips, length in bucketer.add(index, prepared):
             launcher.launch(clips, length)
 
@@ -587,9 +595,9 @@ def _finished_in_process(finisher: Finisher, solved: Iterable[Solved], with_step
         if batch.error is not None:
             yield from (BatchItem(index, error=batch.error) for index, _ in batch.clips)
             continue
-        for index, prepared, qpos, diagnostics in batch.rows():
+        for index, prepared, qpos, diagnostics, figures in batch.rows():
             try:
-                outcome = finisher(index, qpos, diagnostics, prepared)
+                outcome = finisher(index, qpos, diagnostics, prepared, figures)
             except Exception as error:  # noqa: BLE001 - that clip fails, the others go on
                 yield BatchItem(index, error=error)
                 continue
@@ -668,8 +676,8 @@ def _with_workers(jobs: list, setup, finish, workers: int, add, flush, launcher:
                         yield BatchItem(index, error=batch.error)
                     continue
                 if finisher is None:
-                    for index, prepared, qpos, diagnostics in batch.rows():
-                        yield BatchItem(index, result=in_lead(index, qpos, diagnostics, prepared))
+                    for index, prepared, qpos, diagnostics, figures in batch.rows():
+                        yield BatchItem(index, result=in_lead(index, qpos, diagnostics, prepared, figures))
                     continue
                 number = len(solved_files)
                 files, rows = write_solved(os.path.join(folder, f"solved{number}"), batch)

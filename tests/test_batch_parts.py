@@ -25,17 +25,17 @@ def clip(frames: int, with_object: bool = False) -> FakeClip:
 
 
 def test_bucketer_groups_by_length_and_object_and_flushes_the_rest():
-    bucketer = engine.Bucketer(max_batch=3, first=2)
+    bucketer = engine.Bucketer(max_batch=2)
     assert bucketer.add(0, clip(60)) == []
     assert bucketer.add(1, clip(60, with_object=True)) == []  # another bucket: with an object
-    first = bucketer.add(2, clip(62))  # same length bucket as clip 0: the first batch, of 2
-    assert [[i for i, _ in clips] for clips, _ in first] == [[0, 2]]
-    assert first[0][1] == engine.Bucketer.key(clip(60))[0]
-    assert bucketer.add(3, clip(60)) == [] and bucketer.add(4, clip(60)) == []  # later batches: 3
-    assert [[i for i, _ in c] for c, _ in bucketer.add(5, clip(61))] == [[3, 4, 5]]
-    bucketer.add(6, clip(200))
+    full = bucketer.add(2, clip(62))  # same length bucket as clip 0: a batch of 2
+    assert [[i for i, _ in clips] for clips, _ in full] == [[0, 2]]
+    assert full[0][1] == engine.Bucketer.key(clip(60))[0]
+    assert bucketer.add(3, clip(60)) == []
+    assert [[i for i, _ in c] for c, _ in bucketer.add(4, clip(61))] == [[3, 4]]
+    bucketer.add(5, clip(200))
     rest = bucketer.flush()
-    assert sorted(i for clips, _ in rest for i, _ in clips) == [1, 6]
+    assert sorted(i for clips, _ in rest for i, _ in clips) == [1, 5]
     assert bucketer.flush() == []
 
 
@@ -53,7 +53,7 @@ class FakeSolve:
         qpos = np.zeros((batch, length, 1), np.float32)
         for row, prepared in enumerate(clips):
             qpos[row] = prepared.problem.num_frames
-        return qpos, {"energy": qpos[..., 0] * 2}
+        return qpos, {"energy": qpos[..., 0] * 2}, {"frames": qpos[:, 0, 0]}
 
 
 def test_launcher_splits_a_batch_that_runs_out_of_memory():
@@ -63,11 +63,12 @@ def test_launcher_splits_a_batch_that_runs_out_of_memory():
     launcher.launch(clips, 64)
     solved = list(launcher.collect())
     assert not launcher.busy and solve.sizes == [4, 2, 2, 1, 1, 1, 1]
-    rows = {index: (prepared, qpos, diagnostics) for batch in solved for index, prepared, qpos, diagnostics in batch.rows()}
+    rows = {index: (qpos, diagnostics, figures) for batch in solved for index, _, qpos, diagnostics, figures in batch.rows()}
     assert sorted(rows) == [0, 1, 2, 3]
-    for index, (prepared, qpos, diagnostics) in rows.items():
+    for index, (qpos, diagnostics, figures) in rows.items():
         assert qpos.shape == (60 + index, 1) and np.all(qpos == 60 + index)
         np.testing.assert_array_equal(diagnostics["energy"], 2 * qpos[:, 0])
+        assert figures == {"frames": 60 + index}  # each clip's own row of the per-clip figures
 
 
 def test_launcher_reports_other_errors_and_a_single_clip_out_of_memory():
@@ -86,13 +87,17 @@ def test_launcher_reports_other_errors_and_a_single_clip_out_of_memory():
 
 def test_solved_rows_read_back_each_clips_rows(tmp_path):
     qpos = np.arange(2 * 5 * 3, dtype=np.float32).reshape(2, 5, 3)
-    solved = engine.Solved([(7, clip(4)), (9, clip(5))], qpos, {"energy": qpos[..., 0]})
+    figures = {"tracking_error_max_m": np.array([0.1, 0.2], np.float32)}
+    solved = engine.Solved([(7, clip(4)), (9, clip(5))], qpos, {"energy": qpos[..., 0]}, figures)
     files, rows = engine.write_solved(str(tmp_path / "solved0"), solved)
-    assert len(files) == 2
-    back, diagnostics = pickle.loads(pickle.dumps(rows[0])).read()
+    assert len(files) == 3
+    back, diagnostics, clip_figures = pickle.loads(pickle.dumps(rows[0])).read()
     np.testing.assert_array_equal(back, qpos[0, :4])
     np.testing.assert_array_equal(diagnostics["energy"], qpos[0, :4, 0])
+    assert clip_figures == {"tracking_error_max_m": np.float32(0.1)}
     np.testing.assert_array_equal(rows[1].read()[0], qpos[1])
+    _, rows = engine.write_solved(str(tmp_path / "solved1"), engine.Solved([(0, clip(4))], qpos[:1], {}))
+    assert rows[0].read()[2] is None  # a batch without device figures
 
 
 @dataclass
