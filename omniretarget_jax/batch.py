@@ -253,24 +253,45 @@ class BatchSolver:
     def _kept_on_disk(self) -> bool:
         return len(self.devices) == 1 and bool(self._digest)
 
-    def _program(self, stacked) -> Future:
-        """The Future of the compiled program for stacked's shape: the first caller compiles
-        it (or loads it from disk), later ones wait for it."""
-        shape = (stacked.targets.shape, stacked.object is not None)
+    def _once(self, key: tuple, build: Callable[[], object]) -> Future:
+        """The Future of programs[key]: the first caller builds it, later ones wait for it."""
         with self._lock:
-            future, owner = self.programs.get(shape), False
+            future, owner = self.programs.get(key), False
             if future is None:
-                future = self.programs[shape] = Future()
+                future = self.programs[key] = Future()
                 owner = True
         if owner:
             try:
-                args = (self.keypoints, self.params, self.scene, stacked)
-                cache = jax.config.jax_compilation_cache_dir
-                directory = Path(cache) / "programs" if cache else None
-                future.set_result(cached_compile(solve_clips, "solve_clips", args, directory, salt=self.model_digest))
+                future.set_result(build())
             except BaseException as error:  # noqa: BLE001 - raised where the program is used
                 future.set_exception(error)
         return future
+
+    def _program(self, stacked) -> Future:
+        """The Future of the compiled solver for stacked's shape (compiled or loaded from disk),
+        and, with quality, of the compiled figures program for it."""
+
+        def solver():
+            args = (self.keypoints, self.params, self.scene, stacked)
+            cache = jax.config.jax_compilation_cache_dir
+            directory = Path(cache) / "programs" if cache else None
+            return cached_compile(solve_clips, "solve_clips", args, directory, salt=self.model_digest)
+
+        future = self._once(("solve", stacked.targets.shape, stacked.object is not None), solver)
+        if self.quality is not None and stacked.object is None:
+            self._figures_program(stacked)
+        return future
+
+    def _figures_program(self, stacked) -> Future:
+        """The Future of metrics.device.batch_figures compiled for stacked's shape and qpos
+        (B, L, nq) float32."""
+        from .metrics.device import batch_figures
+
+        def figures():
+            qpos = jax.ShapeDtypeStruct((*stacked.targets.shape[:2], stacked.q_init.shape[-1]), np.float32)
+            return batch_figures.lower(self.quality.model, self.quality.grid, qpos, stacked).compile()
+
+        return self._once(("figures", stacked.targets.shape), figures)
 
     def program(self, stacked):
         """The compiled solver for this batch shape, stacked problems -> (qpos, diagnostics)
@@ -294,8 +315,13 @@ class BatchSolver:
         sharding = NamedSharding(self.mesh, PartitionSpec("clips")) if len(self.devices) > 1 else None
         stacked = stack_on_device([p.problem for p in problems], length, batch, sharding)
         qpos, diagnostics = self.program(stacked)(stacked)
-        with_figures = self.quality is not None and stacked.object is None
-        return qpos, diagnostics, self.quality.figures(qpos, stacked) if with_figures else None
+        if self.quality is None or stacked.object is not None:
+            return qpos, diagnostics, None
+        if self._kept_on_disk():  # compiled beside the solver, in the warm-up thread
+            figures = self._figures_program(stacked).result()(self.quality.model, self.quality.grid, qpos, stacked)
+        else:
+            figures = self.quality.figures(qpos, stacked)
+        return qpos, diagnostics, figures
 
 
 class Bucketer:

@@ -127,6 +127,7 @@ def test_worker_jobs_of_several_clips_report_a_bad_clip_alone(retargeter, clips)
     jobs = [clips[0], clips[1], bad, clips[2], clips[3], clips[0], clips[1], clips[2]]
     items = {item.index: item for item in run_batch(retargeter, jobs, workers=2, max_batch=2)}
     assert "non-finite" in str(items[2].error)
+    assert all(items[i].error is None for i in items if i != 2), [repr(items[i].error) for i in items if i != 2]
     serial = retargeter.retarget_batch(clips, workers=0, max_batch=2)
     for index, clip in enumerate([0, 1, None, 2, 3, 0, 1, 2]):
         if clip is not None:
