@@ -32,9 +32,8 @@ from .cores import usable_cores
 # instead of merging the degenerate facets that the coplanar ground grid creates: the result is
 # the Delaunay tetrahedralisation of the joggled points (every vertex kept, ties between
 # cospherical points broken by the joggle, deterministically: Qhull's fixed default seed), and
-# Qhull runs 2.2x faster on these inputs (0.33 against 0.74 ms for 14 keypoints and a 6 x 6
-# grid, one core). Joggled Delaunay needs five points: four or fewer (one tetrahedron at most)
-# take scipy's default options.
+# is cheaper than merging (docs/HISTORY.md). Joggled Delaunay needs
+# five points: four or fewer (one tetrahedron at most) take scipy's default options.
 QHULL_OPTIONS = "QJ"
 
 
@@ -203,14 +202,8 @@ def clip_laplacian_sqrt(
     in threads (frame_simplices); the Laplacians, H and C of all frames are then computed at
     once.
 
-    A sampled frame's topology is recomputed, not checked for reuse: on the bench clips
-    (scripts/bench.py topology) the tetrahedra of consecutive frames differ in 74% of the pairs
-    (79% at 4 frames apart), the tetrahedra with a keypoint among them, and a fixed joggle that
-    makes the Delaunay tetrahedralisation unique (ties of the ground grid broken the same way in
-    every frame) leaves these fractions as they are. The previous topology is still Delaunay
-    (no vertex inside a circumsphere of its non-flat tetrahedra) for 28% of the next frames and
-    22% of the frames 4 apart, and that test (circumcentres, then every vertex against every
-    sphere) costs about as much CPU in numpy as the Qhull call it would save.
+    A sampled frame's topology is recomputed, not checked for reuse (docs/PERFORMANCE.md, the
+    topology interval, says why).
     """
     vertices = mesh_vertices(keypoints, grid_size, grid_margin, topology_interval, scene_points, object_points)
     simplices = frame_simplices(vertices, workers)

@@ -531,7 +531,7 @@ def estimate_source_height(
     head_top_offset: float = 0.12,
     clip: tuple[float, float] = (1.4, 2.2),
 ) -> float:
-    """Source height in metres (METHOD.md section 2).
+    """Source height in metres (the OmniRetarget preprocessing).
 
     motion.human_height when set; else the maximum over frames of (head z - that frame's lowest
     foot z) + head_top_offset, clipped to [clip[0], clip[1]].

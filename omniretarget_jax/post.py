@@ -1,4 +1,4 @@
-"""Foot stabilisation after the solve ("xyz_nudge", shared/METHOD.md section 3), on the host.
+"""Foot stabilisation after the solve ("xyz_nudge", the OmniRetarget reference code's post-process), on the host.
 
 Only the base translation moves (qpos[:, :3]); the base orientation and the joints are kept.
 With k = smoothing_window // 2 and M = max_correction:

@@ -87,7 +87,7 @@ def base_orientation_targets(
 def stance_flags(motion: MotionData, feet: list[str], speed: float) -> np.ndarray:
     """(T, 2) 1.0 where the source's left / right foot target's horizontal speed since the frame
     before, |xy_t - xy_{t-1}| * framerate, is at most speed (m/s) (0.0 on frame 0): that foot is
-    in stance (shared/METHOD.md section 4: a toe that lifts or lands moves vertically and stays
+    in stance (the OmniRetarget evaluation: a toe that lifts or lands moves vertically and stays
     in stance while it does not move horizontally)."""
     toes = motion.positions[:, [motion.index_of(name) for name in feet[:2]], :2]  # (T, 2, 2)
     moved = np.linalg.norm(np.diff(toes, axis=0), axis=-1) * motion.framerate  # (T-1, 2)

@@ -1,4 +1,4 @@
-"""Quality metrics of retargeted clips (shared/METHOD.md section 4 and more): pure functions
+"""Quality metrics of retargeted clips (those of the OmniRetarget evaluation, Yang et al., arXiv 2509.26633, and more): pure functions
 over arrays, one module per metric, and evaluate() to compute them all for a RetargetResult."""
 
 from .contact import ContactPreservation, FootSliding, contact_preservation, foot_sliding

@@ -1,4 +1,4 @@
-"""Foot sliding and contact preservation (shared/METHOD.md section 4).
+"""Foot sliding and contact preservation (as in the OmniRetarget evaluation).
 
 Foot sliding. A source foot is in contact at frame t >= 1 when its toe moved at most
 contact_step horizontally in the frame at the reference rate of 30 frames/s, i.e. its

@@ -1,5 +1,5 @@
 """The quality report's per-clip figures on the device, for a solved batch (the converter's
-sidecars), with the definitions of the host Evaluator (evaluate.py, METHOD.md section 4).
+sidecars), with the definitions of the host Evaluator (evaluate.py).
 
 From the solved qpos (B, T, 7 + DOF) and the stacked ClipProblem (targets S, Laplacian square
 roots C, source stance, valid frames, terrain scale), one jit(vmap) program gives per clip
@@ -144,8 +144,8 @@ def clip_figures(model: QualityModel, grid, qpos: jax.Array, problem) -> dict:
     # terrain penetration: least distance per body, then per frame
     bodies = model.chunk_bodies
     offsets = model.chunk_offsets[None]  # (1, C, CHUNK, 3)
-    # written out per coordinate (elementwise, fused): on the CPU 3x faster than an einsum
-    # of contraction length 3
+    # written out per coordinate (elementwise, fused) rather than an einsum of contraction
+    # length 3 (docs/HISTORY.md)
     along = lambda row: sum(row[..., j, None] * offsets[..., j] for j in range(3))  # noqa: E731
     if grid is None:  # heights only: z = x_z + R[2, :] . p
         heights = along(xmat[:, bodies, 2, :]) + xpos[:, bodies, 2, None]

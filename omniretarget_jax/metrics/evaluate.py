@@ -11,7 +11,7 @@ PreparedClip (scaled, grounded source; targets S (T, K, 3); Laplacian square roo
   (self_collision.self_contact_distance; its MuJoCo pass also gives the body poses);
 - joints: joint_limits() and joint_rates() of qpos[:, 7:];
 - with the source: foot_sliding() of the robot toes (toe_point: the midpoint of a foot's two
-  foremost sole probes, METHOD.md section 4's robot toe) against the source's foot targets
+  foremost sole probes, the OmniRetarget evaluation's robot toe) against the source's foot targets
   (the profile's height_estimation feet: its toes), contact_preservation() of the mapped robot
   points against S, tracking_error() and interaction_energy() of the mapped points against S;
 - with a source object (objects.py): penetration() of each body's least distance to the posed

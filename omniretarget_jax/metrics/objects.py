@@ -1,4 +1,4 @@
-"""Robot and moving object (shared/METHOD.md section 4): penetration into the object, and
+"""Robot and moving object (as in the OmniRetarget evaluation): penetration into the object, and
 whether the hands keep their contact with it and their relation to it.
 
 Penetration. body_object_distance gives, per frame and robot body, the least signed distance

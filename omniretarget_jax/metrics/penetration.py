@@ -1,4 +1,4 @@
-"""Penetration of the robot into the terrain (shared/METHOD.md section 4), from signed distances.
+"""Penetration of the robot into the terrain (as in the OmniRetarget evaluation), from signed distances.
 
 With d[t, n] the signed distance (m) of robot point or geom n to the terrain at frame t
 (negative inside) and depth_t = max(0, -min_n d[t, n]) the frame's largest depth:

@@ -276,8 +276,8 @@ def _surface_samples(
 def _rounded_unique(points: np.ndarray) -> np.ndarray:
     """np.unique(np.round(points, 7), axis=0) of points (N, 3), but for signs of zero (-0.0
     may come out +0.0): the distinct rounded rows, sorted by x, then y, then z, found by
-    sorting integer keys, (x, y) then (rank of (x, y), z) (several times faster than sorting
-    rows as records or np.lexsort)."""
+    sorting integer keys, (x, y) then (rank of (x, y), z) rather than rows as records or by
+    np.lexsort (docs/HISTORY.md)."""
     scaled = points * 1e7
     np.rint(scaled, out=scaled)  # np.round(points, 7) is scaled / 1e7
     low = scaled.min(axis=0)

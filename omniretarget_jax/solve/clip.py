@@ -39,10 +39,9 @@ def solve_clip(km: KeypointModel, params: SolverParams, scene: Scene, problem: C
 
     Padded frames (valid False) repeat the previous configuration and report zeros. The first
     frame is solved twice: from the initial guess, then from that solution with the constraint
-    candidates chosen there (the first pass can move far from the guess: a clip that starts
-    lying on the floor ended its first frame with the torso 12 cm in the ground, its spheres
-    not among the candidates at the guess). Its diagnostics: energy_initial of the first pass,
-    accepted of both, the rest of the second.
+    candidates chosen there, since the first pass can move far from the guess, to spheres that
+    were not candidates there (docs/HISTORY.md). Its diagnostics: energy_initial of the first
+    pass, accepted of both, the rest of the second.
     """
     objects = problem.object
     scene = Scene(grid=scene.grid, scale=problem.terrain_scale, object_grid=None if objects is None else objects.grid)

@@ -18,11 +18,8 @@ Candidates are chosen once per frame, at the previous frame's solution, with one
   of the frame that picks them (the object moves a few millimetres per frame);
 - the Cp = `PAIR_CANDIDATES` tested pairs (KeypointModel.self_pairs) with the smallest gaps,
   now or ahead (G1: 48 of Q = 5310 pairs), read from the dense (S, S) gap matrix, all of them
-  constrained: a pair that a step of the frame closes fast (climbing seq_1: a pair 9 mm apart,
-  39th at the frame before, closing 20 mm in one frame, while 38 pairs rest within 6 mm) is in
-  the model from the frame's first step. (Before, 32 of 64 watched pairs were constrained,
-  re-picked at every iterate: the same figures on the climbing clips, and 10% more of the
-  demo clip's solve, the per-iterate top-k and the multipliers moved with it.)
+  constrained: a pair that a step of the frame closes fast is in the model from the frame's
+  first step (docs/HISTORY.md, constraint candidates).
 A sphere constraint is missed only when its sphere was not among the Cs closest at the previous
 frame and closes that gap within one frame; a pair constraint likewise among the Cp.
 

@@ -20,18 +20,14 @@ The step is solved with the constraints active at q or made active by a predicte
 mu - rho g > 0 or mu - rho (g + G dq_p) > 0: a constraint that is satisfied but would be crossed (a
 stance foot's 1 mm band, a sphere just above the ground) is then in the model, and the step
 stops at it instead of overshooting and being rejected; one active at q stays in the model for
-the step (without it, the constrained pairs of climbing seq_1 were let through by up to 5.3 mm
-beyond their tolerance, with it 2.8 mm). The predicted step is the last one taken or tried:
-on a frame's first iteration the motion of the frame before, difference(q, q_prev) at its end
-(FrameState.motion, zero before the first frame), the first and largest step of a frame
-following the targets about as far as they moved; later, the previous iteration's dq. No
-factorisation beyond the step's own: predicting with the previous iteration's Cholesky factor,
-dq_p = -A_p^-1 b_p, cost 8% of the demo clip's constrained solve for the same contact figures
-on the climbing clips (stairs: deepest sphere 1.0 mm instead of 0.0, energy +6%). The
-multipliers take their update mu <- max(0, mu - rho g) every `multiplier_interval` iterations
-and after the last one (by default after the third and the last, warm-started from the
-previous frame; once per frame left climbing seq_0 with one frame of a 10.8 mm self-overlap,
-a pair constrained but 5.8 mm beyond its tolerance; after the third, the deepest is 8.6 mm).
+the step. The predicted step is the last one taken or tried: on a frame's first iteration the
+motion of the frame before, difference(q, q_prev) at its end (FrameState.motion, zero before
+the first frame), the first and largest step of a frame following the targets about as far as
+they moved; later, the previous iteration's dq; it costs no factorisation beyond the step's
+own. The multipliers take their update mu <- max(0, mu - rho g) every `multiplier_interval`
+iterations and after the last one (by default after the third and the last), warm-started
+from the previous frame. (docs/HISTORY.md, the per-frame solve, gives the figures behind
+these choices.)
 With every constraint switched off the merit is E, which never increases. The candidate
 spheres and pairs are fixed for the frame: picked after the last iteration of the frame
 before at its solution (constraints.candidates), the multipliers carried over to them.
@@ -106,9 +102,8 @@ class Iterate(NamedTuple):
 LIFT_STEPS = 3
 
 # A frame whose constraints are still violated by more than EXTRA_VIOLATION (m) beyond their
-# tolerances after its iterations goes on for up to EXTRA_ITERATIONS more, while it stays so:
-# climbing seq_0's deep crouch (a hip link against the elbow, shoulder and torso at once) left
-# the cluster's pairs up to 5.8 mm beyond their tolerance after 6 iterations, 2.8 mm with these.
+# tolerances after its iterations goes on for up to EXTRA_ITERATIONS more, while it stays so
+# (docs/HISTORY.md).
 EXTRA_ITERATIONS = 6
 EXTRA_VIOLATION = 0.002
 

@@ -148,7 +148,7 @@ PENETRATION_RESOLVERS = ("none", "hard_constraint", "xyz_nudge")
 
 @dataclass(frozen=True)
 class SolverConfig:
-    """Solver settings; defaults are the reference's (shared/METHOD.md section 1).
+    """Solver settings; defaults are those of the OmniRetarget reference code.
 
     laplacian_weight is w_i for every interaction-mesh vertex; joint_prior_weights maps joint
     names to prior weights toward the default pose (0 where qpos0 is 0 and within the limits;
@@ -164,7 +164,7 @@ class SolverConfig:
     default -0.002 keeps 2 mm of clearance, which absorbs the grid's over-estimate of the
     distance at convex edges (climbing seq_1: 5.3 mm deep at a box edge with 0).
     stance_speed: a source toe whose horizontal speed is at most this (m/s) is in stance
-    (0.3: 1 cm per frame at 30 frames/s, shared/METHOD.md section 4).
+    (0.3: 1 cm per frame at 30 frames/s, the OmniRetarget evaluation's contact).
     terrain_sample_points: scene points of the interaction mesh on a terrain mesh (reference:
     100), seeded area-weighted samples within terrain_sample_radius (m, horizontal) of a
     frame's keypoints (scene/samples.py); flat ground uses the ground grid instead.
