@@ -1,6 +1,6 @@
 """A deterministic procedural human motion in SMPL-X body-joint order, for demos and tests.
 
-A small forward-kinematics skeleton of adult proportions (1.70 m) is posed per frame: the
+The demo skeleton (body/demo_skeleton.py, 1.70 m) is posed per frame: the
 pelvis and feet follow a choreography (stand, walk, turn, squat, reach, stand), the legs
 reach the feet by analytic inverse kinematics (so planted feet stay exactly still), and the
 rest of the body follows smooth joint-angle curves. The frame is +Z up, metres; the person
@@ -15,43 +15,19 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from omniretarget_jax.body.names import SMPLX_BODY_JOINTS, SMPLX_BODY_PARENTS
+from omniretarget_jax.body.demo_skeleton import (
+    PELVIS_HEIGHT,
+    REST_OFFSETS,
+    SHIN,
+    STANDING_HEIGHT,
+    THIGH,
+    TOE_HEIGHT,
+    forward_kinematics,
+)
+from omniretarget_jax.body.names import SMPLX_BODY_JOINTS
 from omniretarget_jax.motion import MotionData
 from omniretarget_jax.scene.objects import ObjectTrack, sample_object_points
 
-# Rest offsets of each joint from its parent, in the parent's frame (22, 3), metres.
-# The rest pose is a T-pose: legs straight down, arms straight out sideways.
-_REST_OFFSETS = (
-    (0.0, 0.0, 0.0),  # Pelvis (root)
-    (0.0, 0.085, -0.07),  # L_Hip
-    (0.0, -0.085, -0.07),  # R_Hip
-    (0.0, 0.0, 0.10),  # Spine1
-    (0.0, 0.0, -0.40),  # L_Knee
-    (0.0, 0.0, -0.40),  # R_Knee
-    (0.0, 0.0, 0.13),  # Spine2
-    (0.0, 0.0, -0.38),  # L_Ankle
-    (0.0, 0.0, -0.38),  # R_Ankle
-    (0.0, 0.0, 0.06),  # Spine3
-    (0.14, 0.0, -0.06),  # L_Foot (toes)
-    (0.14, 0.0, -0.06),  # R_Foot
-    (0.0, 0.0, 0.22),  # Neck
-    (0.0, 0.07, 0.15),  # L_Collar
-    (0.0, -0.07, 0.15),  # R_Collar
-    (0.0, 0.0, 0.14),  # Head
-    (0.0, 0.11, 0.02),  # L_Shoulder
-    (0.0, -0.11, 0.02),  # R_Shoulder
-    (0.0, 0.27, 0.0),  # L_Elbow
-    (0.0, -0.27, 0.0),  # R_Elbow
-    (0.0, 0.25, 0.0),  # L_Wrist
-    (0.0, -0.25, 0.0),  # R_Wrist
-)
-TOE_HEIGHT = 0.02  # Foot joint above the ground when the foot is flat
-THIGH = 0.40
-SHIN = 0.38
-PELVIS_HEIGHT = TOE_HEIGHT - sum(_REST_OFFSETS[j][2] for j in (1, 4, 7, 10))  # 0.93, legs straight
-HEAD_TOP_OFFSET = 0.12  # head top above the Head joint
-_SPINE_TO_HEAD = sum(_REST_OFFSETS[j][2] for j in (3, 6, 9, 12, 15))  # Spine1 .. Head
-STANDING_HEIGHT = PELVIS_HEIGHT + _SPINE_TO_HEAD + HEAD_TOP_OFFSET  # 1.70, head top
 CYCLE_DURATION = 10.0  # one pass of the choreography, seconds
 
 # Choreography times within one cycle (seconds).
@@ -216,22 +192,6 @@ def _static_clip(local: list, num_frames: int, framerate: float, pose: str) -> M
         human_height=STANDING_HEIGHT,
         metadata={"source": "demo", "pose": pose},
     )
-
-
-def forward_kinematics(root_pos: np.ndarray, root_rot: Rotation, local: list) -> np.ndarray:
-    """World joint positions (T, 22, 3) of the demo skeleton.
-
-    root_pos: (T, 3) pelvis position; root_rot: T pelvis rotations; local: 22 Rotation stacks
-    of T each, joint j's rotation in its parent's frame (local[0] is ignored).
-    """
-    offsets = np.array(_REST_OFFSETS)
-    world_rot: list[Rotation] = [root_rot]
-    positions = [np.asarray(root_pos, dtype=np.float64)]
-    for j in range(1, len(SMPLX_BODY_JOINTS)):
-        parent = int(SMPLX_BODY_PARENTS[j])
-        positions.append(positions[parent] + world_rot[parent].apply(offsets[j]))
-        world_rot.append(world_rot[parent] * local[j])
-    return np.stack(positions, axis=1)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -402,7 +362,7 @@ def _heading_at(time: float) -> tuple[np.ndarray, float]:
 def _stance_toe(time: float, side: int) -> tuple[np.ndarray, float]:
     """Where a foot (side +1 left, -1 right) stands when the body is at its heading at time."""
     xy, yaw = _heading_at(time)
-    return xy + _rot2(yaw) @ np.array([_REST_OFFSETS[10][0], side * _REST_OFFSETS[1][1]]), yaw
+    return xy + _rot2(yaw) @ np.array([REST_OFFSETS[10][0], side * REST_OFFSETS[1][1]]), yaw
 
 
 def _foot_tracks(t: np.ndarray):
@@ -473,11 +433,11 @@ def _foot_frame(foot) -> tuple[np.ndarray, Rotation]:
     """Ankle position (T, 3) and foot world rotation from a foot track (toe, yaw, pitch, phase)."""
     toe, yaw, pitch, _ = foot
     rot = Rotation.from_euler("ZY", np.stack([yaw, pitch], axis=1))
-    return toe - rot.apply(np.array(_REST_OFFSETS[10])), rot
+    return toe - rot.apply(np.array(REST_OFFSETS[10])), rot
 
 
 def _hip_position(pelvis_pos: np.ndarray, pelvis_rot: Rotation, side: int) -> np.ndarray:
-    return pelvis_pos + pelvis_rot.apply(np.array(_REST_OFFSETS[1 if side > 0 else 2]))
+    return pelvis_pos + pelvis_rot.apply(np.array(REST_OFFSETS[1 if side > 0 else 2]))
 
 
 def _leg_ik(pelvis_pos, pelvis_rot, foot, side) -> tuple[Rotation, Rotation, Rotation]:

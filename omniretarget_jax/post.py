@@ -20,46 +20,13 @@ M / (2k + 1) and the xy shift by at most 2 M / (2k + 1).
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
 from typing import Any, Mapping
 
 import mujoco
 import numpy as np
 
-from .keys import check_known_keys
-from .metrics.geometry import terrain_distance
-from .scene.terrain import Terrain
-
-
-@dataclass(frozen=True)
-class FootStabilization:
-    """Settings of the xyz_nudge post-process (profile block retargeting.foot_stabilization).
-
-    enabled: run it at all; clearance: sole probes' lowest signed distance after the lift (m);
-    contact_clearance: a foot this close to the terrain (m) may be in stance; vertical_speed:
-    largest vertical speed of a stance foot (m/s); min_stance_frames: shortest stance run;
-    smoothing_window: frames of the moving windows (odd; an even value w acts as w + 1);
-    max_correction: largest lift and largest xy shift of the base (m); lift_iterations:
-    fixed-point steps of the lift on a terrain grid.
-    """
-
-    enabled: bool = True
-    clearance: float = 0.01
-    contact_clearance: float = 0.04
-    vertical_speed: float = 0.18
-    min_stance_frames: int = 3
-    smoothing_window: int = 5
-    max_correction: float = 0.08
-    lift_iterations: int = 10
-
-    @classmethod
-    def from_dict(cls, values: Mapping[str, Any] | None) -> FootStabilization:
-        """Settings from a profile block; unknown keys raise ValueError."""
-        values = dict(values or {})
-        known = {f.name for f in dataclasses.fields(cls)}
-        check_known_keys(values, known, "foot_stabilization", "settings")
-        return cls(**values)
+from .scene.terrain import Terrain, grid_distance
+from .settings import FootStabilization
 
 
 def sole_probe_positions(
@@ -140,7 +107,7 @@ def xyz_nudge(
     lift = np.zeros(num_frames)
     for _ in range(max(1, settings.lift_iterations)):
         shifted = probes + np.stack([np.zeros_like(lift), np.zeros_like(lift), lift], -1)[:, None]
-        deficit = settings.clearance - terrain_distance(terrain, shifted).min(axis=1)
+        deficit = settings.clearance - grid_distance(terrain, shifted).min(axis=1)
         if terrain is None or terrain.is_flat:
             lift = np.maximum(lift + deficit, 0.0)
             break
@@ -158,7 +125,7 @@ def xyz_nudge(
     for name, pos in sole_positions.items():
         pos = np.asarray(pos, dtype=np.float64).copy()
         pos[..., 2] += lift[:, None]
-        clearance = terrain_distance(terrain, pos).min(axis=1)
+        clearance = grid_distance(terrain, pos).min(axis=1)
         height = pos[..., 2].mean(axis=1)
         speed = np.abs(np.gradient(height) * framerate) if num_frames > 1 else np.zeros(1)
         flags = (clearance <= settings.contact_clearance) & (speed <= settings.vertical_speed)

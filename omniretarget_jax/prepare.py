@@ -40,9 +40,9 @@ from .robot.mapping import KeypointMapping
 from .scene.samples import terrain_samples_per_frame
 from .scene.terrain import scale_terrain, terrain_distance, terrain_support
 from .scene.objects import object_grid
+from .settings import DEFAULT_HEIGHT_ESTIMATION
 from .solve.problem import ClipProblem, ObjectPose, ObjectProblem, SolverConfig
 
-DEFAULT_HEIGHT_ESTIMATION = {"head": "Head", "feet": ["L_Foot", "R_Foot"], "head_top_offset": 0.12}
 DEFAULT_BASE_ORIENTATION = {"pelvis": "Pelvis", "left_hip": "L_Hip", "right_hip": "R_Hip", "spine": "Spine3"}
 
 

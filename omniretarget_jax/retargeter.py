@@ -25,7 +25,6 @@ from .body.names import SMPLX_BODY_JOINTS
 from .keys import check_known_keys
 from .motion import as_motion_data, resample
 from .batch import retarget_batch
-from .post import FootStabilization
 from .prepare import PreparedClip, solves_object
 from .robot.contact import build_contact_model, foot_keypoint_heights
 from .robot.kinematics import KeypointModel, make_keypoint_model
@@ -34,21 +33,12 @@ from .robot.model import detect_robot_height, joint_info, load_robot_model, neut
 from .robot_setup import RobotSetup
 from .scene.sdf import SdfGrid, scaled_grid
 from .scene.terrain import Terrain, load_terrain, scale_terrain, terrain_grid
+from .settings import SCENE_KEYS, FootStabilization, SolverConfig
 from .solve.buckets import bucket_length, host_array, problem_spec, stack_on_device
 from .solve.clip import MIN_LANES, frame_settings, initial_states, solve_clips, solve_frames
 from .solve.frame import FrameData
-from .solve.problem import Scene, SolverConfig, solver_params
+from .solve.problem import Scene, solver_params
 from .solve.programs import cached_compile, model_digest
-
-# Profile "retargeting" keys that are not SolverConfig fields: the robot model and contact
-# model options, the xyz_nudge block, and the seed's collision_detection_threshold (candidate
-# margin of its convex programs; this solver has no such margin, so it is accepted and unused).
-SCENE_KEYS = {
-    "collision_detection_threshold",
-    "replace_cylinders_with_capsules",
-    "foot_stabilization",
-    "foot_bodies",
-}
 
 
 def enable_compilation_cache(directory: str | os.PathLike | None = None) -> None:

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from omniretarget_jax.body import SMPLX_BODY_JOINTS, SMPLX_BODY_PARENTS
-from omniretarget_jax.demo import HEAD_TOP_OFFSET, demo_motion, standing, t_pose
+from omniretarget_jax.body.demo_skeleton import HEAD_TOP_OFFSET
+from omniretarget_jax.demo import demo_motion, standing, t_pose
 
 J = {name: i for i, name in enumerate(SMPLX_BODY_JOINTS)}
 FEET = [J["L_Foot"], J["R_Foot"], J["L_Ankle"], J["R_Ankle"]]

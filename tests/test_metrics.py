@@ -27,7 +27,8 @@ from omniretarget_jax.metrics import (
     summary_table,
     tracking_error,
 )
-from omniretarget_jax.metrics.geometry import body_points, terrain_distance
+from omniretarget_jax.metrics.geometry import body_points
+from omniretarget_jax.scene.terrain import grid_distance
 from omniretarget_jax.metrics.self_collision import poses_and_self_contact
 from omniretarget_jax.post import sole_probe_positions
 from omniretarget_jax.robot.bodies import body_frames
@@ -304,10 +305,10 @@ def _per_body_terrain_distance(surface, xpos, xmat, terrain, near, exact_bodies)
         local, radii = surface.points[mine], surface.radii[mine]
         centre = 0.5 * (local.min(axis=0) + local.max(axis=0))
         reach = float(np.max(np.linalg.norm(local - centre, axis=1) + radii))
-        out[:, column] = terrain_distance(terrain, body_points(xpos, xmat, body, centre[None])[:, 0]) - reach
+        out[:, column] = grid_distance(terrain, body_points(xpos, xmat, body, centre[None])[:, 0]) - reach
         rows = np.arange(len(xpos)) if body in exact_bodies else np.flatnonzero(out[:, column] < near)
         if len(rows):
-            z = terrain_distance(terrain, body_points(xpos[rows], xmat[rows], body, local))
+            z = grid_distance(terrain, body_points(xpos[rows], xmat[rows], body, local))
             out[rows, column] = (z - radii).min(axis=1)
     return out
 

@@ -8,7 +8,7 @@ from .joints import JointLimits, JointRates, joint_limits, joint_rates
 from .penetration import Penetration, penetration
 from .report import FIGURES, QualityReport, summarize, summary_table
 from .self_collision import SelfCollisionModel, self_collision_model, self_contact_distance
-from .thresholds import QualityThresholds
+from ..settings import QualityThresholds
 from .tracking import Tracking, interaction_energy, tracking_error
 
 __all__ = [

@@ -40,7 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..robot.collision import _unit_sphere_points
+from ..robot.collision import unit_sphere_points
 from ..robot.kinematics import import_mjx
 from ..scene.sdf import scaled_sdf_lookup
 from .contact import REFERENCE_RATE
@@ -57,7 +57,7 @@ PAD_RADIUS = -1e3  # radius of a chunk's empty slots (distance z + 1 km)
 def support_subset(points: np.ndarray, radii: np.ndarray, body_ids: np.ndarray, directions: int = SUPPORT_DIRECTIONS) -> np.ndarray:
     """Indices of the points (N, 3) with radii (N,) that are, per body of body_ids (N,), the
     farthest (p . u + r) along one of `directions` near-uniform unit directions u."""
-    u = _unit_sphere_points(directions)
+    u = unit_sphere_points(directions)
     keep = []
     for body in np.unique(body_ids):
         mine = np.flatnonzero(body_ids == body)

@@ -30,9 +30,8 @@ from dataclasses import asdict, dataclass
 import mujoco
 import numpy as np
 
-from ..prepare import DEFAULT_HEIGHT_ESTIMATION, PreparedClip
 from ..robot.collision import foot_sole_probes
-from ..scene.terrain import Terrain
+from ..scene.terrain import Terrain, grid_distance
 from . import geometry
 from .contact import CONTACT_DISTANCE, CONTACT_STEP, SLIDE_STEP, contact_preservation, foot_sliding
 from .joints import joint_limits, joint_rates
@@ -40,7 +39,8 @@ from .objects import HAND_TARGETS, OBJECT_CONTACT_DISTANCE, body_object_distance
 from .penetration import PENETRATION_TOLERANCE, penetration
 from .report import FIGURES, QualityReport
 from .self_collision import poses_and_self_contact, self_collision_model
-from .thresholds import QualityThresholds, joint_limit_array
+from ..settings import DEFAULT_HEIGHT_ESTIMATION, QualityThresholds
+from .thresholds import joint_limit_array
 from .tracking import interaction_energy, tracking_error
 
 
@@ -121,12 +121,12 @@ class Evaluator:
         self,
         qpos: np.ndarray,
         framerate: float,
-        prepared: PreparedClip | None = None,
+        prepared=None,
         terrain: Terrain | None = None,
         clip: str = "clip",
     ) -> QualityReport:
         """The report of a trajectory qpos (T, 7 + DOF) at framerate; prepared: the clip's
-        PreparedClip (same frames and rate), or None to evaluate without the source."""
+        prepare.PreparedClip (same frames and rate), or None to evaluate without the source."""
         qpos = np.asarray(qpos, dtype=np.float64)
         if qpos.ndim != 2 or qpos.shape[1] != self.model.nq:
             raise ValueError(f"{clip}: qpos must have shape (T, {self.model.nq}) for this robot, got {qpos.shape}")
@@ -216,8 +216,8 @@ class Evaluator:
             offsets = self.mapping.offsets
             points = xpos[:, self.keypoint_ids] + np.einsum("tkij,kj->tki", xmat[:, self.keypoint_ids], offsets)
             contact = contact_preservation(
-                geometry.terrain_distance(terrain, targets),
-                geometry.terrain_distance(terrain, points),
+                grid_distance(terrain, targets),
+                grid_distance(terrain, points),
                 settings.contact_distance,
             )
             figures["contact_preservation"] = contact.preservation

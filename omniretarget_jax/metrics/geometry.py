@@ -31,7 +31,6 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 
-import jax
 import mujoco
 import numpy as np
 
@@ -41,18 +40,16 @@ from ..robot.collision import (
     CYLINDER,
     ELLIPSOID,
     SPHERE,
-    _geom_solid,
-    _hull_solid,
+    geom_solid,
+    hull_solid,
     rigid_root,
-    _surface_samples,
-    _unit_sphere_points,
+    surface_samples,
+    unit_sphere_points,
     collision_geom_ids,
 )
-from ..scene.sdf import SdfGrid, sdf_lookup
-from ..scene.terrain import Terrain
+from ..scene.terrain import Terrain, grid_distance
 
 CURVE_ERROR = 1e-4
-LOOKUP_CHUNK = 8192
 
 
 @dataclass(frozen=True)
@@ -116,8 +113,8 @@ def _support_points(model: mujoco.MjModel, g: int) -> tuple[np.ndarray, float]:
         # Fibonacci points: spacing about sqrt(4 pi / n) radians; sagitta r (1 - cos(spacing / 2))
         angle = 2.0 * np.arccos(1.0 - CURVE_ERROR / max(size.max(), 2 * CURVE_ERROR))
         n = max(200, int(np.ceil(4.0 * np.pi / angle**2)))
-        return _unit_sphere_points(n) * size, 0.0
-    return _geom_solid(model, g).points, 0.0  # mesh: hull vertices; other kinds: box corners
+        return unit_sphere_points(n) * size, 0.0
+    return geom_solid(model, g).points, 0.0  # mesh: hull vertices; other kinds: box corners
 
 
 def _surface_points(model: mujoco.MjModel, g: int, spacing: float) -> tuple[np.ndarray, float]:
@@ -130,8 +127,8 @@ def _surface_points(model: mujoco.MjModel, g: int, spacing: float) -> tuple[np.n
         half = float(model.geom_size[g][1])
         z = np.linspace(-half, half, max(2, int(np.ceil(2 * half / spacing)) + 1))
         return np.stack([np.zeros_like(z), np.zeros_like(z), z], axis=-1), radius
-    solid = _hull_solid(support) if kind == ELLIPSOID else _geom_solid(model, g)
-    return np.concatenate([support, _surface_samples(solid, spacing)]), radius
+    solid = hull_solid(support) if kind == ELLIPSOID else geom_solid(model, g)
+    return np.concatenate([support, surface_samples(solid, spacing)]), radius
 
 
 def collision_surface(model: mujoco.MjModel, spacing: float | None = None) -> CollisionSurface:
@@ -162,28 +159,6 @@ def body_points(xpos: np.ndarray, xmat: np.ndarray, body: int, local: np.ndarray
     return xpos[:, body, None, :] + np.einsum("tij,mj->tmi", xmat[:, body], local)
 
 
-@jax.jit
-def _grid_distance(grid: SdfGrid, points: jax.Array) -> jax.Array:
-    return sdf_lookup(grid, points)[0]
-
-
-def terrain_distance(terrain: Terrain | None, points: np.ndarray) -> np.ndarray:
-    """Signed distance (...,) of points (..., 3) to the terrain (None or flat: z).
-
-    A mesh terrain is looked up by one jitted sdf_lookup over chunks of LOOKUP_CHUNK points
-    (the last one padded), so it compiles once per grid shape, not once per array shape.
-    """
-    points = np.asarray(points)
-    if terrain is None or terrain.is_flat:
-        return points[..., 2]
-    flat = points.reshape(-1, 3).astype(np.float32)
-    padded = np.zeros((-(-len(flat) // LOOKUP_CHUNK) * LOOKUP_CHUNK, 3), np.float32)
-    padded[: len(flat)] = flat
-    chunks = [_grid_distance(terrain.grid, padded[i : i + LOOKUP_CHUNK]) for i in range(0, len(padded), LOOKUP_CHUNK)]
-    distance = np.concatenate([np.asarray(c, dtype=np.float64) for c in chunks])[: len(flat)]
-    return distance.reshape(points.shape[:-1])
-
-
 NEAR = 0.1
 
 
@@ -210,7 +185,7 @@ def body_terrain_distance(
     bodies = surface.bodies
     indices, centres, reaches = surface.body_balls
     posed = xpos[:, bodies] + np.einsum("tbij,bj->tbi", xmat[:, bodies], centres)  # (T, B, 3)
-    out = terrain_distance(terrain, posed) - reaches
+    out = grid_distance(terrain, posed) - reaches
     exact = np.isin(bodies, exact_bodies)
     near_rows = exact[None, :] | (out < near)  # (T, B)
     for column in np.flatnonzero(near_rows.any(axis=0)):
@@ -221,7 +196,7 @@ def body_terrain_distance(
             lowest = (local @ xmat[rows, body, 2, :].T - radii[:, None]).min(axis=0)
             out[rows, column] = xpos[rows, body, 2] + lowest
         else:
-            z = terrain_distance(terrain, body_points(xpos[rows], xmat[rows], body, local))
+            z = grid_distance(terrain, body_points(xpos[rows], xmat[rows], body, local))
             out[rows, column] = (z - radii).min(axis=1)
     return out
 

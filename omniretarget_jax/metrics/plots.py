@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..export import write_atomic
+from ..files import write_atomic
 from .contact import REFERENCE_RATE
 from .report import QualityReport
 

@@ -111,7 +111,7 @@ def default_pose_data(model: mujoco.MjModel) -> mujoco.MjData:
 
 
 @dataclass(frozen=True)
-class _Solid:
+class Solid:
     """A convex solid in its geom frame: kind, parameters, axis-aligned bounds (2, 3)."""
 
     kind: str  # "box" | "cylinder" | "capsule" | "hull"
@@ -122,7 +122,7 @@ class _Solid:
     triangles: np.ndarray | None = None  # hull: (F, 3) indices into points of its facets
 
 
-def _hull_solid(points: np.ndarray) -> _Solid:
+def hull_solid(points: np.ndarray) -> Solid:
     """The convex hull of points (N, 3) as a solid."""
     hull = ConvexHull(points)
     used = np.zeros(len(points), dtype=bool)
@@ -130,32 +130,32 @@ def _hull_solid(points: np.ndarray) -> _Solid:
     vertices = points[used]
     triangles = (np.cumsum(used) - 1)[hull.simplices]
     bounds = np.stack([vertices.min(axis=0), vertices.max(axis=0)])
-    return _Solid("hull", np.zeros(3), hull.equations, vertices, bounds, triangles)
+    return Solid("hull", np.zeros(3), hull.equations, vertices, bounds, triangles)
 
 
-def _geom_solid(model: mujoco.MjModel, g: int) -> _Solid:
+def geom_solid(model: mujoco.MjModel, g: int) -> Solid:
     """The convex solid of a non-sphere geom, in its geom frame."""
     kind, size = int(model.geom_type[g]), np.asarray(model.geom_size[g], dtype=np.float64)
     if kind == BOX:
-        return _Solid("box", size.copy(), None, None, np.stack([-size, size]))
+        return Solid("box", size.copy(), None, None, np.stack([-size, size]))
     if kind in (CYLINDER, CAPSULE):
         r, h = size[0], size[1]
         z = h + (r if kind == CAPSULE else 0.0)
         half = np.array([r, r, z])
         name = "cylinder" if kind == CYLINDER else "capsule"
-        return _Solid(name, np.array([r, h]), None, None, np.stack([-half, half]))
+        return Solid(name, np.array([r, h]), None, None, np.stack([-half, half]))
     if kind == MESH and model.geom_dataid[g] >= 0:
         mesh = model.geom_dataid[g]
         start, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
-        return _hull_solid(np.asarray(model.mesh_vert[start : start + count], dtype=np.float64))
+        return hull_solid(np.asarray(model.mesh_vert[start : start + count], dtype=np.float64))
     if kind == ELLIPSOID:
-        return _hull_solid(_unit_sphere_points(400) * size)
+        return hull_solid(unit_sphere_points(400) * size)
     aabb = np.asarray(model.geom_aabb[g], dtype=np.float64)
     signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
-    return _hull_solid(aabb[:3] + aabb[3:] * signs)
+    return hull_solid(aabb[:3] + aabb[3:] * signs)
 
 
-def _unit_sphere_points(n: int) -> np.ndarray:
+def unit_sphere_points(n: int) -> np.ndarray:
     """(n, 3) Fibonacci points on the unit sphere."""
     i = np.arange(n) + 0.5
     z = 1.0 - 2.0 * i / n
@@ -164,7 +164,7 @@ def _unit_sphere_points(n: int) -> np.ndarray:
     return np.stack([rho * np.cos(phi), rho * np.sin(phi), z], axis=-1)
 
 
-def _inner_distance(solid: _Solid, x: np.ndarray) -> np.ndarray:
+def _inner_distance(solid: Solid, x: np.ndarray) -> np.ndarray:
     """(N,) distance from points x (N, 3) to the solid's boundary; negative outside (for box,
     cylinder and capsule the exact signed distance inside; for hulls the plane bound)."""
     if solid.kind == "box":
@@ -224,8 +224,8 @@ def _barycentric(n: int) -> np.ndarray:
     return w
 
 
-def _surface_samples(
-    solid: _Solid, spacing: float, triangles: np.ndarray | None = None
+def surface_samples(
+    solid: Solid, spacing: float, triangles: np.ndarray | None = None
 ) -> np.ndarray:
     """(N, 3) points on the solid's surface, every surface point within ~spacing of one.
 
@@ -265,7 +265,7 @@ def _surface_samples(
                     caps.append(ring + [0.0, 0.0, sign * h])
             return np.concatenate([side] + caps)
         n_cap = max(50, int(np.ceil(4 * np.pi * r**2 / step**2)))
-        ball = _unit_sphere_points(n_cap) * r
+        ball = unit_sphere_points(n_cap) * r
         ball[:, 2] += np.where(ball[:, 2] >= 0, h, -h)
         return np.concatenate([side, ball])
     if triangles is None:
@@ -346,12 +346,12 @@ def _greedy(
 
 
 def _cover(
-    solid: _Solid, bulge: float, min_bulge: float, tolerance: float, relative_tolerance: float
+    solid: Solid, bulge: float, min_bulge: float, tolerance: float, relative_tolerance: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Greedy sphere cover of a convex solid: centres (M, 3) and radii (M,), geom frame."""
     lo, hi = solid.bounds
     half_tol = 0.5 * max(tolerance, relative_tolerance * float(np.median(hi - lo)))
-    samples = _surface_samples(solid, half_tol, solid.triangles)
+    samples = surface_samples(solid, half_tol, solid.triangles)
     step = max(float(np.min(hi - lo)) / 4.0, half_tol)
     mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
     axes = [mid[a] + step * np.arange(-(half[a] // step), half[a] // step + 1) for a in range(3)]
@@ -382,7 +382,7 @@ def _geom_spheres(
     if model.geom_type[g] == SPHERE:
         local, radii = np.zeros((1, 3)), np.array([float(model.geom_size[g][0])])
     else:
-        solid = _geom_solid(model, g)
+        solid = geom_solid(model, g)
         local, radii = _cover(solid, bulge, min_bulge, tolerance, relative_tolerance)
     rot = np.zeros(9)
     mujoco.mju_quat2Mat(rot, model.geom_quat[g])
@@ -470,7 +470,7 @@ def _extreme_points(model: mujoco.MjModel, data: mujoco.MjData, g: int) -> np.nd
         signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
         local = signs * size
     else:
-        local = _geom_solid(model, g).points
+        local = geom_solid(model, g).points
     return center + local @ rot.T
 
 

@@ -45,6 +45,7 @@ import mujoco
 import numpy as np
 
 from ..body.conventions import CONVENTIONS, convention_entry
+from ..body.demo_skeleton import STANDING_HEIGHT, t_pose_positions
 from ..body.names import SMPLX_BODY_JOINTS
 from .model import detect_robot_height, load_robot_model, neutral_joint_pose
 
@@ -628,9 +629,7 @@ _HUMAN_HEIGHT = 1.70
 
 def _human_t_pose() -> dict:
     """The demo skeleton's T-pose joints {name: (3,)}, toes on z = 0 (1.70 m tall)."""
-    from ..demo import STANDING_HEIGHT, t_pose
-
-    frame = t_pose(num_frames=2).positions[0]
+    frame = t_pose_positions()
     joints = dict(zip(SMPLX_BODY_JOINTS, frame))
     toe = min(joints["L_Foot"][2], joints["R_Foot"][2])
     assert abs(STANDING_HEIGHT - _HUMAN_HEIGHT) < 1e-9

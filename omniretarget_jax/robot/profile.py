@@ -68,6 +68,7 @@ from pathlib import Path
 from typing import Any
 
 from ..keys import check_known_keys
+from ..settings import SCENE_KEYS, FootStabilization, QualityThresholds, SolverConfig
 
 PKG_SCHEME = "pkg://"
 ROBOT_KEYS = (
@@ -260,8 +261,6 @@ def load_robot_config(
         optional[key] = value
     thresholds = get("quality_thresholds")
     if thresholds is not None:
-        from ..metrics.thresholds import QualityThresholds
-
         if not isinstance(thresholds, dict):
             raise fail("quality_thresholds", "must be an object")
         try:
@@ -324,10 +323,6 @@ def check_profile_keys(raw: dict, path: Path) -> None:
     """Raise ValueError (naming the profile file, the block, the key and the closest known key)
     for a key no schema level knows: top level, robot block, source entries, height_estimation,
     base_orientation, retargeting (and its solver and foot_stabilization blocks)."""
-    from ..post import FootStabilization
-    from ..retargeter import SCENE_KEYS
-    from ..solve.problem import SolverConfig
-
     def check(block: Any, known: tuple | set, level: str) -> None:
         if isinstance(block, dict):
             check_known_keys(block, known, f"robot profile {path}, {level}")

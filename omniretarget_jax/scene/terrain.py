@@ -13,6 +13,7 @@ import jax
 import numpy as np
 import trimesh
 
+from ..files import write_atomic
 from .sdf import (
     SdfGrid,
     build_sdf_grid,
@@ -86,8 +87,6 @@ def write_terrain(mesh: trimesh.Trimesh, path: str | Path) -> Path:
         data = mesh.export(file_type=suffix[1:])
     if isinstance(data, str):
         data = data.encode("utf-8")
-    from ..export import write_atomic  # export imports motion, which imports scene
-
     write_atomic(path, lambda stream: stream.write(data))
     return path
 
@@ -233,3 +232,29 @@ class Terrain:
         if self.grid is None:
             return flat_ground_lookup(points)
         return sdf_lookup(self.grid, points)
+
+
+LOOKUP_CHUNK = 8192  # points per call of grid_distance's jitted lookup
+
+
+@jax.jit
+def _grid_distance(grid: SdfGrid, points: jax.Array) -> jax.Array:
+    return sdf_lookup(grid, points)[0]
+
+
+def grid_distance(terrain: Terrain | None, points: np.ndarray) -> np.ndarray:
+    """Signed distance (...,) of points (..., 3) to the terrain (None or flat: z), from its SDF
+    grid (terrain_distance gives the exact distance to the mesh).
+
+    A mesh terrain is looked up by one jitted sdf_lookup over chunks of LOOKUP_CHUNK points
+    (the last one padded), so it compiles once per grid shape, not once per array shape.
+    """
+    points = np.asarray(points)
+    if terrain is None or terrain.is_flat:
+        return points[..., 2]
+    flat = points.reshape(-1, 3).astype(np.float32)
+    padded = np.zeros((-(-len(flat) // LOOKUP_CHUNK) * LOOKUP_CHUNK, 3), np.float32)
+    padded[: len(flat)] = flat
+    chunks = [_grid_distance(terrain.grid, padded[i : i + LOOKUP_CHUNK]) for i in range(0, len(padded), LOOKUP_CHUNK)]
+    distance = np.concatenate([np.asarray(c, dtype=np.float64) for c in chunks])[: len(flat)]
+    return distance.reshape(points.shape[:-1])

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 import jax
 import numpy as np
 
+from ..settings import PENETRATION_RESOLVERS, SolverConfig
+
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
@@ -141,71 +143,6 @@ class Scene:
     grid: object = None
     scale: jax.Array | np.ndarray = np.float32(1.0)
     object_grid: object = None
-
-
-PENETRATION_RESOLVERS = ("none", "hard_constraint", "xyz_nudge")
-
-
-@dataclass(frozen=True)
-class SolverConfig:
-    """Solver settings; defaults are those of the OmniRetarget reference code.
-
-    laplacian_weight is w_i for every interaction-mesh vertex; joint_prior_weights maps joint
-    names to prior weights toward the default pose (0 where qpos0 is 0 and within the limits;
-    names absent from the robot are ignored); untracked_joint_prior_weight is the prior weight
-    of every joint that moves no mapped point at the default pose (robot.mapping.
-    untracked_joints: nothing else holds them, so without it they drift to their limits), the
-    larger of the two where a joint has both.
-    penetration_resolver: "hard_constraint" (the default: non-penetration, foot sticking and
-    self-collision constraints in the solve, through an augmented Lagrangian), "none" (the
-    interaction-mesh objective and joint limits only; about 3x faster) or "xyz_nudge" (the
-    solve of "none", then the base-translation post-process of post.py).
-    penetration_tolerance: metres a sphere may reach into the terrain in the solver's SDF; the
-    default -0.002 keeps 2 mm of clearance, which absorbs the grid's over-estimate of the
-    distance at convex edges (climbing seq_1: 5.3 mm deep at a box edge with 0).
-    stance_speed: a source toe whose horizontal speed is at most this (m/s) is in stance
-    (0.3: 1 cm per frame at 30 frames/s, the OmniRetarget evaluation's contact).
-    terrain_sample_points: scene points of the interaction mesh on a terrain mesh (reference:
-    100), seeded area-weighted samples within terrain_sample_radius (m, horizontal) of a
-    frame's keypoints (scene/samples.py); flat ground uses the ground grid instead.
-    object_grid_nodes: nodes per axis of a moving object's SDF grid (scene.objects.object_grid),
-    used by the robot-object non-penetration constraint of "hard_constraint";
-    object_penetration_tolerance: how deep (m) a collision sphere may press into the object
-    (a grip squeezes it a little; the hands keep closer to the source's grip).
-    terrain_grid_spacing, terrain_grid_max_nodes: the terrain's SDF grid (scene.terrain.
-    terrain_grid): node spacing (m), coarsened so that the grid has at most this many nodes.
-    """
-
-    laplacian_weight: float = 10.0
-    smoothness_weight: float = 0.2
-    orientation_weight: float = 1.0
-    joint_prior_weights: dict = field(
-        default_factory=lambda: {"waist_yaw_joint": 0.2, "waist_roll_joint": 0.2}
-    )
-    untracked_joint_prior_weight: float = 0.1
-    iterations: int = 6
-    first_frame_iterations: int = 50
-    max_step: float = 0.2
-    damping: float = 1e-2
-    ground_grid_size: int = 6
-    ground_grid_margin: float = 0.3
-    topology_interval: int = 16
-    framerate: float = 30.0
-    penetration_resolver: str = "hard_constraint"
-    penetration_tolerance: float = -0.002
-    object_penetration_tolerance: float = 0.005
-    sticking_tolerance: float = 0.001
-    self_collision_tolerance: float = 0.005
-    self_collision: bool = True
-    foot_sticking: bool = True
-    stance_speed: float = 0.3
-    constraint_penalty: float = 1000.0
-    multiplier_interval: int = 3
-    terrain_sample_points: int = 100
-    terrain_sample_radius: float = 0.5
-    terrain_grid_spacing: float = 0.01
-    terrain_grid_max_nodes: int = 8_000_000
-    object_grid_nodes: int = 48
 
 
 def solver_params(

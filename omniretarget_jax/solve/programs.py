@@ -21,7 +21,7 @@ import numpy as np
 def source_files(package: Path | None = None) -> list[Path]:
     """The files whose text keys the compiled programs: every .py file of the solve package
     and, transitively, every module of the package they import relatively (robot/kinematics.py,
-    rotations.py, scene/sdf.py), sorted. package: the omniretarget_jax directory."""
+    rotations.py, scene/sdf.py, settings.py, keys.py), sorted. package: the omniretarget_jax directory."""
     package = Path(__file__).resolve().parents[1] if package is None else Path(package)
     pending = sorted((package / "solve").glob("*.py"))
     found: set[Path] = set()

@@ -29,7 +29,7 @@ from typing import Iterable, Iterator
 import mujoco
 import numpy as np
 
-from ..export import write_atomic_file
+from ..files import write_atomic_file
 from ..robot.model import load_robot_spec
 
 KEYPOINT_RGBA = (1.0, 0.45, 0.1, 1.0)
