@@ -1,4 +1,4 @@
-"""Quality metrics of retargeted clips (shared/METHOD.md section 4 and more): pure functions
+"""Quality metrics of retargeted clips (those of the OmniRetarget evaluation, Yang et al., arXiv 2509.26633, and more): pure functions
 over arrays, one module per metric, and evaluate() to compute them all for a RetargetResult."""
 
 from .contact import ContactPreservation, FootSliding, contact_preservation, foot_sliding
@@ -8,7 +8,7 @@ from .joints import JointLimits, JointRates, joint_limits, joint_rates
 from .penetration import Penetration, penetration
 from .report import FIGURES, QualityReport, summarize, summary_table
 from .self_collision import SelfCollisionModel, self_collision_model, self_contact_distance
-from .thresholds import QualityThresholds
+from ..settings import QualityThresholds
 from .tracking import Tracking, interaction_energy, tracking_error
 
 __all__ = [
