@@ -66,7 +66,7 @@ class SolverConfig:
     damping: float = 1e-2
     ground_grid_size: int = 6
     ground_grid_margin: float = 0.3
-    topology_interval: int = 16
+    topology_interval: int = 4
     framerate: float = 30.0
     penetration_resolver: str = "hard_constraint"
     penetration_tolerance: float = -0.002
