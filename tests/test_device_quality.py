@@ -35,7 +35,7 @@ def device_figures(quality, results: list, length: int | None = None, padding: f
     frames (default: their bucket); padded frames hold the last configuration plus padding
     (rad, and m on the base)."""
     length = length or bucket_length(max(len(r.qpos) for r in results))
-    lanes = max(MIN_LANES, len(results))
+    lanes = len(results)  # the figures need no MIN_LANES (the solver does)
     stacked = stack_on_device([r.prepared.problem for r in results], length, lanes)
     qpos = np.zeros((lanes, length, results[0].qpos.shape[1]), np.float32)
     for row, result in enumerate(results + [results[0]] * (lanes - len(results))):
