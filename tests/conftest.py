@@ -16,6 +16,7 @@ import ctypes.util
 import gc
 import json
 import os
+import resource
 import shutil
 import tempfile
 from pathlib import Path
@@ -70,24 +71,38 @@ def _count_compile(event: str, seconds: float, **_) -> None:
         entry[1] += event == _COMPILE_EVENTS[-1]
 
 
+_peaks: dict[str, float] = {}  # test id -> its process's peak resident memory (MB), when the test raised it
+
+
+def _peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
-    """Charge JAX's tracing and compiling to the running test (for the summary below)."""
+    """Charge JAX's tracing and compiling to the running test, and a new peak of the process's
+    resident memory (for the summary below)."""
     _current_test[0] = item.nodeid
+    before = _peak_mb()
     yield
+    if _peak_mb() > before + 50:
+        _peaks[item.nodeid] = _peak_mb()
     _current_test[0] = "(between tests)"
 
 
 def pytest_sessionfinish(session):
-    """A worker process hands its compile times to the first process (pytest-xdist)."""
+    """A worker process hands its compile times and peaks to the first process (pytest-xdist)."""
     if hasattr(session.config, "workeroutput"):
         session.config.workeroutput["compile_seconds"] = json.dumps(_compile_seconds)
+        session.config.workeroutput["peaks"] = json.dumps(_peaks)
 
 
 @pytest.hookimpl(optionalhook=True)
 def pytest_testnodedown(node, error):
-    """The first process gathers the workers' compile times (pytest-xdist)."""
-    _compile_seconds.update(json.loads(getattr(node, "workeroutput", {}).get("compile_seconds", "{}")))
+    """The first process gathers the workers' compile times and peaks (pytest-xdist)."""
+    output = getattr(node, "workeroutput", {})
+    _compile_seconds.update(json.loads(output.get("compile_seconds", "{}")))
+    _peaks.update(json.loads(output.get("peaks", "{}")))
 
 
 def pytest_terminal_summary(terminalreporter):
@@ -100,6 +115,10 @@ def pytest_terminal_summary(terminalreporter):
     terminalreporter.write_sep("=", f"JAX compile time: {total:.0f} s for {programs} programs; the 15 largest")
     for test, (seconds, count) in sorted(_compile_seconds.items(), key=lambda kv: -kv[1][0])[:15]:
         terminalreporter.write_line(f"{seconds:8.1f} s {count:5d} programs  {test}")
+    if _peaks:
+        terminalreporter.write_sep("=", "peak resident memory of a test process: the 8 tests that raised it highest")
+        for test, peak in sorted(_peaks.items(), key=lambda kv: -kv[1])[:8]:
+            terminalreporter.write_line(f"{peak:8.0f} MB  {test}")
 
 
 HEAVY_COMPILE_SECONDS = 2.0  # a test that traced and compiled this long drops JAX's caches after it
