@@ -138,6 +138,14 @@ def _nearest(clearance: jax.Array, n: int) -> jax.Array:
     return jax.lax.top_k(-clearance, n)[1].astype(jnp.int32)
 
 
+def _sphere_rows(c: Context, chosen: jax.Array, distance: jax.Array, gradient: jax.Array, tolerance) -> tuple[jax.Array, Rows]:
+    """Non-penetration of the chosen spheres from their centres' distance (Cs,) and its gradient
+    (Cs, 3) to a surface: g = distance - r_s + tolerance, rows at the centres."""
+    g = distance - c.km.sphere_radii[chosen] + tolerance
+    index = point_index(c.km, "spheres", chosen)
+    return g, Rows(c.layout.spheres[chosen], c.km.ancestors[index], gradient)
+
+
 class SceneSpheres:
     """Non-penetration of the Cs candidate spheres nearest the scene: g = sdf(c_s) - r_s + tol_pen."""
 
@@ -155,9 +163,7 @@ class SceneSpheres:
     @staticmethod
     def evaluate(c: Context, chosen: jax.Array) -> tuple[jax.Array, Rows]:
         distance, gradient = scene_distance(c.scene, c.layout.spheres[chosen])
-        g = distance - c.km.sphere_radii[chosen] + c.params.penetration_tolerance
-        index = point_index(c.km, "spheres", chosen)
-        return g, Rows(c.layout.spheres[chosen], c.km.ancestors[index], gradient)
+        return _sphere_rows(c, chosen, distance, gradient, c.params.penetration_tolerance)
 
     @staticmethod
     def switch(c: Context, size: int) -> jax.Array:
@@ -182,9 +188,7 @@ class ObjectSpheres:
     @staticmethod
     def evaluate(c: Context, chosen: jax.Array) -> tuple[jax.Array, Rows]:
         distance, gradient = object_distance(c.scene.object_grid, c.object_pose, c.layout.spheres[chosen])
-        g = distance - c.km.sphere_radii[chosen] + c.params.object_penetration_tolerance
-        index = point_index(c.km, "spheres", chosen)
-        return g, Rows(c.layout.spheres[chosen], c.km.ancestors[index], gradient)
+        return _sphere_rows(c, chosen, distance, gradient, c.params.object_penetration_tolerance)
 
     @staticmethod
     def switch(c: Context, size: int) -> jax.Array:
