@@ -43,6 +43,7 @@ import numpy as np
 from ..robot.collision import unit_sphere_points
 from ..robot.kinematics import import_mjx
 from ..scene.sdf import scaled_sdf_lookup
+from ..solve.constraints import sphere_gaps
 from .contact import REFERENCE_RATE
 from .joints import LIMIT_TOLERANCE
 from .report import FIGURES, QualityReport
@@ -160,11 +161,9 @@ def clip_figures(model: QualityModel, grid, qpos: jax.Array, problem) -> dict:
     out["penetration_max_depth_m"] = depth[deepest]
     out["penetration_worst_body_index"] = jnp.argmin(per_body[deepest])
 
-    # self-penetration of the tested sphere pairs, from the (S, S) gaps (solve.constraints.sphere_gaps)
+    # self-penetration of the tested sphere pairs, from the (T, S, S) gaps
     centres = place(model.sphere_bodies, model.sphere_offsets)  # (T, S, 3)
-    square = sum(jnp.square(centres[:, :, None, i] - centres[:, None, :, i]) for i in range(3))
-    gap = jnp.sqrt(square) - model.sphere_radii[:, None] - model.sphere_radii[None, :]
-    gap = jnp.where(model.pair_matrix, gap, jnp.inf).reshape(valid.shape[0], -1)  # (T, S * S)
+    gap = jnp.where(model.pair_matrix, sphere_gaps(model.sphere_radii, centres), jnp.inf).reshape(valid.shape[0], -1)
     self_distance = jnp.where(valid, jnp.minimum(0.0, gap.min(axis=1)), 0.0)
     self_depth = -self_distance
     worst_frame = jnp.argmin(self_distance)

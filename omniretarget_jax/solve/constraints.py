@@ -124,13 +124,13 @@ def object_distance(grid, pose: ObjectPose, points: jax.Array) -> tuple[jax.Arra
     return jax.vmap(jax.value_and_grad(distance))(points)
 
 
-def sphere_gaps(km: KeypointModel, centres: jax.Array) -> jax.Array:
-    """(S, S) gaps |c_i - c_j| - r_i - r_j of the sphere centres (S, 3). Written out per
-    coordinate, one elementwise pass over S^2 entries: on the CPU much cheaper than gathering
-    the Q pairs' centres and reducing their differences."""
-    d = centres[:, None, :] - centres[None, :, :]
+def sphere_gaps(radii: jax.Array, centres: jax.Array) -> jax.Array:
+    """(..., S, S) gaps |c_i - c_j| - r_i - r_j of the sphere centres (..., S, 3) with radii
+    (S,). Written out per coordinate, one elementwise pass over S^2 entries: on the CPU much
+    cheaper than gathering the Q pairs' centres and reducing their differences."""
+    d = centres[..., :, None, :] - centres[..., None, :, :]
     distance = jnp.sqrt(jnp.square(d[..., 0]) + jnp.square(d[..., 1]) + jnp.square(d[..., 2]))
-    return distance - km.sphere_radii[:, None] - km.sphere_radii[None, :]
+    return distance - radii[:, None] - radii[None, :]
 
 
 def _nearest(clearance: jax.Array, n: int) -> jax.Array:
@@ -243,7 +243,7 @@ class SelfPairs:
     @staticmethod
     def candidates(km, scene, now, ahead, object_pose) -> jax.Array:
         # the smaller gap of the two (S, S) matrices, then the Q pairs'
-        gaps = jnp.minimum(sphere_gaps(km, now), sphere_gaps(km, ahead)).reshape(-1)[km.self_pairs]
+        gaps = jnp.minimum(sphere_gaps(km.sphere_radii, now), sphere_gaps(km.sphere_radii, ahead)).reshape(-1)[km.self_pairs]
         return km.self_pairs[_nearest(gaps, SelfPairs.count(km, scene))].astype(jnp.int32)
 
     @staticmethod
