@@ -395,16 +395,21 @@ def test_terrain_support_is_the_surface_straight_below():
     assert terrain_support(None, [[3.0, 1.0, 0.7]], ground_plane=False)[0] == 0.0  # flat ground
 
 
-def test_grid_distance_puts_the_grid_on_the_device_once(stairs_grid):
-    """grid_distance over many chunks of points: the same distances as one sdf_lookup, with the
-    grid moved to the device once (no implicit host-to-device copy per chunk: a numpy grid
-    passed to each chunk's call is copied by each call)."""
-    from omniretarget_jax.scene.terrain import LOOKUP_CHUNK, grid_distance
+def test_grid_distance_puts_the_grid_on_the_device_once(stairs_grid, monkeypatch):
+    """grid_distance over many chunks of points: the same distances as one sdf_lookup, each
+    chunk's call given the grid already on the device (a numpy grid passed to each call is
+    copied by each call, and the copies of the calls in flight pile up)."""
+    from omniretarget_jax.scene import terrain as terrain_module
 
+    grids = []
+    lookup = terrain_module._grid_distance
+    monkeypatch.setattr(terrain_module, "_grid_distance", lambda grid, points: grids.append(grid) or lookup(grid, points))
     terrain = Terrain(mesh=stairs_mesh(), grid=stairs_grid)
-    points = _random_points(np.random.default_rng(3), [-0.6, -0.7, -0.1], [1.5, 0.7, 0.6], n=5 * (LOOKUP_CHUNK // 5 * 3 + 7))
-    with jax.transfer_guard_host_to_device("disallow"):
-        distance = grid_distance(terrain, points.reshape(-1, 5, 3))
-    assert distance.shape == (len(points) // 5, 5) and distance.dtype == np.float64
+    n = terrain_module.LOOKUP_CHUNK // 5 * 3 + 7  # rows of 5 points: 3 chunks and a padded one
+    points = _random_points(np.random.default_rng(3), [-0.6, -0.7, -0.1], [1.5, 0.7, 0.6], n=5 * n)
+    distance = terrain_module.grid_distance(terrain, points.reshape(n, 5, 3))
+    assert distance.shape == (n, 5) and distance.dtype == np.float64
+    assert len(grids) == 4 and all(isinstance(g.values, jax.Array) for g in grids)
+    assert len({id(g.values) for g in grids}) == 1
     expected = sdf_lookup(stairs_grid, jnp.asarray(points, jnp.float32))[0]
     np.testing.assert_allclose(distance.reshape(-1), expected, atol=1e-6)

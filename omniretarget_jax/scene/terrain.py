@@ -255,9 +255,9 @@ def grid_distance(terrain: Terrain | None, points: np.ndarray) -> np.ndarray:
     flat = points.reshape(-1, 3).astype(np.float32)
     padded = np.zeros((-(-len(flat) // LOOKUP_CHUNK) * LOOKUP_CHUNK, 3), np.float32)
     padded[: len(flat)] = flat
-    # put on the device once: a numpy grid (tens of MB) passed to each call is copied by each,
-    # and the calls run asynchronously, so hundreds of copies would be held at once
-    grid, padded = jax.device_put((terrain.grid, padded))
+    # the grid on the device once: a numpy grid (tens of MB) passed to each call is copied by
+    # each, and the calls run asynchronously, so hundreds of copies would be held at once
+    grid = jax.device_put(terrain.grid)
     chunks = [_grid_distance(grid, padded[i : i + LOOKUP_CHUNK]) for i in range(0, len(padded), LOOKUP_CHUNK)]
     distance = np.concatenate([np.asarray(c, dtype=np.float64) for c in chunks])[: len(flat)]
     return distance.reshape(points.shape[:-1])
