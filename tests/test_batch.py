@@ -19,7 +19,7 @@ from quality_tolerances import TERRAIN_MESH_DEPTH, compare
 from omniretarget_jax import batch as engine, dataset, demo_motion
 from omniretarget_jax.batch import batch_sizes_for, run_batch
 from omniretarget_jax.cli import main
-from omniretarget_jax.cli.batch import Progress
+from omniretarget_jax.cli.batch import ClipWriter, Progress
 from omniretarget_jax.demo import carry_box
 from omniretarget_jax.export import remove_stale_temporaries
 from omniretarget_jax.metrics import QualityReport
@@ -352,6 +352,18 @@ def test_bad_source_flags_are_refused_before_any_clip(tmp_path, capsys):
     config.write_text("type: smplx\njoint_mapping: {Nose: pelvis}\n")  # applied to the profile's entry
     err = refused("--source-config", str(config))
     assert str(config) in err and "'joint_mapping'" in err and "['Nose']" in err
+
+
+def test_a_workers_clip_writer_builds_the_host_evaluator_only_when_a_clip_needs_it(retargeter, small_profile, tmp_path):
+    """A worker's ClipWriter (pickled without its Evaluator) set up with the lead's RobotSetup
+    holds no Evaluator (0.3 s to build for the G1) until a clip without the device's figures
+    needs one, and then one Evaluator of that robot for every such clip."""
+    writer = pickle.loads(pickle.dumps(ClipWriter(tmp_path, [], small_profile)))
+    robot = retargeter.setup()
+    writer.setup(robot)
+    assert writer.robot is robot and writer.evaluator is None and writer.retargeter is None
+    evaluator = writer.host_evaluator()
+    assert evaluator.model is robot.model and writer.host_evaluator() is evaluator
 
 
 def test_progress_after_a_failure_reports_no_rate(capsys):

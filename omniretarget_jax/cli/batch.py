@@ -119,10 +119,12 @@ class ClipWriter:
     quality, a metrics.device.QualityLabels) where the clip has them and they cover it
     (metrics.device.covers), else by the host Evaluator.
 
-    Picklable without its retargeter and Evaluator: setup(robot) builds the Evaluator once per
-    process, from the lead's RobotSetup (robot_setup.py: its model, joints, mapping, feet and
-    terrain grid) when given, else from the profile (load_robot_config() dict) and terrain
-    path. The report is scored on the terrain each clip was solved against.
+    Picklable without its retargeter and Evaluator: setup(robot) takes the lead's RobotSetup
+    (robot_setup.py: its model, joints, mapping, feet and terrain grid) when given, else builds
+    a retargeter from the profile (load_robot_config() dict) and terrain path; the host
+    Evaluator is built from it once per process, by the first clip that needs it (none while
+    the device's figures cover every clip). The report is scored on the terrain each clip was
+    solved against.
     """
 
     output: Path
@@ -143,18 +145,25 @@ class ClipWriter:
         return {**self.__dict__, "retargeter": None, "evaluator": None, "robot": None}
 
     def setup(self, robot=None) -> None:
-        if self.evaluator is not None:
+        if self.robot is not None or self.retargeter is not None:
             return
-        from ..metrics import evaluator_from_profile
-
         if robot is not None:
             self.robot = robot
-            self.evaluator = evaluator_from_profile(robot, self.profile, feet=robot.feet)
         else:
             from ..retargeter import from_profile
 
             self.retargeter = from_profile(self.profile, terrain_mesh_path=self.terrain)
-            self.evaluator = evaluator_from_profile(self.retargeter, self.profile)
+
+    def host_evaluator(self):
+        """The host Evaluator of the robot set up (built on first use)."""
+        if self.evaluator is None:
+            from ..metrics import evaluator_from_profile
+
+            if self.robot is not None:
+                self.evaluator = evaluator_from_profile(self.robot, self.profile, feet=self.robot.feet)
+            else:
+                self.evaluator = evaluator_from_profile(self.retargeter, self.profile)
+        return self.evaluator
 
     def solved_terrain(self, prepared):
         """The terrain a clip was solved against (RobotSetup.solved_terrain)."""
@@ -168,7 +177,7 @@ class ClipWriter:
         clip = self.clips[index]
         stem = dataset.output_stem(self.output, clip)
         write_outputs(
-            stem, self.formats, self.evaluator.model, result.qpos, result.framerate,
+            stem, self.formats, (self.robot or self.retargeter).model, result.qpos, result.framerate,
             beyondmimic_fps=self.beyondmimic_fps, csv_fps=self.csv_fps,
         )
         if self.sources is not None:
@@ -180,7 +189,7 @@ class ClipWriter:
         if self.quality is not None and result.quality_figures is not None and covers(result.prepared):
             report = self.quality.report(result.quality_figures, str(clip), result.framerate, result.scale)
         else:
-            report = self.evaluator.evaluate(result, self.solved_terrain(result.prepared), clip=str(clip))
+            report = self.host_evaluator().evaluate(result, self.solved_terrain(result.prepared), clip=str(clip))
         report_s = time.perf_counter() - started
         write_atomic_text(dataset.sidecar_path(stem), report.to_json(per_frame=False))
         return {"frames": len(result.qpos), "accepted": report.accepted, "report_s": report_s}
