@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import math
 import multiprocessing
 import os
 import pickle
@@ -436,34 +437,51 @@ class Launcher:
 class SolvedRows:
     """One clip's rows in a solved batch written as whole arrays (write_solved): the files
     <prefix>.<name>.npy of qpos and each diagnostic, row `row`, its first `frames` frames, and
-    <prefix>.figure.<name>.npy of each quality figure (figures: their names, None: none)."""
+    row `row` of <prefix>.figures.npy, the batch's quality figures side by side (B, F) in
+    float64; figures: each figure's (name, first column, shape, dtype), None: no figures."""
 
     prefix: str
     names: tuple[str, ...]
     row: int
     frames: int
-    figures: tuple[str, ...] | None = None
+    figures: tuple[tuple[str, int, tuple[int, ...], str], ...] | None = None
 
     def read(self) -> tuple[np.ndarray, dict, dict | None]:
         """(qpos (frames, nq), {name: (frames, ...)}, {figure: value} or None), read from the
         memory-mapped files."""
         load = lambda name: np.load(f"{self.prefix}.{name}.npy", mmap_mode="r")[self.row]  # noqa: E731
         arrays = {n: np.array(load(n)[: self.frames]) for n in self.names}
-        figures = None if self.figures is None else {n: np.array(load(f"figure.{n}")) for n in self.figures}
+        figures = None
+        if self.figures is not None:
+            row = np.array(load("figures"))
+            figures = {
+                name: row[start : start + math.prod(shape)].reshape(shape).astype(dtype)
+                for name, start, shape, dtype in self.figures
+            }
         return arrays.pop("qpos"), arrays, figures
 
 
 def write_solved(prefix: str, solved: Solved) -> tuple[list[str], list[SolvedRows]]:
-    """Writes a solved batch's arrays once (<prefix>.qpos.npy, <prefix>.<diagnostic>.npy,
-    <prefix>.figure.<figure>.npy): (the files, each clip's SolvedRows)."""
+    """Writes a solved batch's arrays once (<prefix>.qpos.npy, <prefix>.<diagnostic>.npy and
+    the figures side by side in <prefix>.figures.npy, so that a clip's finishing opens one file
+    for them all): (the files, each clip's SolvedRows)."""
     arrays = {"qpos": solved.qpos, **solved.diagnostics}
-    figures = solved.figures
     files = []
-    for name, array in [*arrays.items(), *((f"figure.{k}", v) for k, v in (figures or {}).items())]:
+    for name, array in arrays.items():
         files.append(f"{prefix}.{name}.npy")
         np.save(files[-1], array)
-    names, figure_names = tuple(arrays), None if figures is None else tuple(figures)
-    rows = [SolvedRows(prefix, names, row, p.problem.num_frames, figure_names) for row, (_, p) in enumerate(solved.clips)]
+    layout = None
+    if solved.figures is not None:
+        columns, layout, start = [], [], 0
+        for name, value in solved.figures.items():
+            value = np.asarray(value)
+            layout.append((name, start, value.shape[1:], value.dtype.str))
+            columns.append(value.reshape(len(value), -1).astype(np.float64))
+            start += columns[-1].shape[1]
+        files.append(f"{prefix}.figures.npy")
+        np.save(files[-1], np.concatenate(columns, axis=1))
+        layout = tuple(layout)
+    rows = [SolvedRows(prefix, tuple(arrays), row, p.problem.num_frames, layout) for row, (_, p) in enumerate(solved.clips)]
     return files, rows
 
 

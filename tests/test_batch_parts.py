@@ -100,6 +100,28 @@ def test_solved_rows_read_back_each_clips_rows(tmp_path):
     assert rows[0].read()[2] is None  # a batch without device figures
 
 
+def test_solved_figures_are_one_file_read_back_exactly(tmp_path):
+    """Figures of several dtypes and shapes, written side by side in one file per batch: each
+    clip reads its own values back with their dtype and shape."""
+    qpos = np.zeros((3, 4, 2), np.float32)
+    figures = {
+        "tracking_error_max_m": np.array([0.1, 0.2, 0.3], np.float32),
+        "joint_limit_violations": np.array([0, 5, 2**31 - 1], np.int32),
+        "per_point": np.arange(3 * 2 * 2, dtype=np.float32).reshape(3, 2, 2) / 7,
+        "frames": np.array([4, 3, 2], np.int64),
+        "flag": np.array([True, False, True]),
+    }
+    solved = engine.Solved([(0, clip(4)), (1, clip(3)), (2, clip(2))], qpos, {"energy": qpos[..., 0]}, figures)
+    files, rows = engine.write_solved(str(tmp_path / "solved"), solved)
+    assert len(files) == 3  # qpos, energy, and one file of all the figures
+    for row in rows:
+        _, _, back = pickle.loads(pickle.dumps(row)).read()
+        assert back.keys() == figures.keys()
+        for name, value in figures.items():
+            assert back[name].dtype == value.dtype and back[name].shape == value.shape[1:], name
+            np.testing.assert_array_equal(back[name], value[row.row], err_msg=name)
+
+
 @dataclass
 class Halve:
     """A trivial picklable robot set-up: result_from(qpos, diagnostics, prepared) -> qpos / 2."""
