@@ -40,6 +40,9 @@ class SolverConfig:
     penetration_tolerance: metres a sphere may reach into the terrain in the solver's SDF; the
     default -0.002 keeps 2 mm of clearance, which absorbs the grid's over-estimate of the
     distance at convex edges (climbing seq_1: 5.3 mm deep at a box edge with 0).
+    sticking_tolerance, sticking_contact_distance: a stance foot's sole probes keep their x, y
+    within sticking_tolerance (m) of the frame before's: its toe probes always, the others while
+    they are within sticking_contact_distance (m) of the scene (a lifting heel is let go).
     stance_speed: a source toe whose horizontal speed is at most this (m/s) is in stance
     (0.3: 1 cm per frame at 30 frames/s, the OmniRetarget evaluation's contact).
     terrain_sample_points: scene points of the interaction mesh on a terrain mesh (reference:
@@ -72,6 +75,7 @@ class SolverConfig:
     penetration_tolerance: float = -0.002
     object_penetration_tolerance: float = 0.005
     sticking_tolerance: float = 0.001
+    sticking_contact_distance: float = 0.01
     self_collision_tolerance: float = 0.005
     self_collision: bool = True
     foot_sticking: bool = True

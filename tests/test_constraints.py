@@ -55,8 +55,9 @@ def _setup(retargeter, terrain):
     k, s = km.num_keypoints, km.num_spheres
     points = np.asarray(_points(km, jnp.asarray(q)))
     q[2] += 0.01 - np.min(points[k : k + s, 2] - np.asarray(km.sphere_radii))
-    probes = np.asarray(_points(km, jnp.asarray(q)))[k + s :, :2]
+    probes = np.asarray(_points(km, jnp.asarray(q)))[k + s :]
     probes_prev = probes + rng.normal(0.0, 5e-4, probes.shape)
+    probes_prev[:, 2] = 0.0  # on the ground at the frame before: every probe held
     return km, params, scene, jnp.asarray(q), jnp.asarray(probes_prev)
 
 
@@ -155,3 +156,26 @@ def test_multipliers_follow_their_candidates(small_retargeter):
             np.testing.assert_array_equal(part, was)
         offset += block.size
     assert [b.size for b in layout if b.two_sided] == [4 * km.probe_foot.shape[0]]
+
+
+def test_a_lifting_heel_is_let_go_and_the_toe_held(small_retargeter):
+    """Sticking's switches, both feet in stance: the left foot flat on the ground (every probe
+    2 mm up at the frame before: all held), the right one on its toe with its heel 3 cm up
+    (its toe probes, the two farthest forward, held; its heel probes let go so that it can
+    pitch); the right foot in swing: nothing held."""
+    km, params, scene, _, _ = _setup(small_retargeter, terrain=False)
+    local = np.concatenate([points for _, _, points in small_retargeter.contact.probes])
+    foot = np.asarray(km.probe_foot)
+    toe = np.asarray(km.probe_toe)
+    for f in (0, 1):
+        np.testing.assert_array_equal(np.flatnonzero(toe[foot == f]), np.sort(np.argsort(-local[foot == f, 0])[:2]))
+    probes_prev = np.zeros((len(foot), 3))
+    probes_prev[:, 2] = np.where((foot == 1) & (toe == 0), 0.03, 0.002)
+    size = constraints.Sticking.count(km, scene)
+
+    def held(stance):
+        c = constraints.Context(km, params, scene, None, jnp.asarray(probes_prev), jnp.asarray(stance), None)
+        return np.asarray(constraints.Sticking.switch(c, size)).reshape(2, -1, 2)[0, :, 0]  # per probe
+
+    np.testing.assert_array_equal(held([1.0, 1.0]), np.where(foot == 0, 1.0, toe))
+    np.testing.assert_array_equal(held([1.0, 0.0]), (foot == 0).astype(float))

@@ -57,6 +57,7 @@ class KeypointModel:
     upper: jax.Array  # (DOF,) joint upper limits
     sphere_radii: jax.Array  # (S,) collision-sphere radii
     probe_foot: jax.Array  # (P,) int32 foot (0 left, 1 right) of each sole probe
+    probe_toe: jax.Array  # (P,) 1.0 for a foot's toe probes: its two farthest forward (+x), else 0.0
     self_pairs: jax.Array  # (Q,) int32 flat indices i S + j (i < j) of the sphere pairs tested for self-collision
     num_keypoints: int = field(metadata=dict(static=True), default=0)
     num_spheres: int = field(metadata=dict(static=True), default=0)
@@ -96,7 +97,7 @@ def make_keypoint_model(
         point_bodies += [int(b) for b in np.asarray(spheres.body_ids)]
         point_offsets.append(np.asarray(spheres.centers, dtype=float).reshape(-1, 3))
         radii = np.asarray(spheres.radii, dtype=float)
-    probe_foot = []
+    probe_foot, probe_toe = [], []
     for name, foot, points in probes or []:
         body_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
         if body_id < 0:
@@ -105,6 +106,9 @@ def make_keypoint_model(
         point_bodies += [body_id] * len(points)
         point_offsets.append(points)
         probe_foot += [foot] * len(points)
+        toes = np.zeros(len(points))
+        toes[np.argsort(-points[:, 0])[:2]] = 1.0  # metrics.evaluate.toe_point's probes
+        probe_toe += toes.tolist()
     joints = range(1, model.njnt)
     ancestors = np.zeros((len(point_bodies), model.njnt - 1))
     for k, body_id in enumerate(point_bodies):
@@ -132,6 +136,7 @@ def make_keypoint_model(
         upper=jnp.asarray(upper),
         sphere_radii=jnp.asarray(radii),
         probe_foot=jnp.asarray(np.asarray(probe_foot, dtype=np.int32)),
+        probe_toe=jnp.asarray(np.asarray(probe_toe, dtype=float)),
         self_pairs=jnp.asarray(pairs[:, 0] * len(radii) + pairs[:, 1], dtype=jnp.int32),
         num_keypoints=len(body_ids),
         num_spheres=len(radii),

@@ -71,8 +71,8 @@ class Rows(NamedTuple):
 
 class Context(NamedTuple):
     """What a family evaluates at an iterate: the robot km, params, scene, the iterate's
-    points split (layout: PointLayout of (N, 3)), the sole probes' xy at the frame before
-    probes_prev (P, 2), stance (2,) feet in stance, the object's pose at the frame (or None)."""
+    points split (layout: PointLayout of (N, 3)), the sole probes at the frame before
+    probes_prev (P, 3), stance (2,) feet in stance, the object's pose at the frame (or None)."""
 
     km: KeypointModel
     params: SolverParams
@@ -197,7 +197,11 @@ class ObjectSpheres:
 
 class Sticking:
     """Foot sticking, four per sole probe p of a foot in stance, tol_stick -+ (xy_p - xy_p,prev):
-    g = [tol - d; tol + d] over d (P, 2) flattened, both sides on the rows of d (x, y per probe)."""
+    g = [tol - d; tol + d] over d (P, 2) flattened, both sides on the rows of d (x, y per probe).
+    A stance foot's toe probes are held always, its other probes while they touch: within
+    sticking_contact_distance of the scene at the frame before. So a foot flat on the ground
+    keeps its place, and one whose heel lifts (the source's toe still, its heel rising) pitches
+    about its toe instead of rising whole with its heel held."""
 
     two_sided, tracked, moves_base = True, False, True
 
@@ -213,7 +217,7 @@ class Sticking:
     def evaluate(c: Context, chosen: jax.Array) -> tuple[jax.Array, Rows]:
         probes = c.layout.probes
         num_probes = probes.shape[0]
-        delta = probes[:, :2] - c.probes_prev  # (P, 2)
+        delta = probes[:, :2] - c.probes_prev[:, :2]  # (P, 2)
         tolerance = c.params.sticking_tolerance
         g = jnp.concatenate([tolerance - delta, tolerance + delta]).reshape(-1)
         index = jnp.repeat(point_index(c.km, "probes", jnp.arange(num_probes)), 2)
@@ -222,7 +226,10 @@ class Sticking:
 
     @staticmethod
     def switch(c: Context, size: int) -> jax.Array:
-        return jnp.tile(jnp.repeat(c.stance[c.km.probe_foot], 2), 2) * c.params.use_sticking
+        clearance, _ = scene_distance(c.scene, c.probes_prev)  # (P,)
+        touching = (clearance <= c.params.sticking_contact_distance).astype(clearance.dtype)
+        held = c.stance[c.km.probe_foot] * jnp.maximum(c.km.probe_toe, touching)  # (P,)
+        return jnp.tile(jnp.repeat(held, 2), 2) * c.params.use_sticking
 
 
 class SelfPairs:

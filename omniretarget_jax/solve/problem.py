@@ -105,7 +105,7 @@ class SolverParams:
     iterations, first_frame_iterations: Gauss-Newton iterations per frame.
     use_penetration, use_sticking, use_self_collision: 1.0 switches a constraint family on.
     penetration_tolerance, object_penetration_tolerance, sticking_tolerance,
-    self_collision_tolerance: metres.
+    sticking_contact_distance, self_collision_tolerance: metres.
     constraint_penalty: rho of the augmented Lagrangian.
     multiplier_interval: the multipliers are updated every this many iterations within a
     frame, and after its last iteration (SolverConfig: 3, so after the third and the sixth).
@@ -125,6 +125,7 @@ class SolverParams:
     penetration_tolerance: jax.Array
     object_penetration_tolerance: jax.Array
     sticking_tolerance: jax.Array
+    sticking_contact_distance: jax.Array
     self_collision_tolerance: jax.Array
     constraint_penalty: jax.Array
     multiplier_interval: jax.Array
@@ -186,6 +187,7 @@ def solver_params(
         penetration_tolerance=np.float32(config.penetration_tolerance),
         object_penetration_tolerance=np.float32(config.object_penetration_tolerance),
         sticking_tolerance=np.float32(config.sticking_tolerance),
+        sticking_contact_distance=np.float32(config.sticking_contact_distance),
         self_collision_tolerance=np.float32(config.self_collision_tolerance),
         constraint_penalty=np.float32(config.constraint_penalty),
         multiplier_interval=np.int32(config.multiplier_interval),
