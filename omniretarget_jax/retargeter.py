@@ -186,10 +186,14 @@ class OmniRetargeter:
     def validate_joint_mapping(self) -> list[str]:
         """Problems of the mapping: targets the source lacks, bodies the robot lacks ([] if none)."""
         bodies = {self.model.body(i).name for i in range(self.model.nbody)}
+        missing = [target for target in self.joint_mapping if target not in self.source_target_names]
         problems = []
+        if missing:
+            problems.append(
+                f"source target{'s' * (len(missing) > 1)} {', '.join(map(repr, missing))} not among the source's "
+                f"{len(self.source_target_names)} targets {list(self.source_target_names)}"
+            )
         for target, body in self.joint_mapping.items():
-            if target not in self.source_target_names:
-                problems.append(f"source target {target!r} is not among {list(self.source_target_names)}")
             if body not in bodies:
                 problems.append(f"robot body {body!r} (for {target!r}) is not in the robot model")
         return problems

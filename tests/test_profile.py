@@ -338,3 +338,15 @@ def test_a_shipped_name_reaches_the_source_entries_and_the_preparation_record(tm
     )
     (tmp_path / "r.json").write_text(record.to_json())
     assert read_record(tmp_path / "r.json").robot_config == Path(shipped)
+
+
+def test_a_mapping_for_another_sources_targets_names_each_missing_target_once():
+    """The G1's motion-capture mapping against SMPL-X's target names: one problem naming the
+    missing targets, the source's names listed once (not once per missing target)."""
+    from omniretarget_jax.retargeter import from_profile
+
+    with pytest.raises(ValueError) as err:
+        from_profile(load_robot_config(source="mocap"))  # no source_target_names: SMPL-X's 22
+    message = str(err.value)
+    assert "source targets 'Hips', 'LeftUpLeg', 'RightUpLeg'" in message and "not among the source's 22 targets" in message
+    assert message.count("'Pelvis'") == 1 and len(message) < 1200, message
