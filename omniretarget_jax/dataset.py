@@ -16,8 +16,6 @@ import os
 import traceback
 from pathlib import Path
 
-import numpy as np
-
 from . import export
 
 

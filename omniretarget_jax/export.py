@@ -39,7 +39,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 # remove_stale_temporaries: the writers' clean-up, offered with them (cli.batch)
-from .files import remove_stale_temporaries, write_atomic_npz, write_atomic_text  # noqa: F401
+from .files import write_atomic_npz, write_atomic_text
 from .motion import resample_weights, slerp
 from .robot.bodies import body_poses
 from .robot.model import body_names, joint_info

@@ -177,8 +177,6 @@ def core(args) -> dict:
     """The one-clip figures (see the module docstring)."""
     with tempfile.TemporaryDirectory() as cache_dir, tempfile.TemporaryDirectory() as out_dir:
         os.environ["JAX_COMPILATION_CACHE_DIR"] = cache_dir
-        import jax
-
         from omniretarget_jax import demo_motion, from_profile, load_robot_config
 
         retargeter = from_profile(load_robot_config())

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from omniretarget_jax.data_sources import create_data_source
-from omniretarget_jax.data_sources.asf import AsfAmcSource, euler_matrix, parse_asf
+from omniretarget_jax.data_sources.asf import AsfAmcSource, euler_matrix
 from omniretarget_jax.data_sources.bvh import axis_rotation
 
 # (name, direction, length, axis angles, dof), +Y up, facing +Z, left on +X (CMU's rest pose).

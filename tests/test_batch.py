@@ -21,7 +21,7 @@ from omniretarget_jax.batch import batch_sizes_for, run_batch
 from omniretarget_jax.cli import main
 from omniretarget_jax.cli.batch import ClipWriter, Progress
 from omniretarget_jax.demo import carry_box
-from omniretarget_jax.export import remove_stale_temporaries
+from omniretarget_jax.files import remove_stale_temporaries
 from omniretarget_jax.metrics import QualityReport
 from omniretarget_jax.preparation_record import read_record, record_path
 from omniretarget_jax.prepare import PreparedClip

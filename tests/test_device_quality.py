@@ -24,7 +24,6 @@ from omniretarget_jax.metrics.device import device_quality
 from omniretarget_jax.retargeter import from_profile
 from omniretarget_jax.robot import load_robot_config
 from omniretarget_jax.solve.buckets import bucket_length, stack_on_device
-from omniretarget_jax.solve.clip import MIN_LANES
 
 SINK = 0.03  # m
 CLIMB_WINDOWS = {"seq_0": (2.0, 6.0), "seq_1": (4.0, 8.0)}  # s: the climb onto the boxes

@@ -22,7 +22,6 @@ from omniretarget_jax.demo import demo_motion, on_terrain, standing
 from omniretarget_jax.retargeter import from_profile
 from omniretarget_jax.robot import load_robot_config
 from omniretarget_jax.robot.collision import sphere_world_centers
-from omniretarget_jax.robot.contact import build_contact_model
 from omniretarget_jax.scene import (
     generate,
     load_terrain,
