@@ -27,10 +27,10 @@ from pathlib import Path
 
 from .data_sources.config import SourceConfig, source_config_from_dict
 from .robot.profile import resolve_profile_path
+from .settings import Resolver
 
 FORMAT = "omniretarget-jax preparation"
 VERSION = 1
-RESOLVERS = ("hard_constraint", "xyz_nudge", "none")
 
 
 @dataclass(frozen=True)
@@ -135,8 +135,8 @@ def read_record(path: str | Path) -> PreparationRecord:
     source = get(raw, "source", (dict,))
     robot = get(raw, "robot", (dict,))
     resolver = get(robot, "penetration_resolver", (str, type(None)), "robot.penetration_resolver")
-    if resolver is not None and resolver not in RESOLVERS:
-        raise fail("robot.penetration_resolver", f"must be one of {list(RESOLVERS)}, got {resolver!r}")
+    if resolver is not None and resolver not in list(Resolver):
+        raise fail("robot.penetration_resolver", f"must be one of {[r.value for r in Resolver]}, got {resolver!r}")
     config, model = (get(robot, k, (str, type(None)), f"robot.{k}") for k in ("config", "model"))
     frames = get(raw, "frames", (int,))
     framerate = float(get(raw, "framerate", (int, float)))

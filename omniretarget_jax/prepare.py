@@ -40,7 +40,7 @@ from .robot.mapping import KeypointMapping
 from .scene.samples import terrain_samples_per_frame
 from .scene.terrain import scale_terrain, terrain_distance, terrain_support
 from .scene.objects import object_grid
-from .settings import DEFAULT_HEIGHT_ESTIMATION
+from .settings import DEFAULT_HEIGHT_ESTIMATION, Resolver
 from .solve.problem import ClipProblem, ObjectPose, ObjectProblem, SolverConfig
 
 DEFAULT_BASE_ORIENTATION = {"pelvis": "Pelvis", "left_hip": "L_Hip", "right_hip": "R_Hip", "spine": "Spine3"}
@@ -104,7 +104,7 @@ def yaw_only(quat_wxyz: np.ndarray) -> np.ndarray:
 def solves_object(motion: MotionData, config: SolverConfig) -> bool:
     """Whether the solve keeps the robot out of the clip's object: the clip has an object mesh
     and pose (MotionData.object_track) and the resolver is "hard_constraint"."""
-    return motion.object_track is not None and config.penetration_resolver == "hard_constraint"
+    return motion.object_track is not None and config.penetration_resolver is Resolver.HARD_CONSTRAINT
 
 
 def object_problem(motion: MotionData, config: SolverConfig) -> ObjectProblem | None:

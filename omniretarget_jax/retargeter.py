@@ -33,7 +33,7 @@ from .robot.model import detect_robot_height, joint_info, load_robot_model, neut
 from .robot_setup import RobotSetup
 from .scene.sdf import SdfGrid, scaled_grid
 from .scene.terrain import Terrain, load_terrain, scale_terrain, terrain_grid
-from .settings import SCENE_KEYS, FootStabilization, SolverConfig
+from .settings import SCENE_KEYS, FootStabilization, Resolver, SolverConfig
 from .solve.buckets import bucket_length, host_array, problem_spec, stack_on_device
 from .solve.clip import MIN_LANES, frame_settings, initial_states, solve_clips, solve_frames
 from .solve.frame import FrameData
@@ -143,7 +143,7 @@ class OmniRetargeter:
         self.base_orientation = base_orientation
         self.neutral_joints = neutral_joint_pose(self.model)
         self.contact = build_contact_model(self.model, retargeting.get("foot_bodies"))
-        hard = self.config.penetration_resolver == "hard_constraint"
+        hard = self.config.penetration_resolver is Resolver.HARD_CONSTRAINT
         self.foot_keypoint_heights = foot_keypoint_heights(
             self.model, self.mapping, self.contact, -self.config.penetration_tolerance if hard else None
         )
@@ -336,7 +336,7 @@ class OmniRetargeter:
         xyz_nudge post-process needs the whole clip, so with that resolver the frames come out
         after the last one is solved.
         """
-        if self.config.penetration_resolver == "xyz_nudge":
+        if self.config.penetration_resolver is Resolver.XYZ_NUDGE:
             yield from self.retarget(motion, framerate, enable_terrain_scaling).qpos
             return
         prepared = self.prepare(motion, framerate, enable_terrain_scaling)

@@ -16,6 +16,7 @@ import numpy as np
 from .motion import as_motion_data
 from .prepare import PreparedClip, prepare_clip
 from .robot.mapping import KeypointMapping
+from .settings import Resolver
 from .solve.problem import SolverConfig
 
 
@@ -117,7 +118,7 @@ class RobotSetup:
         from .retargeter import RetargetResult
 
         qpos = self.finish_qpos(qpos)
-        if self.config.penetration_resolver == "xyz_nudge":
+        if self.config.penetration_resolver is Resolver.XYZ_NUDGE:
             qpos = self.nudge(qpos, prepared)
         return RetargetResult(
             qpos=qpos,

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from enum import StrEnum
+from typing import Any, Literal, Mapping
 
 from .keys import check_known_keys
 
@@ -20,7 +21,17 @@ from .keys import check_known_keys
 # (toes) and the head top's height above the head joint (m) (motion.estimate_source_height).
 DEFAULT_HEIGHT_ESTIMATION = {"head": "Head", "feet": ["L_Foot", "R_Foot"], "head_top_offset": 0.12}
 
-PENETRATION_RESOLVERS = ("none", "hard_constraint", "xyz_nudge")
+
+
+class Resolver(StrEnum):
+    """How the robot is kept out of the scene (SolverConfig.penetration_resolver)."""
+
+    HARD_CONSTRAINT = "hard_constraint"
+    XYZ_NUDGE = "xyz_nudge"
+    NONE = "none"
+
+
+ResolverName = Literal["hard_constraint", "xyz_nudge", "none"]  # a Resolver's value, for command-line flags
 
 
 @dataclass(frozen=True)
@@ -71,7 +82,7 @@ class SolverConfig:
     ground_grid_margin: float = 0.3
     topology_interval: int = 4
     framerate: float = 30.0
-    penetration_resolver: str = "hard_constraint"
+    penetration_resolver: Resolver = Resolver.HARD_CONSTRAINT
     penetration_tolerance: float = -0.002
     object_penetration_tolerance: float = 0.005
     sticking_tolerance: float = 0.001
@@ -87,6 +98,14 @@ class SolverConfig:
     terrain_grid_spacing: float = 0.01
     terrain_grid_max_nodes: int = 8_000_000
     object_grid_nodes: int = 48
+
+    def __post_init__(self):
+        try:
+            resolver = Resolver(self.penetration_resolver)
+        except ValueError:
+            choices = ", ".join(r.value for r in Resolver)
+            raise ValueError(f"penetration_resolver must be one of {choices}, got {self.penetration_resolver!r}") from None
+        object.__setattr__(self, "penetration_resolver", resolver)
 
 
 # Profile "retargeting" keys that are not SolverConfig fields: the robot model and contact

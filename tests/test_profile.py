@@ -350,3 +350,13 @@ def test_a_mapping_for_another_sources_targets_names_each_missing_target_once():
     message = str(err.value)
     assert "source targets 'Hips', 'LeftUpLeg', 'RightUpLeg'" in message and "not among the source's 22 targets" in message
     assert message.count("'Pelvis'") == 1 and len(message) < 1200, message
+
+
+def test_an_unknown_resolver_names_the_value_and_the_choices():
+    from omniretarget_jax.retargeter import solver_config_from
+    from omniretarget_jax.settings import Resolver, SolverConfig
+
+    with pytest.raises(ValueError, match=r"penetration_resolver must be one of hard_constraint, xyz_nudge, none, got 'hard'"):
+        solver_config_from({"penetration_resolver": "hard"})
+    config = SolverConfig(penetration_resolver="xyz_nudge")
+    assert config.penetration_resolver is Resolver.XYZ_NUDGE and json.dumps(config.penetration_resolver) == '"xyz_nudge"'

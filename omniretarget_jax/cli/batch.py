@@ -7,11 +7,12 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated
 
 import tyro
 
 from ..robot.profile import robot_config_help
+from ..settings import ResolverName
 from .retarget import (
     OutputFormat,
     check_output_flags,
@@ -78,7 +79,7 @@ class BatchArgs:
     config's `terrain`. Default: flat ground."""
     scale_terrain: bool = False
     """Scale the terrain with each clip (its source-to-robot scale, about the origin)."""
-    penetration_resolver: Literal["hard_constraint", "xyz_nudge", "none"] | None = None
+    penetration_resolver: ResolverName | None = None
     """Contact handling, overriding the profile's retargeting.penetration_resolver (the shipped
     profiles: hard_constraint)."""
     replace_cylinders_with_capsules: bool = False
@@ -280,7 +281,7 @@ def batch_main(argv: list[str]) -> int:
     args = tyro.cli(BatchArgs, args=argv, prog="omniretarget-jax batch")
     from .. import dataset
     from ..batch import run_batch
-    from ..export import remove_stale_temporaries
+    from ..files import remove_stale_temporaries
     from ..metrics import evaluator_from_profile
     from ..metrics.device import device_quality
     from ..retargeter import from_profile

@@ -15,6 +15,7 @@ from typing import Annotated, Literal
 import tyro
 
 from ..robot.profile import robot_config_help
+from ..settings import ResolverName
 from .sources import choose_source, config_entry, target_names_for
 
 OutputFormat = Literal["seed", "beyondmimic", "csv"]  # export.FORMATS
@@ -75,7 +76,7 @@ class RetargetArgs:
     output_scaled_terrain: Path | None = None
     """Scale the terrain with the motion (source-to-robot scale, about the origin), solve on
     it, and write the scaled mesh here (format from the suffix). Needs a terrain."""
-    penetration_resolver: Literal["hard_constraint", "xyz_nudge", "none"] | None = None
+    penetration_resolver: ResolverName | None = None
     """Contact handling, overriding the profile's retargeting.penetration_resolver (the shipped
     profiles: hard_constraint): hard_constraint (non-penetration, foot sticking, self-collision
     in the solve), xyz_nudge (base-translation post-process), none (neither; about 3x faster)."""

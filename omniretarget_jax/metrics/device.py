@@ -43,6 +43,7 @@ import numpy as np
 from ..robot.collision import unit_sphere_points
 from ..robot.kinematics import import_mjx
 from ..scene.sdf import scaled_sdf_lookup
+from ..settings import Resolver
 from ..solve.constraints import sphere_gaps
 from .contact import REFERENCE_RATE
 from .joints import LIMIT_TOLERANCE
@@ -330,7 +331,7 @@ def device_quality(retargeter, evaluator) -> DeviceQuality:
     toes, limits, thresholds and settings). ValueError when the solver's stance speed is not
     the Evaluator's contact step at 30 frames/s (the device reads the problem's stance), and for
     the xyz_nudge resolver."""
-    if retargeter.config.penetration_resolver == "xyz_nudge":
+    if retargeter.config.penetration_resolver is Resolver.XYZ_NUDGE:
         raise ValueError("device quality figures are of the solved qpos, which xyz_nudge moves afterwards")
     settings = evaluator.settings
     contact_speed = settings.contact_step * REFERENCE_RATE

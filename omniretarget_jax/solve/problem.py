@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import jax
 import numpy as np
 
-from ..settings import PENETRATION_RESOLVERS, SolverConfig
+from ..settings import Resolver, SolverConfig
 
 
 @jax.tree_util.register_dataclass
@@ -155,15 +155,10 @@ def solver_params(
     """SolverParams (float32, int32) for a robot with these joints from a SolverConfig;
     untracked_joints get config.untracked_joint_prior_weight; neutral_joints: (DOF,) the prior's
     centre (default 0)."""
-    if config.penetration_resolver not in PENETRATION_RESOLVERS:
-        raise ValueError(
-            f"penetration_resolver must be one of {', '.join(PENETRATION_RESOLVERS)}, "
-            f"got {config.penetration_resolver!r}"
-        )
     weight = float(config.untracked_joint_prior_weight)
     if not np.isfinite(weight) or weight < 0.0:
         raise ValueError(f"untracked_joint_prior_weight must be finite and >= 0, got {weight}")
-    hard = config.penetration_resolver == "hard_constraint"
+    hard = config.penetration_resolver is Resolver.HARD_CONSTRAINT
     prior = np.zeros(len(joint_names), np.float32)
     for name, w in config.joint_prior_weights.items():
         if name in joint_names:
