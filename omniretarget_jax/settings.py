@@ -80,7 +80,7 @@ class SolverConfig:
     damping: float = 1e-2
     ground_grid_size: int = 6
     ground_grid_margin: float = 0.3
-    topology_interval: int = 4
+    topology_interval: int = 16
     framerate: float = 30.0
     penetration_resolver: Resolver = Resolver.HARD_CONSTRAINT
     penetration_tolerance: float = -0.002
