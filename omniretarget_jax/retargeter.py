@@ -35,8 +35,7 @@ from .scene.sdf import SdfGrid, scaled_grid
 from .scene.terrain import Terrain, load_terrain, scale_terrain, terrain_grid
 from .settings import SCENE_KEYS, FootStabilization, Resolver, SolverConfig
 from .solve.buckets import bucket_length, host_array, problem_spec, stack_on_device
-from .solve.clip import MIN_LANES, frame_settings, initial_states, solve_clips, solve_frames
-from .solve.frame import FrameData
+from .solve.clip import MIN_LANES, clip_frames, frame_settings, initial_states, pass_frames, solve_clips, solve_frames
 from .solve.problem import Scene, solver_params
 from .solve.programs import cached_compile, model_digest
 
@@ -352,18 +351,12 @@ class OmniRetargeter:
         first_pose = None if objects is None else jax.tree.map(lambda a: lanes(a[0]), objects.pose)
         states = initial_states(self.keypoints, scene, lanes(problem.q_init), first_pose)
         leaves, structure = jax.tree.flatten((self.keypoints, params, scene))
-        # the passes of solve.clip.solve_clip, with its settings: the first frame twice
+        # the passes of solve.clip.solve_clip, with its frames and settings
         num_frames = prepared.problem.num_frames
         smoothness, iterations = map(np.asarray, frame_settings(params, num_frames, jnp.float32))
-        for index, t in enumerate([0, *range(num_frames)]):
-            first = t == 0
-            frame = FrameData(
-                targets=lanes(problem.targets[t]),
-                laplacian_sqrt=lanes(problem.laplacian_sqrt[t]),
-                base_quat_target=lanes(problem.base_quat_target[t]),
-                stance=lanes(problem.stance[t] * (not first)),
-                object_pose=None if objects is None else jax.tree.map(lambda a: lanes(a[t]), objects.pose),
-            )
+        frames = jax.tree.map(np.asarray, clip_frames(problem))
+        for index, t in enumerate(np.asarray(pass_frames(num_frames))):
+            frame = jax.tree.map(lambda a: lanes(a[t]), frames)
             states, _ = solve_frames(structure, leaves, frame, states, smoothness[index], iterations[index])
             if index == 0:
                 continue

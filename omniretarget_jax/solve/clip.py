@@ -24,6 +24,22 @@ from .problem import ClipProblem, Scene, SolverParams
 MIN_LANES = 2
 
 
+def pass_frames(num_frames: int) -> jax.Array:
+    """The frame (num_frames + 1,) solved by each pass of solve_clip: the first frame twice
+    (from the initial guess, then from that solution), then every other once."""
+    return jnp.concatenate([jnp.zeros(1, jnp.int32), jnp.arange(num_frames, dtype=jnp.int32)])
+
+
+def clip_frames(problem: ClipProblem) -> FrameData:
+    """The FrameData of every frame (T, ...) of a problem: no stance on frame 0 (no frame before
+    it to stick to)."""
+    objects = problem.object
+    stance = problem.stance * (jnp.arange(problem.targets.shape[-3]) > 0)[:, None]
+    return FrameData(
+        problem.targets, problem.laplacian_sqrt, problem.base_quat_target, stance, None if objects is None else objects.pose
+    )
+
+
 def frame_settings(params: SolverParams, num_frames: int, dtype):
     """Per-pass (smoothness weight, iterations) of the num_frames + 1 passes of solve_clip (the
     first frame twice): no smoothness on the first frame's passes, first_frame_iterations on
@@ -45,8 +61,8 @@ def solve_clip(km: KeypointModel, params: SolverParams, scene: Scene, problem: C
     """
     objects = problem.object
     scene = Scene(grid=scene.grid, scale=problem.terrain_scale, object_grid=None if objects is None else objects.grid)
-    smoothness, iterations = frame_settings(params, problem.targets.shape[0], problem.q_init.dtype)
-    stance = problem.stance * (jnp.arange(problem.targets.shape[0]) > 0)[:, None]
+    num_frames = problem.targets.shape[0]
+    smoothness, iterations = frame_settings(params, num_frames, problem.q_init.dtype)
 
     def body(state: FrameState, inputs):
         frame, valid, frame_smoothness, frame_iterations = inputs
@@ -56,11 +72,8 @@ def solve_clip(km: KeypointModel, params: SolverParams, scene: Scene, problem: C
         diag = {k: jnp.where(valid, v, jnp.zeros_like(v)) for k, v in diag.items()}
         return new_state, (new_state.q, diag)
 
-    frames = FrameData(
-        problem.targets, problem.laplacian_sqrt, problem.base_quat_target, stance, None if objects is None else objects.pose
-    )
-    twice = lambda a: jnp.concatenate([a[:1], a])  # noqa: E731 - the first frame's two passes
-    inputs = (jax.tree.map(twice, frames), twice(problem.valid), smoothness, iterations)
+    passes = pass_frames(num_frames)
+    inputs = (jax.tree.map(lambda a: a[passes], clip_frames(problem)), problem.valid[passes], smoothness, iterations)
     first_pose = None if objects is None else jax.tree.map(lambda a: a[0], objects.pose)
     start = initial_state(km, scene, problem.q_init, first_pose)
     _, (trajectory, passes) = jax.lax.scan(body, start, inputs)
