@@ -9,10 +9,17 @@ profile and its hard constraints (skipped without ../shared/data):
 - no collision sphere ends more than 5 mm inside the boxes or the floor;
 - the robot's ankle points stay within 10 cm of their targets in all but 2% of the frames (a
   swing foot caught at a box edge, then held there by the sticking through its stance, reads
-  12-15 cm for 200 frames of seq_1 when the feet's pitch is free).
+  12-15 cm for 200 frames of seq_1 when the feet's pitch is free);
+- where the source lifts a stance heel, the robot foot pitches about its toe rather than rising
+  whole: few frames with both robot feet more than 3 cm above every surface while a source
+  foot point is within 3 cm of one (scripts/bench.py floating_frames: 8 and 1 at the defaults;
+  12 and 1 when sticking held a lifting heel, 12 and 4 then at topology_interval 4).
 """
 
 from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -33,6 +40,7 @@ CLIPS = ("seq_0", "seq_1")
 NEAR_LIMIT = 0.05  # rad
 NEAR_LIMIT_SHARE = 0.05
 ANKLE_ERROR, ANKLE_ERROR_SHARE = 0.10, 0.02  # m, share of frames
+FLOATING_FRAMES = {"seq_0": 10, "seq_1": 3}  # at most
 
 
 def g1(source=None, **options):
@@ -123,3 +131,20 @@ def test_ankles_follow_their_targets(runs, clip):
     share = float((error > ANKLE_ERROR).any(axis=1).mean())
     print(f"{clip}: ankle error max {error.max() * 100:.1f} cm, over {ANKLE_ERROR * 100:.0f} cm in {share:.4f} of the frames")
     assert share <= ANKLE_ERROR_SHARE
+
+
+@pytest.mark.parametrize("clip", CLIPS)
+def test_a_lifting_heel_lets_the_foot_pitch_instead_of_float(runs, clip):
+    from omniretarget_jax.metrics.evaluate import evaluator_from_profile
+
+    spec = importlib.util.spec_from_file_location("bench", Path(__file__).resolve().parents[1] / "scripts" / "bench.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    retargeter, result = runs[clip]
+    report = evaluator_from_profile(retargeter, load_robot_config(source="mocap")).evaluate(
+        result, retargeter.solved_terrain(result.prepared)
+    )
+    source = bench.source_foot_distance(retargeter, result.prepared, ("LeftToeBase", "RightToeBase"))
+    floating = bench.floating_frames(report.per_frame["foot_clearance_m"], source)
+    print(f"{clip}: {floating} floating frames")
+    assert floating <= FLOATING_FRAMES[clip]
