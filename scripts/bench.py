@@ -386,12 +386,13 @@ def contact_figures(retargeter, contact, result, source_toes) -> dict:
     import mujoco
     import numpy as np
 
+    from omniretarget_jax.metrics.evaluate import toe_point
     from omniretarget_jax.robot.collision import sphere_world_centers
     from omniretarget_jax.scene.terrain import terrain_distance
 
     model, data = retargeter.model, mujoco.MjData(retargeter.model)
     feet = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name) for name, _, _ in contact.probes]
-    toes_local = [local[np.argsort(-local[:, 0])[:2]].mean(axis=0) for _, _, local in contact.probes]
+    toes_local = [toe_point(local) for _, _, local in contact.probes]
     centres, toes = [], []
     for q in result.qpos:
         data.qpos[:] = q

@@ -30,7 +30,7 @@ from dataclasses import asdict, dataclass
 import mujoco
 import numpy as np
 
-from ..robot.collision import foot_sole_probes
+from ..robot.collision import foot_sole_probes, toe_probes
 from ..scene.terrain import Terrain, grid_distance
 from . import geometry
 from .contact import CONTACT_DISTANCE, CONTACT_STEP, SLIDE_STEP, contact_preservation, foot_sliding
@@ -47,7 +47,7 @@ from .tracking import interaction_energy, tracking_error
 def toe_point(probes: np.ndarray) -> np.ndarray:
     """(3,) a foot's toe in its body frame: the midpoint of its two sole probes (P, 3) farthest
     forward (+x), or the one probe of a single-probe sole."""
-    return probes[np.argsort(-probes[:, 0])[:2]].mean(axis=0)
+    return probes[toe_probes(probes)].mean(axis=0)
 
 
 @dataclass(frozen=True)

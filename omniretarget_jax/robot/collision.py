@@ -474,6 +474,12 @@ def _extreme_points(model: mujoco.MjModel, data: mujoco.MjData, g: int) -> np.nd
     return center + local @ rot.T
 
 
+def toe_probes(probes: np.ndarray) -> np.ndarray:
+    """Indices of a foot's toe probes among its sole probes (P, 3) in its body frame: the two
+    farthest forward (+x), or the one probe of a single-probe sole."""
+    return np.argsort(-np.asarray(probes)[:, 0])[:2]
+
+
 def foot_sole_probes(
     model: mujoco.MjModel, foot_body_names: list[str] | tuple[str, ...], band: float = 0.005
 ) -> dict[str, np.ndarray]:

@@ -23,6 +23,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from .collision import toe_probes
+
 
 def import_mjx():
     """`mujoco.mjx`, its import-time stdout notices discarded.
@@ -107,7 +109,7 @@ def make_keypoint_model(
         point_offsets.append(points)
         probe_foot += [foot] * len(points)
         toes = np.zeros(len(points))
-        toes[np.argsort(-points[:, 0])[:2]] = 1.0  # metrics.evaluate.toe_point's probes
+        toes[toe_probes(points)] = 1.0
         probe_toe += toes.tolist()
     joints = range(1, model.njnt)
     ancestors = np.zeros((len(point_bodies), model.njnt - 1))
