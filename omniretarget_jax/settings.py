@@ -31,7 +31,7 @@ class Resolver(StrEnum):
     NONE = "none"
 
 
-ResolverName = Literal["hard_constraint", "xyz_nudge", "none"]  # a Resolver's value, for command-line flags
+ResolverName = Literal[tuple(r.value for r in Resolver)]  # a Resolver's value, for command-line flags
 
 
 @dataclass(frozen=True)
