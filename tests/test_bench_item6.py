@@ -1,13 +1,8 @@
 """scripts/bench.py terrain's issue 23 item 6 figures: floating frames and the targets."""
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
-
-spec = importlib.util.spec_from_file_location("bench", Path(__file__).resolve().parents[1] / "scripts" / "bench.py")
-bench = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(bench)
+from bench_script import bench
 
 
 def test_floating_frames_counts_both_robot_feet_up_while_a_source_foot_is_down():

@@ -18,11 +18,9 @@ profile and its hard constraints (skipped without ../shared/data):
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
+from bench_script import bench
 from conftest import shared_path
 
 from omniretarget_jax.data_sources import create_data_source
@@ -137,9 +135,6 @@ def test_ankles_follow_their_targets(runs, clip):
 def test_a_lifting_heel_lets_the_foot_pitch_instead_of_float(runs, clip):
     from omniretarget_jax.metrics.evaluate import evaluator_from_profile
 
-    spec = importlib.util.spec_from_file_location("bench", Path(__file__).resolve().parents[1] / "scripts" / "bench.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
     retargeter, result = runs[clip]
     report = evaluator_from_profile(retargeter, load_robot_config(source="mocap")).evaluate(
         result, retargeter.solved_terrain(result.prepared)
