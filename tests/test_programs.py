@@ -48,3 +48,39 @@ def test_every_solver_file_keys_the_programs(tmp_path):
     added = programs._source_digest(copy)
     (copy / "rotations.py").write_text((copy / "rotations.py").read_text() + "\n# edited\n")
     assert len({before, added, programs._source_digest(copy)}) == 3
+
+
+def test_program_keys_from_several_threads_parse_the_sources_one_at_a_time(monkeypatch):
+    """The batch engine keys programs from its warm-up threads: the source digest is made once
+    per process and never parsed in two threads at once (CPython 3.11's ast.parse is not
+    thread-safe: SystemError 'AST constructor recursion depth mismatch')."""
+    import ast
+    import threading
+    import time
+
+    from omniretarget_jax.solve import programs
+
+    active, most, lock = [0], [0], threading.Lock()
+    parse = ast.parse
+
+    def slow_parse(*args, **kwargs):
+        with lock:
+            active[0] += 1
+            most[0] = max(most[0], active[0])
+        time.sleep(0.002)  # widen the window two unguarded threads would share
+        try:
+            return parse(*args, **kwargs)
+        finally:
+            with lock:
+                active[0] -= 1
+
+    monkeypatch.setattr(programs.ast, "parse", slow_parse)
+    programs._installed_source_digest.cache_clear()
+    keys = []
+    threads = [threading.Thread(target=lambda: keys.append(program_key("f", (np.zeros(3),)))) for _ in range(4)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    programs._installed_source_digest.cache_clear()
+    assert most[0] == 1 and len(set(keys)) == 1

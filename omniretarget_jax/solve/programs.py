@@ -10,9 +10,11 @@ with the same key deserialises it and only compiles (a persistent-cache hit).
 from __future__ import annotations
 
 import ast
+import functools
 import hashlib
 import os
 import re
+import threading
 from pathlib import Path
 
 import jax
@@ -52,6 +54,19 @@ def _source_digest(package: Path | None = None) -> str:
     return digest.hexdigest()
 
 
+_digest_lock = threading.Lock()
+
+
+@functools.cache
+def _installed_source_digest() -> str:
+    """_source_digest of this installed package, made once per process under a lock: solver
+    programs are keyed from several threads (the batch engine's warm-up), and CPython 3.11's
+    ast.parse is not safe in two threads at once (SystemError: AST constructor recursion depth
+    mismatch)."""
+    with _digest_lock:
+        return _source_digest()
+
+
 def model_digest(model) -> str:
     """Digest of every array of a mujoco.MjModel: MJX bakes the kinematic tree into programs."""
     digest = hashlib.sha256()
@@ -68,7 +83,7 @@ def program_key(function_name: str, args, salt: str = "") -> str:
     the model_digest of the robot). Object addresses in the structure's text are left out."""
     leaves, treedef = jax.tree.flatten(args)
     digest = hashlib.sha256(function_name.encode())
-    digest.update(_source_digest().encode())
+    digest.update(_installed_source_digest().encode())
     digest.update(salt.encode())
     digest.update(re.sub(r"0x[0-9a-f]+", "", str(treedef)).encode())
     for leaf in leaves:
