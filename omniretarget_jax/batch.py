@@ -135,16 +135,17 @@ def _run_each(function, calls: list[tuple]) -> list:
 
 
 @contextlib.contextmanager
-def host_worker_pool(workers: int, preparer=None, finisher=None, modules: Iterable[str] = ()):
-    """A ProcessPoolExecutor of `workers` host processes (initialised by host_worker_init).
+def fork_server(modules: Iterable[str] = ()):
+    """The multiprocessing context that host workers start from: where the platform has it, a
+    fork server that imports this package (and `modules`, e.g. the module of a finishing step)
+    once, so that each worker is forked ready instead of importing it (seconds of CPU per
+    worker); else "spawn". A fork server started here is stopped on exit, so that every run
+    pays for its own workers; one already running (an outer fork_server) is used as it is.
 
-    Where the platform has it, the workers are forked from a fork server that has imported
-    this package (and `modules`, e.g. the module of a finishing step) once, instead of each importing
-    it (seconds of CPU per worker); else they are spawned. Their numpy runs single-threaded
-    (SINGLE_THREADED, unless the environment sets those variables). A fork server started
-    here is stopped on exit, so that every run pays for its own workers.
-
-    Starting a worker blocks until the fork server has imported the modules.
+    The server imports in the background: entered before the lead's own set-up (cli.batch), its
+    imports overlap that set-up, and the first worker's start blocks only for what is left of
+    them. Workers and the server run numpy single-threaded (SINGLE_THREADED, unless the
+    environment sets those variables).
     """
     from multiprocessing import forkserver
 
@@ -162,13 +163,23 @@ def host_worker_pool(workers: int, preparer=None, finisher=None, modules: Iterab
                 forkserver.ensure_running()
         else:
             context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=context, initializer=host_worker_init, initargs=(finisher, preparer)) as pool:
-            yield pool
+        yield context
     finally:
         for key in environment:
             os.environ.pop(key, None)
         if started_server and hasattr(server, "_stop"):
             server._stop()
+
+
+@contextlib.contextmanager
+def host_worker_pool(workers: int, preparer=None, finisher=None, modules: Iterable[str] = ()):
+    """A ProcessPoolExecutor of `workers` host processes (initialised by host_worker_init),
+    started from fork_server(modules)."""
+    with (
+        fork_server(modules) as context,
+        ProcessPoolExecutor(workers, mp_context=context, initializer=host_worker_init, initargs=(finisher, preparer)) as pool,
+    ):
+        yield pool
 
 
 def default_max_batch() -> int:

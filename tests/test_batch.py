@@ -248,15 +248,26 @@ def test_converter_converts_a_folder_and_reports_the_corrupt_clip(tmp_path, clip
 def test_converter_in_worker_processes_writes_the_same_files(tmp_path, clips, monkeypatch, small_robot):
     """Worker processes (forked from a fork server, the lead's model loaded from its binary
     file, the reports scored there from the clip files) write what the lead process alone
-    writes; the fork server and the clip files are gone afterwards."""
+    writes; the fork server runs (importing for the workers) while the lead builds its
+    retargeter, and it and the clip files are gone afterwards."""
     from multiprocessing import forkserver
+
+    import omniretarget_jax.retargeter as retargeter_module
 
     (tmp_path / "clip_files").mkdir()
     monkeypatch.setattr(engine, "clip_file_folder", lambda: str(tmp_path / "clip_files"))
     write_folder(tmp_path / "in", clips[:3], corrupt=False)
     flags = ["batch", "--input", str(tmp_path / "in"), "--format", "seed", "beyondmimic", *small_robot]
     assert main([*flags, "--output", str(tmp_path / "lead"), "--workers", "0"]) == 0
+    server_up, from_profile = [], retargeter_module.from_profile
+
+    def lead_set_up(*args, **kwargs):
+        server_up.append(getattr(forkserver._forkserver, "_forkserver_pid", None) is not None)
+        return from_profile(*args, **kwargs)
+
+    monkeypatch.setattr(retargeter_module, "from_profile", lead_set_up)
     assert main([*flags, "--output", str(tmp_path / "pool"), "--workers", "2", "--max-batch", "2"]) == 0
+    assert server_up == [True]
     assert getattr(forkserver._forkserver, "_forkserver_pid", None) is None
     assert list((tmp_path / "clip_files").iterdir()) == []
     for lead in sorted((tmp_path / "lead").rglob("*_retargeted*")):

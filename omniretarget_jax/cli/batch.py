@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import sys
 import time
@@ -277,8 +278,20 @@ def default_glob(source_type: str) -> str:
 
 
 def batch_main(argv: list[str]) -> int:
-    """Convert the clips; exit 0 when every clip converted, 1 when any failed, 2 on bad flags."""
+    """Convert the clips; exit 0 when every clip converted, 1 when any failed, 2 on bad flags.
+
+    Where the run will have worker processes, their fork server (batch.fork_server) starts
+    first, so that its imports overlap the lead's set-up (profile, robot, programs)."""
     args = tyro.cli(BatchArgs, args=argv, prog="omniretarget-jax batch")
+    from ..batch import default_workers, fork_server
+
+    workers = args.workers if args.workers is not None else default_workers(2)
+    with fork_server([__name__]) if workers > 1 else contextlib.nullcontext():
+        return convert(args)
+
+
+def convert(args: BatchArgs) -> int:
+    """batch_main's run over parsed flags."""
     from .. import dataset
     from ..batch import run_batch
     from ..files import remove_stale_temporaries
