@@ -186,7 +186,8 @@ def clip_laplacian_sqrt(
     scene_points: np.ndarray | None = None,
     object_points: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Per-frame C (T, K, K) for keypoints (T, K, 3) and the scene's points.
+    """C (T', K, K) of each topology block of keypoints (T, K, 3) and the scene's points
+    (T' = ceil(T / topology_interval); frame t's C is row t // topology_interval).
 
     scene_points: (T, S, 3) per-frame scene points (terrain samples, scene/samples.py), or
     None for flat ground at z = 0, whose scene points are the ground_grid(grid_size,
@@ -197,9 +198,9 @@ def clip_laplacian_sqrt(
     points), or None.
 
     With uniform weights C depends only on the mesh topology, so topology_interval = n
-    tetrahedralises one frame of every block of n frames, its middle one (topology_frames), and
-    gives its C to the whole block (1: every frame, as the reference). The Delaunay calls run
-    in threads (frame_simplices); the Laplacians, H and C of all frames are then computed at
+    tetrahedralises one frame of every block of n frames, its middle one (topology_frames),
+    whose C is the whole block's (1: every frame, as the reference). The Delaunay calls run
+    in threads (frame_simplices); the Laplacians, H and C of all blocks are then computed at
     once.
 
     A sampled frame's topology is recomputed, not checked for reuse (docs/PERFORMANCE.md, the
@@ -208,7 +209,7 @@ def clip_laplacian_sqrt(
     vertices = mesh_vertices(keypoints, grid_size, grid_margin, topology_interval, scene_points, object_points)
     simplices = frame_simplices(vertices, workers)
     h = energy_matrices(simplices, vertices.shape[1], keypoints.shape[1], vertex_weight)
-    return np.repeat(matrix_sqrt(h), topology_interval, axis=0)[: len(keypoints)]
+    return matrix_sqrt(h)
 
 
 def laplacian_energy(c: np.ndarray, points: np.ndarray, targets: np.ndarray) -> np.ndarray:

@@ -199,12 +199,13 @@ def prepare_clip(
         targets=keypoints,
         # float32, as the device solves it: the largest array of a prepared clip (300 frames of
         # G1: 470 of 750 kB in float64), which batch workers send to the lead and back
-        laplacian_sqrt=laplacian_sqrt.astype(np.float32),
+        laplacian_sqrt=laplacian_sqrt.astype(np.float32),  # (B, K, K), one per topology block
         base_quat_target=base_targets,
         stance=stance_flags(motion, list(height_cfg["feet"]), config.stance_speed),
         valid=np.ones(motion.num_frames, bool),
         q_init=q_init,
         terrain_scale=np.float64(terrain_scale),
         object=object_problem(motion, config),
+        topology_interval=config.topology_interval,
     )
     return PreparedClip(problem, motion, factor, float(source_height), float(offset), terrain, scene_points)

@@ -245,7 +245,9 @@ class OmniRetargeter:
         key = (length, bool(with_object))
         if key not in self._solvers:
             nodes = self.config.object_grid_nodes if with_object else None
-            problem = problem_spec(MIN_LANES, length, len(self.mapping.body_names), self.model.nq, nodes)
+            problem = problem_spec(
+                MIN_LANES, length, len(self.mapping.body_names), self.model.nq, nodes, self.config.topology_interval
+            )
             programs = Path(jax.config.jax_compilation_cache_dir) / "programs"
             args = (self.keypoints, self.params, self.scene, problem)
             self._solvers[key] = cached_compile(

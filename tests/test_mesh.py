@@ -15,6 +15,7 @@ import pytest
 from scipy.spatial import Delaunay
 
 from omniretarget_jax import mesh
+from omniretarget_jax.solve.problem import frame_blocks
 
 
 def _reference_laplacian(vertices: np.ndarray) -> np.ndarray:
@@ -213,9 +214,10 @@ def test_topology_interval_tetrahedralises_the_middle_frame_of_each_block():
     keypoints = keypoints + rng.normal(0.0, 0.03, (10, 15, 3)).cumsum(axis=0)  # a moving clip
     every = mesh.clip_laplacian_sqrt(keypoints, 10.0, 6, 0.3, workers=1)
     blocks = mesh.clip_laplacian_sqrt(keypoints, 10.0, 6, 0.3, workers=1, topology_interval=4)
-    assert blocks.shape == every.shape
+    assert every.shape == (10, 15, 15) and blocks.shape == (3, 15, 15)
+    frames = frame_blocks(blocks, 4, 10)
     for t in range(10):
-        np.testing.assert_array_equal(blocks[t], every[[1, 5, 8][t // 4]])
+        np.testing.assert_array_equal(frames[t], every[[1, 5, 8][t // 4]])
     np.testing.assert_array_equal(mesh.topology_frames(10, 4), [1, 5, 8])
     np.testing.assert_array_equal(mesh.topology_frames(5, 1), np.arange(5))
     assert np.abs(every[0] - every[1]).max() > 1e-3 and np.abs(every[4] - every[5]).max() > 1e-3

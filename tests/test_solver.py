@@ -104,7 +104,7 @@ def host_energy(retargeter, result) -> np.ndarray:
     qpos = result.qpos
     c = retargeter.config
     points = robot_points(retargeter, qpos)
-    laplacian = mesh.laplacian_energy(problem.laplacian_sqrt, points, problem.targets)
+    laplacian = mesh.laplacian_energy(problem.frame_laplacian_sqrt(), points, problem.targets)
     base = _rotation(qpos[:, 3:7])
     orientation = np.sum((base * _rotation(problem.base_quat_target).inv()).as_rotvec() ** 2, axis=1)
     prior = np.zeros(qpos.shape[1] - 7)
@@ -248,7 +248,7 @@ def first_frames(problem, num_frames: int):
     return dataclasses.replace(
         problem,
         targets=cut(problem.targets),
-        laplacian_sqrt=cut(problem.laplacian_sqrt),
+        laplacian_sqrt=np.asarray(problem.laplacian_sqrt)[: -(-num_frames // problem.topology_interval)],
         base_quat_target=cut(problem.base_quat_target),
         stance=cut(problem.stance),
         valid=cut(problem.valid),

@@ -168,7 +168,7 @@ def test_scene_points_enter_the_interaction_mesh():
     raised = grid_points + [0.0, 0.0, 0.3]
     other = mesh.clip_laplacian_sqrt(keypoints, 10.0, 6, 0.3, workers=1, topology_interval=4, scene_points=raised)
     assert np.abs(other - flat).max() > 1e-3
-    np.testing.assert_array_equal(other[1:4], np.repeat(other[:1], 3, axis=0))  # topology every 4th frame
+    assert other.shape == (len(keypoints) // 4 + (len(keypoints) % 4 > 0), 14, 14)  # one C per 4 frames
     with pytest.raises(ValueError, match="scene_points must have shape"):
         mesh.clip_laplacian_sqrt(keypoints, 10.0, 6, 0.3, scene_points=raised[:-1])
 

@@ -158,11 +158,12 @@ def test_interaction_mesh_drawn_is_the_topology_the_solver_uses():
     """The edges drawn at frame t, as a uniform Laplacian over frame t's vertices, give the H
     = C^T C of the solver's C for frame t (topology_interval 4: its block's middle frame)."""
     from omniretarget_jax import mesh
+    from omniretarget_jax.solve import problem
 
     rng = np.random.default_rng(3)
     targets = rng.uniform([-0.3, -0.3, 0.5], [0.3, 0.3, 1.5], size=(1, 14, 3))
     targets = targets + rng.normal(0.0, 0.03, (7, 14, 3)).cumsum(axis=0)
-    c = mesh.clip_laplacian_sqrt(targets, 10.0, 4, 0.3, workers=1, topology_interval=4)
+    c = problem.frame_blocks(mesh.clip_laplacian_sqrt(targets, 10.0, 4, 0.3, workers=1, topology_interval=4), 4, len(targets))
     for t in (0, 3, 4, 6):
         vertices = mesh.mesh_vertices(targets[t : t + 1], 4, 0.3)[0]
         ends = interaction_mesh_segments(targets, t, 4, 0.3, 4).reshape(-1, 3)

@@ -222,7 +222,7 @@ def clip_figures(model: QualityModel, grid, qpos: jax.Array, problem) -> dict:
     out["tracking_error_mean_m"] = jnp.sum(jnp.where(v, error, 0.0)) / count
     out["tracking_error_max_m"] = jnp.max(jnp.where(v, error, 0.0))
     out["tracking_error_per_point_m"] = jnp.sum(jnp.where(v, error, 0.0), axis=0) / frames
-    residual = jnp.einsum("tkl,tld->tkd", problem.laplacian_sqrt, points - targets)
+    residual = jnp.einsum("tkl,tld->tkd", problem.frame_laplacian_sqrt(), points - targets)
     energy = jnp.sum(jnp.square(residual), axis=(1, 2))
     out["laplacian_energy_mean"] = jnp.sum(jnp.where(valid, energy, 0.0)) / frames
     out["laplacian_energy_max"] = jnp.max(jnp.where(valid, energy, 0.0))

@@ -223,7 +223,7 @@ class Evaluator:
             figures["contact_preservation"] = contact.preservation
             figures["contact_frames"] = contact.contacts
             tracking = tracking_error(points, targets)
-            energy = interaction_energy(prepared.problem.laplacian_sqrt, points, targets)
+            energy = interaction_energy(prepared.problem.frame_laplacian_sqrt(), points, targets)
             figures.update(
                 tracking_error_mean_m=tracking.mean,
                 tracking_error_max_m=tracking.max,

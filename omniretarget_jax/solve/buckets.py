@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..scene.sdf import SdfGrid
-from .problem import ClipProblem, ObjectPose, ObjectProblem, frame_rules
+from .problem import ClipProblem, ObjectPose, ObjectProblem, frame_rules, padded_length
 
 MIN_BUCKET = 64
 
@@ -25,9 +25,9 @@ def bucket_length(num_frames: int) -> int:
 
 
 def _padded(array, rule: str, length: int, out=None) -> np.ndarray:
-    """array padded along its frame axis to length by its frame rule (problem.frame_rules):
-    "repeat" its last frame, "invalid" False; a "clip" array as it is. Written into out
-    (an array of the padded shape) when given."""
+    """array padded along its leading axis to length (problem.padded_length of the rule) by its
+    frame rule (problem.frame_rules): "repeat" and "blocks" its last row, "invalid" False; a
+    "clip" array as it is. Written into out (an array of the padded shape) when given."""
     array = np.asarray(array)
     if rule == "clip":
         shape = array.shape
@@ -49,7 +49,10 @@ def pad_problem(problem: ClipProblem, length: int) -> ClipProblem:
     """Pad the frame axis to length by repeating the last frame, marked invalid."""
     if length < problem.num_frames:
         raise ValueError(f"cannot pad {problem.num_frames} frames to {length}")
-    return jax.tree.map(lambda rule, array: _padded(array, rule, length), frame_rules(problem), problem)
+    interval = problem.topology_interval
+    return jax.tree.map(
+        lambda rule, array: _padded(array, rule, padded_length(rule, length, interval)), frame_rules(problem), problem
+    )
 
 
 def stack_problems(problems: list[ClipProblem]) -> ClipProblem:
@@ -87,19 +90,24 @@ def stack_on_device(problems: list[ClipProblem], length: int, batch: int, shardi
     def stacked(spec, rule, *arrays):
         out = np.empty(spec.shape, spec.dtype)
         for row, array in enumerate(arrays):
-            _padded(array, rule, length, out[row, ...])
+            _padded(array, rule, 0 if rule == "clip" else spec.shape[1], out[row, ...])
         return out
 
     return jax.device_put(jax.tree.map(stacked, spec, frame_rules(rows[0]), *rows), sharding)
 
 
 def problem_spec(
-    lanes: int, length: int, num_keypoints: int, nq: int, object_grid_nodes: int | None = None
+    lanes: int,
+    length: int,
+    num_keypoints: int,
+    nq: int,
+    object_grid_nodes: int | None = None,
+    topology_interval: int = 1,
 ) -> ClipProblem:
     """The shapes and dtypes (jax.ShapeDtypeStructs) of `lanes` problems of `length` frames as
     stack_on_device puts them on the device, for K = num_keypoints, nq; object_grid_nodes: the
-    n of an object's (n, n, n) grid, None without an object. What a program is compiled for
-    before its clips are prepared."""
+    n of an object's (n, n, n) grid, None without an object; topology_interval: frames per
+    block of laplacian_sqrt. What a program is compiled for before its clips are prepared."""
     objects = None
     if object_grid_nodes is not None:
         n = object_grid_nodes
@@ -116,6 +124,7 @@ def problem_spec(
         q_init=np.zeros(nq),
         terrain_scale=np.zeros(()),
         object=objects,
+        topology_interval=topology_interval,
     )
     return problem_spec_like(one_frame, lanes, length)
 
@@ -125,7 +134,8 @@ def problem_spec_like(problem: ClipProblem, lanes: int, length: int) -> ClipProb
     to `length` frames, as stack_on_device puts them on the device."""
 
     def spec(rule, array):
-        shape = np.shape(array) if rule == "clip" else (length, *np.shape(array)[1:])
+        rows = padded_length(rule, length, problem.topology_interval)
+        shape = np.shape(array) if rule == "clip" else (rows, *np.shape(array)[1:])
         return jax.ShapeDtypeStruct((lanes, *shape), device_dtype(np.asarray(array).dtype))
 
     return jax.tree.map(spec, frame_rules(problem), problem)

@@ -36,7 +36,11 @@ def clip_frames(problem: ClipProblem) -> FrameData:
     objects = problem.object
     stance = problem.stance * (jnp.arange(problem.targets.shape[-3]) > 0)[:, None]
     return FrameData(
-        problem.targets, problem.laplacian_sqrt, problem.base_quat_target, stance, None if objects is None else objects.pose
+        problem.targets,
+        problem.frame_laplacian_sqrt(),
+        problem.base_quat_target,
+        stance,
+        None if objects is None else objects.pose,
     )
 
 

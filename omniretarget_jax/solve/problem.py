@@ -43,7 +43,9 @@ class ClipProblem:
     """One clip, prepared on the host.
 
     targets:          (T, K, 3) scaled, grounded source keypoints S.
-    laplacian_sqrt:   (T, K, K) C with |C (P - S)|^2 the interaction-mesh energy (mesh.py).
+    laplacian_sqrt:   (B, K, K) C with |C (P - S)|^2 the interaction-mesh energy (mesh.py), one
+                      per topology block: frame t's is laplacian_sqrt[t // topology_interval],
+                      B = ceil(T / topology_interval) (frame_laplacian_sqrt gives (T, K, K)).
     base_quat_target: (T, 4) wxyz base orientation estimated from the source pelvis, hips, spine.
     stance:           (T, 2) 1.0 where the source's left / right foot is in stance: its toe
                       moved at most stance_speed / framerate horizontally since the frame
@@ -53,35 +55,57 @@ class ClipProblem:
     terrain_scale:    () the factor s the scene's terrain is scaled by about the origin for
                       this clip (1.0 unless terrain scaling is on; flat ground ignores it).
     object:           the clip's ObjectProblem (robot-object non-penetration), or None.
+    topology_interval: frames per topology block (static: part of the compiled program's shape).
 
     Each field's metadata "frames" says whether it has the frame axis (frame_rules): padding,
     stacking and the compiled shapes (solve/buckets.py) follow it, field by field nowhere else.
     """
 
     targets: jax.Array | np.ndarray = field(metadata={"frames": "repeat"})
-    laplacian_sqrt: jax.Array | np.ndarray = field(metadata={"frames": "repeat"})
+    laplacian_sqrt: jax.Array | np.ndarray = field(metadata={"frames": "blocks"})
     base_quat_target: jax.Array | np.ndarray = field(metadata={"frames": "repeat"})
     stance: jax.Array | np.ndarray = field(metadata={"frames": "repeat"})
     valid: jax.Array | np.ndarray = field(metadata={"frames": "invalid"})
     q_init: jax.Array | np.ndarray = field(metadata={"frames": "clip"})
     terrain_scale: jax.Array | np.ndarray = field(metadata={"frames": "clip"})
     object: ObjectProblem | None = None
+    topology_interval: int = field(default=1, metadata={"static": True})
 
     @property
     def num_frames(self) -> int:
         return self.targets.shape[-3]
 
+    def frame_laplacian_sqrt(self):
+        """Each frame's C (T, K, K) (numpy or jax, as laplacian_sqrt is)."""
+        return frame_blocks(self.laplacian_sqrt, self.topology_interval, self.num_frames)
+
+
+def frame_blocks(blocks, interval: int, num_frames: int):
+    """Per-frame rows (T, ...) of per-block rows blocks (B, ...): frame t gets blocks[t // interval]."""
+    index = np.arange(num_frames) // interval
+    return blocks[index]
+
+
+def padded_length(rule: str, num_frames: int, interval: int) -> int:
+    """The leading-axis length of a leaf whose frame rule is `rule` (frame_rules) in a problem
+    of num_frames frames: ceil(num_frames / interval) blocks for "blocks", num_frames for the
+    other per-frame rules."""
+    return -(-num_frames // interval) if rule == "blocks" else num_frames
+
 
 def frame_rules(tree):
     """The pytree of tree (a ClipProblem) with each leaf replaced by how it is padded along
     the frame axis, from its field's metadata "frames": "repeat" (per frame, padded with its
-    last frame), "invalid" (per frame, padded with False) or "clip" (no frame axis). A field
-    without the key holds a dataclass whose fields state theirs (ClipProblem.object)."""
+    last frame), "blocks" (per topology block, padded with its last block: padded_length),
+    "invalid" (per frame, padded with False) or "clip" (no frame axis). A field without the key
+    holds a dataclass whose fields state theirs (ClipProblem.object); static fields are kept."""
     if tree is None:
         return None
     rules = {}
     for f in dataclasses.fields(tree):
         value = getattr(tree, f.name)
+        if f.metadata.get("static"):
+            continue
         if "frames" in f.metadata:
             rules[f.name] = jax.tree.map(lambda _, rule=f.metadata["frames"]: rule, value)
         elif value is None or dataclasses.is_dataclass(value):
