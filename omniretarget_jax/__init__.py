@@ -5,7 +5,7 @@ from .metrics import Evaluator, QualityReport, evaluate, evaluator_from_profile
 from .motion import MotionData
 from .retargeter import OmniRetargeter, RetargetResult, from_profile
 from .robot.make_profile import make_profile, write_profile
-from .robot.profile import load_robot_config
+from .robot.profile import RobotProfile, load_robot_config, with_retargeting
 from .scene.objects import ObjectTrack
 from .solve.problem import SolverConfig
 
@@ -16,6 +16,7 @@ __all__ = [
     "OmniRetargeter",
     "QualityReport",
     "RetargetResult",
+    "RobotProfile",
     "SolverConfig",
     "carry_box",
     "demo_motion",
@@ -24,5 +25,6 @@ __all__ = [
     "from_profile",
     "load_robot_config",
     "make_profile",
+    "with_retargeting",
     "write_profile",
 ]

@@ -30,6 +30,7 @@ from .robot.contact import build_contact_model, foot_keypoint_heights
 from .robot.kinematics import KeypointModel, make_keypoint_model
 from .robot.mapping import KeypointMapping, build_mapping, untracked_joints
 from .robot.model import detect_robot_height, joint_info, load_robot_model, neutral_joint_pose
+from .robot.profile import RobotProfile
 from .robot_setup import RobotSetup
 from .scene.sdf import SdfGrid, scaled_grid
 from .scene.terrain import Terrain, load_terrain, scale_terrain, terrain_grid
@@ -373,19 +374,19 @@ def solved_terrain(grid: SdfGrid | None, ground_plane: bool, prepared: PreparedC
     return Terrain(prepared.terrain, scaled_grid(grid, scale), ground_plane)
 
 
-def from_profile(profile: dict, **overrides) -> OmniRetargeter:
-    """An OmniRetargeter built from a load_robot_config() dict; keyword overrides win."""
+def from_profile(profile: RobotProfile, **overrides) -> OmniRetargeter:
+    """An OmniRetargeter built from a RobotProfile (load_robot_config); keyword overrides win."""
     kwargs = dict(
-        robot_urdf_path=profile["urdf_path"],
+        robot_urdf_path=profile.urdf_path,
         terrain_mesh_path=None,
-        joint_mapping=profile["joint_mapping"],
-        robot_height=profile.get("robot_height"),
-        source_target_names=profile.get("source_target_names"),
-        height_estimation=profile.get("height_estimation"),
-        base_orientation=profile.get("base_orientation"),
-        retargeting=profile.get("retargeting"),
-        link_offset_config=profile.get("link_offset_config"),
-        target_offsets=profile.get("target_offsets"),
+        joint_mapping=profile.joint_mapping,
+        robot_height=profile.robot_height,
+        source_target_names=profile.source_target_names,
+        height_estimation=profile.height_estimation,
+        base_orientation=profile.base_orientation,
+        retargeting=profile.retargeting,
+        link_offset_config=profile.link_offset_config,
+        target_offsets=profile.target_offsets,
     )
     kwargs.update(overrides)
     return OmniRetargeter(**kwargs)

@@ -119,7 +119,6 @@ process: device_get and the transfer in stack are host copies here.
 from __future__ import annotations
 
 import argparse
-import copy
 import dataclasses
 import json
 import os
@@ -229,14 +228,11 @@ def bench_clips(count: int, frames: int, seed: int = 0) -> list:
 
 
 def converter_profile(settings: dict) -> dict:
-    """The shipped G1 profile as a JSON-ready dict with the `retargeting` settings that are not
-    None replaced: load_robot_config()'s dict less the keys it adds (where it was read from)."""
-    from omniretarget_jax import load_robot_config
+    """The shipped G1 profile as a JSON-ready dict (RobotProfile.to_json_dict, the flat schema)
+    with the `retargeting` settings that are not None replaced."""
+    from omniretarget_jax import load_robot_config, with_retargeting
 
-    config = {k: v for k, v in load_robot_config().items() if k not in ("profile_path", "robot_model")}
-    config["retargeting"] = {**config["retargeting"], **{k: v for k, v in settings.items() if v is not None}}
-    config["urdf_path"] = str(config["urdf_path"])
-    return config
+    return with_retargeting(load_robot_config(), **{k: v for k, v in settings.items() if v is not None}).to_json_dict()
 
 
 def batch(args) -> dict:
@@ -248,7 +244,7 @@ def batch(args) -> dict:
         os.environ["JAX_COMPILATION_CACHE_DIR"] = f"{work}/cache"
         import jax
 
-        from omniretarget_jax import from_profile, load_robot_config
+        from omniretarget_jax import from_profile, load_robot_config, with_retargeting
         from omniretarget_jax import dataset
         from omniretarget_jax.batch import host_worker_pool, run_batch
         from omniretarget_jax.cores import usable_cores
@@ -315,8 +311,7 @@ def batch(args) -> dict:
         resolver = retargeter.config.penetration_resolver
         sweeps = {}
         for name in dict.fromkeys([resolver, *args.sweep_resolvers]):
-            other = load_robot_config(profile)
-            other["retargeting"] = {**other["retargeting"], "penetration_resolver": name}
+            other = with_retargeting(load_robot_config(profile), penetration_resolver=name)
             solving = retargeter if name == resolver else from_profile(other)
             solver = BatchSolver(solving.keypoints, solving.params, solving.scene)
             sweep = sweeps[name] = {}
@@ -517,7 +512,7 @@ def terrain(args) -> dict:
         os.environ["JAX_COMPILATION_CACHE_DIR"] = f"{work}/cache"
         import numpy as np
 
-        from omniretarget_jax import demo_motion, from_profile, load_robot_config
+        from omniretarget_jax import demo_motion, from_profile, load_robot_config, with_retargeting
         from omniretarget_jax.robot.contact import build_contact_model
 
         clips = {}
@@ -525,10 +520,10 @@ def terrain(args) -> dict:
             profile = load_robot_config(source=source)
             figures = {}
             for resolver in ("none", "hard_constraint"):
-                profile["retargeting"] = {**profile["retargeting"], "penetration_resolver": resolver}
+                profile = with_retargeting(profile, penetration_resolver=resolver)
                 retargeter = from_profile(profile, source_target_names=motion.target_names, terrain_mesh_path=str(terrain_path))
                 result = retargeter.retarget(motion, enable_terrain_scaling=True)
-                contact = retargeter.contact or build_contact_model(retargeter.model, profile["retargeting"].get("foot_bodies"))
+                contact = retargeter.contact or build_contact_model(retargeter.model, profile.retargeting.get("foot_bodies"))
                 clip = result.prepared.motion
                 toes = clip.positions[:, [clip.index_of(n) for n in toe_names]]
                 figures[resolver] = contact_figures(retargeter, contact, result, toes)
@@ -547,8 +542,7 @@ def terrain(args) -> dict:
         motion = demo_motion()
         retargeters = {}
         for resolver in ("none", "hard_constraint"):
-            profile = load_robot_config()
-            profile["retargeting"] = {**profile["retargeting"], "penetration_resolver": resolver}
+            profile = with_retargeting(load_robot_config(), penetration_resolver=resolver)
             retargeters[resolver] = from_profile(profile)
             retargeters[resolver].retarget(motion)  # compile
         runs = timed_retargets(retargeters, motion, args.repeats)
@@ -583,7 +577,7 @@ def terrain(args) -> dict:
 
 def objects(args) -> dict:
     """The carry-a-box figures (see the module docstring)."""
-    from omniretarget_jax import carry_box, from_profile, load_robot_config
+    from omniretarget_jax import carry_box, from_profile, load_robot_config, with_retargeting
     from omniretarget_jax.metrics import evaluator_from_profile
 
     keys = (
@@ -596,8 +590,7 @@ def objects(args) -> dict:
     motion = carry_box()
     runs = {}
     for resolver in ("none", "hard_constraint"):
-        profile = load_robot_config()
-        profile["retargeting"] = {**profile["retargeting"], "penetration_resolver": resolver}
+        profile = with_retargeting(load_robot_config(), penetration_resolver=resolver)
         retargeter = from_profile(profile)
         started = time.perf_counter()
         result = retargeter.retarget(motion)
@@ -687,7 +680,7 @@ def prep(args) -> dict:
 
     with tempfile.TemporaryDirectory() as work:
         os.environ["JAX_COMPILATION_CACHE_DIR"] = f"{work}/cache"
-        from omniretarget_jax import from_profile, load_robot_config
+        from omniretarget_jax import from_profile, load_robot_config, with_retargeting
         from omniretarget_jax.cli.batch import ClipWriter
         from omniretarget_jax.data_sources import create_data_source
         from omniretarget_jax.export import write_atomic_text, write_outputs
@@ -698,9 +691,8 @@ def prep(args) -> dict:
         from omniretarget_jax import dataset
         import jax
 
-        profile = load_robot_config()
         settings = {"topology_interval": args.topology_interval, "ground_grid_size": args.grid}
-        profile["retargeting"] = {**profile["retargeting"], **{k: v for k, v in settings.items() if v is not None}}
+        profile = with_retargeting(load_robot_config(), **{k: v for k, v in settings.items() if v is not None})
         retargeter = from_profile(profile)
         evaluator = evaluator_from_profile(retargeter, profile)
         inputs = Path(work) / "clips"
@@ -797,11 +789,11 @@ def topology(args) -> dict:
 
     import numpy as np
 
-    from omniretarget_jax import from_profile, load_robot_config, mesh
+    from omniretarget_jax import from_profile, load_robot_config, mesh, with_retargeting
 
     profile = load_robot_config()
     if args.grid is not None:
-        profile["retargeting"] = {**profile["retargeting"], "ground_grid_size": args.grid}
+        profile = with_retargeting(profile, ground_grid_size=args.grid)
     retargeter = from_profile(profile)
     config = retargeter.config
     preparer = dataclasses.replace(retargeter.setup(), mesh_threads=1)
@@ -875,14 +867,14 @@ def topology(args) -> dict:
     }
 
 
-def interval_quality(profile: dict, motions: list, terrain_path, intervals=(1, 4, 8, 16)) -> dict:
+def interval_quality(profile, motions: list, terrain_path, intervals=(1, 4, 8, 16)) -> dict:
     """For each topology_interval: the solutions' interaction-mesh energy on the per-frame mesh
     (interval 1's C), its change against interval 1, the tracking error and the preparation's
     CPU microseconds per frame (one thread, after a first call), over motions solved on
     terrain_path (None: flat)."""
     import numpy as np
 
-    from omniretarget_jax import from_profile
+    from omniretarget_jax import from_profile, with_retargeting
     from omniretarget_jax.metrics import evaluator_from_profile
 
     names = motions[0].target_names if hasattr(motions[0], "target_names") else None
@@ -890,8 +882,7 @@ def interval_quality(profile: dict, motions: list, terrain_path, intervals=(1, 4
     scaled = terrain is not None
     rows, reference = {}, None
     for interval in intervals:
-        settings = copy.deepcopy(profile)
-        settings["retargeting"] = {**settings["retargeting"], "topology_interval": interval}
+        settings = with_retargeting(profile, topology_interval=interval)
         retargeter = from_profile(settings, source_target_names=names, terrain_mesh_path=terrain)
         preparer = dataclasses.replace(retargeter.setup(scaled), mesh_threads=1)
         preparer(motions[0])  # one-time set-up (terrain caches) out of the timing

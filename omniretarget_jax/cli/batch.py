@@ -11,7 +11,7 @@ from typing import Annotated
 
 import tyro
 
-from ..robot.profile import robot_config_help
+from ..robot.profile import RobotProfile, robot_config_help
 from ..settings import ResolverName
 from .retarget import (
     OutputFormat,
@@ -91,17 +91,17 @@ class ClipSource:
     """One clip of a batch (a job of run_batch): loaded by its source config, its targets named
     as target_names_for names them, which must be the batch's names (those of its first clip,
     the retargeter's source_target_names, to which the source config's joint_mapping,
-    height_estimation and base_orientation were fitted). naming: the batch profile's
-    joint_mapping and source_target_names; entry: the profile source entry."""
+    height_estimation and base_orientation were fitted). profile: the batch's profile (its
+    joint_mapping and source_target_names name the targets); entry: the profile source entry."""
 
     config: object  # SourceConfig
-    naming: dict
+    profile: RobotProfile
     entry: str | None
     names: tuple[str, ...]
 
     def load(self):
         motion = self.config.load()
-        names = target_names_for(self.naming, motion, self.entry)
+        names = target_names_for(self.profile, motion, self.entry)
         if names != self.names:
             raise ValueError(
                 f"{motion.source}: its targets {list(names)} are not those of the batch's first clip "
@@ -122,7 +122,7 @@ class ClipWriter:
 
     Picklable without its retargeter and Evaluator: setup(robot) takes the lead's RobotSetup
     (robot_setup.py: its model, joints, mapping, feet and terrain grid) when given, else builds
-    a retargeter from the profile (load_robot_config() dict) and terrain path; the host
+    a retargeter from the profile (a RobotProfile) and terrain path; the host
     Evaluator is built from it once per process, by the first clip that needs it (none while
     the device's figures cover every clip). The report is scored on the terrain each clip was
     solved against.
@@ -130,7 +130,7 @@ class ClipWriter:
 
     output: Path
     clips: list[Path]
-    profile: dict
+    profile: RobotProfile
     terrain: str | None = None
     formats: tuple[str, ...] = ("seed",)
     beyondmimic_fps: int = 50
@@ -310,7 +310,7 @@ def batch_main(argv: list[str]) -> int:
         todo = [c for c in clips if not dataset.is_complete(dataset.output_stem(args.output, c), args.format)]
         sources = [template.with_motion(args.input / clip) for clip in todo]
         motion = first_motion(sources)
-        names = profile.get("source_target_names")
+        names = profile.source_target_names
         if motion is not None:
             profile = with_source_entry(profile, template, motion)
             names = target_names_for(profile, motion, entry)
@@ -335,8 +335,7 @@ def batch_main(argv: list[str]) -> int:
             print(f"removed {stale} temporary files of an interrupted run")
     skipped = len(clips) - len(todo)
     print(f"{len(clips)} clips in shard {args.shard_index}/{args.num_shards}: {skipped} already done, {len(todo)} to convert")
-    naming = {"joint_mapping": profile["joint_mapping"], "source_target_names": profile.get("source_target_names")}
-    jobs = [ClipSource(config, naming, entry, tuple(retargeter.source_target_names)) for config in sources]
+    jobs = [ClipSource(config, profile, entry, tuple(retargeter.source_target_names)) for config in sources]
     settings = {
         "terrain_scaling": args.scale_terrain,
         "robot_config": args.robot_config,

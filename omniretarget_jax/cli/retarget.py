@@ -14,7 +14,7 @@ from typing import Annotated, Literal
 
 import tyro
 
-from ..robot.profile import robot_config_help
+from ..robot.profile import RobotProfile, robot_config_help, with_retargeting
 from ..settings import ResolverName
 from .sources import choose_source, config_entry, target_names_for
 
@@ -179,7 +179,7 @@ def source_options(text: str | None) -> dict:
     return options
 
 
-def with_source_entry(profile: dict, config, motion) -> dict:
+def with_source_entry(profile: RobotProfile, config, motion) -> RobotProfile:
     """The profile with the source config's joint_mapping, height_estimation and base_orientation
     applied (SourceConfig.apply_to_profile); the profile itself when it has none of them."""
     from ..data_sources.config import SOURCE_ENTRY_KEYS
@@ -187,19 +187,19 @@ def with_source_entry(profile: dict, config, motion) -> dict:
 
     if config is None or all(getattr(config, key) is None for key in SOURCE_ENTRY_KEYS):
         return profile
-    bodies = body_names(load_robot_model(profile["urdf_path"])) if config.joint_mapping is not None else []
+    bodies = body_names(load_robot_model(profile.urdf_path)) if config.joint_mapping is not None else []
     return config.apply_to_profile(profile, motion.target_names, bodies)
 
 
-def with_contact_flags(profile: dict, resolver: str | None, capsules: bool) -> dict:
+def with_contact_flags(profile: RobotProfile, resolver: str | None, capsules: bool) -> RobotProfile:
     """The profile with --penetration-resolver and --replace-cylinders-with-capsules applied to
-    its retargeting settings (the flags win over the profile)."""
-    retargeting = dict(profile["retargeting"])
+    its retargeting settings (with_retargeting; the flags win over the profile)."""
+    settings = {}
     if resolver is not None:
-        retargeting["penetration_resolver"] = resolver
+        settings["penetration_resolver"] = resolver
     if capsules:
-        retargeting["replace_cylinders_with_capsules"] = True
-    return {**profile, "retargeting": retargeting}
+        settings["replace_cylinders_with_capsules"] = True
+    return with_retargeting(profile, **settings)
 
 
 def retarget_main(argv: list[str]) -> int:
@@ -262,7 +262,7 @@ def retarget_main(argv: list[str]) -> int:
         print(f"omniretarget-jax retarget: error: {error}", file=sys.stderr)
         return 1
     frames = len(result.qpos)
-    print(f"robot: {profile['name']} ({retargeter.get_robot_dof()} joints)")
+    print(f"robot: {profile.name} ({retargeter.get_robot_dof()} joints)")
     print(f"source-to-robot scale: {result.scale:.4f}")
     print(f"frames: {frames} at {result.framerate:g} frames/s")
     timings = result.timings

@@ -33,13 +33,16 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 
 from ..motion import MotionData
 from .base import DataSource
 from .registry import create_data_source, registered_sources
+
+if TYPE_CHECKING:
+    from ..robot.profile import RobotProfile
 
 SOURCE_ENTRY_KEYS = ("joint_mapping", "height_estimation", "base_orientation")
 RESERVED_KEYS = ("type", "motion", "source", "framerate", "terrain", *SOURCE_ENTRY_KEYS)
@@ -73,8 +76,8 @@ class SourceConfig:
     height_estimation: dict | None = None
     base_orientation: dict | None = None
 
-    def apply_to_profile(self, profile: dict, target_names, body_names) -> dict:
-        """The normalised robot profile (load_robot_config) with this config's joint_mapping,
+    def apply_to_profile(self, profile: RobotProfile, target_names, body_names) -> RobotProfile:
+        """A new RobotProfile (dataclasses.replace of profile) with this config's joint_mapping,
         height_estimation and base_orientation applied. target_names: the clip's targets;
         body_names: the robot model's bodies. ValueError naming the YAML file and key for a
         source target the clip lacks, a robot body the model lacks, or a null entry that
@@ -90,14 +93,14 @@ class SourceConfig:
                     f" the clip's targets: {list(target_names)}"
                 )
 
-        profile = dict(profile)
+        changed = {}
         if self.joint_mapping is not None:
             given = {t: b for t, b in self.joint_mapping.items() if b is not None}
             check("joint_mapping", given)
             unknown = [b for b in given.values() if b not in bodies]
             if unknown:
                 raise ValueError(f"{where}: key 'joint_mapping' names robot bodies the robot model lacks: {unknown}")
-            old = profile["joint_mapping"]
+            old = profile.joint_mapping
             removed = [t for t, b in self.joint_mapping.items() if b is None and t not in old]
             if removed:
                 raise ValueError(
@@ -105,16 +108,16 @@ class SourceConfig:
                     f" does not have; it maps {sorted(old)}"
                 )
             kept = {t: b for t, b in old.items() if t not in self.joint_mapping and b not in given.values()}
-            profile["joint_mapping"] = {**kept, **given}
-            if not profile["joint_mapping"]:
+            changed["joint_mapping"] = {**kept, **given}
+            if not changed["joint_mapping"]:
                 raise ValueError(f"{where}: key 'joint_mapping' removes every entry of the profile's mapping")
         for key in ("height_estimation", "base_orientation"):
             changes = getattr(self, key)
             if changes is not None:
                 names = [v for k, v in changes.items() if k in ("head", *BASE_KEYS)]
                 check(key, names + list(changes.get("feet", [])))
-                profile[key] = {**(profile.get(key) or {}), **changes}
-        return profile
+                changed[key] = {**(getattr(profile, key) or {}), **changes}
+        return dataclasses.replace(profile, **changed)
 
     def with_motion(self, motion: str | Path) -> "SourceConfig":
         """This configuration for another motion file (one clip of a batch)."""

@@ -31,6 +31,7 @@ import mujoco
 import numpy as np
 
 from ..robot.collision import foot_sole_probes, toe_probes
+from ..robot.profile import RobotProfile
 from ..scene.terrain import Terrain, grid_distance
 from . import geometry
 from .contact import CONTACT_DISTANCE, CONTACT_STEP, SLIDE_STEP, contact_preservation, foot_sliding
@@ -293,17 +294,17 @@ class Evaluator:
 
 
 def evaluator_from_profile(
-    retargeter, profile: dict, settings: EvalSettings | None = None, feet: tuple[str, str] | None = None
+    retargeter, profile: RobotProfile, settings: EvalSettings | None = None, feet: tuple[str, str] | None = None
 ) -> Evaluator:
-    """The Evaluator of a retargeter built from a load_robot_config() profile: its foot bodies
-    (feet, else retargeting.foot_bodies, else the retargeter's), joint speed and acceleration
-    limits and quality thresholds."""
+    """The Evaluator of a retargeter built from a RobotProfile (load_robot_config): its foot
+    bodies (feet, else retargeting.foot_bodies, else the retargeter's), joint speed and
+    acceleration limits and quality thresholds."""
     return Evaluator(
         retargeter,
-        feet=feet or (profile.get("retargeting") or {}).get("foot_bodies"),
-        velocity_limits=profile.get("joint_velocity_limits"),
-        acceleration_limits=profile.get("joint_acceleration_limits"),
-        thresholds=QualityThresholds.from_dict(profile.get("quality_thresholds")),
+        feet=feet or profile.retargeting.get("foot_bodies"),
+        velocity_limits=profile.joint_velocity_limits,
+        acceleration_limits=profile.joint_acceleration_limits,
+        thresholds=QualityThresholds.from_dict(profile.quality_thresholds),
         settings=settings,
     )
 

@@ -9,13 +9,16 @@ from omniretarget_jax.robot.model import (
     neutral_joint_pose,
 )
 from omniretarget_jax.robot.profile import (
+    RobotProfile,
     default_profile_path,
     load_robot_config,
     resolve_model_path,
+    with_retargeting,
 )
 
 __all__ = [
     "JointInfo",
+    "RobotProfile",
     "body_names",
     "default_profile_path",
     "detect_robot_height",
@@ -24,4 +27,5 @@ __all__ = [
     "load_robot_config",
     "neutral_joint_pose",
     "resolve_model_path",
+    "with_retargeting",
 ]

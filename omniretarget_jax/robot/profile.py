@@ -1,6 +1,7 @@
-"""Robot profiles: one JSON file per robot, normalised into one flat dict.
+"""Robot profiles: one JSON file per robot, loaded into one typed RobotProfile.
 
-Two schemas are accepted.
+Two schemas are accepted on disk; in memory there is one type, RobotProfile, validated once
+by load_robot_config.
 
 Flat::
 
@@ -50,20 +51,19 @@ mapped to one body share its point, unless a source key target_offsets
 ``{"<source target>": [dx, dy, dz]}`` gives a target its own offset in its body's frame (G1's
 ``mocap`` entry: the toe targets on the ankle_roll_link, ahead of the ankle's point).
 
-The normalised dict has the keys: name, urdf_path (absolute, existing), joint_mapping,
-robot_height (float or None), source_target_names (list or None), height_estimation,
-base_orientation, link_offset_config, target_offsets (dicts or None), joint_velocity_limits,
-joint_acceleration_limits (number, dict or None), quality_thresholds (dict or None),
-retargeting (dict), profile_path, robot_model (the user's model file that replaced the
-profile's, or None).
+load_robot_config returns a RobotProfile (its fields are described there). A profile is
+changed with dataclasses.replace (with_retargeting for retargeting settings, which checks their
+keys) and written back in the flat schema by RobotProfile.to_json_dict.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import importlib.resources
 import importlib.util
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -83,6 +83,65 @@ NOTE_KEYS = ("notes", "make_profile_report")  # free text, not read
 NESTED_KEYS = ("robot", "retargeting", "active_source", "source")
 HEIGHT_ESTIMATION_KEYS = ("head", "feet", "head_top_offset")
 BASE_ORIENTATION_KEYS = ("pelvis", "left_hip", "right_hip", "spine")
+RETARGETING_KEYS = frozenset({f.name for f in dataclasses.fields(SolverConfig)} | SCENE_KEYS)
+FOOT_STABILIZATION_KEYS = frozenset(f.name for f in dataclasses.fields(FootStabilization))
+
+
+@dataclass(frozen=True)
+class RobotProfile:
+    """One robot profile, validated (load_robot_config makes it; change it with
+    dataclasses.replace or with_retargeting, not in place).
+
+    name: the robot's name. urdf_path: the absolute path of its URDF or MJCF (an existing
+    file). joint_mapping: source target name -> robot body name. robot_height: metres, None to
+    detect it from the model. source_target_names: the source's target names in order, None
+    when the profile lists none. height_estimation: {"head", "feet", "head_top_offset"} or None.
+    base_orientation: {"pelvis", "left_hip", "right_hip", "spine"} source names, or None.
+    link_offset_config: {body: [dx, dy, dz]} or None. target_offsets: {source target: [dx, dy,
+    dz]} or None. joint_velocity_limits, joint_acceleration_limits: rad/s and rad/s^2, one
+    number or {joint: number}, or None. quality_thresholds: metrics.thresholds.QualityThresholds
+    keys, or None. retargeting: the flat settings (SolverConfig fields and SCENE_KEYS; the
+    nested schema's retargeting.solver merged in). profile_path: the profile file it was read
+    from. robot_model: the user's model file that replaced the profile's (then also urdf_path),
+    or None.
+    """
+
+    name: str
+    urdf_path: str
+    joint_mapping: dict[str, str]
+    robot_height: float | None = None
+    source_target_names: tuple[str, ...] | None = None
+    height_estimation: dict | None = None
+    base_orientation: dict | None = None
+    link_offset_config: dict[str, list[float]] | None = None
+    target_offsets: dict[str, list[float]] | None = None
+    joint_velocity_limits: float | dict[str, float] | None = None
+    joint_acceleration_limits: float | dict[str, float] | None = None
+    quality_thresholds: dict | None = None
+    retargeting: dict = field(default_factory=dict)
+    profile_path: str | None = None
+    robot_model: str | None = None
+
+    def to_json_dict(self) -> dict:
+        """The profile in the flat schema, JSON-ready (load_robot_config reads it back to an
+        equal profile, with that file's profile_path): every field but profile_path and
+        robot_model, those that are None left out."""
+        raw = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        raw = {k: v for k, v in raw.items() if v is not None and k not in ("profile_path", "robot_model")}
+        if "source_target_names" in raw:
+            raw["source_target_names"] = list(raw["source_target_names"])
+        return copy.deepcopy(raw)
+
+
+def with_retargeting(profile: RobotProfile, **settings: Any) -> RobotProfile:
+    """A new profile whose retargeting settings are the profile's with `settings` replaced (the
+    CLI's --penetration-resolver and the like). ValueError naming each unknown key and the
+    closest known key, as for the profile file's keys."""
+    where = f"retargeting settings for robot profile {profile.profile_path}"
+    check_known_keys(settings, RETARGETING_KEYS, where, "settings")
+    if isinstance(settings.get("foot_stabilization"), dict):
+        check_known_keys(settings["foot_stabilization"], FOOT_STABILIZATION_KEYS, f"{where}, foot_stabilization")
+    return dataclasses.replace(profile, retargeting={**profile.retargeting, **settings})
 
 
 def default_profile_path() -> Path:
@@ -145,8 +204,8 @@ def resolve_model_path(value: str, base_dir: Path) -> Path:
 
 def load_robot_config(
     path: str | Path | None = None, source: str | None = None, robot_model: str | Path | None = None
-) -> dict:
-    """Load a flat or nested robot profile (JSON) and return the normalised flat dict.
+) -> RobotProfile:
+    """Load a flat or nested robot profile (JSON) and return it as a RobotProfile.
 
     path: the profile file or a shipped profile's name (unitree_h1; default: the shipped G1
     profile). source: the nested-schema source
@@ -277,33 +336,33 @@ def load_robot_config(
     flat_retargeting = {k: v for k, v in retargeting.items() if k != "solver"}
     flat_retargeting.update(solver)
 
-    config = {
-        "name": name,
-        "urdf_path": str(model_path),
-        "joint_mapping": dict(mapping),
-        "robot_height": height,
-        "source_target_names": list(names) if names is not None else None,
+    profile = RobotProfile(
+        name=name,
+        urdf_path=str(model_path),
+        joint_mapping=dict(mapping),
+        robot_height=height,
+        source_target_names=tuple(names) if names is not None else None,
         **optional,
-        "retargeting": flat_retargeting,
-        "profile_path": str(path),
-        "robot_model": str(model_path) if robot_model is not None else None,
-    }
+        retargeting=flat_retargeting,
+        profile_path=str(path),
+        robot_model=str(model_path) if robot_model is not None else None,
+    )
     if robot_model is not None:
-        check_profile_bodies(config)
-    return config
+        check_profile_bodies(profile)
+    return profile
 
 
-def check_profile_bodies(config: dict) -> None:
-    """Raise ValueError listing the bodies a normalised profile names (joint_mapping values,
+def check_profile_bodies(profile: RobotProfile) -> None:
+    """Raise ValueError listing the bodies a profile names (joint_mapping values,
     link_offset_config keys, retargeting foot_bodies) that its model file lacks."""
     from difflib import get_close_matches
 
     from .model import body_names, load_robot_model
 
-    bodies = set(body_names(load_robot_model(config["urdf_path"])))
-    uses = [(body, f"joint_mapping[{target!r}]") for target, body in config["joint_mapping"].items()]
-    uses += [(body, "link_offset_config") for body in config.get("link_offset_config") or {}]
-    uses += [(body, "retargeting.foot_bodies") for body in config["retargeting"].get("foot_bodies") or []]
+    bodies = set(body_names(load_robot_model(profile.urdf_path)))
+    uses = [(body, f"joint_mapping[{target!r}]") for target, body in profile.joint_mapping.items()]
+    uses += [(body, "link_offset_config") for body in profile.link_offset_config or {}]
+    uses += [(body, "retargeting.foot_bodies") for body in profile.retargeting.get("foot_bodies") or []]
     missing = {}
     for body, where in uses:
         if body not in bodies:
@@ -314,8 +373,8 @@ def check_profile_bodies(config: dict) -> None:
             close = get_close_matches(body, sorted(bodies), n=1)
             lines.append(f"{body!r} (in {', '.join(wheres)}" + (f"; closest: {close[0]!r})" if close else ")"))
         raise ValueError(
-            f"robot model {config['urdf_path']} lacks {len(missing)} body name(s) that robot profile "
-            f"{config['profile_path']} uses: " + "; ".join(lines)
+            f"robot model {profile.urdf_path} lacks {len(missing)} body name(s) that robot profile "
+            f"{profile.profile_path} uses: " + "; ".join(lines)
         )
 
 
@@ -345,14 +404,12 @@ def check_profile_keys(raw: dict, path: Path) -> None:
         check(raw, own, "top level")
     check_source_keys(raw, "")
     retargeting = raw.get("retargeting")
-    settings = {f.name for f in dataclasses.fields(SolverConfig)} | SCENE_KEYS
-    check(retargeting, settings | {"solver"}, "retargeting")
+    check(retargeting, RETARGETING_KEYS | {"solver"}, "retargeting")
     if isinstance(retargeting, dict):
-        check(retargeting.get("solver"), settings, "retargeting.solver")
-        stabilization = {f.name for f in dataclasses.fields(FootStabilization)}
+        check(retargeting.get("solver"), RETARGETING_KEYS, "retargeting.solver")
         for block in (retargeting, retargeting.get("solver")):
             if isinstance(block, dict):
-                check(block.get("foot_stabilization"), stabilization, "retargeting.foot_stabilization")
+                check(block.get("foot_stabilization"), FOOT_STABILIZATION_KEYS, "retargeting.foot_stabilization")
 
 
 def _select_source(raw: dict, path: Path, source: str | None) -> dict:
