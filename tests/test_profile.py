@@ -1,8 +1,11 @@
-"""Robot profiles: the shipped G1 profile, flat/nested normalisation, source selection, errors."""
+"""Robot profiles: the shipped G1 profile, flat/nested loading into one RobotProfile, source
+selection, settings overrides, the JSON round trip, errors."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -10,19 +13,15 @@ import pytest
 from humanoid_urdf import write_humanoid_urdf
 
 from omniretarget_jax.robot import (
+    RobotProfile,
     body_names,
     default_profile_path,
     load_robot_config,
     load_robot_model,
     resolve_model_path,
+    with_retargeting,
 )
 
-KEYS = {
-    "name", "urdf_path", "joint_mapping", "robot_height", "source_target_names",
-    "height_estimation", "base_orientation", "link_offset_config", "retargeting", "profile_path",
-    "robot_model", "joint_velocity_limits", "joint_acceleration_limits", "quality_thresholds",
-    "target_offsets",
-}  # fmt: skip
 NAMES = ["Pelvis", "L_Hip", "R_Hip", "Torso", "Head", "L_Hand", "R_Hand", "L_Foot", "R_Foot"]
 MAPPING = {"Pelvis": "pelvis", "L_Hip": "left_thigh", "R_Hip": "right_thigh", "Torso": "torso"}
 OTHER_MAPPING = {"Pelvis": "pelvis", "L_Hand": "left_hand", "R_Hand": "right_hand"}
@@ -88,19 +87,19 @@ def test_shipped_g1_profile():
     assert path.name == "unitree_g1.json" and path.is_file()
     cfg = load_robot_config()
     assert cfg == load_robot_config(path)
-    assert set(cfg) == KEYS
-    assert cfg["name"] == "unitree_g1"
-    assert Path(cfg["urdf_path"]).is_absolute() and Path(cfg["urdf_path"]).is_file()
-    assert cfg["robot_height"] is None
-    assert len(cfg["source_target_names"]) == 22 and cfg["source_target_names"][15] == "Head"
-    assert set(cfg["joint_mapping"]) <= set(cfg["source_target_names"])
-    assert cfg["retargeting"]["penetration_resolver"] == "hard_constraint"
-    assert all(len(offset) == 3 for offset in cfg["link_offset_config"].values())
-    model = load_robot_model(cfg["urdf_path"])
+    assert isinstance(cfg, RobotProfile)
+    assert cfg.name == "unitree_g1"
+    assert Path(cfg.urdf_path).is_absolute() and Path(cfg.urdf_path).is_file()
+    assert cfg.robot_height is None
+    assert len(cfg.source_target_names) == 22 and cfg.source_target_names[15] == "Head"
+    assert set(cfg.joint_mapping) <= set(cfg.source_target_names)
+    assert cfg.retargeting["penetration_resolver"] == "hard_constraint"
+    assert all(len(offset) == 3 for offset in cfg.link_offset_config.values())
+    model = load_robot_model(cfg.urdf_path)
     bodies = set(body_names(model))
-    missing = [b for b in cfg["joint_mapping"].values() if b not in bodies]
+    missing = [b for b in cfg.joint_mapping.values() if b not in bodies]
     assert not missing
-    assert set(cfg["link_offset_config"]) <= bodies
+    assert set(cfg.link_offset_config) <= bodies
 
 
 def test_flat_and_nested_normalise_alike(robot_dir):
@@ -110,17 +109,14 @@ def test_flat_and_nested_normalise_alike(robot_dir):
         robot_dir / "profiles" / "nested.json", nested_profile("../robot/humanoid.urdf")
     )
     nested = load_robot_config(nested_path)
-    assert set(flat) == set(nested) == KEYS
-    assert nested["profile_path"] == str(nested_path)
-    assert {k: v for k, v in flat.items() if k != "profile_path"} == {
-        k: v for k, v in nested.items() if k != "profile_path"
-    }
-    assert nested["urdf_path"] == str((robot_dir / "robot" / "humanoid.urdf").resolve())
+    assert nested.profile_path == str(nested_path)
+    assert dataclasses.replace(flat, profile_path=nested.profile_path) == nested
+    assert nested.urdf_path == str((robot_dir / "robot" / "humanoid.urdf").resolve())
     expected = {"terrain_sample_points": 50, "iterations": 10, "smoothness_weight": 0.2}
-    assert nested["retargeting"] == expected
-    assert nested["link_offset_config"] == {"torso": [0.0, 0.0, 0.2]}
-    bodies = set(body_names(load_robot_model(nested["urdf_path"])))
-    assert set(nested["joint_mapping"].values()) <= bodies
+    assert nested.retargeting == expected
+    assert nested.link_offset_config == {"torso": [0.0, 0.0, 0.2]}
+    bodies = set(body_names(load_robot_model(nested.urdf_path)))
+    assert set(nested.joint_mapping.values()) <= bodies
 
 
 def test_minimal_flat_profile_defaults(robot_dir):
@@ -129,23 +125,23 @@ def test_minimal_flat_profile_defaults(robot_dir):
         {"urdf_path": str(robot_dir / "robot" / "humanoid.urdf"), "joint_mapping": MAPPING},
     )
     cfg = load_robot_config(path)
-    assert cfg["name"] == "mini"
-    assert cfg["retargeting"] == {}
+    assert cfg.name == "mini"
+    assert cfg.retargeting == {}
     for key in ("robot_height", "source_target_names", "height_estimation", "base_orientation",
                 "link_offset_config", "target_offsets"):  # fmt: skip
-        assert cfg[key] is None
+        assert getattr(cfg, key) is None
 
 
 def test_source_selection(robot_dir):
     data = nested_profile("robot/humanoid.urdf")
     path = write_json(robot_dir / "nested.json", data)
-    assert load_robot_config(path)["joint_mapping"] == MAPPING  # active_source
-    assert load_robot_config(path, source="lafan")["joint_mapping"] == OTHER_MAPPING  # by name
+    assert load_robot_config(path).joint_mapping == MAPPING  # active_source
+    assert load_robot_config(path, source="lafan").joint_mapping == OTHER_MAPPING  # by name
     lafan = load_robot_config(path, source="bvh")  # by type
-    assert lafan["joint_mapping"] == OTHER_MAPPING and lafan["source_target_names"] is None
+    assert lafan.joint_mapping == OTHER_MAPPING and lafan.source_target_names is None
     del data["active_source"]
     path = write_json(robot_dir / "first.json", data)
-    assert load_robot_config(path)["joint_mapping"] == OTHER_MAPPING  # the first entry
+    assert load_robot_config(path).joint_mapping == OTHER_MAPPING  # the first entry
 
 
 def test_target_offsets_give_two_targets_on_one_body_their_own_points(robot_dir):
@@ -157,9 +153,9 @@ def test_target_offsets_give_two_targets_on_one_body_their_own_points(robot_dir)
     data["joint_mapping"] = {**MAPPING, "L_Foot": "torso", "R_Foot": "torso"}
     data["target_offsets"] = {"L_Foot": [0.1, 0, -0.02]}
     cfg = load_robot_config(write_json(robot_dir / "toes.json", data))
-    assert cfg["target_offsets"] == {"L_Foot": [0.1, 0.0, -0.02]}
-    model = load_robot_model(cfg["urdf_path"])
-    mapping = build_mapping(cfg["joint_mapping"], NAMES, model, cfg["link_offset_config"], cfg["target_offsets"])
+    assert cfg.target_offsets == {"L_Foot": [0.1, 0.0, -0.02]}
+    model = load_robot_model(cfg.urdf_path)
+    mapping = build_mapping(cfg.joint_mapping, NAMES, model, cfg.link_offset_config, cfg.target_offsets)
     offsets = dict(zip(mapping.target_names, mapping.offsets.tolist()))
     assert offsets["L_Foot"] == [0.1, 0.0, -0.02]
     assert offsets["R_Foot"] == offsets["Torso"] == [0.0, 0.0, 0.2]
@@ -176,9 +172,52 @@ def test_g1_mocap_entry_tracks_the_toes():
     """The G1 mocap entry maps the toe targets to the ankle roll links, 12 cm ahead of and
     4 cm below the ankle points, so the robot's feet pitch as the source's do."""
     cfg = load_robot_config(source="mocap")
-    assert cfg["joint_mapping"]["LeftToeBase"] == cfg["joint_mapping"]["LeftFoot"] == "left_ankle_roll_link"
-    toe, ankle = np.array(cfg["target_offsets"]["LeftToeBase"]), np.array(cfg["link_offset_config"]["left_ankle_roll_link"])
+    assert cfg.joint_mapping["LeftToeBase"] == cfg.joint_mapping["LeftFoot"] == "left_ankle_roll_link"
+    toe, ankle = np.array(cfg.target_offsets["LeftToeBase"]), np.array(cfg.link_offset_config["left_ankle_roll_link"])
     assert toe - ankle == pytest.approx([0.12, 0.0, -0.04])
+
+
+def test_profile_fields_are_typed_attributes():
+    """load_robot_config gives a frozen RobotProfile: attributes of the documented types, no
+    dict access, changed only through dataclasses.replace; it pickles (batch workers)."""
+    cfg = load_robot_config()
+    assert isinstance(cfg.name, str) and isinstance(cfg.urdf_path, str) and isinstance(cfg.profile_path, str)
+    assert isinstance(cfg.joint_mapping, dict) and all(isinstance(v, str) for v in cfg.joint_mapping.values())
+    assert isinstance(cfg.source_target_names, tuple) and all(isinstance(n, str) for n in cfg.source_target_names)
+    assert isinstance(cfg.retargeting, dict) and isinstance(cfg.height_estimation, dict)
+    assert cfg.robot_height is None and cfg.robot_model is None
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.name = "other"
+    with pytest.raises(TypeError):
+        cfg["name"]
+    assert pickle.loads(pickle.dumps(cfg)) == cfg
+
+
+def test_with_retargeting_replaces_settings_and_names_the_closest_unknown_key():
+    cfg = load_robot_config()
+    changed = with_retargeting(cfg, penetration_resolver="none", topology_interval=8)
+    assert changed.retargeting == {**cfg.retargeting, "penetration_resolver": "none", "topology_interval": 8}
+    assert cfg.retargeting["penetration_resolver"] == "hard_constraint"  # the input is unchanged
+    assert dataclasses.replace(changed, retargeting=cfg.retargeting) == cfg
+    with pytest.raises(ValueError, match=r"unknown settings \['topology_intervl'\].*'topology_intervl' -> 'topology_interval'"):
+        with_retargeting(cfg, topology_intervl=8)
+    with pytest.raises(ValueError, match=r"'smoothing_windw' -> 'smoothing_window'"):
+        with_retargeting(cfg, foot_stabilization={"smoothing_windw": 3})
+
+
+@pytest.mark.parametrize("name", ["unitree_g1", "unitree_h1"])
+def test_a_written_profile_loads_back_equal(name, tmp_path):
+    """RobotProfile.to_json_dict (the flat schema) read back by load_robot_config is the same
+    profile, but for profile_path (the file it was read from)."""
+    cfg = load_robot_config(name)
+    path = write_json(tmp_path / "written.json", cfg.to_json_dict())
+    assert "profile_path" not in cfg.to_json_dict() and "robot_model" not in cfg.to_json_dict()
+    again = load_robot_config(path)
+    assert again.profile_path == str(path)
+    assert dataclasses.replace(again, profile_path=cfg.profile_path) == cfg
+    nested_mocap = load_robot_config(source="mocap")  # another source entry, with target_offsets
+    again = load_robot_config(write_json(tmp_path / "mocap.json", nested_mocap.to_json_dict()))
+    assert dataclasses.replace(again, profile_path=nested_mocap.profile_path) == nested_mocap
 
 
 def test_pkg_model_path():
@@ -261,8 +300,8 @@ def test_quality_keys_are_read_and_checked(robot_dir):
     profile["joint_acceleration_limits"] = 500
     profile["quality_thresholds"] = {"max_penetration_duration": 0.1, "min_contact_preservation": None}
     cfg = load_robot_config(write_json(robot_dir / "quality.json", profile))
-    assert cfg["joint_velocity_limits"] == {"left_knee": 20.0} and cfg["joint_acceleration_limits"] == 500
-    assert cfg["quality_thresholds"]["max_penetration_duration"] == 0.1
+    assert cfg.joint_velocity_limits == {"left_knee": 20.0} and cfg.joint_acceleration_limits == 500
+    assert cfg.quality_thresholds["max_penetration_duration"] == 0.1
     for key, value, message in [
         ("joint_velocity_limits", {"left_knee": -1}, "positive number"),
         ("joint_acceleration_limits", "fast", "positive number"),
@@ -300,7 +339,7 @@ def test_unknown_profile_keys_name_the_file_key_and_closest_key(robot_dir, schem
 
 def test_notes_are_free_text(robot_dir):
     profile = {**nested_profile("robot/humanoid.urdf"), "notes": "hand-tuned", "make_profile_report": ["a"]}
-    assert load_robot_config(write_json(robot_dir / "notes.json", profile))["name"] == "humanoid"
+    assert load_robot_config(write_json(robot_dir / "notes.json", profile)).name == "humanoid"
 
 
 @pytest.mark.parametrize("name", ["unitree_h1", "booster_t1"])
@@ -308,7 +347,7 @@ def test_shipped_profile_by_name(name, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # a name, not a file of the current folder
     shipped = Path(default_profile_path()).parent.parent / name / f"{name}.json"
     assert load_robot_config(name) == load_robot_config(shipped)
-    assert load_robot_config(name)["name"] == name
+    assert load_robot_config(name).name == name
 
 
 def test_missing_profile_lists_the_shipped_names(tmp_path):
@@ -321,7 +360,7 @@ def test_missing_profile_lists_the_shipped_names(tmp_path):
 def test_a_file_wins_over_a_shipped_name(robot_dir, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     write_json(tmp_path / "unitree_h1", flat_profile("robot/humanoid.urdf"))
-    assert load_robot_config("unitree_h1")["profile_path"] == str(tmp_path / "unitree_h1")
+    assert load_robot_config("unitree_h1").profile_path == str(tmp_path / "unitree_h1")
 
 
 def test_a_shipped_name_reaches_the_source_entries_and_the_preparation_record(tmp_path, monkeypatch):
@@ -330,7 +369,7 @@ def test_a_shipped_name_reaches_the_source_entries_and_the_preparation_record(tm
     from omniretarget_jax.preparation_record import PreparationRecord, read_record
 
     monkeypatch.chdir(tmp_path)
-    shipped = load_robot_config("unitree_h1")["profile_path"]
+    shipped = load_robot_config("unitree_h1").profile_path
     assert profile_source_types("unitree_h1") == profile_source_types(Path(shipped)) != {}
     record = PreparationRecord(
         SourceConfig("joint_positions", tmp_path / "clip.npy"), False, Path("unitree_h1"), None, None, False,
