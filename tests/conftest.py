@@ -10,7 +10,6 @@ the end. Within the run the cache is shared, also by the CLI subprocesses the te
 
 from __future__ import annotations
 
-import copy
 import ctypes
 import ctypes.util
 import gc
@@ -173,16 +172,17 @@ def g1_urdf_path() -> Path:
 
 
 @pytest.fixture(scope="session")
-def _g1_profile() -> dict:
+def _g1_profile():
     from omniretarget_jax.robot import load_robot_config
 
     return load_robot_config()
 
 
 @pytest.fixture
-def g1_profile(_g1_profile) -> dict:
-    """The shipped G1 profile (its default source, SMPL-X), a copy the test may change."""
-    return copy.deepcopy(_g1_profile)
+def g1_profile(_g1_profile):
+    """The shipped G1 profile (its default source, SMPL-X), a RobotProfile loaded once per
+    session (tests change it with dataclasses.replace or with_retargeting, not in place)."""
+    return _g1_profile
 
 
 @pytest.fixture(scope="session")
@@ -197,23 +197,24 @@ def g1_retargeter():
 
 
 @pytest.fixture(scope="session")
-def _small_profile(tmp_path_factory) -> dict:
+def _small_profile(tmp_path_factory):
     from small_robot import small_profile
 
     return small_profile(tmp_path_factory.mktemp("small_robot"))
 
 
 @pytest.fixture
-def small_profile(_small_profile) -> dict:
-    """The small test humanoid's profile (small_robot.py), a copy the test may change."""
-    return copy.deepcopy(_small_profile)
+def small_profile(_small_profile):
+    """The small test humanoid's profile (small_robot.py), a RobotProfile loaded once per
+    session (tests change it with dataclasses.replace or with_retargeting, not in place)."""
+    return _small_profile
 
 
-def _small_retargeter(profile: dict, resolver: str):
+def _small_retargeter(profile, resolver: str):
     from omniretarget_jax.retargeter import from_profile
+    from omniretarget_jax.robot import with_retargeting
 
-    retargeting = {**profile["retargeting"], "penetration_resolver": resolver}
-    return from_profile(copy.deepcopy(profile), retargeting=retargeting)
+    return from_profile(with_retargeting(profile, penetration_resolver=resolver))
 
 
 @pytest.fixture(scope="session")

@@ -14,13 +14,13 @@ from pathlib import Path
 
 from humanoid_urdf import write_humanoid_urdf
 
-from omniretarget_jax.robot import load_robot_config
+from omniretarget_jax.robot import RobotProfile, load_robot_config
 from omniretarget_jax.robot.make_profile import make_profile
 
 
-def small_profile(directory: Path) -> dict:
+def small_profile(directory: Path) -> RobotProfile:
     """Write the humanoid and its generated profile "mini" (every shipped setting, hard
-    constraints) into directory; return the loaded flat profile (its SMPL-X source)."""
+    constraints) into directory; return its RobotProfile (the SMPL-X source entry)."""
     directory = Path(directory)
     profile, _ = make_profile(write_humanoid_urdf(directory / "robot"), name="mini")
     path = directory / "mini.json"

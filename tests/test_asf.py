@@ -181,11 +181,11 @@ def test_the_shipped_g1_profile_maps_the_cmu_names(tmp_path):
 
     names = set(AsfAmcSource(write_clip(tmp_path)).load().target_names)
     profile = load_robot_config(source="asf")
-    assert set(profile["joint_mapping"]) <= names
-    assert {profile["height_estimation"]["head"], *profile["height_estimation"]["feet"]} <= names
-    assert set(profile["base_orientation"].values()) <= names
-    bodies = set(body_names(load_robot_model(profile["urdf_path"])))
-    assert set(profile["joint_mapping"].values()) <= bodies
+    assert set(profile.joint_mapping) <= names
+    assert {profile.height_estimation["head"], *profile.height_estimation["feet"]} <= names
+    assert set(profile.base_orientation.values()) <= names
+    bodies = set(body_names(load_robot_model(profile.urdf_path)))
+    assert set(profile.joint_mapping.values()) <= bodies
 
 
 # -- bad input ----------------------------------------------------------------------------------

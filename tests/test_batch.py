@@ -215,7 +215,7 @@ def write_folder(root, clips, corrupt=True):
 def small_robot(small_profile) -> list[str]:
     """--robot-config of the small test humanoid's profile file: the converter's mechanics
     (files, failures, resuming, workers) do not depend on the robot."""
-    return ["--robot-config", small_profile["profile_path"]]
+    return ["--robot-config", small_profile.profile_path]
 
 
 def test_converter_converts_a_folder_and_reports_the_corrupt_clip(tmp_path, clips, capsys, small_robot):

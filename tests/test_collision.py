@@ -35,7 +35,7 @@ HUMANOID_FEET = ("left_foot", "right_foot")
 
 @pytest.fixture(scope="module")
 def g1_mjcf():
-    return load_robot_model(load_robot_config()["urdf_path"])
+    return load_robot_model(load_robot_config().urdf_path)
 
 
 @pytest.fixture(scope="module")

@@ -22,7 +22,7 @@ from omniretarget_jax.robot.profile import load_robot_config
 
 @pytest.fixture(scope="module")
 def g1():
-    return load_robot_model(load_robot_config()["urdf_path"])
+    return load_robot_model(load_robot_config().urdf_path)
 
 
 def trajectory(model, num_frames: int, framerate: float, yaw_rate: float = 0.8) -> np.ndarray:

@@ -19,7 +19,7 @@ from omniretarget_jax.demo import carry_box, demo_motion, on_terrain, t_pose
 from omniretarget_jax.motion import resample, scale
 from omniretarget_jax.post import sole_probe_positions
 from omniretarget_jax.retargeter import from_profile
-from omniretarget_jax.robot import load_robot_config, load_robot_model
+from omniretarget_jax.robot import load_robot_config, load_robot_model, with_retargeting
 from omniretarget_jax.robot.collision import default_pose_data
 from omniretarget_jax.robot.contact import build_contact_model, foot_keypoint_heights
 from omniretarget_jax.robot.kinematics import make_keypoint_model, positions
@@ -120,9 +120,8 @@ def test_prepared_lowest_foot_target_at_its_height():
 def unconstrained():
     """The G1 profile's retargeter with penetration_resolver "none"."""
     profile = load_robot_config(G1)
-    assert profile["retargeting"]["penetration_resolver"] == "hard_constraint"  # the default
-    profile["retargeting"] = {**profile["retargeting"], "penetration_resolver": "none"}
-    return from_profile(profile)
+    assert profile.retargeting["penetration_resolver"] == "hard_constraint"  # the default
+    return from_profile(with_retargeting(profile, penetration_resolver="none"))
 
 
 # clip -> bound (m) on the largest lift of the base over the unconstrained solve's

@@ -128,7 +128,7 @@ def test_climbing_clip_retargets_onto_the_g1_with_the_mocap_mapping():
     motion = create_data_source("joint_positions", shared_path("mocap_climb", "seq_0") / "joints_120fps.npy").load()
     motion = dataclasses.replace(motion, positions=motion.positions[: 2 * 120 + 1])  # the first 2 s
     profile = load_robot_config(source="mocap")
-    assert profile["joint_mapping"]["Hips"] == "pelvis"
+    assert profile.joint_mapping["Hips"] == "pelvis"
     retargeter = from_profile(profile, source_target_names=motion.target_names)
     result = retargeter.retarget(motion)  # resampled to 30 frames/s, flat ground
     assert result.qpos.shape == (61, 7 + 29) and np.isfinite(result.qpos).all()

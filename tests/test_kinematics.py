@@ -58,7 +58,7 @@ JAC_TOL = 1e-6  # measured ~3e-10 (x64, step 1e-6)
 
 def _model_path(name: str, tmp_path_factory) -> str:
     if name == "menagerie_g1":
-        return load_robot_config()["urdf_path"]
+        return load_robot_config().urdf_path
     if name == "g1_urdf":
         return str(shared_path("robots", "unitree_g1_urdf", "g1_29dof.urdf"))
     directory = tmp_path_factory.mktemp(name)
@@ -138,7 +138,7 @@ def test_points_match_mujoco_kinematics(robots, name):
 
 def test_points_match_mujoco_in_float32():
     """The solver's precision: float32 points within 1e-5 m of mj_kinematics (Menagerie G1)."""
-    model = load_robot_model(load_robot_config()["urdf_path"])
+    model = load_robot_model(load_robot_config().urdf_path)
     names = body_names(model)[1:]
     rng = np.random.default_rng(3)
     offsets = rng.uniform(-0.15, 0.15, (len(names), 3))

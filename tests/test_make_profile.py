@@ -34,11 +34,11 @@ TRACKED = ("unitree_g1", "berkeley_humanoid")  # robots whose generated profile 
 @pytest.mark.parametrize("path", shipped_profiles(), ids=lambda p: p.parent.name)
 def test_generated_profile_tracks_like_hand_written(path, tmp_path):
     hand = load_robot_config(path)
-    legs_only = "L_Wrist" not in hand["joint_mapping"]  # a lower-body profile (no arms)
+    legs_only = "L_Wrist" not in hand.joint_mapping  # a lower-body profile (no arms)
     generated_path = tmp_path / "generated.json"
-    write_profile(hand["urdf_path"], generated_path, legs_only=legs_only)
+    write_profile(hand.urdf_path, generated_path, legs_only=legs_only)
     generated = load_robot_config(generated_path)
-    assert set(generated["joint_mapping"]) >= {"Pelvis", "L_Hip", "R_Hip", "L_Knee", "R_Knee", "L_Ankle", "R_Ankle"}
+    assert set(generated.joint_mapping) >= {"Pelvis", "L_Hip", "R_Hip", "L_Knee", "R_Knee", "L_Ankle", "R_Ankle"}
 
     rt = from_profile(generated)
     assert rt.validate_joint_mapping() == []
@@ -59,11 +59,11 @@ def test_g1_urdf_end_to_end(g1_urdf_path, tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "mapped:" in printed and "not mapped:" in printed and f"wrote: {output}" in printed
     profile = load_robot_config(output)
-    assert profile["urdf_path"] == str(g1_urdf_path.resolve())
-    mapping = profile["joint_mapping"]
+    assert profile.urdf_path == str(g1_urdf_path.resolve())
+    mapping = profile.joint_mapping
     assert mapping["Pelvis"] == "pelvis" and mapping["L_Hip"] == "left_hip_pitch_link"
     assert mapping["L_Foot"] == "left_ankle_roll_link" and mapping["Head"] == "head_link"
-    assert profile["retargeting"]["foot_bodies"] == ["left_ankle_roll_link", "right_ankle_roll_link"]
+    assert profile.retargeting["foot_bodies"] == ["left_ankle_roll_link", "right_ankle_roll_link"]
     rt = from_profile(profile)
     result = rt.retarget(t_pose())
     assert np.all(np.isfinite(result.qpos))
@@ -81,7 +81,7 @@ def test_synthetic_humanoid_profile(tmp_path):
     assert mapping["L_Hip"] != mapping["R_Hip"]
     written = tmp_path / "mini.json"
     written.write_text(json.dumps(profile))
-    assert load_robot_config(written)["joint_mapping"] == mapping
+    assert load_robot_config(written).joint_mapping == mapping
     # One entry per shipped convention: the same bodies under its names.
     assert [(e["name"], e["type"]) for e in profile["source"]] == [
         ("smplx", "smplx"), ("mocap", "joint_positions"), ("bvh", "bvh"), ("cmu", "asf")
@@ -101,7 +101,7 @@ def test_written_profile_names_its_model_relative_to_itself(tmp_path):
     assert raw["robot"]["urdf_path"] == os.path.join("..", "robot", "humanoid.urdf")
     shutil.copytree(tmp_path / "a", tmp_path / "b")  # the folder moves with its profile
     moved = load_robot_config(tmp_path / "b" / "profiles" / "mini.json", source="bvh")
-    assert moved["urdf_path"] == str((tmp_path / "b" / "robot" / "humanoid.urdf").resolve())
+    assert moved.urdf_path == str((tmp_path / "b" / "robot" / "humanoid.urdf").resolve())
 
 
 @pytest.mark.parametrize("path", shipped_profiles(), ids=lambda p: p.parent.name)
@@ -116,7 +116,7 @@ def test_shipped_entries_follow_the_conventions(path):
         own = entry.pop("target_offsets", {})
         entry["joint_mapping"] = {t: b for t, b in entry["joint_mapping"].items() if t not in own}
         assert entry == expected, convention.name
-        mapping = load_robot_config(path, source=convention.type)["joint_mapping"]
+        mapping = load_robot_config(path, source=convention.type).joint_mapping
         assert {t: b for t, b in mapping.items() if t not in own} == expected["joint_mapping"]
 
 

@@ -14,12 +14,12 @@ FIGURES = ("tracking_error_mean_m", "laplacian_energy_max", "penetration_max_dep
 import json, sys
 import jax
 import numpy as np
-from omniretarget_jax import demo_motion, from_profile
+from omniretarget_jax import demo_motion, from_profile, load_robot_config
 from omniretarget_jax.batch import run_batch
 from omniretarget_jax.metrics import evaluator_from_profile
 from omniretarget_jax.metrics.device import device_quality
 assert jax.local_device_count() == 4, jax.devices()
-profile = json.loads(sys.argv[1])
+profile = load_robot_config(sys.argv[1])
 retargeter = from_profile(profile)
 quality = device_quality(retargeter, evaluator_from_profile(retargeter, profile))
 clips = [demo_motion(duration=d) for d in (2.0, 2.05, 1.9)]
@@ -32,7 +32,7 @@ print(json.dumps([[r.qpos.tolist() for r in results], figures]))
 
 def test_clips_sharded_over_four_devices_match_one_device(small_profile, small_retargeter):
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
-    command = [sys.executable, "-c", SCRIPT, json.dumps(small_profile)]
+    command = [sys.executable, "-c", SCRIPT, small_profile.profile_path]
     completed = subprocess.run(command, env=env, capture_output=True, text=True, check=True)
     qpos, figures = json.loads(completed.stdout.strip().splitlines()[-1])
     from omniretarget_jax import demo_motion

@@ -3,6 +3,8 @@ the shipped G1 profile on Unitree's G1 URDF instead of the Menagerie MJCF."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from robot_tracking import clip_errors, retargeter
@@ -15,11 +17,9 @@ from omniretarget_jax.robot import default_profile_path, load_robot_config
 def test_g1_urdf_with_the_shipped_profile(g1_urdf_path):
     mjcf = load_robot_config()
     urdf = load_robot_config(robot_model=g1_urdf_path)
-    assert urdf["urdf_path"] == urdf["robot_model"] == str(g1_urdf_path.resolve())
-    assert mjcf["robot_model"] is None
-    assert {k: v for k, v in urdf.items() if k not in ("urdf_path", "robot_model")} == {
-        k: v for k, v in mjcf.items() if k not in ("urdf_path", "robot_model")
-    }
+    assert urdf.urdf_path == urdf.robot_model == str(g1_urdf_path.resolve())
+    assert mjcf.robot_model is None
+    assert dataclasses.replace(urdf, urdf_path=mjcf.urdf_path, robot_model=None) == mjcf
     profile = str(default_profile_path())
     assert retargeter(profile, str(g1_urdf_path)).get_joint_names() == retargeter(profile).get_joint_names()
     _, urdf_errors = clip_errors(profile, "demo", str(g1_urdf_path))
@@ -69,4 +69,4 @@ def test_profile_without_its_model_file_loads_with_robot_model(g1_urdf_path, tmp
     profile.write_text(text)
     with pytest.raises(FileNotFoundError):
         load_robot_config(profile)
-    assert load_robot_config(profile, robot_model=g1_urdf_path)["urdf_path"] == str(g1_urdf_path.resolve())
+    assert load_robot_config(profile, robot_model=g1_urdf_path).urdf_path == str(g1_urdf_path.resolve())

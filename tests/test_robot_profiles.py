@@ -46,7 +46,7 @@ def test_robot_profile(path):
         "T_POSE_BOUNDS in tests/test_robot_profiles.py"
     )
     profile = load_robot_config(path)
-    assert profile["name"] == robot == path.stem
+    assert profile.name == robot == path.stem
     rt = retargeter(str(path))
     assert rt.validate_joint_mapping() == []
 

@@ -416,13 +416,13 @@ def test_wrong_position_shape(g1_retargeter, demo):
 
 
 def test_unknown_target_in_joint_mapping(g1_profile):
-    mapping = {**g1_profile["joint_mapping"], "Tail_Tip": "pelvis"}
+    mapping = {**g1_profile.joint_mapping, "Tail_Tip": "pelvis"}
     with pytest.raises(ValueError, match="Tail_Tip"):
         from_profile(g1_profile, joint_mapping=mapping)
 
 
 def test_robot_body_missing_from_model(g1_profile):
-    mapping = {**g1_profile["joint_mapping"], "Head": "no_such_head_link"}
+    mapping = {**g1_profile.joint_mapping, "Head": "no_such_head_link"}
     with pytest.raises(ValueError, match="no_such_head_link"):
         from_profile(g1_profile, joint_mapping=mapping)
 
@@ -434,6 +434,6 @@ def test_missing_model_file(g1_profile, tmp_path):
 
 
 def test_unknown_retargeting_setting(g1_profile):
-    settings = {**g1_profile["retargeting"], "laplacian_wieght": 3.0}
+    settings = {**g1_profile.retargeting, "laplacian_wieght": 3.0}
     with pytest.raises(ValueError, match="laplacian_wieght"):
         from_profile(g1_profile, retargeting=settings)

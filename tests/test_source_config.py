@@ -122,7 +122,7 @@ def test_templates_parse_and_name_real_options():
     asf = load_source_config(CONFIGS / "asf_template.yaml")
     assert asf.options == {"units": "in", "up_axis": "y"} and asf.framerate == 120.0
     for config in (smplx, bvh, asf, load_source_config(CONFIGS / "joint_positions_template.yaml")):
-        assert load_robot_config(source=config.source)["joint_mapping"]
+        assert load_robot_config(source=config.source).joint_mapping
 
 
 # -- the CLI -----------------------------------------------------------------------------------
@@ -260,20 +260,20 @@ def test_joint_mapping_replaces_entries_by_target_and_by_body(tmp_path):
     assert config.joint_mapping == {"hip_centre": "pelvis", "L_Wrist": None, "Spine1": "left_knee_link"}
     assert config.options == {}  # the source-entry keys are not adapter options
     profile = load_robot_config()
-    names = [*profile["source_target_names"], "hip_centre", "top"]
+    names = [*profile.source_target_names, "hip_centre", "top"]
     changed = config.apply_to_profile(profile, names, G1_BODIES)
-    mapping = changed["joint_mapping"]
+    mapping = changed.joint_mapping
     assert mapping["hip_centre"] == "pelvis" and "Pelvis" not in mapping  # same body: replaced
     assert "L_Wrist" not in mapping and mapping["Spine1"] == "left_knee_link"
     assert "L_Knee" not in mapping  # its body left_knee_link is now Spine1's
-    assert len(mapping) == len(profile["joint_mapping"]) - 2
-    assert changed["height_estimation"] == {**profile["height_estimation"], "head": "top"}
-    assert profile["joint_mapping"]["Pelvis"] == "pelvis"  # the input profile is unchanged
+    assert len(mapping) == len(profile.joint_mapping) - 2
+    assert changed.height_estimation == {**profile.height_estimation, "head": "top"}
+    assert profile.joint_mapping["Pelvis"] == "pelvis"  # the input profile is unchanged
 
 
 def test_joint_mapping_errors_name_the_file_key_and_names(tmp_path):
     profile = load_robot_config()
-    names = profile["source_target_names"]
+    names = profile.source_target_names
 
     def error(body: str) -> str:
         path = write_yaml(tmp_path / "e.yaml", f"type: bvh\nmotion: a.bvh\n{body}\n")
@@ -301,8 +301,8 @@ def test_cli_retargets_a_renamed_skeleton_with_the_source_config_mapping(tmp_pat
     renamed = tmp_path / "renamed.npz"
     np.savez(renamed, positions=positions, joint_names=np.array(["j_" + n for n in names]), fps=30.0)
     profile = load_robot_config(source="smplx")
-    mapping = "".join(f"  j_{t}: {b}\n" for t, b in profile["joint_mapping"].items())
-    height, base = profile["height_estimation"], profile["base_orientation"]
+    mapping = "".join(f"  j_{t}: {b}\n" for t, b in profile.joint_mapping.items())
+    height, base = profile.height_estimation, profile.base_orientation
     text = (
         f"type: joint_positions\nmotion: {renamed}\nsource: smplx\njoint_mapping:\n{mapping}"
         f"height_estimation: {{head: j_{height['head']}, feet: [j_{height['feet'][0]}, j_{height['feet'][1]}]}}\n"

@@ -20,7 +20,7 @@ from omniretarget_jax import mesh
 from omniretarget_jax.cli import main
 from omniretarget_jax.demo import demo_motion, on_terrain, standing
 from omniretarget_jax.retargeter import from_profile
-from omniretarget_jax.robot import load_robot_config
+from omniretarget_jax.robot import load_robot_config, with_retargeting
 from omniretarget_jax.robot.collision import sphere_world_centers
 from omniretarget_jax.scene import (
     generate,
@@ -38,8 +38,7 @@ STAIRS = dict(rise=0.12, run=0.3, steps=3, start=0.3)
 
 
 def retargeter_for(terrain, resolver, source=None, names=None):
-    profile = load_robot_config(source=source)
-    profile["retargeting"] = {**profile["retargeting"], "penetration_resolver": resolver}
+    profile = with_retargeting(load_robot_config(source=source), penetration_resolver=resolver)
     return from_profile(profile, terrain_mesh_path=None if terrain is None else str(terrain), source_target_names=names)
 
 

@@ -33,7 +33,7 @@ def gl():
 
 @pytest.fixture(scope="module")
 def robot_path():
-    return load_robot_config()["urdf_path"]
+    return load_robot_config().urdf_path
 
 
 def standing(model, num_frames: int) -> np.ndarray:
