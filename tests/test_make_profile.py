@@ -88,9 +88,9 @@ def test_synthetic_humanoid_profile(tmp_path):
     ]
     for source, pelvis, knee, wrist in (("mocap", "Hips", "LeftLeg", "RightHand"), ("cmu", "root", "lfemur", "rradius")):
         entry = load_robot_config(written, source=source)
-        assert entry["joint_mapping"][pelvis] == mapping["Pelvis"]
-        assert entry["joint_mapping"][knee] == mapping["L_Knee"] and entry["joint_mapping"][wrist] == mapping["R_Wrist"]
-        assert len(entry["joint_mapping"]) == len(mapping)
+        assert entry.joint_mapping[pelvis] == mapping["Pelvis"]
+        assert entry.joint_mapping[knee] == mapping["L_Knee"] and entry.joint_mapping[wrist] == mapping["R_Wrist"]
+        assert len(entry.joint_mapping) == len(mapping)
 
 
 def test_written_profile_names_its_model_relative_to_itself(tmp_path):
