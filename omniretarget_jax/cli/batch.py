@@ -92,17 +92,18 @@ class ClipSource:
     """One clip of a batch (a job of run_batch): loaded by its source config, its targets named
     as target_names_for names them, which must be the batch's names (those of its first clip,
     the retargeter's source_target_names, to which the source config's joint_mapping,
-    height_estimation and base_orientation were fitted). profile: the batch's profile (its
-    joint_mapping and source_target_names name the targets); entry: the profile source entry."""
+    height_estimation and base_orientation were fitted). joint_mapping, source_target_names:
+    the batch profile's (they name the targets); entry: the profile source entry."""
 
     config: object  # SourceConfig
-    profile: RobotProfile
+    joint_mapping: dict[str, str]
+    source_target_names: tuple[str, ...] | None
     entry: str | None
     names: tuple[str, ...]
 
     def load(self):
         motion = self.config.load()
-        names = target_names_for(self.profile, motion, self.entry)
+        names = target_names_for(self.joint_mapping, self.source_target_names, motion, self.entry)
         if names != self.names:
             raise ValueError(
                 f"{motion.source}: its targets {list(names)} are not those of the batch's first clip "
@@ -326,7 +327,7 @@ def convert(args: BatchArgs) -> int:
         names = profile.source_target_names
         if motion is not None:
             profile = with_source_entry(profile, template, motion)
-            names = target_names_for(profile, motion, entry)
+            names = target_names_for(profile.joint_mapping, profile.source_target_names, motion, entry)
         terrain = None if template.terrain is None else str(template.terrain)
         retargeter = from_profile(profile, source_target_names=names, terrain_mesh_path=terrain)
         evaluator = evaluator_from_profile(retargeter, profile)
@@ -348,7 +349,10 @@ def convert(args: BatchArgs) -> int:
             print(f"removed {stale} temporary files of an interrupted run")
     skipped = len(clips) - len(todo)
     print(f"{len(clips)} clips in shard {args.shard_index}/{args.num_shards}: {skipped} already done, {len(todo)} to convert")
-    jobs = [ClipSource(config, profile, entry, tuple(retargeter.source_target_names)) for config in sources]
+    jobs = [
+        ClipSource(config, profile.joint_mapping, profile.source_target_names, entry, tuple(retargeter.source_target_names))
+        for config in sources
+    ]
     settings = {
         "terrain_scaling": args.scale_terrain,
         "robot_config": args.robot_config,

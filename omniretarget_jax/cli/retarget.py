@@ -234,7 +234,7 @@ def retarget_main(argv: list[str]) -> int:
             raise ValueError("--output-scaled-terrain needs a terrain mesh (--terrain or the source config's terrain)")
         retargeter = from_profile(
             profile,
-            source_target_names=target_names_for(profile, motion, profile_source),
+            source_target_names=target_names_for(profile.joint_mapping, profile.source_target_names, motion, profile_source),
             terrain_mesh_path=None if terrain is None else str(terrain),
         )
         output = args.output or Path(name)

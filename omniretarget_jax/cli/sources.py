@@ -11,10 +11,6 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from ..robot.profile import RobotProfile
 
 
 def profile_source_types(profile_path: Path | None) -> dict:
@@ -74,12 +70,13 @@ def choose_source(profile_path: Path | None, source: str | None, source_type: st
     return source_type, entry
 
 
-def target_names_for(profile: RobotProfile, motion, profile_source: str | None) -> tuple[str, ...]:
-    """The names of the clip's targets for the retargeter: the clip's own, or the profile's
-    source_target_names when those have the clip's count and only they cover the mapping."""
+def target_names_for(
+    mapping: dict[str, str], listed: tuple[str, ...] | None, motion, profile_source: str | None
+) -> tuple[str, ...]:
+    """The names of the clip's targets for the retargeter, given a profile's joint_mapping and
+    source_target_names (listed): the clip's own, or the listed names when those have the
+    clip's count and only they cover the mapping."""
     names = tuple(motion.target_names)
-    mapping = profile.joint_mapping
-    listed = profile.source_target_names
     if listed and len(listed) == len(names) and not set(mapping) <= set(names):
         names = tuple(listed)
     missing = [target for target in mapping if target not in names]
