@@ -34,7 +34,7 @@ from .robot.profile import RobotProfile
 from .robot_setup import RobotSetup
 from .scene.sdf import SdfGrid, scaled_grid
 from .scene.terrain import Terrain, load_terrain, scale_terrain, terrain_grid
-from .settings import SCENE_KEYS, FootStabilization, Resolver, SolverConfig
+from .settings import RETARGETING_KEYS, SCENE_KEYS, FootStabilization, Resolver, SolverConfig
 from .solve.buckets import bucket_length, host_array, problem_spec, stack_on_device
 from .solve.clip import MIN_LANES, clip_frames, frame_settings, initial_states, pass_frames, solve_clips, solve_frames
 from .solve.problem import Scene, solver_params
@@ -59,9 +59,8 @@ def enable_compilation_cache(directory: str | os.PathLike | None = None) -> None
 def solver_config_from(retargeting: dict | None) -> SolverConfig:
     """SolverConfig with the profile's retargeting keys applied; unknown keys are an error."""
     retargeting = dict(retargeting or {})
-    fields = {f.name for f in dataclasses.fields(SolverConfig)}
-    check_known_keys(retargeting, fields | SCENE_KEYS, "retargeting", "settings")
-    return SolverConfig(**{k: v for k, v in retargeting.items() if k in fields})
+    check_known_keys(retargeting, RETARGETING_KEYS, "retargeting", "settings")
+    return SolverConfig(**{k: v for k, v in retargeting.items() if k not in SCENE_KEYS})
 
 
 @dataclass(frozen=True)

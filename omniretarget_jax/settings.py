@@ -22,7 +22,6 @@ from .keys import check_known_keys
 DEFAULT_HEIGHT_ESTIMATION = {"head": "Head", "feet": ["L_Foot", "R_Foot"], "head_top_offset": 0.12}
 
 
-
 class Resolver(StrEnum):
     """How the robot is kept out of the scene (SolverConfig.penetration_resolver)."""
 
@@ -117,6 +116,8 @@ SCENE_KEYS = {
     "foot_stabilization",
     "foot_bodies",
 }
+# Every key of a profile's flat "retargeting" block.
+RETARGETING_KEYS = frozenset({f.name for f in dataclasses.fields(SolverConfig)} | SCENE_KEYS)
 
 
 @dataclass(frozen=True)
@@ -144,9 +145,11 @@ class FootStabilization:
     def from_dict(cls, values: Mapping[str, Any] | None) -> FootStabilization:
         """Settings from a profile block; unknown keys raise ValueError."""
         values = dict(values or {})
-        known = {f.name for f in dataclasses.fields(cls)}
-        check_known_keys(values, known, "foot_stabilization", "settings")
+        check_known_keys(values, FOOT_STABILIZATION_KEYS, "foot_stabilization", "settings")
         return cls(**values)
+
+
+FOOT_STABILIZATION_KEYS = frozenset(f.name for f in dataclasses.fields(FootStabilization))
 
 
 @dataclass(frozen=True)

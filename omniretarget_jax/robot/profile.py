@@ -68,7 +68,7 @@ from pathlib import Path
 from typing import Any
 
 from ..keys import check_known_keys
-from ..settings import SCENE_KEYS, FootStabilization, QualityThresholds, SolverConfig
+from ..settings import FOOT_STABILIZATION_KEYS, RETARGETING_KEYS, QualityThresholds
 
 PKG_SCHEME = "pkg://"
 ROBOT_KEYS = (
@@ -83,8 +83,6 @@ NOTE_KEYS = ("notes", "make_profile_report")  # free text, not read
 NESTED_KEYS = ("robot", "retargeting", "active_source", "source")
 HEIGHT_ESTIMATION_KEYS = ("head", "feet", "head_top_offset")
 BASE_ORIENTATION_KEYS = ("pelvis", "left_hip", "right_hip", "spine")
-RETARGETING_KEYS = frozenset({f.name for f in dataclasses.fields(SolverConfig)} | SCENE_KEYS)
-FOOT_STABILIZATION_KEYS = frozenset(f.name for f in dataclasses.fields(FootStabilization))
 
 
 @dataclass(frozen=True)
