@@ -77,7 +77,8 @@ def _candidates(km, scene, q):
 @jax.jit
 def _evaluate(km, params, scene, q, probes_prev, chosen):
     """(g (M,), switches (M,), shared rows U) at q, for the chosen candidates, both feet in stance."""
-    return constraints.evaluate(km, params, scene, point_kinematics(km, q), probes_prev, jnp.ones(2), chosen)
+    before = constraints.probes_before(scene, probes_prev)
+    return constraints.evaluate(km, params, scene, point_kinematics(km, q), before, jnp.ones(2), chosen)
 
 
 _retract = jax.jit(retract)
@@ -174,7 +175,8 @@ def test_a_lifting_heel_is_let_go_and_the_toe_held(small_retargeter):
     size = constraints.Sticking.count(km, scene)
 
     def held(stance):
-        c = constraints.Context(km, params, scene, None, jnp.asarray(probes_prev), jnp.asarray(stance), None)
+        before = constraints.probes_before(scene, jnp.asarray(probes_prev))
+        c = constraints.Context(km, params, scene, None, before, jnp.asarray(stance), None)
         return np.asarray(constraints.Sticking.switch(c, size)).reshape(2, -1, 2)[0, :, 0]  # per probe
 
     np.testing.assert_array_equal(held([1.0, 1.0]), np.where(foot == 0, 1.0, toe))

@@ -69,16 +69,31 @@ class Rows(NamedTuple):
     directions: jax.Array
 
 
+class ProbesBefore(NamedTuple):
+    """The sole probes at the frame before, the same for every iterate of a frame: points
+    (P, 3) and their clearance (P,), the scene's signed distance (probes_before)."""
+
+    points: jax.Array
+    clearance: jax.Array
+
+
+def probes_before(scene: Scene, points: jax.Array) -> ProbesBefore:
+    """ProbesBefore of the sole probes (P, 3) of the frame before."""
+    clearance, _ = scene_distance(scene, points)
+    return ProbesBefore(points, clearance)
+
+
 class Context(NamedTuple):
     """What a family evaluates at an iterate: the robot km, params, scene, the iterate's
     points split (layout: PointLayout of (N, 3)), the sole probes at the frame before
-    probes_prev (P, 3), stance (2,) feet in stance, the object's pose at the frame (or None)."""
+    (probes_prev: ProbesBefore), stance (2,) feet in stance, the object's pose at the frame (or
+    None)."""
 
     km: KeypointModel
     params: SolverParams
     scene: Scene
     layout: PointLayout
-    probes_prev: jax.Array
+    probes_prev: ProbesBefore
     stance: jax.Array
     object_pose: ObjectPose | None
 
@@ -217,7 +232,7 @@ class Sticking:
     def evaluate(c: Context, chosen: jax.Array) -> tuple[jax.Array, Rows]:
         probes = c.layout.probes
         num_probes = probes.shape[0]
-        delta = probes[:, :2] - c.probes_prev[:, :2]  # (P, 2)
+        delta = probes[:, :2] - c.probes_prev.points[:, :2]  # (P, 2)
         tolerance = c.params.sticking_tolerance
         g = jnp.concatenate([tolerance - delta, tolerance + delta]).reshape(-1)
         index = jnp.repeat(point_index(c.km, "probes", jnp.arange(num_probes)), 2)
@@ -226,7 +241,7 @@ class Sticking:
 
     @staticmethod
     def switch(c: Context, size: int) -> jax.Array:
-        clearance, _ = scene_distance(c.scene, c.probes_prev)  # (P,)
+        clearance = c.probes_prev.clearance  # (P,)
         touching = (clearance <= c.params.sticking_contact_distance).astype(clearance.dtype)
         held = c.stance[c.km.probe_foot] * jnp.maximum(c.km.probe_toe, touching)  # (P,)
         return jnp.tile(jnp.repeat(held, 2), 2) * c.params.use_sticking
@@ -337,7 +352,7 @@ def evaluate(
     params: SolverParams,
     scene: Scene,
     kin: PointKinematics,
-    probe_prev,
+    probe_prev: ProbesBefore,
     stance,
     chosen,
     object_pose: ObjectPose | None = None,
@@ -347,8 +362,8 @@ def evaluate(
     kinematics.directional_jacobian product, base columns zero where the family has none; a
     two-sided family's values share its rows (see jacobian_times).
 
-    kin: the kinematics of all tracked points; probe_prev (P, 2) the sole probes' xy on the
-    previous frame; stance (2,) 1.0 for a foot in stance; chosen: this frame's candidates
+    kin: the kinematics of all tracked points; probe_prev: the sole probes of the previous
+    frame (ProbesBefore, made once per frame by probes_before); stance (2,) 1.0 for a foot in stance; chosen: this frame's candidates
     (candidates); object_pose: the moving object's pose at this frame, or None.
     """
     context = Context(km, params, scene, split_points(km, kin.points), probe_prev, stance, object_pose)

@@ -161,7 +161,7 @@ def solve_frame(
     """
     q_prev = state.q
     previous = split_points(km, state.kinematics.points)
-    probes_prev = previous.probes
+    probes_prev = constraints.probes_before(scene, previous.probes)
     rho = params.constraint_penalty
     chosen = state.candidates
     layout = constraints.blocks(km, scene)
