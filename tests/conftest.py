@@ -172,17 +172,12 @@ def g1_urdf_path() -> Path:
 
 
 @pytest.fixture(scope="session")
-def _g1_profile():
+def g1_profile():
+    """The shipped G1 profile (its default source, SMPL-X), a RobotProfile loaded once per
+    session (tests change it with dataclasses.replace or with_retargeting, not in place)."""
     from omniretarget_jax.robot import load_robot_config
 
     return load_robot_config()
-
-
-@pytest.fixture
-def g1_profile(_g1_profile):
-    """The shipped G1 profile (its default source, SMPL-X), a RobotProfile loaded once per
-    session (tests change it with dataclasses.replace or with_retargeting, not in place)."""
-    return _g1_profile
 
 
 @pytest.fixture(scope="session")
@@ -197,17 +192,12 @@ def g1_retargeter():
 
 
 @pytest.fixture(scope="session")
-def _small_profile(tmp_path_factory):
+def small_profile(tmp_path_factory):
+    """The small test humanoid's profile (small_robot.py), a RobotProfile loaded once per
+    session (tests change it with dataclasses.replace or with_retargeting, not in place)."""
     from small_robot import small_profile
 
     return small_profile(tmp_path_factory.mktemp("small_robot"))
-
-
-@pytest.fixture
-def small_profile(_small_profile):
-    """The small test humanoid's profile (small_robot.py), a RobotProfile loaded once per
-    session (tests change it with dataclasses.replace or with_retargeting, not in place)."""
-    return _small_profile
 
 
 def _small_retargeter(profile, resolver: str):
@@ -218,14 +208,14 @@ def _small_retargeter(profile, resolver: str):
 
 
 @pytest.fixture(scope="session")
-def small_retargeter(_small_profile):
+def small_retargeter(small_profile):
     """The small test humanoid's retargeter with hard constraints on flat ground, built once per
     session and shared. Tests must not change it."""
-    return _small_retargeter(_small_profile, "hard_constraint")
+    return _small_retargeter(small_profile, "hard_constraint")
 
 
 @pytest.fixture(scope="session")
-def small_unconstrained(_small_profile):
+def small_unconstrained(small_profile):
     """The small test humanoid's retargeter without constraints (penetration_resolver "none":
     its merit is the energy alone), built once per session and shared. Tests must not change it."""
-    return _small_retargeter(_small_profile, "none")
+    return _small_retargeter(small_profile, "none")
