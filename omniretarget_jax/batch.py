@@ -58,13 +58,15 @@ SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM
 WORKER_MODULES = ["omniretarget_jax.batch", "omniretarget_jax.metrics", "omniretarget_jax.export"]
 
 
-def host_worker_init(finisher=None, preparer=None) -> None:
+def host_worker_init(set_up_file: str) -> None:
     """Worker-process initialiser: JAX work on the host (the SMPL-X skeleton, a finishing
-    step) stays on the CPU, so workers never claim accelerator memory; keeps `preparer` (run on
-    every preparation job) and `finisher` (run on every finishing job)."""
+    step) stays on the CPU, so workers never claim accelerator memory; loads (finisher,
+    preparer) from set_up_file (host_worker_pool) and keeps `preparer` (run on every
+    preparation job) and `finisher` (run on every finishing job)."""
     global _worker_preparer, _worker_finisher
     jax.config.update("jax_platforms", "cpu")
-    _worker_preparer, _worker_finisher = preparer, finisher
+    with open(set_up_file, "rb") as file:
+        _worker_finisher, _worker_preparer = pickle.load(file)
 
 
 # /dev/shm holds the clip files when it has this much room (bytes) free: a run keeps up to
@@ -174,12 +176,20 @@ def fork_server(modules: Iterable[str] = ()):
 @contextlib.contextmanager
 def host_worker_pool(workers: int, preparer=None, finisher=None, modules: Iterable[str] = ()):
     """A ProcessPoolExecutor of `workers` host processes (initialised by host_worker_init),
-    started from fork_server(modules)."""
+    started from fork_server(modules).
+
+    The workers' set-up (finisher, preparer) is pickled once into a file that each worker
+    loads itself: a worker's start then writes only that file's name into the new process's
+    pipe, so the lead does not wait, worker after worker, for each to unpickle its set-up."""
     with (
+        tempfile.TemporaryDirectory(prefix="omniretarget-workers-") as folder,
         fork_server(modules) as context,
-        ProcessPoolExecutor(workers, mp_context=context, initializer=host_worker_init, initargs=(finisher, preparer)) as pool,
     ):
-        yield pool
+        set_up_file = os.path.join(folder, "set_up.pkl")
+        with open(set_up_file, "wb") as file:
+            pickle.dump((finisher, preparer), file, protocol=pickle.HIGHEST_PROTOCOL)
+        with ProcessPoolExecutor(workers, mp_context=context, initializer=host_worker_init, initargs=(set_up_file,)) as pool:
+            yield pool
 
 
 def default_max_batch() -> int:

@@ -1,7 +1,9 @@
 """The converter's scheduling parts, each alone: Bucketer, Launcher, WorkerPool, Finisher."""
 
 import operator
+import os
 import pickle
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -172,3 +174,42 @@ def test_a_pool_that_cannot_start_fails_its_jobs():
         pool.submit(engine._prepare_in_worker, [(1, None), (2, None)], "job")
         ((tag, outcomes),) = pool.arrived(None)
     assert tag == "job" and all(isinstance(o, RuntimeError) for o in outcomes)
+
+
+class Gate:
+    """Unpickled only once the file `path` exists (waiting up to 6 s)."""
+
+    def __init__(self, path: str):
+        self.path = path
+
+    def __setstate__(self, state: dict) -> None:
+        deadline = time.monotonic() + 6
+        while not os.path.exists(state["path"]) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        self.path = state["path"]
+
+
+class SlowToLoad:
+    """A preparer whose pickle holds a Gate and then 1 MB of data: a worker start that writes
+    the set-up into the new process's pipe (it holds 64 kB) waits for the gate to open."""
+
+    def __init__(self, gate: str):
+        self.gate, self.ballast = Gate(gate), b"x" * (1 << 20)
+
+    def __call__(self, job):
+        return job * 2
+
+
+def test_starting_workers_does_not_wait_for_them_to_load_their_set_up(tmp_path):
+    gate = tmp_path / "gate"
+    with engine.WorkerPool(2, SlowToLoad(str(gate))) as pool:
+        started = time.monotonic()
+        for job in range(2):
+            pool.submit(engine._prepare_in_worker, [(job, None)], job)
+        submitted = time.monotonic() - started
+        gate.touch()
+        arrived = {}
+        while pool.pending:
+            arrived.update(pool.arrived(None))
+    assert submitted < 5, f"the lead waited {submitted:.1f} s for its workers to load their set-up"
+    assert arrived == {0: [0], 1: [2]}
