@@ -30,7 +30,7 @@ import tempfile
 import threading
 import traceback
 from collections import deque
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
@@ -402,35 +402,38 @@ def _is_out_of_memory(error: Exception) -> bool:
 
 
 class Launcher:
-    """Solves batches asynchronously: launch() starts solve(clips, length, batch) (PreparedClips,
-    returning device arrays (qpos, diagnostics, figures or None) before they are computed),
-    collect() gives the Solved
+    """Solves batches asynchronously: launch() hands solve(clips, length, batch) (PreparedClips,
+    returning device arrays (qpos, diagnostics, figures or None) before they are computed) to
+    the launch thread and returns at once, so that the caller goes on receiving and handing
+    over clips while a batch is stacked, transferred and dispatched; collect() gives the Solved
     batches in launch order. A batch of several clips that runs out of device memory is split
-    in two and both halves relaunched. batch_size: clips -> padded lanes."""
+    in two and both halves relaunched. batch_size: clips -> padded lanes. close() stops the
+    launch thread."""
 
     def __init__(self, solve: Callable, batch_size: Callable[[int], int]):
         self.solve = solve
         self.batch_size = batch_size
-        self.in_flight: deque[tuple[list, int, object]] = deque()
+        self.in_flight: deque[tuple[list, int, Future]] = deque()
+        self._thread = ThreadPoolExecutor(1, thread_name_prefix="omniretarget-launch")
 
     @property
     def busy(self) -> bool:
         return bool(self.in_flight)
 
     def launch(self, clips: list, length: int) -> None:
-        try:
-            outputs = self.solve([p for _, p in clips], length, self.batch_size(len(clips)))
-        except Exception as error:  # noqa: BLE001 - handled when collected
-            outputs = error
-        self.in_flight.append((clips, length, outputs))
+        future = self._thread.submit(self.solve, [p for _, p in clips], length, self.batch_size(len(clips)))
+        self.in_flight.append((clips, length, future))
+
+    def close(self) -> None:
+        self._thread.shutdown(wait=True)
 
     @staticmethod
-    def _done(outputs) -> bool:
+    def _done(launched: Future) -> bool:
         """Whether a launched batch is solved (or failed), without waiting for it."""
-        if isinstance(outputs, Exception):
-            return True
+        if not launched.done() or launched.exception() is not None:
+            return launched.done()
         try:
-            return all(leaf.is_ready() for leaf in jax.tree.leaves(outputs))
+            return all(leaf.is_ready() for leaf in jax.tree.leaves(launched.result()))
         except Exception:  # noqa: BLE001 - a failed computation: device_get raises it
             return True
 
@@ -438,11 +441,9 @@ class Launcher:
         """The launched batches' outcomes, in launch order (only those already solved when
         ready_only; else waiting for each)."""
         while self.in_flight and (not ready_only or self._done(self.in_flight[0][2])):
-            clips, length, outputs = self.in_flight.popleft()
+            clips, length, launched = self.in_flight.popleft()
             try:
-                if isinstance(outputs, Exception):
-                    raise outputs
-                qpos, diagnostics, figures = jax.device_get(outputs)
+                qpos, diagnostics, figures = jax.device_get(launched.result())
             except Exception as error:  # noqa: BLE001 - split on out-of-memory, report others
                 if _is_out_of_memory(error) and len(clips) > 1:
                     half = len(clips) // 2
@@ -650,8 +651,11 @@ def run_batch(
         schedule = _in_process(jobs, retargeter.setup(enable_terrain_scaling), Finisher(setup, finish), add, flush, launcher)
     else:
         schedule = _with_workers(jobs, setup, finish, workers, add, flush, launcher)
-    for item in schedule:
-        yield report(item)
+    try:
+        for item in schedule:
+            yield report(item)
+    finally:
+        launcher.close()
 
 
 def _finished_in_process(finisher: Finisher, solved: Iterable[Solved], with_step: bool) -> Iterator[BatchItem]:

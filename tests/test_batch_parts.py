@@ -213,3 +213,24 @@ def test_starting_workers_does_not_wait_for_them_to_load_their_set_up(tmp_path):
             arrived.update(pool.arrived(None))
     assert submitted < 5, f"the lead waited {submitted:.1f} s for its workers to load their set-up"
     assert arrived == {0: [0], 1: [2]}
+
+
+def test_launch_returns_before_the_batch_is_stacked_and_dispatched():
+    import threading
+
+    release = threading.Event()
+
+    def slow(clips, length, batch):
+        release.wait(10)
+        return FakeSolve(fits=4)(clips, length, batch)
+
+    launcher = engine.Launcher(slow, batch_size=lambda n: n)
+    started = time.monotonic()
+    launcher.launch([(0, clip(60)), (1, clip(61))], 64)
+    returned = time.monotonic() - started
+    assert launcher.busy and list(launcher.collect(ready_only=True)) == []  # not yet launched
+    release.set()
+    (solved,) = launcher.collect()
+    launcher.close()
+    assert returned < 5, f"launch waited {returned:.1f} s for the solve to be dispatched"
+    assert solved.error is None and [i for i, _ in solved.clips] == [0, 1]
