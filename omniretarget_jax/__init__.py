@@ -8,6 +8,7 @@ from .robot.make_profile import make_profile, write_profile
 from .robot.profile import RobotProfile, load_robot_config, with_retargeting
 from .scene.objects import ObjectTrack
 from .solve.problem import SolverConfig
+from .solve.programs import enable_compilation_cache
 
 __all__ = [
     "Evaluator",
@@ -20,6 +21,7 @@ __all__ = [
     "SolverConfig",
     "carry_box",
     "demo_motion",
+    "enable_compilation_cache",
     "evaluate",
     "evaluator_from_profile",
     "from_profile",

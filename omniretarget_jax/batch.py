@@ -32,7 +32,6 @@ import traceback
 from collections import deque
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
 import jax
@@ -43,7 +42,7 @@ from .cores import usable_cores
 from .prepare import PreparedClip
 from .solve.buckets import bucket_length, problem_spec_like, stack_on_device
 from .solve.clip import MIN_LANES, solve_clips
-from .solve.programs import cached_compile, model_digest
+from .solve.programs import cache_folder, cached_compile, model_digest
 
 
 # This worker process's preparation step (a RobotSetup) and Finisher (set once by
@@ -295,9 +294,7 @@ class BatchSolver:
 
         def solver():
             args = (self.keypoints, self.params, self.scene, stacked)
-            cache = jax.config.jax_compilation_cache_dir
-            directory = Path(cache) / "programs" if cache else None
-            return cached_compile(solve_clips, "solve_clips", args, directory, salt=self.model_digest)
+            return cached_compile(solve_clips, "solve_clips", args, cache_folder() / "programs", salt=self.model_digest)
 
         future = self._once(("solve", stacked.targets.shape, stacked.object is not None), solver)
         if self.quality is not None and stacked.object is None:

@@ -9,12 +9,10 @@ settings, over many clips.
 from __future__ import annotations
 
 import dataclasses
-import os
 import time
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Iterator
 
 import jax
@@ -38,22 +36,7 @@ from .settings import RETARGETING_KEYS, SCENE_KEYS, FootStabilization, Resolver,
 from .solve.buckets import bucket_length, host_array, problem_spec, stack_on_device
 from .solve.clip import MIN_LANES, clip_frames, frame_settings, initial_states, pass_frames, solve_clips, solve_frames
 from .solve.problem import Scene, solver_params
-from .solve.programs import cached_compile, model_digest
-
-
-def enable_compilation_cache(directory: str | os.PathLike | None = None) -> None:
-    """Turn on JAX's persistent compilation cache (default ~/.cache/omniretarget_jax/xla).
-
-    JAX_COMPILATION_CACHE_DIR, when set, wins. A second run of the same shapes then loads the
-    compiled programs instead of compiling them again.
-    """
-    if not jax.config.jax_compilation_cache_dir:
-        directory = directory or os.environ.get("JAX_COMPILATION_CACHE_DIR") or (
-            Path.home() / ".cache" / "omniretarget_jax" / "xla"
-        )
-        jax.config.update("jax_compilation_cache_dir", str(directory))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+from .solve.programs import cache_folder, cached_compile, model_digest
 
 
 def solver_config_from(retargeting: dict | None) -> SolverConfig:
@@ -171,7 +154,6 @@ class OmniRetargeter:
         self._solver_leaves = jax.tree.leaves((self.keypoints, self.params, self.scene))
         self._solvers = {}
         self._setup = None
-        enable_compilation_cache()
 
     # -- robot information -------------------------------------------------------------------
     def get_robot_dof(self) -> int:
@@ -248,7 +230,7 @@ class OmniRetargeter:
             problem = problem_spec(
                 MIN_LANES, length, len(self.mapping.body_names), self.model.nq, nodes, self.config.topology_interval
             )
-            programs = Path(jax.config.jax_compilation_cache_dir) / "programs"
+            programs = cache_folder() / "programs"
             args = (self.keypoints, self.params, self.scene, problem)
             self._solvers[key] = cached_compile(
                 solve_clips, "solve_clips", args, programs, salt=model_digest(self.model)

@@ -176,6 +176,9 @@ def core(args) -> dict:
     """The one-clip figures (see the module docstring)."""
     with tempfile.TemporaryDirectory() as cache_dir, tempfile.TemporaryDirectory() as out_dir:
         os.environ["JAX_COMPILATION_CACHE_DIR"] = cache_dir
+        from omniretarget_jax import enable_compilation_cache
+
+        enable_compilation_cache()
         from omniretarget_jax import demo_motion, from_profile, load_robot_config
 
         retargeter = from_profile(load_robot_config())
@@ -242,6 +245,9 @@ def batch(args) -> dict:
     frames = args.clips * args.frames
     with tempfile.TemporaryDirectory() as work:
         os.environ["JAX_COMPILATION_CACHE_DIR"] = f"{work}/cache"
+        from omniretarget_jax import enable_compilation_cache
+
+        enable_compilation_cache()
         import jax
 
         from omniretarget_jax import from_profile, load_robot_config, with_retargeting
@@ -510,6 +516,9 @@ def terrain(args) -> dict:
     """Contact quality on terrains and the constraint cost on flat ground (module docstring)."""
     with tempfile.TemporaryDirectory() as work:
         os.environ["JAX_COMPILATION_CACHE_DIR"] = f"{work}/cache"
+        from omniretarget_jax import enable_compilation_cache
+
+        enable_compilation_cache()
         import numpy as np
 
         from omniretarget_jax import demo_motion, from_profile, load_robot_config, with_retargeting
@@ -587,6 +596,9 @@ def objects(args) -> dict:
         "self_penetration_max_depth_m", "foot_sliding_duration", "tracking_error_mean_m", "tracking_error_max_m",
     )
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="bench-objects-")  # compile from scratch
+    from omniretarget_jax import enable_compilation_cache
+
+    enable_compilation_cache()
     motion = carry_box()
     runs = {}
     for resolver in ("none", "hard_constraint"):
@@ -680,6 +692,9 @@ def prep(args) -> dict:
 
     with tempfile.TemporaryDirectory() as work:
         os.environ["JAX_COMPILATION_CACHE_DIR"] = f"{work}/cache"
+        from omniretarget_jax import enable_compilation_cache
+
+        enable_compilation_cache()
         from omniretarget_jax import from_profile, load_robot_config, with_retargeting
         from omniretarget_jax.cli.batch import ClipWriter
         from omniretarget_jax.data_sources import create_data_source

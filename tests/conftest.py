@@ -42,7 +42,9 @@ def pytest_configure(config):
         os.environ[_CACHE_ENV] = directory
     import jax
 
-    jax.config.update("jax_compilation_cache_dir", directory)
+    from omniretarget_jax.solve.programs import enable_compilation_cache
+
+    enable_compilation_cache(directory)
     jax.monitoring.register_event_duration_secs_listener(_count_compile)
 
 

@@ -84,3 +84,36 @@ def test_program_keys_from_several_threads_parse_the_sources_one_at_a_time(monke
         thread.join()
     programs._installed_source_digest.cache_clear()
     assert most[0] == 1 and len(set(keys)) == 1
+
+
+def test_a_retargeter_leaves_jax_configuration_as_it_was(g1_profile):
+    """Building a retargeter changes no process-wide JAX setting: the persistent cache is the
+    program's choice (enable_compilation_cache, called by the command line)."""
+    keys = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs", "jax_persistent_cache_min_entry_size_bytes")
+    before = {key: getattr(jax.config, key) for key in keys}
+    try:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 7.0)
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", 7)
+        from_profile(g1_profile)
+        assert jax.config.jax_persistent_cache_min_compile_time_secs == 7.0
+        assert jax.config.jax_persistent_cache_min_entry_size_bytes == 7
+        assert jax.config.jax_compilation_cache_dir == before["jax_compilation_cache_dir"]
+    finally:
+        for key, value in before.items():
+            jax.config.update(key, value)
+
+
+def test_cache_folder_is_jax_s_then_the_environment_s_then_the_home_one(monkeypatch, tmp_path):
+    from omniretarget_jax.solve.programs import cache_folder
+
+    assert cache_folder() == Path(jax.config.jax_compilation_cache_dir)
+    directory = jax.config.jax_compilation_cache_dir
+    try:
+        jax.config.update("jax_compilation_cache_dir", None)
+        monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path))
+        assert cache_folder() == tmp_path
+        monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR")
+        monkeypatch.setenv("HOME", str(tmp_path))
+        assert cache_folder() == tmp_path / ".cache" / "omniretarget_jax" / "xla"
+    finally:
+        jax.config.update("jax_compilation_cache_dir", directory)

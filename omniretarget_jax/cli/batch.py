@@ -284,6 +284,9 @@ def batch_main(argv: list[str]) -> int:
     Where the run will have worker processes, their fork server (batch.fork_server) starts
     first, so that its imports overlap the lead's set-up (profile, robot, programs)."""
     args = tyro.cli(BatchArgs, args=argv, prog="omniretarget-jax batch")
+    from ..solve.programs import enable_compilation_cache
+
+    enable_compilation_cache()
     from ..batch import default_workers, fork_server
 
     workers = args.workers if args.workers is not None else default_workers(2)

@@ -131,6 +131,9 @@ def source_plan(args: EvalArgs) -> SourcePlan | None:
 def eval_main(argv: list[str]) -> int:
     """Evaluate, write the reports, summary and plots; print the summary table."""
     args = tyro.cli(EvalArgs, args=argv, prog="omniretarget-jax eval")
+    from ..solve.programs import enable_compilation_cache
+
+    enable_compilation_cache()
     from .. import dataset
     from ..export import SUFFIX, read_seed_npz, write_atomic_text
     from ..metrics import QualityReport, evaluator_from_profile, summarize, summary_table

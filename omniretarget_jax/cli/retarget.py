@@ -205,6 +205,9 @@ def with_contact_flags(profile: RobotProfile, resolver: str | None, capsules: bo
 def retarget_main(argv: list[str]) -> int:
     """Parse the flags, retarget, write the .npz and print a summary."""
     args = tyro.cli(RetargetArgs, args=argv, prog="omniretarget-jax retarget")
+    from ..solve.programs import enable_compilation_cache
+
+    enable_compilation_cache()
     from .. import demo
     from ..export import output_stem, write_atomic_text, write_outputs, write_scaled_object
     from ..preparation_record import PreparationRecord, record_path

@@ -20,6 +20,29 @@ from pathlib import Path
 import jax
 import numpy as np
 
+
+def cache_folder() -> Path:
+    """The folder of compiled programs: JAX's persistent-cache folder when one is set, else
+    JAX_COMPILATION_CACHE_DIR, else ~/.cache/omniretarget_jax/xla. The exported solver
+    programs go in its programs/ subfolder (cached_compile)."""
+    return Path(
+        jax.config.jax_compilation_cache_dir
+        or os.environ.get("JAX_COMPILATION_CACHE_DIR")
+        or Path.home() / ".cache" / "omniretarget_jax" / "xla"
+    )
+
+
+def enable_compilation_cache(directory: str | os.PathLike | None = None) -> None:
+    """Turn on JAX's persistent compilation cache, in directory or cache_folder(), for programs
+    of any compile time: a later process then loads the compiled programs instead of compiling
+    them. A process-wide JAX setting: the command line turns it on; a Python program calls this
+    once (a folder already set is kept)."""
+    if not jax.config.jax_compilation_cache_dir:
+        jax.config.update("jax_compilation_cache_dir", str(directory or cache_folder()))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
 def source_files(package: Path | None = None) -> list[Path]:
     """The files whose text keys the compiled programs: every .py file of the solve package
     and, transitively, every module of the package they import relatively (robot/kinematics.py,
