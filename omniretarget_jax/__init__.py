@@ -7,18 +7,22 @@ from .retargeter import OmniRetargeter, RetargetResult, from_profile
 from .robot.make_profile import make_profile, write_profile
 from .robot.profile import RobotProfile, load_robot_config, with_retargeting
 from .scene.objects import ObjectTrack
-from .solve.problem import SolverConfig
+from .settings import FootStabilization, PreparationSettings, RetargetingSettings, SceneSettings, SolveSettings
 from .solve.programs import enable_compilation_cache
 
 __all__ = [
     "Evaluator",
     "MotionData",
+    "FootStabilization",
     "ObjectTrack",
     "OmniRetargeter",
+    "PreparationSettings",
     "QualityReport",
     "RetargetResult",
+    "RetargetingSettings",
     "RobotProfile",
-    "SolverConfig",
+    "SceneSettings",
+    "SolveSettings",
     "carry_box",
     "demo_motion",
     "enable_compilation_cache",

@@ -40,8 +40,8 @@ from .robot.mapping import KeypointMapping
 from .scene.samples import terrain_samples_per_frame
 from .scene.terrain import scale_terrain, terrain_distance, terrain_support
 from .scene.objects import object_grid
-from .settings import DEFAULT_HEIGHT_ESTIMATION, Resolver
-from .solve.problem import ClipProblem, ObjectPose, ObjectProblem, SolverConfig
+from .settings import DEFAULT_HEIGHT_ESTIMATION, PreparationSettings, Resolver, SolveSettings
+from .solve.problem import ClipProblem, ObjectPose, ObjectProblem
 
 DEFAULT_BASE_ORIENTATION = {"pelvis": "Pelvis", "left_hip": "L_Hip", "right_hip": "R_Hip", "spine": "Spine3"}
 
@@ -55,7 +55,7 @@ class PreparedClip:
     the module docstring); terrain: the terrain mesh as solved against (scaled by
     problem.terrain_scale), None on flat ground; scene_points: (T, S, 3) the interaction
     mesh's scene points on a terrain (each frame's are those of its topology frame, see
-    SolverConfig.topology_interval), else None.
+    PreparationSettings.topology_interval), else None.
     """
 
     problem: ClipProblem
@@ -101,20 +101,21 @@ def yaw_only(quat_wxyz: np.ndarray) -> np.ndarray:
     return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
 
-def solves_object(motion: MotionData, config: SolverConfig) -> bool:
+def solves_object(motion: MotionData, solve: SolveSettings) -> bool:
     """Whether the solve keeps the robot out of the clip's object: the clip has an object mesh
     and pose (MotionData.object_track) and the resolver is "hard_constraint"."""
-    return motion.object_track is not None and config.penetration_resolver is Resolver.HARD_CONSTRAINT
+    return motion.object_track is not None and solve.penetration_resolver is Resolver.HARD_CONSTRAINT
 
 
-def object_problem(motion: MotionData, config: SolverConfig) -> ObjectProblem | None:
-    """The ObjectProblem of the (scaled, grounded) motion's object when solves_object: the grid
-    of its mesh in its own frame (config.object_grid_nodes per axis) and its pose per frame."""
-    if not solves_object(motion, config):
+def object_problem(motion: MotionData, object_grid_nodes: int | None) -> ObjectProblem | None:
+    """The ObjectProblem of the (scaled, grounded) motion's object: the grid of its mesh in its
+    own frame (object_grid_nodes per axis, SceneSettings.object_grid_nodes) and its pose per
+    frame; None when the motion has no object track or object_grid_nodes is None."""
+    if motion.object_track is None or object_grid_nodes is None:
         return None
     track = motion.object_track
     return ObjectProblem(
-        grid=object_grid(track.mesh, config.object_grid_nodes),
+        grid=object_grid(track.mesh, object_grid_nodes),
         pose=ObjectPose(track.rotations, track.translations, track.scales),
     )
 
@@ -126,7 +127,8 @@ def prepare_clip(
     robot_height: float,
     neutral_joints: np.ndarray,
     foot_keypoint_heights: dict[str, float],
-    config: SolverConfig,
+    settings: PreparationSettings,
+    object_grid_nodes: int | None,
     height_estimation: dict | None = None,
     base_orientation: dict | None = None,
     mesh_threads: int | None = None,
@@ -139,13 +141,19 @@ def prepare_clip(
     foot_keypoint_heights: foot target name -> h_k (m), the height of its robot point above the
     ground with the robot standing (robot.contact.foot_keypoint_heights), where grounding puts
     the stance foot targets (see the module docstring).
+    settings: the preparation's settings (TypeError for settings of another type).
+    object_grid_nodes: nodes per axis of the SDF grid of the clip's object, when the solve
+    keeps the robot out of it (solves_object; SceneSettings.object_grid_nodes); None: the
+    problem has no ObjectProblem.
     mesh_threads: threads for the per-frame Delaunay (default: one per core).
     terrain: the terrain mesh (None: flat ground z = 0), with the floor z <= 0 added when
     ground_plane; terrain_scaling: scale it by the source-to-robot factor about the origin.
     """
+    if not isinstance(settings, PreparationSettings):
+        raise TypeError(f"prepare_clip takes PreparationSettings, got {type(settings).__name__}")
     height_cfg = {**DEFAULT_HEIGHT_ESTIMATION, **(height_estimation or {})}
     base_cfg = {**DEFAULT_BASE_ORIENTATION, **(base_orientation or {})}
-    motion = resample(motion, config.framerate)
+    motion = resample(motion, settings.framerate)
     source_height = estimate_source_height(
         motion, height_cfg["head"], height_cfg["feet"], height_cfg.get("head_top_offset", 0.12)
     )
@@ -153,7 +161,7 @@ def prepare_clip(
     terrain_scale = factor if terrain is not None and terrain_scaling else 1.0
     feet, foot_heights = list(foot_keypoint_heights), list(foot_keypoint_heights.values())
     if terrain is None:
-        motion, offset = ground(scale(motion, factor), feet, foot_heights, stance_speed=config.stance_speed)
+        motion, offset = ground(scale(motion, factor), feet, foot_heights, stance_speed=settings.stance_speed)
         scene_points = None
     else:
         terrain = scale_terrain(terrain, terrain_scale) if terrain_scale != 1.0 else terrain
@@ -163,7 +171,7 @@ def prepare_clip(
             foot_heights,
             support=lambda p: terrain_support(terrain, p, ground_plane),
             distance=lambda p: terrain_distance(terrain, p, ground_plane),
-            stance_speed=config.stance_speed,
+            stance_speed=settings.stance_speed,
         )
     keypoint_index = [motion.index_of(name) for name in mapping.target_names]
     keypoints = motion.positions[:, keypoint_index]  # (T, K, 3)
@@ -173,20 +181,20 @@ def prepare_clip(
         scene_points = terrain_samples_per_frame(
             terrain,
             keypoints,
-            config.terrain_sample_points,
-            radius=config.terrain_sample_radius,
+            settings.terrain_sample_points,
+            radius=settings.terrain_sample_radius,
             seed=0,
             ground_plane=ground_plane,
-            frames=mesh.topology_frames(len(keypoints), config.topology_interval),
+            frames=mesh.topology_frames(len(keypoints), settings.topology_interval),
         )
-        scene_points = np.repeat(scene_points, config.topology_interval, axis=0)[: len(keypoints)]
+        scene_points = np.repeat(scene_points, settings.topology_interval, axis=0)[: len(keypoints)]
     laplacian_sqrt = mesh.clip_laplacian_sqrt(
         keypoints,
-        config.laplacian_weight,
-        config.ground_grid_size,
-        config.ground_grid_margin,
+        settings.laplacian_weight,
+        settings.ground_grid_size,
+        settings.ground_grid_margin,
         workers=mesh_threads,
-        topology_interval=config.topology_interval,
+        topology_interval=settings.topology_interval,
         scene_points=scene_points,
         object_points=motion.object_points,
     )
@@ -201,11 +209,11 @@ def prepare_clip(
         # G1: 470 of 750 kB in float64), which batch workers send to the lead and back
         laplacian_sqrt=laplacian_sqrt.astype(np.float32),  # (B, K, K), one per topology block
         base_quat_target=base_targets,
-        stance=stance_flags(motion, list(height_cfg["feet"]), config.stance_speed),
+        stance=stance_flags(motion, list(height_cfg["feet"]), settings.stance_speed),
         valid=np.ones(motion.num_frames, bool),
         q_init=q_init,
         terrain_scale=np.float64(terrain_scale),
-        object=object_problem(motion, config),
-        topology_interval=config.topology_interval,
+        object=object_problem(motion, object_grid_nodes),
+        topology_interval=settings.topology_interval,
     )
     return PreparedClip(problem, motion, factor, float(source_height), float(offset), terrain, scene_points)

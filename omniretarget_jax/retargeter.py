@@ -1,5 +1,5 @@
-"""The public retargeter: a robot, a scene (flat ground or a terrain mesh) and solver
-settings, over many clips.
+"""The public retargeter: a robot, a scene (flat ground or a terrain mesh) and retargeting
+settings (settings.RetargetingSettings), over many clips.
 
     OmniRetargeter(robot, mapping, ...).retarget(motion)
         = prepare_clip (host, numpy) -> pad to a bucket -> solve_clip (device, one jit per bucket)
@@ -20,7 +20,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from .body.names import SMPLX_BODY_JOINTS
-from .keys import check_known_keys
 from .motion import as_motion_data, resample
 from .batch import retarget_batch
 from .prepare import PreparedClip, solves_object
@@ -32,18 +31,11 @@ from .robot.profile import RobotProfile
 from .robot_setup import RobotSetup
 from .scene.sdf import SdfGrid, scaled_grid
 from .scene.terrain import Terrain, load_terrain, scale_terrain, terrain_grid
-from .settings import RETARGETING_KEYS, SCENE_KEYS, FootStabilization, Resolver, SolverConfig
+from .settings import Resolver, RetargetingSettings
 from .solve.buckets import bucket_length, host_array, problem_spec, stack_on_device
 from .solve.clip import MIN_LANES, clip_frames, frame_settings, initial_states, pass_frames, solve_clips, solve_frames
 from .solve.problem import Scene, solver_params
 from .solve.programs import cache_folder, cached_compile, model_digest
-
-
-def solver_config_from(retargeting: dict | None) -> SolverConfig:
-    """SolverConfig with the profile's retargeting keys applied; unknown keys are an error."""
-    retargeting = dict(retargeting or {})
-    check_known_keys(retargeting, RETARGETING_KEYS, "retargeting", "settings")
-    return SolverConfig(**{k: v for k, v in retargeting.items() if k not in SCENE_KEYS})
 
 
 @dataclass(frozen=True)
@@ -79,10 +71,13 @@ class OmniRetargeter:
     .glb; metres, +Z up, in the source motion's world frame), None for flat ground at z = 0. A
     closed (watertight) mesh is taken as solids standing on the floor z = 0, an open one as the
     floor itself. joint_mapping: source target name -> robot body name. robot_height: metres, detected from
-    the default pose when None. retargeting: solver settings (SolverConfig fields) and scene
-    settings. link_offset_config: {body: [dx, dy, dz]} body-frame offsets of mapped points;
-    target_offsets: {source target: [dx, dy, dz]} the offset of one target's point in place of
-    its body's (robot.mapping.build_mapping).
+    the default pose when None. retargeting: a RetargetingSettings, or a profile's flat
+    retargeting block (RetargetingSettings.from_flat: unknown keys are a ValueError), None for
+    the defaults; kept as settings, each stage reading its own (settings.preparation,
+    settings.solve, settings.scene, settings.foot_stabilization). link_offset_config: {body:
+    [dx, dy, dz]} body-frame offsets of mapped points; target_offsets: {source target: [dx,
+    dy, dz]} the offset of one target's point in place of its body's (robot.mapping.
+    build_mapping).
     """
 
     def __init__(
@@ -100,15 +95,17 @@ class OmniRetargeter:
     ):
         if not joint_mapping:
             raise ValueError("joint_mapping is required: source target name -> robot body name")
-        retargeting = dict(retargeting or {})
-        self.config = solver_config_from(retargeting)
-        self.foot_stabilization = FootStabilization.from_dict(retargeting.get("foot_stabilization"))
+        if isinstance(retargeting, RetargetingSettings):
+            self.settings = retargeting
+        else:
+            self.settings = RetargetingSettings.from_flat(retargeting)
+        scene, solve = self.settings.scene, self.settings.solve
         self.terrain_path = None if terrain_mesh_path is None else str(terrain_mesh_path)
         self.terrain = None if terrain_mesh_path is None else load_terrain(terrain_mesh_path)
         self.ground_plane = True if self.terrain is None else bool(self.terrain.is_watertight)
         self.model = load_robot_model(
             robot_urdf_path,
-            replace_cylinders_with_capsules=bool(retargeting.get("replace_cylinders_with_capsules", False)),
+            replace_cylinders_with_capsules=scene.replace_cylinders_with_capsules,
         )
         self.robot_path = str(robot_urdf_path)
         self.joints = joint_info(self.model)
@@ -124,10 +121,10 @@ class OmniRetargeter:
         self.height_estimation = height_estimation
         self.base_orientation = base_orientation
         self.neutral_joints = neutral_joint_pose(self.model)
-        self.contact = build_contact_model(self.model, retargeting.get("foot_bodies"))
-        hard = self.config.penetration_resolver is Resolver.HARD_CONSTRAINT
+        self.contact = build_contact_model(self.model, scene.foot_bodies)
+        hard = solve.penetration_resolver is Resolver.HARD_CONSTRAINT
         self.foot_keypoint_heights = foot_keypoint_heights(
-            self.model, self.mapping, self.contact, -self.config.penetration_tolerance if hard else None
+            self.model, self.mapping, self.contact, -solve.penetration_tolerance if hard else None
         )
         self.keypoints: KeypointModel = make_keypoint_model(
             self.model,
@@ -142,13 +139,13 @@ class OmniRetargeter:
             self.grid = terrain_grid(
                 self.terrain,
                 self.ground_plane,
-                self.config.terrain_grid_spacing,
-                max_nodes=self.config.terrain_grid_max_nodes,
+                scene.terrain_grid_spacing,
+                max_nodes=scene.terrain_grid_max_nodes,
             )
         self.scene = Scene(grid=None if self.grid is None else jax.tree.map(jnp.asarray, self.grid))
         self.untracked_joints = untracked_joints(self.model, self.mapping)
         self.params = jax.tree.map(
-            jnp.asarray, solver_params(self.config, self.joints.names, self.untracked_joints, self.neutral_joints)
+            jnp.asarray, solver_params(solve, self.joints.names, self.untracked_joints, self.neutral_joints)
         )
         # retarget()'s leading solver arguments, flattened once (see solve.programs.cached_compile)
         self._solver_leaves = jax.tree.leaves((self.keypoints, self.params, self.scene))
@@ -192,8 +189,7 @@ class OmniRetargeter:
                 neutral_joints=self.neutral_joints,
                 foot_keypoint_heights=self.foot_keypoint_heights,
                 contact=self.contact,
-                foot_stabilization=self.foot_stabilization,
-                config=self.config,
+                settings=self.settings,
                 source_target_names=self.source_target_names,
                 height_estimation=self.height_estimation,
                 base_orientation=self.base_orientation,
@@ -226,10 +222,9 @@ class OmniRetargeter:
         length = bucket_length(num_frames)
         key = (length, bool(with_object))
         if key not in self._solvers:
-            nodes = self.config.object_grid_nodes if with_object else None
-            problem = problem_spec(
-                MIN_LANES, length, len(self.mapping.body_names), self.model.nq, nodes, self.config.topology_interval
-            )
+            nodes = self.settings.scene.object_grid_nodes if with_object else None
+            interval = self.settings.preparation.topology_interval
+            problem = problem_spec(MIN_LANES, length, len(self.mapping.body_names), self.model.nq, nodes, interval)
             programs = cache_folder() / "programs"
             args = (self.keypoints, self.params, self.scene, problem)
             self._solvers[key] = cached_compile(
@@ -248,11 +243,11 @@ class OmniRetargeter:
         """
         started = time.perf_counter()
         motion = as_motion_data(motion, target_names=self.source_target_names, framerate=framerate)
-        motion = resample(motion, self.config.framerate)  # prepare_clip keeps it as it is
+        motion = resample(motion, self.settings.preparation.framerate)  # prepare_clip keeps it as it is
         num_frames = motion.num_frames
         with ThreadPoolExecutor(1) as pool:
             preparing = pool.submit(self.prepare, motion, None, enable_terrain_scaling)
-            solver = self.clip_solver(num_frames, solves_object(motion, self.config))
+            solver = self.clip_solver(num_frames, solves_object(motion, self.settings.solve))
             prepared = preparing.result()
         # as batch.BatchSolver.launch puts a batch on the device; lanes: see solve.clip.MIN_LANES
         device_problem = stack_on_device([prepared.problem], bucket_length(num_frames), MIN_LANES)
@@ -319,7 +314,7 @@ class OmniRetargeter:
         xyz_nudge post-process needs the whole clip, so with that resolver the frames come out
         after the last one is solved.
         """
-        if self.config.penetration_resolver is Resolver.XYZ_NUDGE:
+        if self.settings.solve.penetration_resolver is Resolver.XYZ_NUDGE:
             yield from self.retarget(motion, framerate, enable_terrain_scaling).qpos
             return
         prepared = self.prepare(motion, framerate, enable_terrain_scaling)

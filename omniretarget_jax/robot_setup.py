@@ -14,17 +14,20 @@ from pathlib import Path
 import numpy as np
 
 from .motion import as_motion_data
-from .prepare import PreparedClip, prepare_clip
+from .prepare import PreparedClip, prepare_clip, solves_object
 from .robot.mapping import KeypointMapping
-from .settings import Resolver
-from .solve.problem import SolverConfig
+from .settings import Resolver, RetargetingSettings
 
 
 @dataclass(frozen=True)
 class RobotSetup:
-    """The robot (model, joints, mapping, contact model, foot keypoint heights), the solver
-    settings and the terrain (mesh and SDF grid) of a retargeter; called on a clip it prepares
-    it (prepare.prepare_clip), result_from turns solver rows into a RetargetResult.
+    """The robot (model, joints, mapping, contact model, foot keypoint heights), the
+    retargeting settings and the terrain (mesh and SDF grid) of a retargeter; called on a clip
+    it prepares it (prepare.prepare_clip, with settings.preparation, and the object grid of
+    settings.scene when settings.solve keeps the robot out of the clip's object), result_from
+    turns solver rows into a RetargetResult (at settings.preparation.framerate, after the
+    xyz_nudge post-process with settings.foot_stabilization when that is
+    settings.solve.penetration_resolver).
 
     terrain_scaling and mesh_threads are the preparation's options (the terrain scaled by each
     clip's source-to-robot scale; Delaunay threads, None: all cores)."""
@@ -36,8 +39,7 @@ class RobotSetup:
     neutral_joints: np.ndarray
     foot_keypoint_heights: dict  # foot target name -> height (m) above the sole, see prepare_clip
     contact: object  # robot.contact.ContactModel
-    foot_stabilization: object  # post.FootStabilization
-    config: SolverConfig
+    settings: RetargetingSettings
     source_target_names: tuple[str, ...]
     height_estimation: dict | None
     base_orientation: dict | None
@@ -74,13 +76,15 @@ class RobotSetup:
     def __call__(self, motion) -> PreparedClip:
         """Load (if it is a file or a DataSource) and prepare one clip."""
         motion = as_motion_data(motion, target_names=self.source_target_names)
+        solves = solves_object(motion, self.settings.solve)
         return prepare_clip(
             motion,
             self.mapping,
             robot_height=self.robot_height,
             neutral_joints=self.neutral_joints,
             foot_keypoint_heights=self.foot_keypoint_heights,
-            config=self.config,
+            settings=self.settings.preparation,
+            object_grid_nodes=self.settings.scene.object_grid_nodes if solves else None,
             height_estimation=self.height_estimation,
             base_orientation=self.base_orientation,
             mesh_threads=self.mesh_threads,
@@ -109,7 +113,8 @@ class RobotSetup:
 
         probes = {name: points for name, _, points in self.contact.probes}
         soles = sole_probe_positions(self.model, qpos, probes)
-        nudged, _ = xyz_nudge(qpos, soles, self.solved_terrain(prepared), self.foot_stabilization, self.config.framerate)
+        terrain, framerate = self.solved_terrain(prepared), self.settings.preparation.framerate
+        nudged, _ = xyz_nudge(qpos, soles, terrain, self.settings.foot_stabilization, framerate)
         return nudged
 
     def result_from(self, qpos, diagnostics: dict, prepared: PreparedClip, timings: dict | None = None):
@@ -118,11 +123,11 @@ class RobotSetup:
         from .retargeter import RetargetResult
 
         qpos = self.finish_qpos(qpos)
-        if self.config.penetration_resolver is Resolver.XYZ_NUDGE:
+        if self.settings.solve.penetration_resolver is Resolver.XYZ_NUDGE:
             qpos = self.nudge(qpos, prepared)
         return RetargetResult(
             qpos=qpos,
-            framerate=self.config.framerate,
+            framerate=self.settings.preparation.framerate,
             scale=prepared.scale,
             joint_names=self.joints.names,
             diagnostics=dict(diagnostics),

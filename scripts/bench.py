@@ -314,7 +314,7 @@ def batch(args) -> dict:
         from omniretarget_jax.solve.buckets import bucket_length
 
         length = bucket_length(max(p.problem.num_frames for p in prepared))
-        resolver = retargeter.config.penetration_resolver
+        resolver = retargeter.settings.solve.penetration_resolver
         sweeps = {}
         for name in dict.fromkeys([resolver, *args.sweep_resolvers]):
             other = with_retargeting(load_robot_config(profile), penetration_resolver=name)
@@ -334,7 +334,7 @@ def batch(args) -> dict:
     return {
         "machine": machine(),
         "clips": f"{args.clips} clips x {args.frames} frames at 30 frames/s (demo windows), G1, flat ground",
-        "settings": {k: getattr(retargeter.config, k) for k in settings},
+        "settings": {k: retargeter.settings.to_flat_dict()[k] for k in settings},
         "host_prepare_frames_per_s (worker processes alone, no device)": round(frames / prepare_only, 1),
         "host_workers": workers,
         "converter_frames_per_s (first run, compiling)": round(frames / cold, 1),
@@ -532,7 +532,7 @@ def terrain(args) -> dict:
                 profile = with_retargeting(profile, penetration_resolver=resolver)
                 retargeter = from_profile(profile, source_target_names=motion.target_names, terrain_mesh_path=str(terrain_path))
                 result = retargeter.retarget(motion, enable_terrain_scaling=True)
-                contact = retargeter.contact or build_contact_model(retargeter.model, profile.retargeting.get("foot_bodies"))
+                contact = retargeter.contact or build_contact_model(retargeter.model, profile.retargeting.scene.foot_bodies)
                 clip = result.prepared.motion
                 toes = clip.positions[:, [clip.index_of(n) for n in toe_names]]
                 figures[resolver] = contact_figures(retargeter, contact, result, toes)
@@ -643,7 +643,7 @@ def prep_stages(preparer, job) -> dict:
         DEFAULT_BASE_ORIENTATION, DEFAULT_HEIGHT_ESTIMATION, base_orientation_targets, stance_flags, yaw_only,
     )
 
-    config = preparer.config
+    preparation = preparer.settings.preparation
     height = {**DEFAULT_HEIGHT_ESTIMATION, **(preparer.height_estimation or {})}
     base = {**DEFAULT_BASE_ORIENTATION, **(preparer.base_orientation or {})}
     seconds = {}
@@ -656,7 +656,7 @@ def prep_stages(preparer, job) -> dict:
 
     motion = as_motion_data(job, target_names=preparer.source_target_names)
     lap("load (.npy, MotionData)")
-    motion = resample(motion, config.framerate)
+    motion = resample(motion, preparation.framerate)
     lap("resample")
     source_height = estimate_source_height(motion, height["head"], height["feet"], height["head_top_offset"])
     lap("height estimate")
@@ -666,18 +666,18 @@ def prep_stages(preparer, job) -> dict:
     motion, _ = ground(motion, feet, foot_heights=list(preparer.foot_keypoint_heights.values()))
     keypoints = motion.positions[:, [motion.index_of(n) for n in preparer.mapping.target_names]]
     lap("ground, keypoints")
-    vertices = mesh.mesh_vertices(keypoints, config.ground_grid_size, config.ground_grid_margin, config.topology_interval)
+    vertices = mesh.mesh_vertices(keypoints, preparation.ground_grid_size, preparation.ground_grid_margin, preparation.topology_interval)
     lap("ground grid (mesh vertices)")
     simplices = mesh.frame_simplices(vertices, workers=1)
     lap("Delaunay")
-    h = mesh.energy_matrices(simplices, vertices.shape[1], keypoints.shape[1], config.laplacian_weight)
+    h = mesh.energy_matrices(simplices, vertices.shape[1], keypoints.shape[1], preparation.laplacian_weight)
     lap("adjacency, Laplacian, H")
-    np.repeat(mesh.matrix_sqrt(h), config.topology_interval, axis=0)[: len(keypoints)].astype(np.float32)
+    np.repeat(mesh.matrix_sqrt(h), preparation.topology_interval, axis=0)[: len(keypoints)].astype(np.float32)
     lap("eigh sqrt C (float32)")
     quats = base_orientation_targets(motion.positions, *(motion.index_of(base[k]) for k in ("pelvis", "left_hip", "right_hip", "spine")))
     np.concatenate([motion.positions[0, motion.index_of(base["pelvis"])], yaw_only(quats[0]), preparer.neutral_joints])
     lap("base orientation, q_init")
-    stance_flags(motion, list(height["feet"]), config.stance_speed)
+    stance_flags(motion, list(height["feet"]), preparation.stance_speed)
     lap("stance")
     return seconds
 
@@ -789,7 +789,7 @@ def prep(args) -> dict:
     return {
         "machine": machine(),
         "clips": f"{args.clips} clips x {args.frames} frames at 30 frames/s (bench_clips, .npy read by the smplx source), G1, flat ground",
-        "settings": {k: getattr(retargeter.config, k) for k in settings},
+        "settings": {k: retargeter.settings.to_flat_dict()[k] for k in settings},
         "timing": f"time.process_time() in one process, numpy single-threaded, mesh_threads=1; {args.repeats} repeats",
         "host_prepare_us_per_frame": prep_table,
         "finishing_us_per_frame (seed npz + quality sidecar)": finish_table,
@@ -810,11 +810,11 @@ def topology(args) -> dict:
     if args.grid is not None:
         profile = with_retargeting(profile, ground_grid_size=args.grid)
     retargeter = from_profile(profile)
-    config = retargeter.config
+    preparation = retargeter.settings.preparation
     preparer = dataclasses.replace(retargeter.setup(), mesh_threads=1)
     keypoints = [preparer(clip).problem.targets for clip in bench_clips(args.clips, args.frames)]
     num_keypoints = keypoints[0].shape[1]
-    frames = [mesh.mesh_vertices(k, config.ground_grid_size, config.ground_grid_margin) for k in keypoints]
+    frames = [mesh.mesh_vertices(k, preparation.ground_grid_size, preparation.ground_grid_margin) for k in keypoints]
 
     seconds = {1: 0.0, 4: 0.0}
     for interval in seconds:
@@ -870,7 +870,7 @@ def topology(args) -> dict:
     return {
         "machine": machine(),
         "clips": f"{args.clips} clips x {args.frames} frames at 30 frames/s (bench_clips), G1, flat ground, "
-        f"{num_keypoints} keypoints + {config.ground_grid_size}x{config.ground_grid_size} ground grid",
+        f"{num_keypoints} keypoints + {preparation.ground_grid_size}x{preparation.ground_grid_size} ground grid",
         "timing": "time.process_time() in one process, numpy single-threaded, one thread",
         "fraction of frame pairs with the same": same,
         "delaunay_us_per_frame": {

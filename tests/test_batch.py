@@ -150,13 +150,11 @@ def test_problem_spec_is_what_stack_on_device_puts_on_the_device(retargeter, cli
         stacked = stack_on_device([problem], 64, 2)
         shapes = lambda tree: jax.tree.map(lambda a: (a.shape, np.dtype(a.dtype)), tree)  # noqa: E731
         assert shapes(problem_spec_like(problem, 2, 64)) == shapes(stacked)
-        nodes = None if problem.object is None else retargeter.config.object_grid_nodes
-        spec = problem_spec(
-            2, 64, len(retargeter.mapping.body_names), retargeter.model.nq, nodes, retargeter.config.topology_interval
-        )
+        nodes = None if problem.object is None else retargeter.settings.scene.object_grid_nodes
+        interval = retargeter.settings.preparation.topology_interval
+        spec = problem_spec(2, 64, len(retargeter.mapping.body_names), retargeter.model.nq, nodes, interval)
         assert shapes(spec) == shapes(stacked)
         assert jax.tree.structure(spec) == jax.tree.structure(stacked)  # the interval too (static)
-        interval = retargeter.config.topology_interval
         assert stacked.laplacian_sqrt.shape[1] == -(-64 // interval) and interval > 1  # one C per block
 
 

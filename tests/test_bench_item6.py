@@ -28,5 +28,5 @@ def test_the_batch_benchmarks_profile_file_loads(tmp_path):
     path = tmp_path / "profile.json"
     path.write_text(json.dumps(bench.converter_profile({"topology_interval": 8, "ground_grid_size": None})))
     loaded = load_robot_config(path)
-    assert loaded.retargeting["topology_interval"] == 8
-    assert loaded.retargeting.get("ground_grid_size") == load_robot_config().retargeting.get("ground_grid_size")
+    assert loaded.retargeting.preparation.topology_interval == 8
+    assert loaded.retargeting.preparation.ground_grid_size == load_robot_config().retargeting.preparation.ground_grid_size

@@ -90,7 +90,7 @@ def test_prepared_lowest_foot_target_at_its_height():
     motion = demo_motion(duration=3.0)
     prepared = rt.prepare(motion)
     assert foot_clearance(prepared, heights).min() == pytest.approx(0.0, abs=1e-9)
-    scaled = scale(resample(motion, rt.config.framerate), prepared.scale)
+    scaled = scale(resample(motion, rt.settings.preparation.framerate), prepared.scale)
     shifted = scaled.positions[..., 2] - prepared.ground_offset
     np.testing.assert_allclose(prepared.motion.positions[..., 2], shifted)
 
@@ -109,7 +109,7 @@ def test_prepared_lowest_foot_target_at_its_height():
     box = carry_box(duration=1.0, object_points=12)
     carried = rt.prepare(box)
     assert foot_clearance(carried, heights).min() == pytest.approx(0.0, abs=1e-9)
-    scaled = scale(resample(box, rt.config.framerate), carried.scale)
+    scaled = scale(resample(box, rt.settings.preparation.framerate), carried.scale)
     offset = carried.ground_offset
     np.testing.assert_allclose(carried.motion.object_points[..., 2], scaled.object_points[..., 2] - offset)
     translations = scaled.object_track.translations[:, 2] - offset
@@ -120,7 +120,7 @@ def test_prepared_lowest_foot_target_at_its_height():
 def unconstrained():
     """The G1 profile's retargeter with penetration_resolver "none"."""
     profile = load_robot_config(G1)
-    assert profile.retargeting["penetration_resolver"] == "hard_constraint"  # the default
+    assert profile.retargeting.solve.penetration_resolver == "hard_constraint"  # the default
     return from_profile(with_retargeting(profile, penetration_resolver="none"))
 
 

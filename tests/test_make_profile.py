@@ -63,7 +63,7 @@ def test_g1_urdf_end_to_end(g1_urdf_path, tmp_path, capsys):
     mapping = profile.joint_mapping
     assert mapping["Pelvis"] == "pelvis" and mapping["L_Hip"] == "left_hip_pitch_link"
     assert mapping["L_Foot"] == "left_ankle_roll_link" and mapping["Head"] == "head_link"
-    assert profile.retargeting["foot_bodies"] == ["left_ankle_roll_link", "right_ankle_roll_link"]
+    assert profile.retargeting.scene.foot_bodies == ("left_ankle_roll_link", "right_ankle_roll_link")
     rt = from_profile(profile)
     result = rt.retarget(t_pose())
     assert np.all(np.isfinite(result.qpos))

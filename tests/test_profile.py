@@ -21,6 +21,7 @@ from omniretarget_jax.robot import (
     resolve_model_path,
     with_retargeting,
 )
+from omniretarget_jax.settings import Resolver, RetargetingSettings
 
 NAMES = ["Pelvis", "L_Hip", "R_Hip", "Torso", "Head", "L_Hand", "R_Hand", "L_Foot", "R_Foot"]
 MAPPING = {"Pelvis": "pelvis", "L_Hip": "left_thigh", "R_Hip": "right_thigh", "Torso": "torso"}
@@ -93,7 +94,7 @@ def test_shipped_g1_profile():
     assert cfg.robot_height is None
     assert len(cfg.source_target_names) == 22 and cfg.source_target_names[15] == "Head"
     assert set(cfg.joint_mapping) <= set(cfg.source_target_names)
-    assert cfg.retargeting["penetration_resolver"] == "hard_constraint"
+    assert cfg.retargeting.solve.penetration_resolver is Resolver.HARD_CONSTRAINT
     assert all(len(offset) == 3 for offset in cfg.link_offset_config.values())
     model = load_robot_model(cfg.urdf_path)
     bodies = set(body_names(model))
@@ -113,7 +114,8 @@ def test_flat_and_nested_normalise_alike(robot_dir):
     assert dataclasses.replace(flat, profile_path=nested.profile_path) == nested
     assert nested.urdf_path == str((robot_dir / "robot" / "humanoid.urdf").resolve())
     expected = {"terrain_sample_points": 50, "iterations": 10, "smoothness_weight": 0.2}
-    assert nested.retargeting == expected
+    assert nested.retargeting == RetargetingSettings.from_flat(expected)
+    assert nested.retargeting.preparation.terrain_sample_points == 50 and nested.retargeting.solve.iterations == 10
     assert nested.link_offset_config == {"torso": [0.0, 0.0, 0.2]}
     bodies = set(body_names(load_robot_model(nested.urdf_path)))
     assert set(nested.joint_mapping.values()) <= bodies
@@ -126,7 +128,7 @@ def test_minimal_flat_profile_defaults(robot_dir):
     )
     cfg = load_robot_config(path)
     assert cfg.name == "mini"
-    assert cfg.retargeting == {}
+    assert cfg.retargeting == RetargetingSettings()
     for key in ("robot_height", "source_target_names", "height_estimation", "base_orientation",
                 "link_offset_config", "target_offsets"):  # fmt: skip
         assert getattr(cfg, key) is None
@@ -184,7 +186,7 @@ def test_profile_fields_are_typed_attributes():
     assert isinstance(cfg.name, str) and isinstance(cfg.urdf_path, str) and isinstance(cfg.profile_path, str)
     assert isinstance(cfg.joint_mapping, dict) and all(isinstance(v, str) for v in cfg.joint_mapping.values())
     assert isinstance(cfg.source_target_names, tuple) and all(isinstance(n, str) for n in cfg.source_target_names)
-    assert isinstance(cfg.retargeting, dict) and isinstance(cfg.height_estimation, dict)
+    assert isinstance(cfg.retargeting, RetargetingSettings) and isinstance(cfg.height_estimation, dict)
     assert cfg.robot_height is None and cfg.robot_model is None
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.name = "other"
@@ -193,12 +195,22 @@ def test_profile_fields_are_typed_attributes():
     assert pickle.loads(pickle.dumps(cfg)) == cfg
 
 
-def test_with_retargeting_replaces_settings_and_names_the_closest_unknown_key():
+def test_with_retargeting_replaces_settings_in_their_stages_and_names_the_closest_unknown_key():
     cfg = load_robot_config()
-    changed = with_retargeting(cfg, penetration_resolver="none", topology_interval=8)
-    assert changed.retargeting == {**cfg.retargeting, "penetration_resolver": "none", "topology_interval": 8}
-    assert cfg.retargeting["penetration_resolver"] == "hard_constraint"  # the input is unchanged
+    changed = with_retargeting(cfg, penetration_resolver="none", topology_interval=8, object_grid_nodes=32)
+    settings = cfg.retargeting
+    assert changed.retargeting == dataclasses.replace(
+        settings,
+        preparation=dataclasses.replace(settings.preparation, topology_interval=8),
+        solve=dataclasses.replace(settings.solve, penetration_resolver=Resolver.NONE),
+        scene=dataclasses.replace(settings.scene, object_grid_nodes=32),
+    )
+    assert changed.retargeting.solve.penetration_resolver is Resolver.NONE
+    assert cfg.retargeting.solve.penetration_resolver is Resolver.HARD_CONSTRAINT  # the input is unchanged
     assert dataclasses.replace(changed, retargeting=cfg.retargeting) == cfg
+    nudged = with_retargeting(cfg, foot_stabilization={"clearance": 0.02})
+    assert nudged.retargeting.foot_stabilization.clearance == 0.02
+    assert dataclasses.replace(nudged.retargeting, foot_stabilization=settings.foot_stabilization) == settings
     with pytest.raises(ValueError, match=r"unknown settings \['topology_intervl'\].*'topology_intervl' -> 'topology_interval'"):
         with_retargeting(cfg, topology_intervl=8)
     with pytest.raises(ValueError, match=r"'smoothing_windw' -> 'smoothing_window'"):
@@ -392,10 +404,9 @@ def test_a_mapping_for_another_sources_targets_names_each_missing_target_once():
 
 
 def test_an_unknown_resolver_names_the_value_and_the_choices():
-    from omniretarget_jax.retargeter import solver_config_from
-    from omniretarget_jax.settings import Resolver, SolverConfig
+    from omniretarget_jax.settings import SolveSettings
 
-    with pytest.raises(ValueError, match=r"penetration_resolver must be one of hard_constraint, xyz_nudge, none, got 'hard'"):
-        solver_config_from({"penetration_resolver": "hard"})
-    config = SolverConfig(penetration_resolver="xyz_nudge")
-    assert config.penetration_resolver is Resolver.XYZ_NUDGE and json.dumps(config.penetration_resolver) == '"xyz_nudge"'
+    with pytest.raises(ValueError, match=r"retargeting: penetration_resolver must be one of hard_constraint, xyz_nudge, none, got 'hard'"):
+        RetargetingSettings.from_flat({"penetration_resolver": "hard"})
+    solve = SolveSettings(penetration_resolver="xyz_nudge")
+    assert solve.penetration_resolver is Resolver.XYZ_NUDGE and json.dumps(solve.penetration_resolver) == '"xyz_nudge"'

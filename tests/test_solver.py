@@ -102,7 +102,7 @@ def host_energy(retargeter, result) -> np.ndarray:
     |C (P - S)|^2 + w_s |q - q_prev|^2 + w_o |log(R R_t^T)|^2 + sum_j w_j (theta_j - c_j)^2."""
     problem = result.prepared.problem
     qpos = result.qpos
-    c = retargeter.config
+    c = retargeter.settings.solve
     points = robot_points(retargeter, qpos)
     laplacian = mesh.laplacian_energy(problem.frame_laplacian_sqrt(), points, problem.targets)
     base = _rotation(qpos[:, 3:7])
@@ -160,8 +160,8 @@ def test_energy_never_increases(small_unconstrained, unconstrained_result):
     assert moving.sum() >= 20
     assert lower[moving].mean() >= 0.9, f"energy strictly lower on only {lower[moving].mean():.0%} of moving frames"
     accepted = d["accepted"]
-    most = retargeter.config.iterations + EXTRA_ITERATIONS  # a frame's iterations, and more while violated
-    assert 0 < accepted[0] <= retargeter.config.first_frame_iterations + most  # two passes
+    most = retargeter.settings.solve.iterations + EXTRA_ITERATIONS  # a frame's iterations, and more while violated
+    assert 0 < accepted[0] <= retargeter.settings.solve.first_frame_iterations + most  # two passes
     assert np.all((accepted[1:] >= 0) & (accepted[1:] <= most))
     np.testing.assert_array_equal(accepted > 0, lower)  # a kept step is a decrease
 
@@ -226,7 +226,7 @@ def test_stream_equals_batch(small_retargeter, demo, result, lying_result, clip)
     first_frame_iterations (the lying clip)."""
     motion, result = (demo, result) if clip == "demo" else (rotated(demo, "y", -90), lying_result)
     if clip == "lying":  # more steps kept on the first frame than any other frame may take
-        assert result.diagnostics["accepted"][0] > small_retargeter.config.iterations + EXTRA_ITERATIONS
+        assert result.diagnostics["accepted"][0] > small_retargeter.settings.solve.iterations + EXTRA_ITERATIONS
     rows = list(small_retargeter.retarget_stream(motion))
     assert len(rows) == result.qpos.shape[0]
     stream = np.stack(rows)
@@ -434,6 +434,6 @@ def test_missing_model_file(g1_profile, tmp_path):
 
 
 def test_unknown_retargeting_setting(g1_profile):
-    settings = {**g1_profile.retargeting, "laplacian_wieght": 3.0}
+    settings = {**g1_profile.retargeting.to_flat_dict(), "laplacian_wieght": 3.0}
     with pytest.raises(ValueError, match="laplacian_wieght"):
         from_profile(g1_profile, retargeting=settings)

@@ -219,7 +219,7 @@ def test_xyz_nudge_moves_only_the_base_and_lifts_the_feet(stairs_path):
         return terrain_distance(result.prepared.terrain, soles.reshape(-1, 3), True).reshape(soles.shape[:2]).min(axis=1)
 
     before, after = lowest(plain), lowest(nudged)
-    settings = nudger.foot_stabilization
+    settings = nudger.settings.foot_stabilization
     reachable = settings.clearance - before <= settings.max_correction - 0.005  # the lift is capped
     print(f"xyz_nudge: lowest sole probe {before.min() * 1000:.1f} mm -> {after.min() * 1000:.1f} mm")
     assert before.min() < 0.0  # the plain solve sinks a foot

@@ -61,8 +61,8 @@ def test_viewer_serves_the_robot_and_follows_the_slider(viewer, g1_clip):
     np.testing.assert_allclose(points, result.prepared.motion.positions[12], atol=2e-3)
     edges = scene.get_handle_by_name("/interaction_mesh")
     expected = interaction_mesh_segments(
-        result.prepared.problem.targets, 12, rt.config.ground_grid_size, rt.config.ground_grid_margin,
-        rt.config.topology_interval,
+        result.prepared.problem.targets, 12, rt.settings.preparation.ground_grid_size,
+        rt.settings.preparation.ground_grid_margin, rt.settings.preparation.topology_interval,
     )
     np.testing.assert_allclose(edges.points, expected, atol=1e-6)
 

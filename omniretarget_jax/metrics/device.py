@@ -331,13 +331,14 @@ def device_quality(retargeter, evaluator) -> DeviceQuality:
     toes, limits, thresholds and settings). ValueError when the solver's stance speed is not
     the Evaluator's contact step at 30 frames/s (the device reads the problem's stance), and for
     the xyz_nudge resolver."""
-    if retargeter.config.penetration_resolver is Resolver.XYZ_NUDGE:
+    if retargeter.settings.solve.penetration_resolver is Resolver.XYZ_NUDGE:
         raise ValueError("device quality figures are of the solved qpos, which xyz_nudge moves afterwards")
     settings = evaluator.settings
     contact_speed = settings.contact_step * REFERENCE_RATE
-    if not np.isclose(retargeter.config.stance_speed, contact_speed, rtol=0, atol=1e-9):
+    stance_speed = retargeter.settings.preparation.stance_speed
+    if not np.isclose(stance_speed, contact_speed, rtol=0, atol=1e-9):
         raise ValueError(
-            f"device quality figures need the solver's stance_speed ({retargeter.config.stance_speed}) to equal "
+            f"device quality figures need the solver's stance_speed ({stance_speed}) to equal "
             f"the evaluation's contact_step * 30 ({contact_speed}): the source stance is the problem's"
         )
     model = retargeter.model
@@ -380,7 +381,7 @@ def device_quality(retargeter, evaluator) -> DeviceQuality:
         upper=f32(evaluator.joints.upper),
         speed_limits=f32(evaluator.velocity_limits),
         acceleration_limits=f32(evaluator.acceleration_limits),
-        framerate=f32(retargeter.config.framerate),
+        framerate=f32(retargeter.settings.preparation.framerate),
         penetration_tolerance=f32(settings.penetration_tolerance),
         contact_distance=f32(settings.contact_distance),
         slide_speed=f32(settings.slide_step * REFERENCE_RATE),

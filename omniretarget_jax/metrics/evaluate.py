@@ -301,7 +301,7 @@ def evaluator_from_profile(
     acceleration limits and quality thresholds."""
     return Evaluator(
         retargeter,
-        feet=feet or profile.retargeting.get("foot_bodies"),
+        feet=feet or profile.retargeting.scene.foot_bodies,
         velocity_limits=profile.joint_velocity_limits,
         acceleration_limits=profile.joint_acceleration_limits,
         thresholds=QualityThresholds.from_dict(profile.quality_thresholds),

@@ -69,7 +69,7 @@ def untracked_joints(model: mujoco.MjModel, mapping: KeypointMapping, tolerance:
     """Names of the non-free joints that move no mapped point at the default pose: the column
     of joint j in every point's position Jacobian dp_k/dq_j is below tolerance (m/rad), e.g. a
     wrist joint whose axis runs through the wrist point. The interaction-mesh objective does
-    not see them, so only a prior holds them (SolverConfig.untracked_joint_prior_weight)."""
+    not see them, so only a prior holds them (SolveSettings.untracked_joint_prior_weight)."""
     data = default_pose_data(model)
     mujoco.mj_comPos(model, data)
     moved = np.zeros(model.nv)

@@ -68,7 +68,7 @@ from pathlib import Path
 from typing import Any
 
 from ..keys import check_known_keys
-from ..settings import FOOT_STABILIZATION_KEYS, RETARGETING_KEYS, QualityThresholds
+from ..settings import FOOT_STABILIZATION_KEYS, RETARGETING_KEYS, QualityThresholds, RetargetingSettings
 
 PKG_SCHEME = "pkg://"
 ROBOT_KEYS = (
@@ -98,10 +98,10 @@ class RobotProfile:
     link_offset_config: {body: [dx, dy, dz]} or None. target_offsets: {source target: [dx, dy,
     dz]} or None. joint_velocity_limits, joint_acceleration_limits: rad/s and rad/s^2, one
     number or {joint: number}, or None. quality_thresholds: metrics.thresholds.QualityThresholds
-    keys, or None. retargeting: the flat settings (SolverConfig fields and SCENE_KEYS; the
-    nested schema's retargeting.solver merged in). profile_path: the profile file it was read
-    from. robot_model: the user's model file that replaced the profile's (then also urdf_path),
-    or None.
+    keys, or None. retargeting: the settings.RetargetingSettings of the profile's flat
+    retargeting block (the nested schema's retargeting.solver merged in), each key in the
+    stage that reads it. profile_path: the profile file it was read from. robot_model: the
+    user's model file that replaced the profile's (then also urdf_path), or None.
     """
 
     name: str
@@ -116,30 +116,31 @@ class RobotProfile:
     joint_velocity_limits: float | dict[str, float] | None = None
     joint_acceleration_limits: float | dict[str, float] | None = None
     quality_thresholds: dict | None = None
-    retargeting: dict = field(default_factory=dict)
+    retargeting: RetargetingSettings = field(default_factory=RetargetingSettings)
     profile_path: str | None = None
     robot_model: str | None = None
 
     def to_json_dict(self) -> dict:
         """The profile in the flat schema, JSON-ready (load_robot_config reads it back to an
         equal profile, with that file's profile_path): every field but profile_path and
-        robot_model, those that are None left out."""
+        robot_model, those that are None left out; retargeting as its flat block
+        (RetargetingSettings.to_flat_dict: every setting)."""
         raw = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         raw = {k: v for k, v in raw.items() if v is not None and k not in ("profile_path", "robot_model")}
+        raw["retargeting"] = self.retargeting.to_flat_dict()
         if "source_target_names" in raw:
             raw["source_target_names"] = list(raw["source_target_names"])
         return copy.deepcopy(raw)
 
 
 def with_retargeting(profile: RobotProfile, **settings: Any) -> RobotProfile:
-    """A new profile whose retargeting settings are the profile's with `settings` replaced (the
-    CLI's --penetration-resolver and the like). ValueError naming each unknown key and the
-    closest known key, as for the profile file's keys."""
+    """A new profile whose retargeting settings are the profile's with `settings` (flat keys of
+    the retargeting block, e.g. penetration_resolver="none", the CLI's --penetration-resolver)
+    replaced, each in its stage (RetargetingSettings.replace_flat). ValueError naming each
+    unknown key and the closest known key, as for the profile file's keys, or a value of the
+    wrong type."""
     where = f"retargeting settings for robot profile {profile.profile_path}"
-    check_known_keys(settings, RETARGETING_KEYS, where, "settings")
-    if isinstance(settings.get("foot_stabilization"), dict):
-        check_known_keys(settings["foot_stabilization"], FOOT_STABILIZATION_KEYS, f"{where}, foot_stabilization")
-    return dataclasses.replace(profile, retargeting={**profile.retargeting, **settings})
+    return dataclasses.replace(profile, retargeting=profile.retargeting.replace_flat(settings, where))
 
 
 def default_profile_path() -> Path:
@@ -333,6 +334,7 @@ def load_robot_config(
         raise fail("retargeting.solver", "must be an object")
     flat_retargeting = {k: v for k, v in retargeting.items() if k != "solver"}
     flat_retargeting.update(solver)
+    settings = RetargetingSettings.from_flat(flat_retargeting, f"robot profile {path}, retargeting")
 
     profile = RobotProfile(
         name=name,
@@ -341,7 +343,7 @@ def load_robot_config(
         robot_height=height,
         source_target_names=tuple(names) if names is not None else None,
         **optional,
-        retargeting=flat_retargeting,
+        retargeting=settings,
         profile_path=str(path),
         robot_model=str(model_path) if robot_model is not None else None,
     )
@@ -360,7 +362,7 @@ def check_profile_bodies(profile: RobotProfile) -> None:
     bodies = set(body_names(load_robot_model(profile.urdf_path)))
     uses = [(body, f"joint_mapping[{target!r}]") for target, body in profile.joint_mapping.items()]
     uses += [(body, "link_offset_config") for body in profile.link_offset_config or {}]
-    uses += [(body, "retargeting.foot_bodies") for body in profile.retargeting.get("foot_bodies") or []]
+    uses += [(body, "retargeting.foot_bodies") for body in profile.retargeting.scene.foot_bodies or ()]
     missing = {}
     for body, where in uses:
         if body not in bodies:

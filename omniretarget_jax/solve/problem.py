@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import jax
 import numpy as np
 
-from ..settings import Resolver, SolverConfig
+from ..settings import Resolver, SolveSettings
 
 
 @jax.tree_util.register_dataclass
@@ -132,7 +132,7 @@ class SolverParams:
     sticking_contact_distance, self_collision_tolerance: metres.
     constraint_penalty: rho of the augmented Lagrangian.
     multiplier_interval: the multipliers are updated every this many iterations within a
-    frame, and after its last iteration (SolverConfig: 3, so after the third and the sixth).
+    frame, and after its last iteration (SolveSettings: 3, so after the third and the sixth).
     """
 
     smoothness: jax.Array
@@ -171,43 +171,42 @@ class Scene:
 
 
 def solver_params(
-    config: SolverConfig,
+    settings: SolveSettings,
     joint_names: tuple[str, ...],
     untracked_joints: tuple[str, ...] = (),
     neutral_joints: np.ndarray | None = None,
 ) -> SolverParams:
-    """SolverParams (float32, int32) for a robot with these joints from a SolverConfig;
-    untracked_joints get config.untracked_joint_prior_weight; neutral_joints: (DOF,) the prior's
-    centre (default 0)."""
-    weight = float(config.untracked_joint_prior_weight)
-    if not np.isfinite(weight) or weight < 0.0:
-        raise ValueError(f"untracked_joint_prior_weight must be finite and >= 0, got {weight}")
-    hard = config.penetration_resolver is Resolver.HARD_CONSTRAINT
+    """SolverParams (float32, int32) for a robot with these joints from its SolveSettings;
+    untracked_joints get settings.untracked_joint_prior_weight; neutral_joints: (DOF,) the
+    prior's centre (default 0). TypeError for settings of another type."""
+    if not isinstance(settings, SolveSettings):
+        raise TypeError(f"solver_params takes SolveSettings, got {type(settings).__name__}")
+    hard = settings.penetration_resolver is Resolver.HARD_CONSTRAINT
     prior = np.zeros(len(joint_names), np.float32)
-    for name, w in config.joint_prior_weights.items():
+    for name, w in settings.joint_prior_weights.items():
         if name in joint_names:
             prior[joint_names.index(name)] = float(w)
     for name in untracked_joints:
         k = joint_names.index(name)
-        prior[k] = max(prior[k], weight)
+        prior[k] = max(prior[k], float(settings.untracked_joint_prior_weight))
     center = np.zeros(len(joint_names)) if neutral_joints is None else np.asarray(neutral_joints)
     return SolverParams(
-        smoothness=np.float32(config.smoothness_weight),
-        orientation=np.float32(config.orientation_weight),
+        smoothness=np.float32(settings.smoothness_weight),
+        orientation=np.float32(settings.orientation_weight),
         joint_prior=prior,
         joint_prior_center=center.astype(np.float32),
-        max_step=np.float32(config.max_step),
-        damping=np.float32(config.damping),
-        iterations=np.int32(config.iterations),
-        first_frame_iterations=np.int32(config.first_frame_iterations),
+        max_step=np.float32(settings.max_step),
+        damping=np.float32(settings.damping),
+        iterations=np.int32(settings.iterations),
+        first_frame_iterations=np.int32(settings.first_frame_iterations),
         use_penetration=np.float32(hard),
-        use_sticking=np.float32(hard and config.foot_sticking),
-        use_self_collision=np.float32(hard and config.self_collision),
-        penetration_tolerance=np.float32(config.penetration_tolerance),
-        object_penetration_tolerance=np.float32(config.object_penetration_tolerance),
-        sticking_tolerance=np.float32(config.sticking_tolerance),
-        sticking_contact_distance=np.float32(config.sticking_contact_distance),
-        self_collision_tolerance=np.float32(config.self_collision_tolerance),
-        constraint_penalty=np.float32(config.constraint_penalty),
-        multiplier_interval=np.int32(config.multiplier_interval),
+        use_sticking=np.float32(hard and settings.foot_sticking),
+        use_self_collision=np.float32(hard and settings.self_collision),
+        penetration_tolerance=np.float32(settings.penetration_tolerance),
+        object_penetration_tolerance=np.float32(settings.object_penetration_tolerance),
+        sticking_tolerance=np.float32(settings.sticking_tolerance),
+        sticking_contact_distance=np.float32(settings.sticking_contact_distance),
+        self_collision_tolerance=np.float32(settings.self_collision_tolerance),
+        constraint_penalty=np.float32(settings.constraint_penalty),
+        multiplier_interval=np.int32(settings.multiplier_interval),
     )

@@ -101,7 +101,7 @@ class MotionViewer:
 
     source_points: (T, J, 3) source keypoints to draw, or None; mesh_targets: (T, K, 3) the
     mapped source targets whose interaction mesh to draw, or None; grid_size, grid_margin,
-    topology_interval: the solver's (SolverConfig.ground_grid_size, ground_grid_margin,
+    topology_interval: the solver's (PreparationSettings.ground_grid_size, ground_grid_margin,
     topology_interval); scene_points (T, S, 3): the terrain samples the solver meshed (None: the
     ground grid); object_points (T, N, 3): the object's, or None; terrain: None for flat
     ground, else a trimesh.Trimesh in world coordinates, drawn on the ground grid.
@@ -183,9 +183,9 @@ class MotionViewer:
             result.framerate,
             source_points=result.prepared.motion.positions,
             mesh_targets=result.prepared.problem.targets,
-            grid_size=retargeter.config.ground_grid_size,
-            grid_margin=retargeter.config.ground_grid_margin,
-            topology_interval=retargeter.config.topology_interval,
+            grid_size=retargeter.settings.preparation.ground_grid_size,
+            grid_margin=retargeter.settings.preparation.ground_grid_margin,
+            topology_interval=retargeter.settings.preparation.topology_interval,
             scene_points=result.prepared.scene_points,
             object_points=result.prepared.motion.object_points,
             terrain=terrain,
