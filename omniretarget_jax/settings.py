@@ -266,6 +266,9 @@ class RetargetingSettings:
     scene: SceneSettings = field(default_factory=SceneSettings)
     foot_stabilization: FootStabilization = field(default_factory=FootStabilization)
 
+    def __post_init__(self):
+        check_field_types(self)
+
     @classmethod
     def from_flat(cls, values: Mapping[str, Any] | None, where: str = "retargeting") -> RetargetingSettings:
         """The settings of a flat retargeting block (None or {}: the defaults). ValueError for

@@ -140,6 +140,11 @@ def test_a_bad_key_or_value_names_the_block_and_the_key(flat, message):
         RetargetingSettings.from_flat(flat, "where")
 
 
+def test_each_stage_holds_only_its_own_settings():
+    with pytest.raises(ValueError, match="solve must be SolveSettings, got PreparationSettings"):
+        RetargetingSettings(solve=PreparationSettings())
+
+
 def test_each_stage_function_takes_only_its_own_settings():
     from omniretarget_jax.prepare import prepare_clip
     from omniretarget_jax.solve.problem import solver_params
