@@ -1,0 +1,131 @@
+"""The dataset converter's timeline, and its speed against another checkout's.
+
+    python scripts/converter_timeline.py --clips 4096 --output benchmarks/converter_timeline_gpu.json
+    python scripts/converter_timeline.py --clips 4096 --code ../other-checkout   # its package instead
+
+Writes bench clips (bench.py's bench_clips, 300 frames) and runs `batch_main` over them three
+times with one fresh compilation cache: a first run (compiling), then two with the programs on
+disk. Each run reports frames/s and a timeline in seconds from batch_main's start: the clip list
+ready (run_batch called), each batch handed to the Launcher, its dispatch's start and end in the
+launch thread (BatchSolver.launch: stack, transfer, program, call) and each solved batch
+collected. --sweep N,M,...: the device solve alone at those batch sizes afterwards.
+
+--code DIR runs DIR's omniretarget_jax instead (run from inside DIR, so that the workers' fork
+server, which imports from its working folder, imports DIR's package too); the timeline then
+needs DIR's batch engine to have the same names (Launcher, BatchSolver), else frames/s only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+
+def instrument(engine, events: list, start: list) -> None:
+    """Wrap engine's (omniretarget_jax.batch) run_batch, Launcher.launch, BatchSolver.launch and
+    Launcher.collect so that each appends (s since start[0], thread, event, details) to events."""
+
+    def mark(name: str, **details) -> None:
+        events.append((round(time.perf_counter() - start[0], 3), threading.current_thread().name, name, details))
+
+    run_batch, launch, dispatch, collect = engine.run_batch, engine.Launcher.launch, engine.BatchSolver.launch, engine.Launcher.collect
+
+    def timed_run_batch(*args, **kwargs):
+        mark("clip list ready (run_batch)")
+        yield from run_batch(*args, **kwargs)
+        mark("run_batch ends")
+
+    def timed_launch(self, clips, length):
+        mark("batch handed to the launcher", clips=len(clips))
+        return launch(self, clips, length)
+
+    def timed_dispatch(self, problems, length, batch):
+        mark("dispatch starts", clips=len(problems), lanes=batch)
+        outputs = dispatch(self, problems, length, batch)
+        mark("dispatch returns")
+        return outputs
+
+    def timed_collect(self, ready_only=False):
+        for solved in collect(self, ready_only):
+            mark("solved batch collected", clips=len(solved.clips))
+            yield solved
+
+    engine.run_batch = timed_run_batch
+    engine.Launcher.launch, engine.BatchSolver.launch, engine.Launcher.collect = timed_launch, timed_dispatch, timed_collect
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--clips", type=int, default=256)
+    parser.add_argument("--code", type=Path, default=Path(__file__).resolve().parents[1])
+    parser.add_argument("--sweep", type=lambda s: [int(x) for x in s.split(",")], default=[])
+    parser.add_argument("--output", type=Path, default=None)
+    parser.add_argument("flags", nargs="*", help="more batch flags, after --")
+    args = parser.parse_args()
+    code = args.code.resolve()
+    sys.path[:0] = [str(code), str(Path(__file__).resolve().parent)]
+    os.chdir(code)
+    import numpy as np
+
+    import bench
+    import omniretarget_jax
+    from omniretarget_jax import batch as engine
+
+    events, start = [], [0.0]
+    timed = all(hasattr(engine, name) for name in ("Launcher", "BatchSolver"))
+    if timed:
+        instrument(engine, events, start)
+    result = {"machine": bench.machine(), "package": omniretarget_jax.__file__, "clips": args.clips, "frames": 300}
+    with tempfile.TemporaryDirectory() as work:
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = f"{work}/cache"
+        from omniretarget_jax.cli.batch import batch_main
+
+        inputs = Path(work) / "clips"
+        inputs.mkdir()
+        for i, clip in enumerate(bench.bench_clips(args.clips, 300)):
+            np.save(inputs / f"clip{i:05d}.npy", clip)
+        profile = Path(work) / "profile.json"
+        profile.write_text(json.dumps(bench.converter_profile({})))
+        flags = ["--input", str(inputs), "--robot-config", str(profile), *args.flags]
+        for run in ("first", "second", "third"):
+            events.clear()
+            start[0] = time.perf_counter()
+            assert batch_main([*flags, "--output", f"{work}/out_{run}"]) == 0
+            wall = time.perf_counter() - start[0]
+            result[f"{run} run"] = {"frames_per_s": round(args.clips * 300 / wall), "wall_s": round(wall, 2), "timeline": list(events)}
+            print(f"{run} run: {args.clips * 300 / wall:,.0f} frames/s", flush=True)
+        if args.sweep:
+            import jax
+
+            from omniretarget_jax import from_profile, load_robot_config
+            from omniretarget_jax.solve.buckets import bucket_length
+
+            retargeter = from_profile(load_robot_config(profile))
+            clips = sorted(inputs.iterdir())[: min(256, args.clips)]
+            prepared = [item.result.prepared for item in engine.run_batch(retargeter, [np.load(p) for p in clips])]
+            length = bucket_length(max(p.problem.num_frames for p in prepared))
+            solver = engine.BatchSolver(retargeter.keypoints, retargeter.params, retargeter.scene)
+            result["device_solve_frames_per_s_by_batch_size"] = {}
+            for size in args.sweep:
+                group = (prepared * (size // len(prepared) + 1))[:size]
+                jax.block_until_ready(solver.launch(group, length, size))
+                started = time.perf_counter()
+                jax.block_until_ready(solver.launch(group, length, size))
+                rate = size * 300 / (time.perf_counter() - started)
+                result["device_solve_frames_per_s_by_batch_size"][str(size)] = round(rate)
+                print(f"device solve, batch {size}: {rate:,.0f} frames/s", flush=True)
+    text = json.dumps(result, indent=1)
+    if args.output:
+        args.output.write_text(text + "\n")
+    else:
+        print(text)
+
+
+if __name__ == "__main__":
+    main()
