@@ -303,12 +303,14 @@ class BatchSolver:
 
     def _figures_program(self, stacked) -> Future:
         """The Future of metrics.device.batch_figures compiled for stacked's shape and qpos
-        (B, L, nq) float32."""
+        (B, L, nq) float32 (loaded from disk as the solver is), called as
+        (quality model, grid, qpos, stacked)."""
         from .metrics.device import batch_figures
 
         def figures():
             qpos = jax.ShapeDtypeStruct((*stacked.targets.shape[:2], stacked.q_init.shape[-1]), np.float32)
-            return batch_figures.lower(self.quality.model, self.quality.grid, qpos, stacked).compile()
+            args = (self.quality.model, self.quality.grid, qpos, stacked)
+            return cached_compile(batch_figures, "batch_figures", args, cache_folder() / "programs", salt=self.model_digest)
 
         return self._once(("figures", stacked.targets.shape), figures)
 
@@ -322,10 +324,13 @@ class BatchSolver:
         return functools.partial(self._program(stacked).result(), self._leaves)
 
     def warm_up(self, spec) -> None:
-        """Compile (or load from disk) the program for a batch of shape `spec` (solve.buckets.problem_spec)
-        in a background thread, so that the host goes on preparing clips meanwhile."""
+        """Compile (or load from disk) the programs for a batch of shape `spec`
+        (solve.buckets.problem_spec) in background threads, the solver's and the quality
+        figures' each in its own, so that the host goes on preparing clips meanwhile."""
         if self._kept_on_disk():
             threading.Thread(target=self._program, args=(spec,), daemon=True).start()
+            if self.quality is not None and spec.object is None:
+                threading.Thread(target=self._figures_program, args=(spec,), daemon=True).start()
 
     def launch(self, problems: list[PreparedClip], length: int, batch: int):
         """Start the solve of up to `batch` clips padded to `length` frames (asynchronous):

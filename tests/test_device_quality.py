@@ -97,6 +97,52 @@ def test_padded_frames_do_not_change_the_figures(demo, g1_retargeter):
     assert report.figures["joint_speed_peak_rad_s"] < 10.0 and report.figures["joint_limit_violations"] == 0
 
 
+def test_the_batch_engine_keeps_the_figures_program_and_warms_it_beside_the_solver(demo, g1_retargeter):
+    """BatchSolver's figures program is kept on disk (a jax.export file, as the solver's) and
+    gives the jitted figures; warm_up builds it in a thread of its own, while the solver's
+    program is still being built."""
+    import threading
+
+
+    from omniretarget_jax.batch import BatchSolver
+    from omniretarget_jax.solve.buckets import problem_spec_like
+    from omniretarget_jax.solve.programs import cache_folder, model_digest
+
+    quality, _, result = demo
+    r = g1_retargeter
+    solver = BatchSolver(r.keypoints, r.params, r.scene, model_digest(r.model), quality)
+    length = bucket_length(len(result.qpos))
+    spec = problem_spec_like(result.prepared.problem, 2, length)
+    release = threading.Event()
+    building = solver._once
+
+    def slow_solver_build(key, build):
+        if key[0] == "solve":
+            release.wait(120)
+        return building(key, build)
+
+    solver._once = slow_solver_build
+    solver.warm_up(spec)
+    deadline = threading.Event()
+    for _ in range(600):  # the figures program, built while the solver's waits
+        future = solver.programs.get(("figures", spec.targets.shape))
+        if future is not None and future.done():
+            break
+        deadline.wait(0.2)
+    built_beside = future is not None and future.done() and not release.is_set()
+    release.set()
+    assert built_beside, "the figures program was not built while the solver's was"
+    assert list((cache_folder() / "programs").glob("batch_figures-*.jaxexport"))
+    stacked = stack_on_device([result.prepared.problem] * 2, length, 2)
+    qpos = np.zeros((2, length, result.qpos.shape[1]), np.float32)
+    qpos[:, : len(result.qpos)] = result.qpos
+    qpos[:, len(result.qpos) :] = result.qpos[-1]
+    kept = future.result()(quality.model, quality.grid, jnp.asarray(qpos), stacked)
+    jitted = quality.figures(jnp.asarray(qpos), stacked)
+    for name, value in jitted.items():
+        np.testing.assert_allclose(np.asarray(kept[name]), np.asarray(value), rtol=1e-6, atol=1e-7, err_msg=name)
+
+
 @pytest.fixture(scope="module", params=sorted(CLIMB_WINDOWS))
 def climb(request):
     """(DeviceQuality, Evaluator, result) of 4 s of a climbing clip on its boxes (mocap entry,

@@ -40,7 +40,7 @@ def test_every_solver_file_keys_the_programs(tmp_path):
     package = Path(programs.__file__).resolve().parents[1]
     names = {str(p.relative_to(package)) for p in programs.source_files()}
     assert {f"solve/{p.name}" for p in (package / "solve").glob("*.py")} <= names
-    assert {"robot/kinematics.py", "rotations.py", "scene/sdf.py"} <= names
+    assert {"robot/kinematics.py", "rotations.py", "scene/sdf.py", "metrics/device.py"} <= names
     copy = tmp_path / "omniretarget_jax"
     shutil.copytree(package, copy, ignore=shutil.ignore_patterns("__pycache__"))
     before = programs._source_digest(copy)

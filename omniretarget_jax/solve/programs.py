@@ -43,12 +43,18 @@ def enable_compilation_cache(directory: str | os.PathLike | None = None) -> None
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
+# The modules whose functions are compiled into kept programs: the solver (solve/) and the
+# device quality figures (metrics/device.py), relative to the package folder.
+PROGRAM_MODULES = ("solve/*.py", "metrics/device.py")
+
+
 def source_files(package: Path | None = None) -> list[Path]:
-    """The files whose text keys the compiled programs: every .py file of the solve package
-    and, transitively, every module of the package they import relatively (robot/kinematics.py,
-    rotations.py, scene/sdf.py, settings.py, keys.py), sorted. package: the omniretarget_jax directory."""
+    """The files whose text keys the compiled programs: PROGRAM_MODULES (every .py file of the
+    solve package and metrics/device.py) and, transitively, every module of the package they
+    import relatively (robot/kinematics.py, rotations.py, scene/sdf.py, settings.py, ...),
+    sorted. package: the omniretarget_jax directory."""
     package = Path(__file__).resolve().parents[1] if package is None else Path(package)
-    pending = sorted((package / "solve").glob("*.py"))
+    pending = sorted(path for pattern in PROGRAM_MODULES for path in package.glob(pattern))
     found: set[Path] = set()
     while pending:
         path = pending.pop()
