@@ -103,7 +103,6 @@ def test_the_batch_engine_keeps_the_figures_program_and_warms_it_beside_the_solv
     program is still being built."""
     import threading
 
-
     from omniretarget_jax.batch import BatchSolver
     from omniretarget_jax.solve.buckets import problem_spec_like
     from omniretarget_jax.solve.programs import cache_folder, model_digest
