@@ -193,11 +193,12 @@ def host_worker_pool(workers: int, preparer=None, finisher=None, modules: Iterab
 
 def default_max_batch() -> int:
     """Clips per device call: 32 on the CPU (where a batch of 32 solves about as fast per clip
-    as one of 64, and the next batch's preparation overlaps its solve), 512 on accelerators (on
-    an H100 a batch of 512 solves 199k frames/s, 2,048 335k: 512 already outruns the host's
-    preparation, and a dataset then solves in several batches that overlap the preparation and
-    the finishing of the others instead of one batch after all the preparation)."""
-    return 32 if jax.default_backend() == "cpu" else 512
+    as one of 64, and the next batch's preparation overlaps its solve), 1,024 on accelerators:
+    the smallest batch whose solve outruns 16 cores' preparation (on an H200, batches of 512 /
+    1,024 / 2,048 solve 173k / 235k / 312k frames/s, 15 workers prepare 232k), so that a
+    dataset solves in several batches that overlap the preparation and the finishing of the
+    others, each waiting for as few prepared clips as that allows."""
+    return 32 if jax.default_backend() == "cpu" else 1024
 
 
 def default_workers(num_jobs: int) -> int:

@@ -74,7 +74,7 @@ class BatchArgs:
     accelerator; none on the CPU backend with two cores or fewer, where this process prepares
     the clips while XLA solves)."""
     max_batch: int | None = None
-    """Clips per device call (default: 32 on CPU, 512 on accelerators)."""
+    """Clips per device call (default: 32 on CPU, 1,024 on accelerators)."""
     terrain: Path | None = None
     """One terrain mesh for every clip (.obj, .stl, .ply, .gltf, .glb), overriding the source
     config's `terrain`. Default: flat ground."""
