@@ -445,7 +445,7 @@ def ground(
 
     (robust_offset), a foot being in stance while its horizontal speed is below stance_speed
     (m/s). support(points (N, 3)) -> (N,) z of the surface below (NaN: none;
-    scene.terrain.terrain_support), None for flat ground (z = 0). As support depends on
+    scene.terrain.Terrain.support), None for flat ground (z = 0). As support depends on
     where the soles are, it is queried again at the shifted soles, GROUND_PASSES times at
     most, until the offset changes by less than GROUND_TOLERANCE. foot_heights: (F,) h_f in
     metres, one per name (default 0).

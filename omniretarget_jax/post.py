@@ -25,7 +25,7 @@ from typing import Any, Mapping
 import mujoco
 import numpy as np
 
-from .scene.terrain import Terrain, grid_distance
+from .scene.terrain import Terrain
 from .settings import FootStabilization
 
 
@@ -81,7 +81,7 @@ def xyz_nudge(
     """Move the base translation so that the feet clear the terrain and stance feet stay put.
 
     qpos: (T, 7 + DOF); sole_positions: foot name -> (T, P, 3) world probe positions for qpos
-    (sole_probe_positions); terrain: None for flat ground; framerate: frames per second.
+    (sole_probe_positions); terrain: its grid distances are used (None: flat ground); framerate: frames per second.
     Returns (new qpos (T, 7 + DOF), info) with info["correction"] (T, 3) the base shift,
     info["lift_required"] (T,), and info["stance"] foot name -> (T,) bool.
     """
@@ -98,6 +98,7 @@ def xyz_nudge(
                 f"sole positions of {name!r} must have shape ({num_frames}, P, 3), "
                 f"got {np.shape(pos)}"
             )
+    terrain = Terrain.flat() if terrain is None else terrain
     probes = np.concatenate([np.asarray(p, dtype=np.float64) for p in sole_positions.values()], 1)
     half = max(0, int(settings.smoothing_window) // 2)
     window = _window_indices(num_frames, half)
@@ -107,8 +108,8 @@ def xyz_nudge(
     lift = np.zeros(num_frames)
     for _ in range(max(1, settings.lift_iterations)):
         shifted = probes + np.stack([np.zeros_like(lift), np.zeros_like(lift), lift], -1)[:, None]
-        deficit = settings.clearance - grid_distance(terrain, shifted).min(axis=1)
-        if terrain is None or terrain.is_flat:
+        deficit = settings.clearance - terrain.grid_distance(shifted).min(axis=1)
+        if terrain.is_flat:
             lift = np.maximum(lift + deficit, 0.0)
             break
         if np.all(deficit <= 1e-7):
@@ -125,7 +126,7 @@ def xyz_nudge(
     for name, pos in sole_positions.items():
         pos = np.asarray(pos, dtype=np.float64).copy()
         pos[..., 2] += lift[:, None]
-        clearance = grid_distance(terrain, pos).min(axis=1)
+        clearance = terrain.grid_distance(pos).min(axis=1)
         height = pos[..., 2].mean(axis=1)
         speed = np.abs(np.gradient(height) * framerate) if num_frames > 1 else np.zeros(1)
         flags = (clearance <= settings.contact_clearance) & (speed <= settings.vertical_speed)

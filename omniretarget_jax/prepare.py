@@ -10,7 +10,7 @@ its default pose (robot.contact.foot_keypoint_heights: above its lowest sole pro
 hard constraints, above its lowest collision-sphere bottom, plus the spheres' clearance). The
 clip is shifted vertically so that the feet stand on the support under them (motion.ground):
 per frame, the gap of the lowest stance foot's sole point (h_k under its target) above the
-surface straight below it (a vertical query, scene.terrain.terrain_support: beside a wall it is
+surface straight below it (a vertical query, scene.terrain.Terrain.support: beside a wall it is
 the floor), and one robust shift over the frames, the GROUND_PERCENTILE-th percentile of those
 gaps (not the minimum, which one frame with a foot in a wall or low on a box would decide). A
 robot standing on its feet then reaches its stance foot targets. Frames whose sole points end
@@ -32,13 +32,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-import trimesh
 
 from . import mesh
 from .motion import MotionData, estimate_source_height, ground, resample, scale
 from .robot.mapping import KeypointMapping
 from .scene.samples import terrain_samples_per_frame
-from .scene.terrain import scale_terrain, terrain_distance, terrain_support
+from .scene.terrain import Terrain
 from .scene.objects import object_grid
 from .settings import DEFAULT_HEIGHT_ESTIMATION, PreparationSettings, Resolver, SolveSettings
 from .solve.problem import ClipProblem, ObjectPose, ObjectProblem
@@ -52,9 +51,9 @@ class PreparedClip:
 
     problem: unpadded ClipProblem (numpy); motion: the resampled, scaled, grounded source;
     ground_offset: metres subtracted from every z of the scaled source by the grounding (see
-    the module docstring); terrain: the terrain mesh as solved against (scaled by
-    problem.terrain_scale), None on flat ground; scene_points: (T, S, 3) the interaction
-    mesh's scene points on a terrain (each frame's are those of its topology frame, see
+    the module docstring); terrain: the scene.Terrain as solved against, without its grid
+    (scaled by problem.terrain_scale; Terrain.flat() on flat ground); scene_points: (T, S, 3)
+    the interaction mesh's scene points on a terrain (each frame's are those of its topology frame, see
     PreparationSettings.topology_interval), else None.
     """
 
@@ -63,7 +62,7 @@ class PreparedClip:
     scale: float
     source_height: float
     ground_offset: float
-    terrain: trimesh.Trimesh | None = None
+    terrain: Terrain = Terrain.flat()
     scene_points: np.ndarray | None = None
 
 
@@ -132,8 +131,7 @@ def prepare_clip(
     height_estimation: dict | None = None,
     base_orientation: dict | None = None,
     mesh_threads: int | None = None,
-    terrain: trimesh.Trimesh | None = None,
-    ground_plane: bool = True,
+    terrain: Terrain | None = None,
     terrain_scaling: bool = False,
 ) -> PreparedClip:
     """Everything the solver needs for one clip, as numpy arrays (see ClipProblem).
@@ -146,8 +144,9 @@ def prepare_clip(
     keeps the robot out of it (solves_object; SceneSettings.object_grid_nodes); None: the
     problem has no ObjectProblem.
     mesh_threads: threads for the per-frame Delaunay (default: one per core).
-    terrain: the terrain mesh (None: flat ground z = 0), with the floor z <= 0 added when
-    ground_plane; terrain_scaling: scale it by the source-to-robot factor about the origin.
+    terrain: the scene.Terrain (None or Terrain.flat(): flat ground z = 0); only its mesh and
+    ground plane are used (its grid is not scaled); terrain_scaling: scale it by the
+    source-to-robot factor about the origin.
     """
     if not isinstance(settings, PreparationSettings):
         raise TypeError(f"prepare_clip takes PreparationSettings, got {type(settings).__name__}")
@@ -158,33 +157,34 @@ def prepare_clip(
         motion, height_cfg["head"], height_cfg["feet"], height_cfg.get("head_top_offset", 0.12)
     )
     factor = float(robot_height) / float(source_height)
-    terrain_scale = factor if terrain is not None and terrain_scaling else 1.0
+    terrain = Terrain.flat() if terrain is None else terrain.without_grid()
+    terrain_scale = factor if not terrain.is_flat and terrain_scaling else 1.0
     feet, foot_heights = list(foot_keypoint_heights), list(foot_keypoint_heights.values())
-    if terrain is None:
+    if terrain.is_flat:
         motion, offset = ground(scale(motion, factor), feet, foot_heights, stance_speed=settings.stance_speed)
         scene_points = None
     else:
-        terrain = scale_terrain(terrain, terrain_scale) if terrain_scale != 1.0 else terrain
+        terrain = terrain.scaled(terrain_scale)
         motion, offset = ground(
             scale(motion, factor),
             feet,
             foot_heights,
-            support=lambda p: terrain_support(terrain, p, ground_plane),
-            distance=lambda p: terrain_distance(terrain, p, ground_plane),
+            support=terrain.support,
+            distance=terrain.distance,
             stance_speed=settings.stance_speed,
         )
     keypoint_index = [motion.index_of(name) for name in mapping.target_names]
     keypoints = motion.positions[:, keypoint_index]  # (T, K, 3)
-    if terrain is not None:
+    if not terrain.is_flat:
         # drawn for the frames that are tetrahedralised (mesh.topology_frames), each frame
         # given the points of its block's topology frame
         scene_points = terrain_samples_per_frame(
-            terrain,
+            terrain.mesh,
             keypoints,
             settings.terrain_sample_points,
             radius=settings.terrain_sample_radius,
             seed=0,
-            ground_plane=ground_plane,
+            ground_plane=terrain.ground_plane,
             frames=mesh.topology_frames(len(keypoints), settings.topology_interval),
         )
         scene_points = np.repeat(scene_points, settings.topology_interval, axis=0)[: len(keypoints)]

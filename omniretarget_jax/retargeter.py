@@ -29,8 +29,7 @@ from .robot.mapping import KeypointMapping, build_mapping, untracked_joints
 from .robot.model import detect_robot_height, joint_info, load_robot_model, neutral_joint_pose
 from .robot.profile import RobotProfile
 from .robot_setup import RobotSetup
-from .scene.sdf import SdfGrid, scaled_grid
-from .scene.terrain import Terrain, load_terrain, scale_terrain, terrain_grid
+from .scene.terrain import Terrain, load_terrain
 from .settings import Resolver, RetargetingSettings
 from .solve.buckets import bucket_length, host_array, problem_spec, stack_on_device
 from .solve.clip import MIN_LANES, clip_frames, frame_settings, initial_states, pass_frames, solve_clips, solve_frames
@@ -101,8 +100,6 @@ class OmniRetargeter:
             self.settings = RetargetingSettings.from_flat(retargeting)
         scene, solve = self.settings.scene, self.settings.solve
         self.terrain_path = None if terrain_mesh_path is None else str(terrain_mesh_path)
-        self.terrain = None if terrain_mesh_path is None else load_terrain(terrain_mesh_path)
-        self.ground_plane = True if self.terrain is None else bool(self.terrain.is_watertight)
         self.model = load_robot_model(
             robot_urdf_path,
             replace_cylinders_with_capsules=scene.replace_cylinders_with_capsules,
@@ -134,15 +131,16 @@ class OmniRetargeter:
             probes=self.contact.probes if hard else None,
             self_pairs=self.contact.self_pairs if hard else None,
         )
-        self.grid = None
-        if self.terrain is not None:
-            self.grid = terrain_grid(
-                self.terrain,
-                self.ground_plane,
-                scene.terrain_grid_spacing,
+        # the unscaled terrain with the grid of the whole mesh; on the device its grid (Scene)
+        self.terrain = Terrain.flat()
+        if terrain_mesh_path is not None:
+            self.terrain = Terrain.whole(
+                load_terrain(terrain_mesh_path),
+                spacing=scene.terrain_grid_spacing,
                 max_nodes=scene.terrain_grid_max_nodes,
             )
-        self.scene = Scene(grid=None if self.grid is None else jax.tree.map(jnp.asarray, self.grid))
+        grid = self.terrain.grid
+        self.scene = Scene(grid=None if grid is None else jax.tree.map(jnp.asarray, grid))
         self.untracked_joints = untracked_joints(self.model, self.mapping)
         self.params = jax.tree.map(
             jnp.asarray, solver_params(solve, self.joints.names, self.untracked_joints, self.neutral_joints)
@@ -194,8 +192,6 @@ class OmniRetargeter:
                 height_estimation=self.height_estimation,
                 base_orientation=self.base_orientation,
                 terrain=self.terrain,
-                grid=self.grid,
-                ground_plane=self.ground_plane,
             )
         return dataclasses.replace(self._setup, terrain_scaling=True) if enable_terrain_scaling else self._setup
 
@@ -203,13 +199,6 @@ class OmniRetargeter:
         """Host preparation of one clip (see prepare.prepare_clip)."""
         motion = as_motion_data(motion, target_names=self.source_target_names, framerate=framerate)
         return self.setup(enable_terrain_scaling)(motion)
-
-    def scaled_terrain(self, scale: float):
-        """The terrain mesh scaled by scale about the origin (a RetargetResult's scale when it
-        was retargeted with terrain scaling). Raises ValueError on flat ground."""
-        if self.terrain is None:
-            raise ValueError("no terrain mesh to scale: this retargeter is on flat ground")
-        return scale_terrain(self.terrain, scale)
 
     def clip_solver(self, num_frames: int, with_object: bool = False):
         """The compiled solver of MIN_LANES clips of num_frames' bucket:
@@ -238,7 +227,7 @@ class OmniRetargeter:
         """Retarget one clip: a MotionData, a DataSource, a (T, J, 3) array or a .npy path.
 
         enable_terrain_scaling: scale the terrain mesh by the source-to-robot scale about the
-        origin, as the motion is (scaled_terrain(result.scale) is the mesh solved against).
+        origin, as the motion is (result.prepared.terrain is the terrain solved against).
         The host preparation runs in a thread while the solver for its length compiles.
         """
         started = time.perf_counter()
@@ -267,10 +256,11 @@ class OmniRetargeter:
         """A RetargetResult from solver output rows (T, nq) of one clip (RobotSetup.result_from)."""
         return self.setup().result_from(qpos, diagnostics, prepared, timings)
 
-    def solved_terrain(self, prepared: PreparedClip) -> Terrain | None:
-        """The scene.Terrain a prepared clip is solved against (its terrain scaled by
-        problem.terrain_scale, with that scaled SDF grid); None on flat ground."""
-        return solved_terrain(self.grid, self.ground_plane, prepared)
+    def solved_terrain(self, prepared: PreparedClip) -> Terrain:
+        """The scene.Terrain a prepared clip is solved against, with its grid: the terrain
+        scaled by problem.terrain_scale (RobotSetup.solved_terrain; Terrain.flat() on flat
+        ground)."""
+        return self.setup().solved_terrain(prepared)
 
     def retarget_motion(
         self,
@@ -341,15 +331,6 @@ class OmniRetargeter:
                 continue
             yield self.setup().finish_qpos(np.asarray(states.q[0], dtype=np.float64))
 
-
-
-def solved_terrain(grid: SdfGrid | None, ground_plane: bool, prepared: PreparedClip) -> Terrain | None:
-    """OmniRetargeter.solved_terrain of a retargeter whose terrain grid is `grid` (None: flat
-    ground) and whose ground_plane is `ground_plane`."""
-    if grid is None:
-        return None
-    scale = float(prepared.problem.terrain_scale)
-    return Terrain(prepared.terrain, scaled_grid(grid, scale), ground_plane)
 
 
 def from_profile(profile: RobotProfile, **overrides) -> OmniRetargeter:

@@ -16,13 +16,14 @@ import numpy as np
 from .motion import as_motion_data
 from .prepare import PreparedClip, prepare_clip, solves_object
 from .robot.mapping import KeypointMapping
+from .scene.terrain import Terrain
 from .settings import Resolver, RetargetingSettings
 
 
 @dataclass(frozen=True)
 class RobotSetup:
     """The robot (model, joints, mapping, contact model, foot keypoint heights), the
-    retargeting settings and the terrain (mesh and SDF grid) of a retargeter; called on a clip
+    retargeting settings and the scene.Terrain (mesh and SDF grid) of a retargeter; called on a clip
     it prepares it (prepare.prepare_clip, with settings.preparation, and the object grid of
     settings.scene when settings.solve keeps the robot out of the clip's object), result_from
     turns solver rows into a RetargetResult (at settings.preparation.framerate, after the
@@ -43,9 +44,7 @@ class RobotSetup:
     source_target_names: tuple[str, ...]
     height_estimation: dict | None
     base_orientation: dict | None
-    terrain: object = None  # trimesh.Trimesh of the terrain, None for flat ground
-    grid: object = None  # its scene.sdf.SdfGrid
-    ground_plane: bool = True
+    terrain: Terrain = Terrain.flat()  # the unscaled terrain with the grid of the whole mesh
     terrain_scaling: bool = False
     mesh_threads: int | None = None
 
@@ -89,7 +88,6 @@ class RobotSetup:
             base_orientation=self.base_orientation,
             mesh_threads=self.mesh_threads,
             terrain=self.terrain,
-            ground_plane=self.ground_plane,
             terrain_scaling=self.terrain_scaling,
         )
 
@@ -101,10 +99,9 @@ class RobotSetup:
         return qpos
 
     def solved_terrain(self, prepared: PreparedClip):
-        """The scene.Terrain a prepared clip is solved against (retargeter.solved_terrain)."""
-        from .retargeter import solved_terrain
-
-        return solved_terrain(self.grid, self.ground_plane, prepared)
+        """The scene.Terrain a prepared clip is solved against, with its grid: the terrain
+        scaled by the clip's problem.terrain_scale (Terrain.flat() on flat ground)."""
+        return self.terrain.scaled(prepared.problem.terrain_scale)
 
     def nudge(self, qpos: np.ndarray, prepared: PreparedClip) -> np.ndarray:
         """post.xyz_nudge of a solved clip (T, nq) on the terrain it was solved against, with

@@ -389,7 +389,6 @@ def contact_figures(retargeter, contact, result, source_toes) -> dict:
 
     from omniretarget_jax.metrics.evaluate import toe_point
     from omniretarget_jax.robot.collision import sphere_world_centers
-    from omniretarget_jax.scene.terrain import terrain_distance
 
     model, data = retargeter.model, mujoco.MjData(retargeter.model)
     feet = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name) for name, _, _ in contact.probes]
@@ -403,7 +402,7 @@ def contact_figures(retargeter, contact, result, source_toes) -> dict:
     centres, toes = np.asarray(centres), np.asarray(toes)  # (T, S, 3), (T, 2, 3)
     radii = np.asarray(contact.spheres.radii)
     frames, spheres = centres.shape[:2]
-    clearance = terrain_distance(result.prepared.terrain, centres.reshape(-1, 3), retargeter.ground_plane)
+    clearance = result.prepared.terrain.distance(centres.reshape(-1, 3))
     depth = np.maximum(0.0, -(clearance.reshape(frames, spheres) - radii).min(axis=1))  # (T,)
     source_step = np.linalg.norm(np.diff(source_toes[..., :2], axis=0), axis=-1)  # (T-1, 2), horizontal
     robot_step = np.linalg.norm(np.diff(toes[..., :2], axis=0), axis=-1)
@@ -449,14 +448,12 @@ def source_foot_distance(retargeter, prepared, toe_names) -> "np.ndarray":
     and the toe targets toe_names."""
     import numpy as np
 
-    from omniretarget_jax.scene.terrain import terrain_distance
-
     clip = prepared.motion
     feet = list(retargeter.foot_keypoint_heights)
     soles = clip.positions[:, clip.indices_of(feet)].copy()
     soles[..., 2] -= np.array([retargeter.foot_keypoint_heights[n] for n in feet])
     points = np.concatenate([soles, clip.positions[:, clip.indices_of(list(toe_names))]], axis=1)
-    distance = terrain_distance(prepared.terrain, points.reshape(-1, 3), retargeter.ground_plane)
+    distance = prepared.terrain.distance(points.reshape(-1, 3))
     return distance.reshape(points.shape[:2])
 
 
@@ -539,7 +536,7 @@ def terrain(args) -> dict:
                 figures[resolver]["solve_s"] = round(result.timings["solve"], 2)
             if name.startswith("climb"):
                 figures["issue 23 item 6 (hard_constraint)"] = item6_figures(retargeter, profile, result, toe_names)
-            grid = retargeter.grid
+            grid = retargeter.terrain.grid
             figures["terrain"] = {
                 "grid_nodes": list(np.shape(grid.values)),
                 "grid_spacing_mm (unscaled terrain)": round(1000 * float(grid.spacing), 2),

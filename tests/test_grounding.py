@@ -24,7 +24,7 @@ from omniretarget_jax.robot.collision import default_pose_data
 from omniretarget_jax.robot.contact import build_contact_model, foot_keypoint_heights
 from omniretarget_jax.robot.kinematics import make_keypoint_model, positions
 from omniretarget_jax.robot.mapping import build_mapping
-from omniretarget_jax.scene import generate, terrain_distance
+from omniretarget_jax.scene import Terrain, generate
 
 G1 = str(ROBOT_MODELS / "unitree_g1" / "unitree_g1.json")
 
@@ -97,9 +97,9 @@ def test_prepared_lowest_foot_target_at_its_height():
     # on a terrain scaled with the motion: the lowest sole point on it (its signed distance 0);
     # the step is deep, so the clip walks onto it and ends there, standing
     step = generate.step(height=0.2, depth=3.0, width=2.0, start=0.5)
-    preparer = dataclasses.replace(rt.setup(enable_terrain_scaling=True), terrain=step)
+    preparer = dataclasses.replace(rt.setup(enable_terrain_scaling=True), terrain=Terrain(step))
     on_step = preparer(on_terrain(motion, step))
-    distance = lambda points: terrain_distance(on_step.terrain, points, True)  # noqa: E731
+    distance = on_step.terrain.distance
     clearance = foot_clearance(on_step, heights, distance)
     assert clearance.min() == pytest.approx(0.0, abs=1e-6)
     assert clearance[-1].min() == pytest.approx(0.0, abs=2e-3)

@@ -28,7 +28,6 @@ from omniretarget_jax.metrics import (
     tracking_error,
 )
 from omniretarget_jax.metrics.geometry import body_points
-from omniretarget_jax.scene.terrain import grid_distance
 from omniretarget_jax.metrics.self_collision import poses_and_self_contact
 from omniretarget_jax.post import sole_probe_positions
 from omniretarget_jax.robot.bodies import body_frames
@@ -299,16 +298,17 @@ def _per_frame_self_contact(checker, qpos):
 
 def _per_body_terrain_distance(surface, xpos, xmat, terrain, near, exact_bodies):
     """The per-body reference of body_terrain_distance: every body's bound and points alone."""
+    terrain = Terrain.flat() if terrain is None else terrain
     out = np.empty((len(xpos), len(surface.bodies)))
     for column, body in enumerate(surface.bodies):
         mine = surface.body_ids == body
         local, radii = surface.points[mine], surface.radii[mine]
         centre = 0.5 * (local.min(axis=0) + local.max(axis=0))
         reach = float(np.max(np.linalg.norm(local - centre, axis=1) + radii))
-        out[:, column] = grid_distance(terrain, body_points(xpos, xmat, body, centre[None])[:, 0]) - reach
+        out[:, column] = terrain.grid_distance(body_points(xpos, xmat, body, centre[None])[:, 0]) - reach
         rows = np.arange(len(xpos)) if body in exact_bodies else np.flatnonzero(out[:, column] < near)
         if len(rows):
-            z = grid_distance(terrain, body_points(xpos[rows], xmat[rows], body, local))
+            z = terrain.grid_distance(body_points(xpos[rows], xmat[rows], body, local))
             out[rows, column] = (z - radii).min(axis=1)
     return out
 

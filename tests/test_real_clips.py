@@ -32,7 +32,6 @@ from omniretarget_jax.retargeter import from_profile
 from omniretarget_jax.robot import load_robot_config
 from omniretarget_jax.robot.mapping import untracked_joints
 from omniretarget_jax.robot.collision import sphere_world_centers
-from omniretarget_jax.scene import terrain_distance
 
 CLIPS = ("seq_0", "seq_1")
 NEAR_LIMIT = 0.05  # rad
@@ -105,7 +104,7 @@ def test_no_sphere_deep_in_the_boxes(runs, clip):
         mujoco.mj_kinematics(retargeter.model, data)
         centres.append(sphere_world_centers(data, spheres))
     centres = np.asarray(centres)  # (T, S, 3)
-    clearance = terrain_distance(result.prepared.terrain, centres.reshape(-1, 3), retargeter.ground_plane)
+    clearance = result.prepared.terrain.distance(centres.reshape(-1, 3))
     depth = -(clearance.reshape(centres.shape[:2]) - np.asarray(spheres.radii)).min()
     print(f"{clip}: deepest collision sphere {depth * 1000:.2f} mm")
     assert depth <= 0.005

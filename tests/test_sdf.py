@@ -14,10 +14,9 @@ from omniretarget_jax.scene import (
     SdfGrid,
     Terrain,
     build_sdf_grid,
-    flat_ground_lookup,
+    grid_lookup,
     load_terrain,
     region_of_interest,
-    scale_terrain,
     sdf_lookup,
     terrain_samples,
     terrain_samples_per_frame,
@@ -206,10 +205,10 @@ def test_outside_the_grid_extrapolates_planes(stairs_grid):
 
 def test_flat_ground_lookup():
     pts = jnp.array([[0.3, -1.0, 0.25], [2.0, 0.0, -0.1]])
-    d, n = flat_ground_lookup(pts)
+    d, n = grid_lookup(None, 1.0, pts)
     np.testing.assert_allclose(d, [0.25, -0.1])
     np.testing.assert_allclose(n, [[0, 0, 1], [0, 0, 1]])
-    d, n = jax.jit(jax.vmap(flat_ground_lookup))(pts)
+    d, n = jax.jit(lambda p: grid_lookup(None, 1.0, p))(pts)
     assert d.shape == (2,) and n.shape == (2, 3)
     assert Terrain.flat().is_flat
     np.testing.assert_allclose(Terrain.flat().lookup(pts)[0], [0.25, -0.1])
@@ -292,13 +291,14 @@ def test_load_errors(tmp_path):
         load_terrain(wrong)
 
 
-def test_scale_terrain_about_origin():
+def test_terrain_scaled_about_origin():
     mesh = stairs_mesh()
-    scaled = scale_terrain(mesh, 0.5)
-    np.testing.assert_allclose(scaled.vertices, mesh.vertices * 0.5)
+    scaled = Terrain(mesh).scaled(0.5)
+    np.testing.assert_allclose(scaled.mesh.vertices, mesh.vertices * 0.5)
+    assert scaled.scale == 0.5 and scaled.grid is None
     np.testing.assert_allclose(mesh.bounds[1], [1.5, WIDTH, 0.45])  # original untouched
     with pytest.raises(ValueError):
-        scale_terrain(mesh, 0.0)
+        Terrain(mesh).scaled(0.0)
 
 
 def test_shared_terrains_load():
@@ -371,11 +371,9 @@ def test_ground_plane_samples_skip_box_insides():
 
 
 def test_terrain_support_is_the_surface_straight_below():
-    """terrain_support on a 0.3 m box and a 2 m wall standing on the floor: beside the wall the
+    """Terrain.support on a 0.3 m box and a 2 m wall standing on the floor: beside the wall the
     floor (not the wall's face), on the box its top (also from 5 cm inside it), inside the wall
     the floor (its top, 1.5 m above, is no support); without the floor NaN where nothing is."""
-    from omniretarget_jax.scene.terrain import terrain_support
-
     box = trimesh.creation.box(extents=[0.4, 0.4, 0.3], transform=trimesh.transformations.translation_matrix([0.0, 0.0, 0.15]))
     wall = trimesh.creation.box(extents=[0.2, 2.0, 2.0], transform=trimesh.transformations.translation_matrix([1.0, 0.0, 1.0]))
     scene = trimesh.util.concatenate([box, wall])
@@ -386,17 +384,17 @@ def test_terrain_support_is_the_surface_straight_below():
         [1.0, 0.0, 0.5],  # inside the wall, its top 1.5 m above
         [0.0, 0.0, -0.05],  # under the floor, below the box
     ])
-    np.testing.assert_allclose(terrain_support(scene, points, ground_plane=True), [0.0, 0.3, 0.3, 0.0, 0.0], atol=1e-9)
-    open_box = terrain_support(box, points, ground_plane=False)
+    np.testing.assert_allclose(Terrain(scene).support(points), [0.0, 0.3, 0.3, 0.0, 0.0], atol=1e-9)
+    open_box = Terrain(box, ground_plane=False).support(points)
     np.testing.assert_allclose(open_box[1:3], [0.3, 0.3], atol=1e-9)
     assert np.isnan(open_box[[0, 3, 4]]).all()  # no surface over their xy, the top too far above
     # a face a little below a point (within reach) is its support, one far above is not
-    assert terrain_support(scene, [[1.0, 0.0, 1.95]], ground_plane=True)[0] == pytest.approx(2.0)
-    assert terrain_support(None, [[3.0, 1.0, 0.7]], ground_plane=False)[0] == 0.0  # flat ground
+    assert Terrain(scene).support([[1.0, 0.0, 1.95]])[0] == pytest.approx(2.0)
+    assert Terrain.flat().support([[3.0, 1.0, 0.7]])[0] == 0.0  # flat ground
 
 
 def test_grid_distance_puts_the_grid_on_the_device_once(stairs_grid, monkeypatch):
-    """grid_distance over many chunks of points: the same distances as one sdf_lookup, each
+    """Terrain.grid_distance over many chunks of points: the same distances as one sdf_lookup, each
     chunk's call given the grid already on the device (a numpy grid passed to each call is
     copied by each call, and the copies of the calls in flight pile up)."""
     from omniretarget_jax.scene import terrain as terrain_module
@@ -407,7 +405,7 @@ def test_grid_distance_puts_the_grid_on_the_device_once(stairs_grid, monkeypatch
     terrain = Terrain(mesh=stairs_mesh(), grid=stairs_grid)
     n = terrain_module.LOOKUP_CHUNK // 5 * 3 + 7  # rows of 5 points: 3 chunks and a padded one
     points = _random_points(np.random.default_rng(3), [-0.6, -0.7, -0.1], [1.5, 0.7, 0.6], n=5 * n)
-    distance = terrain_module.grid_distance(terrain, points.reshape(n, 5, 3))
+    distance = terrain.grid_distance(points.reshape(n, 5, 3))
     assert distance.shape == (n, 5) and distance.dtype == np.float64
     assert len(grids) == 4 and all(isinstance(g.values, jax.Array) for g in grids)
     assert len({id(g.values) for g in grids}) == 1

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
@@ -26,9 +28,9 @@ from omniretarget_jax.scene import (
     generate,
     load_terrain,
     scaled_grid,
+    Terrain,
     scaled_sdf_lookup,
     sdf_lookup,
-    terrain_distance,
     terrain_grid,
     write_terrain,
 )
@@ -61,7 +63,7 @@ def sphere_clearance(retargeter, contact, result) -> np.ndarray:
         mujoco.mj_kinematics(retargeter.model, data)
         centres.append(sphere_world_centers(data, contact.spheres))
     centres = np.asarray(centres)
-    distance = terrain_distance(result.prepared.terrain, centres.reshape(-1, 3), retargeter.ground_plane)
+    distance = result.prepared.terrain.distance(centres.reshape(-1, 3))
     return distance.reshape(centres.shape[:2]) - np.asarray(contact.spheres.radii)
 
 
@@ -146,7 +148,7 @@ def test_scaled_lookup_is_the_scaled_terrain():
         d_ref, n_ref = sdf_lookup(scaled_grid(grid, s), points)
         np.testing.assert_allclose(d, d_ref, atol=2e-6)
         np.testing.assert_allclose(n, n_ref, atol=1e-4)
-        exact = terrain_distance(generate.stairs(**STAIRS).apply_scale(s), points, True)
+        exact = Terrain(generate.stairs(**STAIRS).apply_scale(s)).distance(points)
         assert np.abs(np.asarray(d) - exact).max() <= s * float(grid.spacing) * np.sqrt(3) / 2 + 1e-5
 
 
@@ -216,7 +218,7 @@ def test_xyz_nudge_moves_only_the_base_and_lifts_the_feet(stairs_path):
 
     def lowest(result):
         soles = np.concatenate(list(sole_probe_positions(nudger.model, result.qpos, probes).values()), axis=1)
-        return terrain_distance(result.prepared.terrain, soles.reshape(-1, 3), True).reshape(soles.shape[:2]).min(axis=1)
+        return result.prepared.terrain.distance(soles.reshape(-1, 3)).reshape(soles.shape[:2]).min(axis=1)
 
     before, after = lowest(plain), lowest(nudged)
     settings = nudger.settings.foot_stabilization
@@ -275,3 +277,84 @@ def test_a_foot_in_a_wall_moves_neither_the_grounding_nor_the_stance_feet(tmp_pa
     standing = np.where(stance, lowest, np.inf).min(axis=1)[stance.any(axis=1)]  # the lowest stance sole
     print(f"wall: ground offset {result.prepared.ground_offset * 1000:.1f} mm, lowest stance sole {standing.min() * 1000:.1f} to {standing.max() * 1000:.1f} mm")
     assert len(standing) > 80 and np.abs(standing).max() <= 0.02
+
+
+# -- the Terrain: exact, grid and JAX distances, scaling ---------------------------------------
+
+
+def _scene_points(terrain, n=400, seed=1):
+    """n points (n, 3) inside the terrain's grid box."""
+    grid = terrain.grid
+    unit = np.random.default_rng(seed).uniform(size=(n, 3))
+    return np.asarray(grid.origin) + unit * (np.asarray(grid.upper) - np.asarray(grid.origin))
+
+
+@pytest.mark.parametrize("surface", [generate.stairs(**STAIRS), generate.step(height=0.2, depth=0.8, width=1.0, start=0.2)])
+def test_terrain_exact_grid_and_jax_distances_agree(surface):
+    """On generated boxes on the floor: the grid distance is within the grid's error bound of
+    the exact one, and the JAX lookup gives the grid distance with the gradient of its field."""
+    terrain = Terrain.whole(surface, spacing=0.02)
+    assert terrain.ground_plane and terrain.scale == 1.0
+    points = _scene_points(terrain)
+    exact = terrain.distance(points)
+    grid = terrain.grid_distance(points)
+    assert np.abs(grid - exact).max() <= terrain.grid.error_bound + 1e-5
+    distance, gradient = terrain.lookup(points)
+    np.testing.assert_allclose(np.asarray(distance), grid, atol=1e-6)
+    assert gradient.shape == (len(points), 3)
+    _, normal = sdf_lookup(terrain.grid, jnp.asarray(points, jnp.float32))  # the unit gradient
+    gradient = np.asarray(gradient)
+    length = np.linalg.norm(gradient, axis=1)
+    steep = length > 1e-3
+    np.testing.assert_allclose(gradient[steep] / length[steep, None], np.asarray(normal)[steep], atol=1e-4)
+
+
+def test_terrain_scaled_is_the_scaled_mesh():
+    """Terrain.scaled(s): the distances (exact, grid, JAX) of the mesh scaled by s about the
+    origin, the grid scaled once (scaled_grid), and the solver's traced-scale lookup of the
+    unscaled grid (grid_lookup, as solve.constraints.scene_distance) within float rounding."""
+    from omniretarget_jax.scene import grid_lookup
+    from omniretarget_jax.solve.constraints import scene_distance
+    from omniretarget_jax.solve.problem import Scene
+
+    terrain = Terrain.whole(generate.stairs(**STAIRS), spacing=0.02)
+    for s in (0.7, 1.3):
+        scaled = terrain.scaled(s)
+        assert scaled.scale == pytest.approx(s) and scaled.ground_plane
+        assert float(scaled.grid.spacing) == pytest.approx(s * float(terrain.grid.spacing))
+        points = _scene_points(scaled)
+        reference = Terrain(generate.stairs(**STAIRS).apply_scale(s))
+        np.testing.assert_allclose(scaled.distance(points), reference.distance(points), atol=1e-9)
+        assert np.abs(scaled.grid_distance(points) - reference.distance(points)).max() <= scaled.grid.error_bound + 1e-5
+        d, g = scaled.lookup(points)
+        d_traced, g_traced = grid_lookup(terrain.grid, jnp.float32(s), jnp.asarray(points, jnp.float32))
+        np.testing.assert_allclose(d, d_traced, atol=2e-6)
+        np.testing.assert_allclose(g, g_traced, atol=1e-4)
+        scene = Scene(grid=jax.tree.map(jnp.asarray, terrain.grid), scale=jnp.float32(s))
+        d_scene, g_scene = scene_distance(scene, jnp.asarray(points, jnp.float32))
+        np.testing.assert_array_equal(d_scene, d_traced)
+        np.testing.assert_array_equal(g_scene, g_traced)
+    assert terrain.scaled(1.0) is terrain
+    assert terrain.scaled(0.5).scaled(2.0).scale == pytest.approx(1.0)
+
+
+def test_flat_terrain_distances_are_z():
+    flat = Terrain.flat()
+    points = np.array([[0.3, -1.0, 0.25], [2.0, 0.0, -0.1], [5.0, 5.0, 3.0]])
+    assert flat.is_flat and flat.scaled(0.8) is flat
+    np.testing.assert_array_equal(flat.distance(points), points[:, 2])
+    np.testing.assert_array_equal(flat.grid_distance(points), points[:, 2])
+    np.testing.assert_array_equal(flat.support(points), np.zeros(3))
+    distance, gradient = flat.lookup(jnp.asarray(points, jnp.float32))
+    np.testing.assert_allclose(distance, points[:, 2], rtol=1e-7)
+    np.testing.assert_array_equal(gradient, np.tile([0.0, 0.0, 1.0], (3, 1)))
+
+
+def test_a_terrain_without_its_grid_has_only_exact_distances():
+    terrain = Terrain(generate.step())
+    points = np.array([[0.0, 0.0, 0.5], [3.0, 0.0, 0.2]])
+    np.testing.assert_allclose(terrain.distance(points), [0.35, 0.2], atol=1e-9)
+    with pytest.raises(ValueError, match="no SDF grid"):
+        terrain.grid_distance(points)
+    with pytest.raises(ValueError, match="needs its mesh"):
+        Terrain(grid=Terrain.whole(generate.step()).grid)

@@ -260,7 +260,7 @@ def retarget_main(argv: list[str]) -> int:
                 args.scaled_objects, result.prepared.motion.object_track, result.framerate, result.scale,
             )))
         if scaling:
-            terrain_path = write_terrain(retargeter.scaled_terrain(result.scale), args.output_scaled_terrain)
+            terrain_path = write_terrain(result.prepared.terrain.mesh, args.output_scaled_terrain)
     except (ValueError, FileNotFoundError, KeyError) as error:
         print(f"omniretarget-jax retarget: error: {error}", file=sys.stderr)
         return 1
@@ -276,7 +276,7 @@ def retarget_main(argv: list[str]) -> int:
         print(f"wrote: {path}")
     if scaling:
         print(f"wrote scaled terrain: {terrain_path}")
-    solved_terrain = result.prepared.terrain  # the mesh solved against (None: flat ground)
+    solved_terrain = result.prepared.terrain.mesh  # the mesh solved against (None: flat ground)
     if args.save_video is not None:
         from ..viz.video import save_video
 

@@ -32,7 +32,7 @@ import numpy as np
 
 from ..robot.collision import foot_sole_probes, toe_probes
 from ..robot.profile import RobotProfile
-from ..scene.terrain import Terrain, grid_distance
+from ..scene.terrain import Terrain
 from . import geometry
 from .contact import CONTACT_DISTANCE, CONTACT_STEP, SLIDE_STEP, contact_preservation, foot_sliding
 from .joints import joint_limits, joint_rates
@@ -140,7 +140,8 @@ class Evaluator:
                 f"{clip}: the motion has {len(qpos)} frames, its prepared source {prepared.problem.num_frames}"
             )
         settings = self.settings
-        flat = terrain is None or terrain.is_flat
+        terrain = Terrain.flat() if terrain is None else terrain
+        flat = terrain.is_flat
         surface = self.support if flat else self.sampled
         # one MuJoCo pass: body poses and self-contacts (see self_collision.poses_and_self_contact)
         xpos, xmat, self_distance, pairs = poses_and_self_contact(self.self_collision, qpos)
@@ -217,8 +218,8 @@ class Evaluator:
             offsets = self.mapping.offsets
             points = xpos[:, self.keypoint_ids] + np.einsum("tkij,kj->tki", xmat[:, self.keypoint_ids], offsets)
             contact = contact_preservation(
-                grid_distance(terrain, targets),
-                grid_distance(terrain, points),
+                terrain.grid_distance(targets),
+                terrain.grid_distance(points),
                 settings.contact_distance,
             )
             figures["contact_preservation"] = contact.preservation

@@ -47,7 +47,7 @@ from ..robot.collision import (
     unit_sphere_points,
     collision_geom_ids,
 )
-from ..scene.terrain import Terrain, grid_distance
+from ..scene.terrain import Terrain
 
 CURVE_ERROR = 1e-4
 
@@ -181,11 +181,12 @@ def body_terrain_distance(
     The bounds of all bodies and frames come from one array expression (on a terrain mesh,
     one SDF lookup); then each body's points are posed only in the frames that need them.
     """
-    flat = terrain is None or terrain.is_flat
+    terrain = Terrain.flat() if terrain is None else terrain
+    flat = terrain.is_flat
     bodies = surface.bodies
     indices, centres, reaches = surface.body_balls
     posed = xpos[:, bodies] + np.einsum("tbij,bj->tbi", xmat[:, bodies], centres)  # (T, B, 3)
-    out = grid_distance(terrain, posed) - reaches
+    out = terrain.grid_distance(posed) - reaches
     exact = np.isin(bodies, exact_bodies)
     near_rows = exact[None, :] | (out < near)  # (T, B)
     for column in np.flatnonzero(near_rows.any(axis=0)):
@@ -196,7 +197,7 @@ def body_terrain_distance(
             lowest = (local @ xmat[rows, body, 2, :].T - radii[:, None]).min(axis=0)
             out[rows, column] = xpos[rows, body, 2] + lowest
         else:
-            z = grid_distance(terrain, body_points(xpos[rows], xmat[rows], body, local))
+            z = terrain.grid_distance(body_points(xpos[rows], xmat[rows], body, local))
             out[rows, column] = (z - radii).min(axis=1)
     return out
 

@@ -7,7 +7,6 @@ from omniretarget_jax.scene.samples import terrain_samples, terrain_samples_per_
 from omniretarget_jax.scene.sdf import (
     SdfGrid,
     build_sdf_grid,
-    flat_ground_lookup,
     mesh_signed_distance,
     region_of_interest,
     scaled_grid,
@@ -17,11 +16,9 @@ from omniretarget_jax.scene.sdf import (
 from omniretarget_jax.scene.terrain import (
     TERRAIN_SUFFIXES,
     Terrain,
+    grid_lookup,
     load_terrain,
-    scale_terrain,
-    terrain_distance,
     terrain_grid,
-    terrain_support,
     write_terrain,
 )
 
@@ -31,20 +28,17 @@ __all__ = [
     "TERRAIN_SUFFIXES",
     "Terrain",
     "build_sdf_grid",
-    "flat_ground_lookup",
+    "grid_lookup",
     "load_object_mesh",
     "load_terrain",
     "mesh_signed_distance",
     "region_of_interest",
     "sample_object_points",
-    "scale_terrain",
     "scaled_grid",
     "scaled_sdf_lookup",
     "sdf_lookup",
-    "terrain_distance",
     "terrain_grid",
     "terrain_samples",
     "terrain_samples_per_frame",
-    "terrain_support",
     "write_terrain",
 ]

@@ -210,10 +210,3 @@ def scaled_grid(grid: SdfGrid, scale: float) -> SdfGrid:
         spacing=np.asarray(np.asarray(grid.spacing, np.float32) * scale),
         values=np.asarray(grid.values, np.float32) * scale,
     )
-
-
-def flat_ground_lookup(points: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Flat ground z = 0: signed distance z (...,) and normal (0, 0, 1) (..., 3)."""
-    points = jnp.asarray(points)
-    normal = jnp.broadcast_to(jnp.asarray([0.0, 0.0, 1.0], dtype=points.dtype), points.shape)
-    return points[..., 2], normal

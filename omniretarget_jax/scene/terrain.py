@@ -1,4 +1,4 @@
-"""Terrain meshes: loading, scaling about the world origin, atomic export, and the Terrain value.
+"""Terrain meshes: loading, atomic export, and the Terrain value (its distances and scaling).
 
 Coordinates are taken as stored in the file (metres, +Z up); no axis conversion is applied, so
 a glTF exported +Y up must be rotated before use.
@@ -6,10 +6,12 @@ a glTF exported +Y up must be rotated before use.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import trimesh
 
@@ -17,9 +19,10 @@ from ..files import write_atomic
 from .sdf import (
     SdfGrid,
     build_sdf_grid,
-    flat_ground_lookup,
     mesh_signed_distance,
     region_of_interest,
+    scaled_grid,
+    scaled_sdf_lookup,
     sdf_lookup,
 )
 
@@ -59,15 +62,6 @@ def load_terrain(path: str | Path) -> trimesh.Trimesh:
     return loaded
 
 
-def scale_terrain(mesh: trimesh.Trimesh, factor: float) -> trimesh.Trimesh:
-    """A copy of mesh with every vertex multiplied by factor (> 0): scaling about the origin."""
-    if not np.isfinite(factor) or factor <= 0:
-        raise ValueError(f"terrain scale factor must be a positive number, got {factor}")
-    scaled = mesh.copy()
-    scaled.vertices = np.asarray(mesh.vertices, dtype=np.float64) * float(factor)
-    return scaled
-
-
 def write_terrain(mesh: trimesh.Trimesh, path: str | Path) -> Path:
     """Write mesh to path (format from the suffix, one of TERRAIN_SUFFIXES) atomically: to a
     temporary file in the same folder, then renamed over path. Returns the path.
@@ -91,34 +85,11 @@ def write_terrain(mesh: trimesh.Trimesh, path: str | Path) -> Path:
     return path
 
 
-def terrain_distance(mesh: trimesh.Trimesh | None, points: np.ndarray, ground_plane: bool) -> np.ndarray:
-    """Exact signed distance (N,) of points (..., 3) above a terrain (host, libigl): mesh None
-    is flat ground (z); ground_plane adds the floor z <= 0 to the mesh (min(sdf, z))."""
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    if mesh is None:
-        return points[:, 2].copy()
-    distance, _ = mesh_signed_distance(mesh, points)
-    return np.minimum(distance, points[:, 2]) if ground_plane else distance
-
-
 SUPPORT_REACH = 0.1  # metres a surface may lie above a point and still be its support
 
 
-def terrain_support(
-    mesh: trimesh.Trimesh | None,
-    points: np.ndarray,
-    ground_plane: bool,
-    reach: float = SUPPORT_REACH,
-    chunk: int = 4096,
-) -> np.ndarray:
-    """z (N,) of the terrain surface straight below points (..., 3): the highest upward-facing
-    triangle over each point's xy whose height there is at most the point's z + reach (a sole
-    a little inside a box top stands on it; a box top far above, e.g. a wall's, is not its
-    support), and the floor z = 0 when ground_plane (or mesh None); NaN where there is none.
-
-    A vertical query, unlike the signed distance: a point beside or inside a wall gets the
-    floor below it, not the wall's face. O(points x faces) in chunks of points.
-    """
+def _support(mesh: trimesh.Trimesh | None, points: np.ndarray, ground_plane: bool, reach: float, chunk: int = 4096) -> np.ndarray:
+    """Terrain.support of mesh (None: flat ground) with or without the floor z = 0."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     floor = 0.0 if ground_plane or mesh is None else -np.inf
     support = np.full(len(points), floor)
@@ -182,20 +153,29 @@ def terrain_grid(
 
 @dataclass(frozen=True, eq=False)
 class Terrain:
-    """The scene's ground: flat (mesh None: the plane z = 0) or a mesh with its SDF grid.
+    """The scene's ground, in metres, +Z up: flat (mesh None: the plane z = 0) or a mesh.
 
-    mesh: the terrain mesh (already scaled), or None for flat ground;
-    grid: the SDF grid of mesh over the motion's region (None when flat);
-    ground_plane: whether the grid includes the half-space z <= 0 (boxes on a floor).
+    mesh: the terrain mesh at this scale, or None for flat ground;
+    grid: the SdfGrid of mesh at this scale (None for flat ground, or where no grid was built);
+    ground_plane: whether the floor z <= 0 is part of the terrain (solids on a floor): the
+    distance is then min(sdf_mesh(p), z);
+    scale: the factor about the world origin this terrain is at relative to the mesh as
+    loaded (scaled gives the terrain at another one).
+
+    Distances of points p (N, 3): distance (exact, host, libigl), grid_distance (the grid's
+    trilinear field, host), lookup (the grid in JAX, with its gradient; the solver's
+    grid_lookup of the unscaled grid with a traced scale is the same function), and support
+    (the surface's height straight below).
     """
 
     mesh: trimesh.Trimesh | None = None
     grid: SdfGrid | None = None
     ground_plane: bool = True
+    scale: float = 1.0
 
     def __post_init__(self):
-        if (self.mesh is None) != (self.grid is None):
-            raise ValueError("Terrain needs both a mesh and its grid, or neither (flat ground)")
+        if self.mesh is None and self.grid is not None:
+            raise ValueError("Terrain: an SDF grid needs its mesh (flat ground has neither)")
 
     @property
     def is_flat(self) -> bool:
@@ -207,6 +187,21 @@ class Terrain:
         return cls()
 
     @classmethod
+    def whole(
+        cls,
+        mesh: trimesh.Trimesh,
+        ground_plane: bool | None = None,
+        spacing: float = 0.02,
+        max_nodes: int = 8_000_000,
+    ) -> Terrain:
+        """A mesh terrain with the grid of the whole mesh (terrain_grid); ground_plane None:
+        True for a closed (watertight) mesh, taken as solids standing on the floor z = 0, False
+        for an open surface, taken as the floor itself."""
+        if ground_plane is None:
+            ground_plane = bool(mesh.is_watertight)
+        return cls(mesh, terrain_grid(mesh, ground_plane, spacing, max_nodes=max_nodes), ground_plane)
+
+    @classmethod
     def from_mesh(
         cls,
         mesh: trimesh.Trimesh,
@@ -216,10 +211,7 @@ class Terrain:
         ground_plane: bool | None = None,
     ) -> Terrain:
         """A mesh terrain whose grid covers the bounding box of points (..., 3) (the motion's
-        keypoints) grown by margin, at the given node spacing.
-
-        ground_plane None: True for a closed (watertight) mesh, taken as solids standing on the
-        floor z = 0; False for an open surface, taken as the floor itself.
+        keypoints) grown by margin, at the given node spacing; ground_plane None as in whole.
         """
         if ground_plane is None:
             ground_plane = bool(mesh.is_watertight)
@@ -227,37 +219,98 @@ class Terrain:
         grid = build_sdf_grid(mesh, lower, upper, spacing, ground_plane=ground_plane)
         return cls(mesh=mesh, grid=grid, ground_plane=ground_plane)
 
-    def lookup(self, points: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """Signed distance (...,) and unit normal (..., 3) at points (..., 3) (JAX)."""
+    def without_grid(self) -> Terrain:
+        """This terrain without its grid (what the exact distance and support need)."""
+        return dataclasses.replace(self, grid=None)
+
+    def scaled(self, factor: float) -> Terrain:
+        """This terrain scaled by factor (> 0) about the world origin: mesh vertices (float64)
+        times factor, the grid by scaled_grid (origin, spacing, values times float32(factor)),
+        scale times factor. Flat ground is itself at every scale; factor 1 gives self."""
+        factor = float(factor)
+        if not np.isfinite(factor) or factor <= 0:
+            raise ValueError(f"terrain scale factor must be a positive number, got {factor}")
+        if self.is_flat or factor == 1.0:
+            return self
+        mesh = self.mesh.copy()
+        mesh.vertices = np.asarray(self.mesh.vertices, dtype=np.float64) * factor
+        grid = None if self.grid is None else scaled_grid(self.grid, factor)
+        return Terrain(mesh, grid, self.ground_plane, self.scale * factor)
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Exact signed distance (N,) of points (..., 3) (host, libigl): z on flat ground,
+        sdf_mesh(p), or min(sdf_mesh(p), z) with the ground plane."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if self.is_flat:
+            return points[:, 2].copy()
+        distance, _ = mesh_signed_distance(self.mesh, points)
+        return np.minimum(distance, points[:, 2]) if self.ground_plane else distance
+
+    def support(self, points: np.ndarray, reach: float = SUPPORT_REACH) -> np.ndarray:
+        """z (N,) of the terrain surface straight below points (..., 3): the highest
+        upward-facing triangle over each point's xy whose height there is at most the point's
+        z + reach (a sole a little inside a box top stands on it; a box top far above, e.g. a
+        wall's, is not its support), and the floor z = 0 with the ground plane or on flat
+        ground; NaN where there is none.
+
+        A vertical query, unlike the signed distance: a point beside or inside a wall gets the
+        floor below it, not the wall's face. O(points x faces) in chunks of points.
+        """
+        return _support(self.mesh, points, self.ground_plane, reach)
+
+    def grid_distance(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance (...,) of points (..., 3) from the grid's trilinear field (float32
+        lookup, float64 out; z on flat ground). Within grid.error_bound of distance.
+
+        Looked up by one jitted sdf_lookup over chunks of LOOKUP_CHUNK points (the last one
+        padded), so it compiles once per grid shape, not once per array shape. ValueError for a
+        mesh terrain without a grid.
+        """
+        points = np.asarray(points)
+        if self.is_flat:
+            return points[..., 2]
         if self.grid is None:
-            return flat_ground_lookup(points)
-        return sdf_lookup(self.grid, points)
+            raise ValueError("Terrain.grid_distance: this terrain has no SDF grid (use distance)")
+        flat = points.reshape(-1, 3).astype(np.float32)
+        padded = np.zeros((-(-len(flat) // LOOKUP_CHUNK) * LOOKUP_CHUNK, 3), np.float32)
+        padded[: len(flat)] = flat
+        # the grid on the device once: a numpy grid (tens of MB) passed to each call is copied
+        # by each, and the calls run asynchronously, so hundreds of copies would be held at once
+        grid = jax.device_put(self.grid)
+        chunks = [_grid_distance(grid, padded[i : i + LOOKUP_CHUNK]) for i in range(0, len(padded), LOOKUP_CHUNK)]
+        distance = np.concatenate([np.asarray(c, dtype=np.float64) for c in chunks])[: len(flat)]
+        return distance.reshape(points.shape[:-1])
+
+    def lookup(self, points: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Signed distance (S,) and its gradient (S, 3) at points (S, 3) in JAX: grid_lookup of
+        this terrain's grid (at its scale, so looked up at scale 1). ValueError for a mesh
+        terrain without a grid."""
+        if not self.is_flat and self.grid is None:
+            raise ValueError("Terrain.lookup: this terrain has no SDF grid")
+        return grid_lookup(self.grid, 1.0, jnp.asarray(points))
 
 
-LOOKUP_CHUNK = 8192  # points per call of grid_distance's jitted lookup
+def grid_lookup(grid: SdfGrid | None, scale, points: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Signed distance (S,) and its gradient (S, 3) at points (S, 3) of the terrain whose
+    unscaled grid is grid, scaled by scale about the origin: d(p) = s * f(p / s), f the
+    grid's trilinear field (scaled_sdf_lookup), so the scale can be traced data; grid None is
+    flat ground (z, (0, 0, 1)). Pure JAX (the solver's scene distance).
+
+    The gradient is the exact derivative of the interpolated distance (not its normalised
+    direction): near the terrain's edges the trilinear field's gradient is shorter than 1 and
+    turns from cell to cell, and a Gauss-Newton model built on the unit normal there predicts
+    decreases that the merit does not show, so every step would be rejected.
+    """
+    if grid is None:
+        up = jnp.broadcast_to(jnp.asarray([0.0, 0.0, 1.0], points.dtype), points.shape)
+        return points[..., 2], up
+    distance = lambda p: scaled_sdf_lookup(grid, p, scale)[0]  # noqa: E731
+    return jax.vmap(jax.value_and_grad(distance))(points)
+
+
+LOOKUP_CHUNK = 8192  # points per call of Terrain.grid_distance's jitted lookup
 
 
 @jax.jit
 def _grid_distance(grid: SdfGrid, points: jax.Array) -> jax.Array:
     return sdf_lookup(grid, points)[0]
-
-
-def grid_distance(terrain: Terrain | None, points: np.ndarray) -> np.ndarray:
-    """Signed distance (...,) of points (..., 3) to the terrain (None or flat: z), from its SDF
-    grid (terrain_distance gives the exact distance to the mesh).
-
-    A mesh terrain is looked up by one jitted sdf_lookup over chunks of LOOKUP_CHUNK points
-    (the last one padded), so it compiles once per grid shape, not once per array shape.
-    """
-    points = np.asarray(points)
-    if terrain is None or terrain.is_flat:
-        return points[..., 2]
-    flat = points.reshape(-1, 3).astype(np.float32)
-    padded = np.zeros((-(-len(flat) // LOOKUP_CHUNK) * LOOKUP_CHUNK, 3), np.float32)
-    padded[: len(flat)] = flat
-    # the grid on the device once: a numpy grid (tens of MB) passed to each call is copied by
-    # each, and the calls run asynchronously, so hundreds of copies would be held at once
-    grid = jax.device_put(terrain.grid)
-    chunks = [_grid_distance(grid, padded[i : i + LOOKUP_CHUNK]) for i in range(0, len(padded), LOOKUP_CHUNK)]
-    distance = np.concatenate([np.asarray(c, dtype=np.float64) for c in chunks])[: len(flat)]
-    return distance.reshape(points.shape[:-1])

@@ -43,7 +43,8 @@ import jax
 import jax.numpy as jnp
 
 from ..robot.kinematics import KeypointModel, PointKinematics, directional_jacobian
-from ..scene.sdf import scaled_sdf_lookup, sdf_lookup
+from ..scene.sdf import sdf_lookup
+from ..scene.terrain import grid_lookup
 from .layout import PointLayout, point_index, split_points
 from .problem import ObjectPose, Scene, SolverParams
 
@@ -112,25 +113,15 @@ class Block(NamedTuple):
 
 
 def scene_distance(scene: Scene, points: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Signed distance (S,) above the scene and its gradient (S, 3) at points (S, 3): flat
-    ground analytically (z, (0, 0, 1)), a terrain by its grid scaled by scene.scale.
-
-    The gradient is the exact derivative of the interpolated distance (not its normalised
-    direction): near the terrain's edges the trilinear field's gradient is shorter than 1 and
-    turns from cell to cell, and a Gauss-Newton model built on the unit normal there predicts
-    decreases that the merit does not show, so every step would be rejected.
-    """
-    if scene.grid is None:
-        up = jnp.broadcast_to(jnp.asarray([0.0, 0.0, 1.0], points.dtype), points.shape)
-        return points[..., 2], up
-    distance = lambda p: scaled_sdf_lookup(scene.grid, p, scene.scale)[0]  # noqa: E731
-    return jax.vmap(jax.value_and_grad(distance))(points)
+    """Signed distance (S,) above the scene and its gradient (S, 3) at points (S, 3): the
+    terrain's grid_lookup (scene.terrain) of scene.grid at scene.scale (flat ground: z)."""
+    return grid_lookup(scene.grid, scene.scale, points)
 
 
 def object_distance(grid, pose: ObjectPose, points: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Signed distance (S,) of points (S, 3) to the posed object and its gradient (S, 3):
     d(x) = c sdf(R^T (x - p) / c) through the object's grid (exact derivative of the
-    interpolated field, as in scene_distance)."""
+    interpolated field, as in scene.terrain.grid_lookup)."""
 
     def distance(x):
         local = pose.rotation.T @ (x - pose.translation) / pose.scale

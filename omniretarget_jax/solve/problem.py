@@ -158,9 +158,9 @@ class SolverParams:
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class Scene:
-    """What the robot stands on: grid None for flat ground at z = 0, else the SdfGrid of the
-    unscaled terrain (scene.terrain.terrain_grid), looked up as the terrain scaled by scale
-    about the origin (scene.sdf.scaled_sdf_lookup): one grid, so one compiled program, serves
+    """What the robot stands on, on the device: grid None for flat ground at z = 0, else the
+    SdfGrid of the unscaled scene.Terrain (Terrain.whole), looked up as the terrain scaled by
+    scale about the origin (scene.terrain.grid_lookup): one grid, so one compiled program, serves
     every clip on a terrain whatever its scale. solve_clip sets scale from the clip's
     ClipProblem.terrain_scale, and object_grid (the SdfGrid of a moving object in its own
     frame, or None) from its ClipProblem.object."""
