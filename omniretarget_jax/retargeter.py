@@ -19,17 +19,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .body.names import SMPLX_BODY_JOINTS
 from .motion import as_motion_data, resample
 from .batch import retarget_batch
 from .prepare import PreparedClip, solves_object
-from .robot.contact import build_contact_model, foot_keypoint_heights
 from .robot.kinematics import KeypointModel, make_keypoint_model
-from .robot.mapping import KeypointMapping, build_mapping, untracked_joints
-from .robot.model import detect_robot_height, joint_info, load_robot_model, neutral_joint_pose
+from .robot.mapping import mapping_problems, untracked_joints
 from .robot.profile import RobotProfile
-from .robot_setup import RobotSetup
-from .scene.terrain import Terrain, load_terrain
+from .robot_setup import RobotSetup, build_robot_setup
+from .scene.terrain import Terrain
 from .settings import Resolver, RetargetingSettings
 from .solve.buckets import bucket_length, host_array, problem_spec, stack_on_device
 from .solve.clip import MIN_LANES, clip_frames, frame_settings, initial_states, pass_frames, solve_clips, solve_frames
@@ -98,57 +95,32 @@ class OmniRetargeter:
             self.settings = retargeting
         else:
             self.settings = RetargetingSettings.from_flat(retargeting)
-        scene, solve = self.settings.scene, self.settings.solve
-        self.terrain_path = None if terrain_mesh_path is None else str(terrain_mesh_path)
-        self.model = load_robot_model(
-            robot_urdf_path,
-            replace_cylinders_with_capsules=scene.replace_cylinders_with_capsules,
-        )
         self.robot_path = str(robot_urdf_path)
-        self.joints = joint_info(self.model)
+        self.terrain_path = None if terrain_mesh_path is None else str(terrain_mesh_path)
         self.joint_mapping = dict(joint_mapping)
-        self.source_target_names = tuple(source_target_names or SMPLX_BODY_JOINTS)
-        problems = self.validate_joint_mapping()
-        if problems:
-            raise ValueError(f"joint mapping for {self.robot_path}: " + "; ".join(problems))
-        self.mapping: KeypointMapping = build_mapping(
-            self.joint_mapping, self.source_target_names, self.model, link_offset_config, target_offsets
+        self._setup = build_robot_setup(
+            robot_urdf_path,
+            self.joint_mapping,
+            self.settings,
+            terrain_mesh_path=terrain_mesh_path,
+            robot_height=robot_height,
+            source_target_names=source_target_names,
+            height_estimation=height_estimation,
+            base_orientation=base_orientation,
+            link_offset_config=link_offset_config,
+            target_offsets=target_offsets,
         )
-        self.robot_height = float(robot_height) if robot_height else detect_robot_height(self.model)
-        self.height_estimation = height_estimation
-        self.base_orientation = base_orientation
-        self.neutral_joints = neutral_joint_pose(self.model)
-        self.contact = build_contact_model(self.model, scene.foot_bodies)
-        hard = solve.penetration_resolver is Resolver.HARD_CONSTRAINT
-        self.foot_keypoint_heights = foot_keypoint_heights(
-            self.model, self.mapping, self.contact, -solve.penetration_tolerance if hard else None
-        )
-        self.keypoints: KeypointModel = make_keypoint_model(
-            self.model,
-            list(self.mapping.body_names),
-            self.mapping.offsets,
-            spheres=self.contact.spheres if hard else None,
-            probes=self.contact.probes if hard else None,
-            self_pairs=self.contact.self_pairs if hard else None,
-        )
-        # the unscaled terrain with the grid of the whole mesh; on the device its grid (Scene)
-        self.terrain = Terrain.flat()
-        if terrain_mesh_path is not None:
-            self.terrain = Terrain.whole(
-                load_terrain(terrain_mesh_path),
-                spacing=scene.terrain_grid_spacing,
-                max_nodes=scene.terrain_grid_max_nodes,
-            )
-        grid = self.terrain.grid
-        self.scene = Scene(grid=None if grid is None else jax.tree.map(jnp.asarray, grid))
+        setup = self._setup
+        self.model, self.joints, self.mapping, self.contact = setup.model, setup.joints, setup.mapping, setup.contact
+        self.source_target_names, self.robot_height = setup.source_target_names, setup.robot_height
+        self.height_estimation, self.base_orientation = setup.height_estimation, setup.base_orientation
+        self.neutral_joints, self.foot_keypoint_heights = setup.neutral_joints, setup.foot_keypoint_heights
+        self.terrain = setup.terrain  # the unscaled terrain with the grid of the whole mesh
         self.untracked_joints = untracked_joints(self.model, self.mapping)
-        self.params = jax.tree.map(
-            jnp.asarray, solver_params(solve, self.joints.names, self.untracked_joints, self.neutral_joints)
-        )
+        self.keypoints, self.params, self.scene = solver_inputs(setup, self.untracked_joints)
         # retarget()'s leading solver arguments, flattened once (see solve.programs.cached_compile)
         self._solver_leaves = jax.tree.leaves((self.keypoints, self.params, self.scene))
         self._solvers = {}
-        self._setup = None
 
     # -- robot information -------------------------------------------------------------------
     def get_robot_dof(self) -> int:
@@ -161,38 +133,13 @@ class OmniRetargeter:
 
     def validate_joint_mapping(self) -> list[str]:
         """Problems of the mapping: targets the source lacks, bodies the robot lacks ([] if none)."""
-        bodies = {self.model.body(i).name for i in range(self.model.nbody)}
-        missing = [target for target in self.joint_mapping if target not in self.source_target_names]
-        problems = []
-        if missing:
-            problems.append(
-                f"source target{'s' * (len(missing) > 1)} {', '.join(map(repr, missing))} not among the source's "
-                f"{len(self.source_target_names)} targets {list(self.source_target_names)}"
-            )
-        for target, body in self.joint_mapping.items():
-            if body not in bodies:
-                problems.append(f"robot body {body!r} (for {target!r}) is not in the robot model")
-        return problems
+        return mapping_problems(self.model, self.joint_mapping, self.source_target_names)
 
     # -- retargeting -------------------------------------------------------------------------
     def setup(self, enable_terrain_scaling: bool = False) -> RobotSetup:
-        """This retargeter's host side (preparation and finishing), picklable, made once;
-        enable_terrain_scaling: the terrain is scaled by each clip's source-to-robot scale."""
-        if self._setup is None:
-            self._setup = RobotSetup(
-                model=self.model,
-                joints=self.joints,
-                mapping=self.mapping,
-                robot_height=self.robot_height,
-                neutral_joints=self.neutral_joints,
-                foot_keypoint_heights=self.foot_keypoint_heights,
-                contact=self.contact,
-                settings=self.settings,
-                source_target_names=self.source_target_names,
-                height_estimation=self.height_estimation,
-                base_orientation=self.base_orientation,
-                terrain=self.terrain,
-            )
+        """This retargeter's host side (preparation and finishing; robot_setup.
+        build_robot_setup), picklable, made once; enable_terrain_scaling: the terrain is scaled
+        by each clip's source-to-robot scale."""
         return dataclasses.replace(self._setup, terrain_scaling=True) if enable_terrain_scaling else self._setup
 
     def prepare(self, motion, framerate: float | None = None, enable_terrain_scaling: bool = False) -> PreparedClip:
@@ -331,6 +278,27 @@ class OmniRetargeter:
                 continue
             yield self.setup().finish_qpos(np.asarray(states.q[0], dtype=np.float64))
 
+
+
+def solver_inputs(setup: RobotSetup, untracked: tuple[str, ...]) -> tuple[KeypointModel, object, Scene]:
+    """What every compiled solver takes first, from a RobotSetup, on the device: the keypoint
+    model (with the contact model's spheres, sole probes and self-collision pairs under
+    hard_constraint), the SolverParams (settings.solve, the joints, the prior of the untracked
+    joints, the neutral pose) and the Scene (the terrain's grid; None on flat ground)."""
+    solve = setup.settings.solve
+    hard = solve.penetration_resolver is Resolver.HARD_CONSTRAINT
+    contact = setup.contact
+    keypoints = make_keypoint_model(
+        setup.model,
+        list(setup.mapping.body_names),
+        setup.mapping.offsets,
+        spheres=contact.spheres if hard else None,
+        probes=contact.probes if hard else None,
+        self_pairs=contact.self_pairs if hard else None,
+    )
+    params = jax.tree.map(jnp.asarray, solver_params(solve, setup.joints.names, untracked, setup.neutral_joints))
+    grid = setup.terrain.grid
+    return keypoints, params, Scene(grid=None if grid is None else jax.tree.map(jnp.asarray, grid))
 
 
 def from_profile(profile: RobotProfile, **overrides) -> OmniRetargeter:

@@ -13,10 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .body.names import SMPLX_BODY_JOINTS
 from .motion import as_motion_data
 from .prepare import PreparedClip, prepare_clip, solves_object
-from .robot.mapping import KeypointMapping
-from .scene.terrain import Terrain
+from .robot.contact import build_contact_model, foot_keypoint_heights
+from .robot.mapping import KeypointMapping, build_mapping, mapping_problems
+from .robot.model import detect_robot_height, joint_info, load_robot_model, neutral_joint_pose
+from .scene.terrain import Terrain, load_terrain
 from .settings import Resolver, RetargetingSettings
 
 
@@ -131,3 +134,52 @@ class RobotSetup:
             prepared=prepared,
             timings=dict(timings or {}),
         )
+
+
+def build_robot_setup(
+    robot_urdf_path,
+    joint_mapping: dict,
+    settings: RetargetingSettings,
+    *,
+    terrain_mesh_path=None,
+    robot_height: float | None = None,
+    source_target_names=None,
+    height_estimation: dict | None = None,
+    base_orientation: dict | None = None,
+    link_offset_config: dict | None = None,
+    target_offsets: dict | None = None,
+) -> RobotSetup:
+    """The host side of a retargeter (OmniRetargeter's arguments): the robot model (URDF or
+    MJCF, settings.scene's options), its joints, the keypoint mapping (robot.mapping.
+    build_mapping; a ValueError naming the mapping's problems), the robot's height (detected
+    from the default pose when None), its neutral pose, the contact model, the foot keypoints'
+    heights above the sole and the terrain (Terrain.whole of the mesh at terrain_mesh_path,
+    Terrain.flat() when None). source_target_names None: the SMPL-X body joints."""
+    scene, solve = settings.scene, settings.solve
+    model = load_robot_model(robot_urdf_path, replace_cylinders_with_capsules=scene.replace_cylinders_with_capsules)
+    source_target_names = tuple(source_target_names or SMPLX_BODY_JOINTS)
+    problems = mapping_problems(model, joint_mapping, source_target_names)
+    if problems:
+        raise ValueError(f"joint mapping for {robot_urdf_path}: " + "; ".join(problems))
+    mapping = build_mapping(dict(joint_mapping), source_target_names, model, link_offset_config, target_offsets)
+    contact = build_contact_model(model, scene.foot_bodies)
+    hard = solve.penetration_resolver is Resolver.HARD_CONSTRAINT
+    terrain = Terrain.flat()
+    if terrain_mesh_path is not None:
+        terrain = Terrain.whole(
+            load_terrain(terrain_mesh_path), spacing=scene.terrain_grid_spacing, max_nodes=scene.terrain_grid_max_nodes
+        )
+    return RobotSetup(
+        model=model,
+        joints=joint_info(model),
+        mapping=mapping,
+        robot_height=float(robot_height) if robot_height else detect_robot_height(model),
+        neutral_joints=neutral_joint_pose(model),
+        foot_keypoint_heights=foot_keypoint_heights(model, mapping, contact, -solve.penetration_tolerance if hard else None),
+        contact=contact,
+        settings=settings,
+        source_target_names=source_target_names,
+        height_estimation=height_estimation,
+        base_orientation=base_orientation,
+        terrain=terrain,
+    )

@@ -84,3 +84,20 @@ def untracked_joints(model: mujoco.MjModel, mapping: KeypointMapping, tolerance:
         if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_FREE and moved[model.jnt_dofadr[j]] < tolerance:
             names.append(model.joint(j).name)
     return tuple(names)
+
+
+def mapping_problems(model, joint_mapping: dict, source_target_names) -> list[str]:
+    """Problems of a joint mapping (source target name -> robot body name) for a mujoco.MjModel
+    and a source's target names: targets the source lacks, bodies the robot lacks ([] if none)."""
+    bodies = {model.body(i).name for i in range(model.nbody)}
+    missing = [target for target in joint_mapping if target not in source_target_names]
+    problems = []
+    if missing:
+        problems.append(
+            f"source target{'s' * (len(missing) > 1)} {', '.join(map(repr, missing))} not among the source's "
+            f"{len(source_target_names)} targets {list(source_target_names)}"
+        )
+    for target, body in joint_mapping.items():
+        if body not in bodies:
+            problems.append(f"robot body {body!r} (for {target!r}) is not in the robot model")
+    return problems

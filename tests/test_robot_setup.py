@@ -1,0 +1,41 @@
+"""robot_setup.build_robot_setup: a retargeter's host side built alone, without its device state."""
+
+import pickle
+
+import numpy as np
+import pytest
+
+from omniretarget_jax import demo_motion
+from omniretarget_jax.robot_setup import RobotSetup, build_robot_setup
+from omniretarget_jax.settings import RetargetingSettings
+
+
+def built(profile, **changes) -> RobotSetup:
+    arguments = dict(
+        robot_urdf_path=profile.urdf_path,
+        joint_mapping=profile.joint_mapping,
+        settings=profile.retargeting,
+        robot_height=profile.robot_height,
+        source_target_names=profile.source_target_names,
+        height_estimation=profile.height_estimation,
+        base_orientation=profile.base_orientation,
+        link_offset_config=profile.link_offset_config,
+        target_offsets=profile.target_offsets,
+    )
+    return build_robot_setup(**{**arguments, **changes})
+
+
+def test_the_built_setup_prepares_as_the_retargeter_does(g1_profile, g1_retargeter):
+    setup = built(g1_profile)
+    assert isinstance(setup.settings, RetargetingSettings) and setup.terrain.is_flat
+    assert setup is not g1_retargeter.setup() and setup.joints.names == g1_retargeter.joints.names
+    motion = demo_motion(duration=2.0)
+    mine, theirs = pickle.loads(pickle.dumps(setup))(motion).problem, g1_retargeter.prepare(motion).problem
+    for name in ("targets", "q_init", "laplacian_sqrt", "stance", "valid"):
+        np.testing.assert_array_equal(np.asarray(getattr(mine, name)), np.asarray(getattr(theirs, name)), err_msg=name)
+
+
+def test_a_mapping_to_a_missing_body_names_it_and_the_robot(g1_profile):
+    mapping = {**g1_profile.joint_mapping, "Pelvis": "no_such_body"}
+    with pytest.raises(ValueError, match=r"joint mapping for .*: robot body 'no_such_body' \(for 'Pelvis'\)"):
+        built(g1_profile, joint_mapping=mapping)
