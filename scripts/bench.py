@@ -109,9 +109,10 @@ frames solved as one batch (the CPU default, 32), G1, the default profile:
   frames/s: two wake-ups per clip (prepared, finished) and the 5 ms timeouts;
 and, once per run, the lead's set-up (from_profile, the Evaluator) and a clip prepared by the
 lead (what each clip would cost it if it prepared them). Then the lead's CPU per clip inside
-the real converter (run_batch over the clips with worker processes and ClipWriter, the second
-run: its Python threads' CPU, sampled from /proc, and the whole process's, which adds XLA's
-threads) and the predicted end-to-end bound of a 16-core host: min(frames / lead CPU per clip,
+the real converter (run_batch with worker processes and ClipWriter over the clips and over the
+clips twice, compiled: its Python threads' CPU, sampled from /proc, and the whole process's,
+which adds XLA's threads; per clip the difference of the two runs over the added clips, apart
+from what a run costs once) and the predicted end-to-end bound of a 16-core host: min(frames / lead CPU per clip,
 15 workers / benchmarks/prep_cpu.json's prepare_plus_finishing_us_per_frame). On the CPU backend the device is this
 process: device_get and the transfer in stack are host copies here.
 """
@@ -977,39 +978,46 @@ def python_threads_cpu_s(run) -> tuple[float, float]:
 
 
 def converter_lead(retargeter, profile, jobs, workers: int, frames: int, work: str) -> dict:
-    """The lead process's CPU per clip inside the real converter: run_batch over jobs with
-    `workers` worker processes and the CLI's finishing step (ClipWriter, seed npz and sidecar),
-    a second run (the first compiles); its Python threads' CPU and the whole process's."""
+    """The lead process's CPU per clip inside the real converter: run_batch with `workers`
+    worker processes and the CLI's finishing step (ClipWriter, seed npz and sidecar) over jobs
+    and over jobs twice (each after a first run that compiles); its Python threads' CPU and the
+    whole process's. Per clip: the difference of the two runs over the added clips (what each
+    further clip costs the lead), apart from what a run costs once (its set-up, the workers'
+    start, the programs' loading)."""
     from omniretarget_jax.batch import run_batch
     from omniretarget_jax.cli.batch import ClipWriter
     from omniretarget_jax.metrics import evaluator_from_profile
     from omniretarget_jax.metrics.device import device_quality
 
-    names = [Path(f"clip{i:05d}.npy") for i in range(len(jobs))]
     evaluator = evaluator_from_profile(retargeter, profile)
     quality = device_quality(retargeter, evaluator)  # the sidecars' figures on the device, as the CLI
-    runs = []
-    for run in range(2):
+
+    def run(clips: list, name: str) -> tuple[float, float, float]:
+        names = [Path(f"clip{i:05d}.npy") for i in range(len(clips))]
         writer = ClipWriter(
-            Path(work) / f"converter{run}", names, profile, None, retargeter=retargeter, evaluator=evaluator,
-            quality=quality.labels,
+            Path(work) / name, names, profile, None, retargeter=retargeter, evaluator=evaluator, quality=quality.labels
         )
         items = []
         started = time.perf_counter()
         python, whole = python_threads_cpu_s(
-            lambda: items.extend(run_batch(retargeter, jobs, workers=workers, finish=writer, quality=quality))
+            lambda: items.extend(run_batch(retargeter, clips, workers=workers, finish=writer, quality=quality))
         )
-        wall = time.perf_counter() - started
         assert all(item.error is None for item in items), [item.error for item in items if item.error]
-        runs.append((python, whole, wall))
-    python, whole, wall = runs[-1]
+        return python, whole, time.perf_counter() - started
+
+    run(jobs, "converter_compile")
+    python, whole, wall = run(jobs, "converter_once")
+    python2, whole2, wall2 = run(jobs * 2, "converter_twice")
+    added = len(jobs)
     return {
         "workers": workers,
-        "clips": len(jobs),
-        "lead_python_threads_cpu_ms_per_clip": round(python / len(jobs) * 1e3, 3),
-        "lead_process_cpu_ms_per_clip (with XLA's threads: the solve on the CPU backend)": round(whole / len(jobs) * 1e3, 3),
-        "wall_s": round(wall, 2),
-        "frames_per_s": round(len(jobs) * frames / wall, 1),
+        "clips": f"{len(jobs)}, then {2 * len(jobs)}",
+        "lead_python_threads_cpu_ms_per_clip": round((python2 - python) / added * 1e3, 3),
+        "lead_python_threads_cpu_s_once_per_run": round(python - (python2 - python), 2),
+        "lead_python_threads_cpu_ms_per_clip (run of the first clips, once-per-run costs included)": round(python / len(jobs) * 1e3, 3),
+        "lead_process_cpu_ms_per_clip (with XLA's threads: the solve on the CPU backend)": round((whole2 - whole) / added * 1e3, 3),
+        "wall_s": [round(wall, 2), round(wall2, 2)],
+        "frames_per_s": round(2 * len(jobs) * frames / wall2, 1),
     }
 
 
