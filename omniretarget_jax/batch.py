@@ -433,8 +433,10 @@ class Launcher:
     @staticmethod
     def _done(launched: Future) -> bool:
         """Whether a launched batch is solved (or failed), without waiting for it."""
-        if not launched.done() or launched.exception() is not None:
-            return launched.done()
+        if not launched.done():
+            return False
+        if launched.exception() is not None:
+            return True
         try:
             return all(leaf.is_ready() for leaf in jax.tree.leaves(launched.result()))
         except Exception:  # noqa: BLE001 - a failed computation: device_get raises it

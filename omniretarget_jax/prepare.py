@@ -32,7 +32,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-
 from . import mesh
 from .motion import MotionData, estimate_source_height, ground, resample, scale
 from .robot.mapping import KeypointMapping

@@ -279,7 +279,6 @@ class OmniRetargeter:
             yield self.setup().finish_qpos(np.asarray(states.q[0], dtype=np.float64))
 
 
-
 def solver_inputs(setup: RobotSetup, untracked: tuple[str, ...]) -> tuple[KeypointModel, object, Scene]:
     """What every compiled solver takes first, from a RobotSetup, on the device: the keypoint
     model (with the contact model's spheres, sole probes and self-collision pairs under
@@ -301,9 +300,9 @@ def solver_inputs(setup: RobotSetup, untracked: tuple[str, ...]) -> tuple[Keypoi
     return keypoints, params, Scene(grid=None if grid is None else jax.tree.map(jnp.asarray, grid))
 
 
-def from_profile(profile: RobotProfile, **overrides) -> OmniRetargeter:
-    """An OmniRetargeter built from a RobotProfile (load_robot_config); keyword overrides win."""
-    kwargs = dict(
+def profile_arguments(profile: RobotProfile) -> dict:
+    """OmniRetargeter's keyword arguments from a RobotProfile (load_robot_config), on flat ground."""
+    return dict(
         robot_urdf_path=profile.urdf_path,
         terrain_mesh_path=None,
         joint_mapping=profile.joint_mapping,
@@ -315,5 +314,8 @@ def from_profile(profile: RobotProfile, **overrides) -> OmniRetargeter:
         link_offset_config=profile.link_offset_config,
         target_offsets=profile.target_offsets,
     )
-    kwargs.update(overrides)
-    return OmniRetargeter(**kwargs)
+
+
+def from_profile(profile: RobotProfile, **overrides) -> OmniRetargeter:
+    """An OmniRetargeter built from a RobotProfile (load_robot_config); keyword overrides win."""
+    return OmniRetargeter(**{**profile_arguments(profile), **overrides})

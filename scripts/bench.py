@@ -231,6 +231,26 @@ def bench_clips(count: int, frames: int, seed: int = 0) -> list:
     return clips
 
 
+def write_bench_clips(folder: Path, count: int, frames: int) -> list[Path]:
+    """bench_clips(count, frames) written as folder/clipNNNNN.npy (folder made here)."""
+    import numpy as np
+
+    folder.mkdir()
+    paths = [folder / f"clip{i:05d}.npy" for i in range(count)]
+    for path, clip in zip(paths, bench_clips(count, frames)):
+        np.save(path, clip)
+    return paths
+
+
+def converter_inputs(work: Path, count: int, frames: int, settings: dict) -> tuple[Path, Path]:
+    """(work/clips, work/profile.json): write_bench_clips there and the converter_profile of
+    settings, the batch command's --input and --robot-config."""
+    inputs, profile = work / "clips", work / "profile.json"
+    write_bench_clips(inputs, count, frames)
+    profile.write_text(json.dumps(converter_profile(settings)))
+    return inputs, profile
+
+
 def converter_profile(settings: dict) -> dict:
     """The shipped G1 profile as a JSON-ready dict (RobotProfile.to_json_dict, the flat schema)
     with the `retargeting` settings that are not None replaced."""
@@ -259,17 +279,12 @@ def batch(args) -> dict:
         from omniretarget_jax.export import write_atomic_text, write_seed_npz
         from omniretarget_jax.metrics import evaluator_from_profile
 
-        inputs = Path(work) / "clips"
-        inputs.mkdir()
-        for i, clip in enumerate(bench_clips(args.clips, args.frames)):
-            np.save(inputs / f"clip{i:05d}.npy", clip)
-        profile = Path(work) / "profile.json"
         settings = {
             "topology_interval": args.topology_interval,
             "ground_grid_size": args.grid,
             "penetration_resolver": args.resolver,
         }
-        profile.write_text(json.dumps(converter_profile(settings)))
+        inputs, profile = converter_inputs(Path(work), args.clips, args.frames, settings)
         flags = ["--input", str(inputs), "--robot-config", str(profile)]
 
         started = time.perf_counter()
@@ -708,12 +723,7 @@ def prep(args) -> dict:
         profile = with_retargeting(load_robot_config(), **{k: v for k, v in settings.items() if v is not None})
         retargeter = from_profile(profile)
         evaluator = evaluator_from_profile(retargeter, profile)
-        inputs = Path(work) / "clips"
-        inputs.mkdir()
-        files = []
-        for i, clip in enumerate(bench_clips(args.clips, args.frames)):
-            files.append(inputs / f"clip{i:05d}.npy")
-            np.save(files[-1], clip)
+        files = write_bench_clips(Path(work) / "clips", args.clips, args.frames)
         jobs = [create_data_source("smplx", path, {}) for path in files]  # as the converter reads them
         preparer = dataclasses.replace(retargeter.setup(), mesh_threads=1)
         preparer(jobs[0])  # imports, first calls
@@ -1043,7 +1053,6 @@ def lead(args) -> dict:
 
     with tempfile.TemporaryDirectory() as work:
         import jax
-        import numpy as np
 
         from omniretarget_jax import from_profile, load_robot_config
         from omniretarget_jax import batch as engine
@@ -1062,12 +1071,9 @@ def lead(args) -> dict:
         evaluator = evaluator_from_profile(retargeter, profile)
         setup_evaluator = time.process_time() - started
 
-        inputs = Path(work) / "clips"
-        inputs.mkdir()
-        names = [Path(f"clip{i:05d}.npy") for i in range(args.clips)]
-        for name, clip in zip(names, bench_clips(args.clips, args.frames)):
-            np.save(inputs / name, clip)
-        jobs = [create_data_source("smplx", inputs / name, {}) for name in names]
+        files = write_bench_clips(Path(work) / "clips", args.clips, args.frames)
+        names = [Path(path.name) for path in files]
+        jobs = [create_data_source("smplx", path, {}) for path in files]
         preparer = dataclasses.replace(retargeter.setup(), mesh_threads=1)
         lead_prepare = cpu_ms(lambda: preparer(jobs[0]), 3)
         writer = ClipWriter(Path(work) / "out", names, profile, None, ("seed",), 50, 30.0, retargeter, evaluator)

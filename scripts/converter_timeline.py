@@ -86,12 +86,7 @@ def main() -> None:
         os.environ["JAX_COMPILATION_CACHE_DIR"] = f"{work}/cache"
         from omniretarget_jax.cli.batch import batch_main
 
-        inputs = Path(work) / "clips"
-        inputs.mkdir()
-        for i, clip in enumerate(bench.bench_clips(args.clips, 300)):
-            np.save(inputs / f"clip{i:05d}.npy", clip)
-        profile = Path(work) / "profile.json"
-        profile.write_text(json.dumps(bench.converter_profile({})))
+        inputs, profile = bench.converter_inputs(Path(work), args.clips, 300, {})
         flags = ["--input", str(inputs), "--robot-config", str(profile), *args.flags]
         for run in ("first", "second", "third"):
             events.clear()

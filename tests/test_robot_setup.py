@@ -6,23 +6,15 @@ import numpy as np
 import pytest
 
 from omniretarget_jax import demo_motion
+from omniretarget_jax.retargeter import profile_arguments
 from omniretarget_jax.robot_setup import RobotSetup, build_robot_setup
 from omniretarget_jax.settings import RetargetingSettings
 
 
 def built(profile, **changes) -> RobotSetup:
-    arguments = dict(
-        robot_urdf_path=profile.urdf_path,
-        joint_mapping=profile.joint_mapping,
-        settings=profile.retargeting,
-        robot_height=profile.robot_height,
-        source_target_names=profile.source_target_names,
-        height_estimation=profile.height_estimation,
-        base_orientation=profile.base_orientation,
-        link_offset_config=profile.link_offset_config,
-        target_offsets=profile.target_offsets,
-    )
-    return build_robot_setup(**{**arguments, **changes})
+    """build_robot_setup over the retargeter's arguments for profile (retargeter.profile_arguments)."""
+    arguments = {**profile_arguments(profile), **changes}
+    return build_robot_setup(settings=arguments.pop("retargeting"), **arguments)
 
 
 def test_the_built_setup_prepares_as_the_retargeter_does(g1_profile, g1_retargeter):

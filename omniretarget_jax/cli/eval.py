@@ -166,7 +166,8 @@ def eval_main(argv: list[str]) -> int:
             motion = plan.source.load()
             profile = with_source_entry(profile, plan.source, motion)
             terrain = None if plan.source.terrain is None else str(plan.source.terrain)
-            overrides = {"source_target_names": target_names_for(profile.joint_mapping, profile.source_target_names, motion, entry), "terrain_mesh_path": terrain}
+            names = target_names_for(profile.joint_mapping, profile.source_target_names, motion, entry)
+            overrides = {"source_target_names": names, "terrain_mesh_path": terrain}
         retargeter = from_profile(profile, **overrides)
         evaluator = evaluator_from_profile(retargeter, profile)
     except (ValueError, FileNotFoundError, KeyError) as error:
