@@ -4,11 +4,12 @@
     python scripts/converter_timeline.py --clips 4096 --code ../other-checkout   # its package instead
 
 Writes bench clips (bench.py's bench_clips, 300 frames) and runs `batch_main` over them three
-times with one fresh compilation cache: a first run (compiling), then two with the programs on
-disk. Each run reports frames/s and a timeline in seconds from batch_main's start: the clip list
-ready (run_batch called), each batch handed to the Launcher, its dispatch's start and end in the
-launch thread (BatchSolver.launch: stack, transfer, program, call) and each solved batch
-collected. --sweep N,M,...: the device solve alone at those batch sizes afterwards.
+times (--runs) with one fresh compilation cache: a first run (compiling), then two with the
+programs on disk. Each run reports frames/s and a timeline in seconds from batch_main's start:
+the clip list ready (run_batch called), each batch handed to the Launcher, its dispatch's start
+and end in the launch thread (BatchSolver.launch: stack, transfer, program, call), each solved
+batch collected, each program's build (compiled or loaded) and the first prepare and finish job
+back from the workers. --sweep N,M,...: the device solve alone at those batch sizes afterwards.
 
 --code DIR runs DIR's omniretarget_jax instead (run from inside DIR, so that the workers' fork
 server, which imports from its working folder, imports DIR's package too); the timeline then
@@ -28,13 +29,16 @@ from pathlib import Path
 
 
 def instrument(engine, events: list, start: list) -> None:
-    """Wrap engine's (omniretarget_jax.batch) run_batch, Launcher.launch, BatchSolver.launch and
-    Launcher.collect so that each appends (s since start[0], thread, event, details) to events."""
+    """Wrap engine's (omniretarget_jax.batch) run_batch, Launcher.launch, BatchSolver.launch,
+    Launcher.collect, BatchSolver._once (a program built or loaded) and WorkerPool.arrived (jobs
+    back from the workers) so that each appends (s since start[0], thread, event, details) to
+    events."""
 
     def mark(name: str, **details) -> None:
         events.append((round(time.perf_counter() - start[0], 3), threading.current_thread().name, name, details))
 
     run_batch, launch, dispatch, collect = engine.run_batch, engine.Launcher.launch, engine.BatchSolver.launch, engine.Launcher.collect
+    once, arrived = getattr(engine.BatchSolver, "_once", None), getattr(engine.WorkerPool, "arrived", None)
 
     def timed_run_batch(*args, **kwargs):
         mark("clip list ready (run_batch)")
@@ -56,6 +60,25 @@ def instrument(engine, events: list, start: list) -> None:
             mark("solved batch collected", clips=len(solved.clips))
             yield solved
 
+    def timed_once(self, key, build):
+        def timed_build():
+            mark("program build starts", program=key[0])
+            program = build()
+            mark("program ready", program=key[0])
+            return program
+
+        return once(self, key, timed_build)
+
+    def timed_arrived(self, timeout):
+        jobs = arrived(self, timeout)
+        for kind in {tag[0] for tag, _ in jobs} - {e[3].get("job") for e in events}:
+            mark("first worker job of its kind arrived", job=kind)
+        return jobs
+
+    if once is not None:
+        engine.BatchSolver._once = timed_once
+    if arrived is not None:
+        engine.WorkerPool.arrived = timed_arrived
     engine.run_batch = timed_run_batch
     engine.Launcher.launch, engine.BatchSolver.launch, engine.Launcher.collect = timed_launch, timed_dispatch, timed_collect
 
@@ -64,6 +87,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--clips", type=int, default=256)
     parser.add_argument("--code", type=Path, default=Path(__file__).resolve().parents[1])
+    parser.add_argument("--runs", type=int, default=3, help="runs of batch_main (the first compiles)")
     parser.add_argument("--sweep", type=lambda s: [int(x) for x in s.split(",")], default=[])
     parser.add_argument("--output", type=Path, default=None)
     parser.add_argument("flags", nargs="*", help="more batch flags, after --")
@@ -88,7 +112,7 @@ def main() -> None:
 
         inputs, profile = bench.converter_inputs(Path(work), args.clips, 300, {})
         flags = ["--input", str(inputs), "--robot-config", str(profile), *args.flags]
-        for run in ("first", "second", "third"):
+        for run in ("first", "second", "third", "fourth")[: args.runs]:
             events.clear()
             start[0] = time.perf_counter()
             assert batch_main([*flags, "--output", f"{work}/out_{run}"]) == 0
