@@ -40,7 +40,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .cores import usable_cores
 from .prepare import PreparedClip
-from .solve.buckets import bucket_length, problem_spec_like, stack_on_device
+from .solve.buckets import bucket_length, stack_on_device
 from .solve.clip import MIN_LANES, solve_clips
 from .solve.programs import cache_folder, cached_compile, model_digest
 
@@ -631,15 +631,13 @@ def run_batch(
     sizes = functools.partial(batch_sizes_for, max_batch=max_batch, num_devices=num_devices)
     bucketer = Bucketer(max_batch)
     launcher = Launcher(solver.launch, sizes)
-    warmed = []
+    if len(jobs) >= max_batch:
+        # the first full batch's program, most likely, is loaded (or compiled) while the clips are
+        # prepared; with fewer jobs the batch sizes depend on how the clips fall into buckets, and
+        # a guess would often build a program that no batch uses
+        threading.Thread(target=_warm_up, args=(solver, retargeter, jobs[0], sizes(max_batch)), daemon=True).start()
 
     def add(index: int, prepared: PreparedClip) -> None:
-        # With at least max_batch jobs, the first full batch's program, most likely, is compiled
-        # while clips are prepared; with fewer, the batch sizes depend on how the clips fall into
-        # buckets, and a guess would often compile a program that no batch uses.
-        if not warmed and len(jobs) >= max_batch:
-            warmed.append(True)
-            solver.warm_up(problem_spec_like(prepared.problem, sizes(max_batch), Bucketer.key(prepared)[0]))
         for clips, length in bucketer.add(index, prepared):
             launcher.launch(clips, length)
 
@@ -661,6 +659,16 @@ def run_batch(
             yield report(item)
     finally:
         launcher.close()
+
+
+def _warm_up(solver: BatchSolver, retargeter, job, lanes: int) -> None:
+    """solver.warm_up for `lanes` clips of job's bucket, the job loaded but not prepared; a job
+    that fails to load is skipped here (its preparation reports it)."""
+    try:
+        spec = retargeter.problem_spec_of(job, lanes)
+    except Exception:  # noqa: BLE001 - reported where the clip is prepared
+        return
+    solver.warm_up(spec)
 
 
 def _finished_in_process(finisher: Finisher, solved: Iterable[Solved], with_step: bool) -> Iterator[BatchItem]:

@@ -158,15 +158,28 @@ class OmniRetargeter:
         length = bucket_length(num_frames)
         key = (length, bool(with_object))
         if key not in self._solvers:
-            nodes = self.settings.scene.object_grid_nodes if with_object else None
-            interval = self.settings.preparation.topology_interval
-            problem = problem_spec(MIN_LANES, length, len(self.mapping.body_names), self.model.nq, nodes, interval)
             programs = cache_folder() / "programs"
-            args = (self.keypoints, self.params, self.scene, problem)
+            args = (self.keypoints, self.params, self.scene, self.problem_spec(MIN_LANES, num_frames, with_object))
             self._solvers[key] = cached_compile(
                 solve_clips, "solve_clips", args, programs, salt=model_digest(self.model)
             )
         return self._solvers[key]
+
+    def problem_spec(self, lanes: int, num_frames: int, with_object: bool = False):
+        """The shapes and dtypes (solve.buckets.problem_spec) of `lanes` problems of clips of
+        num_frames frames (at the solver rate) padded to their bucket, as the solver receives
+        them; with_object: with an ObjectProblem (prepare.solves_object)."""
+        nodes = self.settings.scene.object_grid_nodes if with_object else None
+        interval = self.settings.preparation.topology_interval
+        length = bucket_length(num_frames)
+        return problem_spec(lanes, length, len(self.mapping.body_names), self.model.nq, nodes, interval)
+
+    def problem_spec_of(self, motion, lanes: int):
+        """problem_spec of `motion` (anything retarget takes), loaded and resampled to the
+        solver rate but not prepared: the program's shapes before the clip is prepared."""
+        motion = as_motion_data(motion, target_names=self.source_target_names)
+        motion = resample(motion, self.settings.preparation.framerate)
+        return self.problem_spec(lanes, motion.num_frames, solves_object(motion, self.settings.solve))
 
     def retarget(
         self, motion, framerate: float | None = None, enable_terrain_scaling: bool = False

@@ -8,6 +8,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import jax
@@ -87,6 +88,34 @@ def test_batch_size_does_not_change_results(retargeter, clips):
     large = retargeter.retarget_batch(clips, workers=0, max_batch=64)
     for a, b in zip(small, large):
         np.testing.assert_array_equal(a.qpos, b.qpos)
+
+
+def test_programs_are_built_before_any_clip_is_prepared(retargeter, clips, monkeypatch):
+    """With at least max_batch jobs, the first full batch's programs start building (loading,
+    on a second run) from the first job's frame count, while its clips are still prepared; the
+    shapes are those its prepared clips then stack to."""
+    from omniretarget_jax.batch import BatchSolver
+    from omniretarget_jax.robot_setup import RobotSetup
+
+    warm_up, prepare, started, prepared_first = BatchSolver.warm_up, RobotSetup.__call__, threading.Event(), []
+    specs = []
+
+    def recorded_warm_up(self, spec):
+        specs.append(spec)
+        started.set()
+        warm_up(self, spec)
+
+    def waiting_prepare(self, motion):
+        prepared_first.append(started.wait(timeout=20))  # the programs' build began first
+        return prepare(self, motion)
+
+    monkeypatch.setattr(BatchSolver, "warm_up", recorded_warm_up)
+    monkeypatch.setattr(RobotSetup, "__call__", waiting_prepare)
+    results = retargeter.retarget_batch([clips[0], clips[2]], workers=0, max_batch=2)
+    assert prepared_first and all(prepared_first) and len(specs) == 1
+    shapes = lambda tree: jax.tree.map(lambda a: (a.shape, np.dtype(a.dtype)), tree)  # noqa: E731
+    problem = results[0].prepared.problem
+    assert shapes(specs[0]) == shapes(problem_spec_like(problem, 2, engine.bucket_length(problem.num_frames)))
 
 
 def test_batch_that_exhausts_device_memory_is_split(retargeter, clips, monkeypatch):
