@@ -234,15 +234,21 @@ class FootStabilization:
     max_correction: float = 0.08
     lift_iterations: int = 10
 
+    def __post_init__(self):
+        check_field_types(self)
+
     @classmethod
     def from_dict(cls, values: Mapping[str, Any] | None, where: str = "foot_stabilization") -> FootStabilization:
-        """Settings from a profile block (None: the defaults); unknown keys raise ValueError
-        naming where and the closest known key."""
+        """Settings from a profile block (None: the defaults); an unknown key or a value of the
+        wrong type raises ValueError naming where and the key (and the closest known key)."""
         if values is not None and not isinstance(values, Mapping):
             raise ValueError(f"{where}: must be an object, got {values!r}")
         values = dict(values or {})
         check_known_keys(values, FOOT_STABILIZATION_KEYS, where, "settings")
-        return cls(**values)
+        try:
+            return cls(**values)
+        except ValueError as err:
+            raise ValueError(f"{where}: {err}") from None
 
 
 FOOT_STABILIZATION_KEYS = frozenset(f.name for f in dataclasses.fields(FootStabilization))

@@ -126,6 +126,8 @@ def test_replace_flat_changes_only_the_given_keys():
         ({"foot_bodys": ["l", "r"]}, r"where: unknown settings \['foot_bodys'\].*'foot_bodys' -> 'foot_bodies'"),
         ({"foot_stabilization": {"clearence": 0.1}}, r"where.foot_stabilization: unknown settings \['clearence'\].*-> 'clearance'"),
         ({"foot_stabilization": 3}, r"where.foot_stabilization: must be an object, got 3"),
+        ({"foot_stabilization": {"min_stance_frames": 3.5}}, r"where.foot_stabilization: min_stance_frames must be an integer, got 3.5"),
+        ({"foot_stabilization": {"enabled": "yes"}}, r"where.foot_stabilization: enabled must be true or false, got 'yes'"),
         ({"iterations": 2.5}, r"where: iterations must be an integer, got 2.5"),
         ({"self_collision": 1}, r"where: self_collision must be true or false, got 1"),
         ({"framerate": "30"}, r"where: framerate must be a number, got '30'"),
