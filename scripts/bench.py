@@ -293,7 +293,10 @@ def batch(args) -> dict:
         print(f"converter, first run: {frames / cold:.0f} frames/s", flush=True)
         started = time.perf_counter()
         codes = []
-        lead_python, lead_cpu = python_threads_cpu_s(lambda: codes.append(batch_main([*flags, "--output", f"{work}/out_warm"])))
+        lead_threads: dict = {}
+        lead_python, lead_cpu = python_threads_cpu_s(
+            lambda: codes.append(batch_main([*flags, "--output", f"{work}/out_warm"])), lead_threads
+        )
         warm = time.perf_counter() - started
         assert codes == [0]
         print(f"converter, second run: {frames / warm:.0f} frames/s", flush=True)
@@ -357,6 +360,7 @@ def batch(args) -> dict:
         "converter_frames_per_s (second run, compiled)": round(frames / warm, 1),
         "converter_lead_process_cpu_s (second run)": round(lead_cpu, 1),
         "converter_lead_python_threads_cpu_ms_per_clip (second run)": round(lead_python / args.clips * 1e3, 3),
+        "converter_lead_python_threads_cpu_s_by_thread (second run)": lead_threads,
         "converter_wall_s (second run)": round(warm, 1),
         "one_clip_loop_frames_per_s (same files, same run)": round(loop_fps, 1),
         "one_clip_loop_clips": len(loop_clips),
@@ -947,15 +951,18 @@ def steady_cpu_ms(function, repeats: int = 5) -> float:
     return statistics.median(cpu_ms(function) for _ in range(repeats))
 
 
-def python_threads_cpu_s(run) -> tuple[float, float]:
+def python_threads_cpu_s(run, by_thread: dict | None = None) -> tuple[float, float]:
     """(CPU seconds of this process's Python threads, CPU seconds of the whole process) while
     run() runs: the main thread and every threading.Thread (executor and pool threads
     included), sampled every 20 ms from /proc (a thread that ends loses at most its last 20 ms);
-    the whole process adds XLA's own threads (on the CPU backend: the solve)."""
+    the whole process adds XLA's own threads (on the CPU backend: the solve). by_thread, if
+    given, receives the Python threads' CPU seconds by name (numbers dropped: "Thread-6
+    (_program)" counts as "Thread- (_program)")."""
     import threading
 
     ticks = os.sysconf("SC_CLK_TCK")
     seen: dict[int, float] = {}
+    names: dict[int, str] = {}
     stop = threading.Event()
 
     def sample() -> None:
@@ -967,6 +974,7 @@ def python_threads_cpu_s(run) -> tuple[float, float]:
             except OSError:
                 continue
             seen[thread.native_id] = max(seen.get(thread.native_id, 0.0), (int(fields[11]) + int(fields[12])) / ticks)
+            names[thread.native_id] = re.sub(r"\d+", "", thread.name)
 
     def watch() -> None:
         while not stop.wait(0.02):
@@ -984,7 +992,11 @@ def python_threads_cpu_s(run) -> tuple[float, float]:
         stop.set()
         sampler.join()
     whole = time.process_time() - started
-    return sum(v - start.get(tid, 0.0) for tid, v in seen.items()), whole
+    used = {tid: v - start.get(tid, 0.0) for tid, v in seen.items()}
+    if by_thread is not None:
+        for tid, seconds in used.items():
+            by_thread[names[tid]] = round(by_thread.get(names[tid], 0.0) + seconds, 2)
+    return sum(used.values()), whole
 
 
 def converter_lead(retargeter, profile, jobs, workers: int, frames: int, work: str) -> dict:

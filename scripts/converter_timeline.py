@@ -9,7 +9,9 @@ programs on disk. Each run reports frames/s and a timeline in seconds from batch
 the clip list ready (run_batch called), each batch handed to the Launcher, its dispatch's start
 and end in the launch thread (BatchSolver.launch: stack, transfer, program, call), each solved
 batch collected, each program's build (compiled or loaded) and the first prepare and finish job
-back from the workers. --sweep N,M,...: the device solve alone at those batch sizes afterwards.
+back from the workers; the lead process's CPU seconds, and its Python threads' by name
+(bench.python_threads_cpu_s). --sweep N,M,...: the device solve alone at those batch sizes
+afterwards.
 
 --code DIR runs DIR's omniretarget_jax instead (run from inside DIR, so that the workers' fork
 server, which imports from its working folder, imports DIR's package too); the timeline then
@@ -114,10 +116,16 @@ def main() -> None:
         flags = ["--input", str(inputs), "--robot-config", str(profile), *args.flags]
         for run in ("first", "second", "third", "fourth")[: args.runs]:
             events.clear()
-            start[0] = time.perf_counter()
-            assert batch_main([*flags, "--output", f"{work}/out_{run}"]) == 0
+            start[0], codes, threads = time.perf_counter(), [], {}
+            python, whole = bench.python_threads_cpu_s(lambda: codes.append(batch_main([*flags, "--output", f"{work}/out_{run}"])), threads)
             wall = time.perf_counter() - start[0]
-            result[f"{run} run"] = {"frames_per_s": round(args.clips * 300 / wall), "wall_s": round(wall, 2), "timeline": list(events)}
+            assert codes == [0]
+            result[f"{run} run"] = {
+                "frames_per_s": round(args.clips * 300 / wall),
+                "wall_s": round(wall, 2),
+                "lead_cpu_s": {"process": round(whole, 1), "python threads": round(python, 1), "by thread": threads},
+                "timeline": list(events),
+            }
             print(f"{run} run: {args.clips * 300 / wall:,.0f} frames/s", flush=True)
         if args.sweep:
             import jax
