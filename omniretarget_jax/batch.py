@@ -42,7 +42,7 @@ from .cores import usable_cores
 from .prepare import PreparedClip
 from .solve.buckets import bucket_length, stack_on_device
 from .solve.clip import MIN_LANES, solve_clips
-from .solve.programs import cache_folder, cached_compile, model_digest
+from .solve.programs import cache_folder, cached_compile, model_digest, source_digest
 
 
 # This worker process's preparation step (a RobotSetup) and Finisher (set once by
@@ -327,8 +327,11 @@ class BatchSolver:
     def warm_up(self, spec) -> None:
         """Compile (or load from disk) the programs for a batch of shape `spec`
         (solve.buckets.problem_spec) in background threads, the solver's and the quality
-        figures' each in its own, so that the host goes on preparing clips meanwhile."""
+        figures' each in its own, so that the host goes on preparing clips meanwhile. The
+        programs' source digest is made first, in the caller's thread (solve.programs.
+        source_digest: no ast.parse in those threads beside the caller's np.load)."""
         if self._kept_on_disk():
+            source_digest()
             threading.Thread(target=self._program, args=(spec,), daemon=True).start()
             if self.quality is not None and spec.object is None:
                 threading.Thread(target=self._figures_program, args=(spec,), daemon=True).start()
@@ -635,7 +638,7 @@ def run_batch(
         # the first full batch's program, most likely, is loaded (or compiled) while the clips are
         # prepared; with fewer jobs the batch sizes depend on how the clips fall into buckets, and
         # a guess would often build a program that no batch uses
-        threading.Thread(target=_warm_up, args=(solver, retargeter, jobs[0], sizes(max_batch)), daemon=True).start()
+        _warm_up(solver, retargeter, jobs[0], sizes(max_batch))
 
     def add(index: int, prepared: PreparedClip) -> None:
         for clips, length in bucketer.add(index, prepared):
@@ -662,8 +665,8 @@ def run_batch(
 
 
 def _warm_up(solver: BatchSolver, retargeter, job, lanes: int) -> None:
-    """solver.warm_up for `lanes` clips of job's bucket, the job loaded but not prepared; a job
-    that fails to load is skipped here (its preparation reports it)."""
+    """solver.warm_up for `lanes` clips of job's bucket, the job loaded (in this thread) but not
+    prepared; a job that fails to load is skipped here (its preparation reports it)."""
     try:
         spec = retargeter.problem_spec_of(job, lanes)
     except Exception:  # noqa: BLE001 - reported where the clip is prepared

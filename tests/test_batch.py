@@ -118,6 +118,36 @@ def test_programs_are_built_before_any_clip_is_prepared(retargeter, clips, monke
     assert shapes(specs[0]) == shapes(problem_spec_like(problem, 2, engine.bucket_length(problem.num_frames)))
 
 
+def test_only_the_calling_thread_parses_python_while_the_programs_warm_up(retargeter, clips, monkeypatch, tmp_path):
+    """The programs' source digest parses the package's files (ast.parse) and np.load parses each
+    clip file's header: on CPython 3.11 two threads in ast.parse at once can break every later
+    parse of the process (SystemError: AST constructor recursion depth mismatch; seen on this
+    machine, every clip of a converter run failing). So the warm-up threads parse nothing:
+    every parse of a batch of clip files is made in the thread that runs it."""
+    import ast
+
+    from omniretarget_jax.solve import programs
+
+    paths = []
+    for i in (0, 2):
+        paths.append(tmp_path / f"clip{i}.npy")
+        np.save(paths[-1], clips[i].positions)
+    parse, threads = ast.parse, set()
+
+    def recorded_parse(*args, **kwargs):
+        threads.add(threading.current_thread().name)
+        return parse(*args, **kwargs)
+
+    monkeypatch.setattr(ast, "parse", recorded_parse)
+    programs.source_digest.cache_clear()
+    try:
+        items = list(run_batch(retargeter, paths, workers=0, max_batch=2))
+    finally:
+        programs.source_digest.cache_clear()
+    assert all(item.error is None for item in items) and len(items) == 2
+    assert threads == {threading.current_thread().name}
+
+
 def test_batch_that_exhausts_device_memory_is_split(retargeter, clips, monkeypatch):
     """A launch of more than two clips fails as XLA does when out of memory; the batch is
     split until it fits and every clip still gets the one-clip result."""

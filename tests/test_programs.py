@@ -75,14 +75,14 @@ def test_program_keys_from_several_threads_parse_the_sources_one_at_a_time(monke
                 active[0] -= 1
 
     monkeypatch.setattr(programs.ast, "parse", slow_parse)
-    programs._installed_source_digest.cache_clear()
+    programs.source_digest.cache_clear()
     keys = []
     threads = [threading.Thread(target=lambda: keys.append(program_key("f", (np.zeros(3),)))) for _ in range(4)]
     for thread in threads:
         thread.start()
     for thread in threads:
         thread.join()
-    programs._installed_source_digest.cache_clear()
+    programs.source_digest.cache_clear()
     assert most[0] == 1 and len(set(keys)) == 1
 
 

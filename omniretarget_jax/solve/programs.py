@@ -87,11 +87,14 @@ _digest_lock = threading.Lock()
 
 
 @functools.cache
-def _installed_source_digest() -> str:
-    """_source_digest of this installed package, made once per process under a lock: solver
-    programs are keyed from several threads (the batch engine's warm-up), and CPython 3.11's
-    ast.parse is not safe in two threads at once (SystemError: AST constructor recursion depth
-    mismatch)."""
+def source_digest() -> str:
+    """_source_digest of this installed package, made once per process under a lock.
+
+    It parses the package's files (ast.parse), and CPython 3.11's AST constructor is not safe in
+    two threads at once: a race (SystemError: AST constructor recursion depth mismatch) leaves
+    the interpreter's AST state off for good, and every later ast.parse fails, np.load's header
+    parse too. So code that keys programs in threads (BatchSolver.warm_up) calls it first, in
+    its own thread, before it starts them."""
     with _digest_lock:
         return _source_digest()
 
@@ -112,7 +115,7 @@ def program_key(function_name: str, args, salt: str = "") -> str:
     the model_digest of the robot). Object addresses in the structure's text are left out."""
     leaves, treedef = jax.tree.flatten(args)
     digest = hashlib.sha256(function_name.encode())
-    digest.update(_installed_source_digest().encode())
+    digest.update(source_digest().encode())
     digest.update(salt.encode())
     digest.update(re.sub(r"0x[0-9a-f]+", "", str(treedef)).encode())
     for leaf in leaves:
