@@ -634,11 +634,13 @@ def run_batch(
     sizes = functools.partial(batch_sizes_for, max_batch=max_batch, num_devices=num_devices)
     bucketer = Bucketer(max_batch)
     launcher = Launcher(solver.launch, sizes)
-    if len(jobs) >= max_batch:
+
+    def warm_up() -> None:
         # the first full batch's program, most likely, is loaded (or compiled) while the clips are
         # prepared; with fewer jobs the batch sizes depend on how the clips fall into buckets, and
         # a guess would often build a program that no batch uses
-        _warm_up(solver, retargeter, jobs[0], sizes(max_batch))
+        if len(jobs) >= max_batch:
+            _warm_up(solver, retargeter, jobs[0], sizes(max_batch))
 
     def add(index: int, prepared: PreparedClip) -> None:
         for clips, length in bucketer.add(index, prepared):
@@ -654,9 +656,9 @@ def run_batch(
         return item
 
     if workers <= 1 or len(jobs) <= 1:
-        schedule = _in_process(jobs, retargeter.setup(enable_terrain_scaling), Finisher(setup, finish), add, flush, launcher)
+        schedule = _in_process(jobs, retargeter.setup(enable_terrain_scaling), Finisher(setup, finish), warm_up, add, flush, launcher)
     else:
-        schedule = _with_workers(jobs, setup, finish, workers, add, flush, launcher)
+        schedule = _with_workers(jobs, setup, finish, workers, warm_up, add, flush, launcher)
     try:
         for item in schedule:
             yield report(item)
@@ -689,10 +691,12 @@ def _finished_in_process(finisher: Finisher, solved: Iterable[Solved], with_step
             yield BatchItem(index, finished=outcome) if with_step else BatchItem(index, result=outcome)
 
 
-def _in_process(jobs: list, setup, finisher: Finisher, add, flush, launcher: Launcher) -> Iterator[BatchItem]:
-    """The lead prepares every clip; launched batches solve asynchronously (XLA releases the
-    GIL), and each is finished as soon as it is solved, between two preparations. While a batch
-    solves, the Delaunay calls run in the lead's thread alone (finisher.setup: one mesh thread)."""
+def _in_process(jobs: list, setup, finisher: Finisher, warm_up, add, flush, launcher: Launcher) -> Iterator[BatchItem]:
+    """The lead prepares every clip (after warm_up()); launched batches solve asynchronously (XLA
+    releases the GIL), and each is finished as soon as it is solved, between two preparations.
+    While a batch solves, the Delaunay calls run in the lead's thread alone (finisher.setup: one
+    mesh thread)."""
+    warm_up()
     with_step = finisher.finish is not None
     if with_step:
         finisher.finish.setup(finisher.setup)
@@ -707,11 +711,12 @@ def _in_process(jobs: list, setup, finisher: Finisher, add, flush, launcher: Lau
     yield from _finished_in_process(finisher, launcher.collect(), with_step)
 
 
-def _with_workers(jobs: list, setup, finish, workers: int, add, flush, launcher: Launcher) -> Iterator[BatchItem]:
+def _with_workers(jobs: list, setup, finish, workers: int, warm_up, add, flush, launcher: Launcher) -> Iterator[BatchItem]:
     """Worker processes prepare (and, with a finishing step, finish) the clips; the lead only
-    reads the prepared clips, launches the batches and hands the solved ones over. It keeps two
-    jobs (of up to CLIPS_PER_JOB clips) per worker queued, so that finishing jobs do not wait
-    behind all the preparations."""
+    reads the prepared clips, launches the batches and hands the solved ones over; warm_up()
+    runs once the first jobs are submitted, while the workers start. It keeps two jobs (of up
+    to CLIPS_PER_JOB clips) per worker queued, so that finishing jobs do not wait behind all
+    the preparations."""
     finisher = Finisher(setup, finish) if finish is not None else None
     in_lead = Finisher(setup)  # without a finishing step: the results come back to the caller
     modules = [type(finish).__module__] if finish is not None else []
@@ -786,6 +791,7 @@ def _with_workers(jobs: list, setup, finish, workers: int, add, flush, launcher:
                         os.unlink(path)
 
         feed()
+        warm_up()
         while True:
             all_prepared = not todo and not preparing
             if all_prepared:
