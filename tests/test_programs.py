@@ -103,7 +103,7 @@ def test_a_retargeter_leaves_jax_configuration_as_it_was(g1_profile):
             jax.config.update(key, value)
 
 
-def test_cache_folder_is_jax_s_then_the_environment_s_then_the_home_one(monkeypatch, tmp_path):
+def test_cache_folder_is_jax_s_then_the_environment_s_then_the_user_cache(monkeypatch, tmp_path):
     from omniretarget_jax.solve.programs import cache_folder
 
     assert cache_folder() == Path(jax.config.jax_compilation_cache_dir)
@@ -113,7 +113,12 @@ def test_cache_folder_is_jax_s_then_the_environment_s_then_the_home_one(monkeypa
         monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path))
         assert cache_folder() == tmp_path
         monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR")
+        monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+        assert cache_folder() == tmp_path / "xdg" / "omniretarget_jax" / "xla"
+        monkeypatch.setenv("XDG_CACHE_HOME", "")
         monkeypatch.setenv("HOME", str(tmp_path))
+        assert cache_folder() == tmp_path / ".cache" / "omniretarget_jax" / "xla"
+        monkeypatch.delenv("XDG_CACHE_HOME")
         assert cache_folder() == tmp_path / ".cache" / "omniretarget_jax" / "xla"
     finally:
         jax.config.update("jax_compilation_cache_dir", directory)

@@ -23,12 +23,14 @@ import numpy as np
 
 def cache_folder() -> Path:
     """The folder of compiled programs: JAX's persistent-cache folder when one is set, else
-    JAX_COMPILATION_CACHE_DIR, else ~/.cache/omniretarget_jax/xla. The exported solver
-    programs go in its programs/ subfolder (cached_compile)."""
+    JAX_COMPILATION_CACHE_DIR, else $XDG_CACHE_HOME/omniretarget_jax/xla (XDG_CACHE_HOME unset
+    or empty: ~/.cache). The exported solver programs go in its programs/ subfolder
+    (cached_compile)."""
+    user_cache = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
     return Path(
         jax.config.jax_compilation_cache_dir
         or os.environ.get("JAX_COMPILATION_CACHE_DIR")
-        or Path.home() / ".cache" / "omniretarget_jax" / "xla"
+        or Path(user_cache) / "omniretarget_jax" / "xla"
     )
 
 
