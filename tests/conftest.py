@@ -2,9 +2,9 @@
 retargeter built once per session, the small test humanoid's (small_robot.py) profile and
 retargeters built once per session, and paths to ../shared/data (skipped when absent).
 
-The suite never reads or writes the user's cache ($XDG_CACHE_HOME or ~/.cache, omniretarget_jax/): every run starts
-with an empty cache in a temporary folder of its own, as a fresh machine does, and removes it at
-the end. Within the run the cache is shared, also by the CLI subprocesses the tests start
+The suite never reads or writes the user's cache (omniretarget_jax/ in $XDG_CACHE_HOME or
+~/.cache): every run starts with an empty cache in a temporary folder of its own, as a fresh
+machine does, and removes it at the end. Within the run the cache is shared, also by the CLI subprocesses the tests start
 (JAX_COMPILATION_CACHE_DIR is inherited), so a program compiled once is loaded from disk later.
 """
 
