@@ -1,36 +1,51 @@
-"""omniretarget-jax: interaction-preserving humanoid motion retargeting in JAX."""
+"""omniretarget-jax: interaction-preserving humanoid motion retargeting in JAX.
 
-from .demo import carry_box, demo_motion
-from .metrics import Evaluator, QualityReport, evaluate, evaluator_from_profile
-from .motion import MotionData
-from .retargeter import OmniRetargeter, RetargetResult, from_profile
-from .robot.make_profile import make_profile, write_profile
-from .robot.profile import RobotProfile, load_robot_config, with_retargeting
-from .scene.objects import ObjectTrack
-from .settings import FootStabilization, PreparationSettings, RetargetingSettings, SceneSettings, SolveSettings
-from .solve.programs import enable_compilation_cache
+The names below are imported on first use (PEP 562), so that `import omniretarget_jax.cli`
+or a worker process's imports load only the modules they need: JAX, for one, only where a
+module that uses it is imported.
+"""
 
-__all__ = [
-    "Evaluator",
-    "MotionData",
-    "FootStabilization",
-    "ObjectTrack",
-    "OmniRetargeter",
-    "PreparationSettings",
-    "QualityReport",
-    "RetargetResult",
-    "RetargetingSettings",
-    "RobotProfile",
-    "SceneSettings",
-    "SolveSettings",
-    "carry_box",
-    "demo_motion",
-    "enable_compilation_cache",
-    "evaluate",
-    "evaluator_from_profile",
-    "from_profile",
-    "load_robot_config",
-    "make_profile",
-    "with_retargeting",
-    "write_profile",
-]
+from __future__ import annotations
+
+import importlib
+
+# public name -> the module (relative to this package) that defines it
+_EXPORTS = {
+    "Evaluator": ".metrics",
+    "QualityReport": ".metrics",
+    "evaluate": ".metrics",
+    "evaluator_from_profile": ".metrics",
+    "MotionData": ".motion",
+    "ObjectTrack": ".scene.objects",
+    "OmniRetargeter": ".retargeter",
+    "RetargetResult": ".retargeter",
+    "from_profile": ".retargeter",
+    "RobotProfile": ".robot.profile",
+    "load_robot_config": ".robot.profile",
+    "with_retargeting": ".robot.profile",
+    "make_profile": ".robot.make_profile",
+    "write_profile": ".robot.make_profile",
+    "FootStabilization": ".settings",
+    "PreparationSettings": ".settings",
+    "RetargetingSettings": ".settings",
+    "SceneSettings": ".settings",
+    "SolveSettings": ".settings",
+    "carry_box": ".demo",
+    "demo_motion": ".demo",
+    "enable_compilation_cache": ".solve.programs",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    """The public name `name`, imported from its module on first use."""
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(_EXPORTS[name], __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

@@ -21,7 +21,6 @@ import contextlib
 import dataclasses
 import functools
 import math
-import multiprocessing
 import os
 import pickle
 import queue
@@ -38,7 +37,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .cores import usable_cores
+from .cores import fork_server, usable_cores
 from .prepare import PreparedClip
 from .solve.buckets import bucket_length, stack_on_device
 from .solve.clip import MIN_LANES, solve_clips
@@ -49,12 +48,6 @@ from .solve.programs import cache_folder, cached_compile, model_digest, source_d
 # host_worker_init; None in the lead process).
 _worker_preparer = None
 _worker_finisher = None
-
-# Host workers run numpy single-threaded: they are one process per core already, and BLAS
-# thread pools of several processes on the same cores slow the preparation down by half.
-SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-# Imported once by the fork server, before it forks the workers.
-WORKER_MODULES = ["omniretarget_jax.batch", "omniretarget_jax.metrics", "omniretarget_jax.export"]
 
 
 def host_worker_init(set_up_file: str) -> None:
@@ -133,43 +126,6 @@ def _run_each(function, calls: list[tuple]) -> list:
                 error.worker_traceback = traceback.format_exc()
             outcomes.append(error)
     return outcomes
-
-
-@contextlib.contextmanager
-def fork_server(modules: Iterable[str] = ()):
-    """The multiprocessing context that host workers start from: where the platform has it, a
-    fork server that imports this package (and `modules`, e.g. the module of a finishing step)
-    once, so that each worker is forked ready instead of importing it (seconds of CPU per
-    worker); else "spawn". A fork server started here is stopped on exit, so that every run
-    pays for its own workers; one already running (an outer fork_server) is used as it is.
-
-    The server imports in the background: entered before the lead's own set-up (cli.batch), its
-    imports overlap that set-up, and the first worker's start blocks only for what is left of
-    them. Workers and the server run numpy single-threaded (SINGLE_THREADED, unless the
-    environment sets those variables).
-    """
-    from multiprocessing import forkserver
-
-    environment = {k: v for k, v in SINGLE_THREADED.items() if k not in os.environ}
-    server = getattr(forkserver, "_forkserver", None)
-    use_server = "forkserver" in multiprocessing.get_all_start_methods() and server is not None
-    started_server = False
-    os.environ.update(environment)  # inherited by the fork server or the spawned workers
-    try:
-        if use_server:
-            context = multiprocessing.get_context("forkserver")
-            started_server = getattr(server, "_forkserver_pid", 0) is None
-            if started_server:
-                context.set_forkserver_preload(list(dict.fromkeys([*WORKER_MODULES, *modules])))
-                forkserver.ensure_running()
-        else:
-            context = multiprocessing.get_context("spawn")
-        yield context
-    finally:
-        for key in environment:
-            os.environ.pop(key, None)
-        if started_server and hasattr(server, "_stop"):
-            server._stop()
 
 
 @contextlib.contextmanager

@@ -1,8 +1,18 @@
-"""The CPU cores this process may use."""
+"""The CPU cores this process may use, and the fork server that host worker processes start
+from. Imports nothing heavy (no JAX), so that a command can start the server first."""
 
 from __future__ import annotations
 
+import contextlib
+import multiprocessing
 import os
+from typing import Iterable
+
+# Host workers run numpy single-threaded: they are one process per core already, and BLAS
+# thread pools of several processes on the same cores slow the preparation down by half.
+SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+# Imported once by the fork server, before it forks the workers.
+WORKER_MODULES = ["omniretarget_jax.batch", "omniretarget_jax.metrics", "omniretarget_jax.export"]
 
 
 def usable_cores() -> int:
@@ -11,3 +21,47 @@ def usable_cores() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # no affinity masks (macOS, Windows)
         return os.cpu_count() or 1
+
+
+@contextlib.contextmanager
+def fork_server(modules: Iterable[str] = ()):
+    """The multiprocessing context that host workers start from: where the platform has it, a
+    fork server that imports this package (and `modules`, e.g. the module of a finishing step)
+    once, so that each worker is forked ready instead of importing it (seconds of CPU per
+    worker); else "spawn". A fork server started here is stopped on exit, so that every run
+    pays for its own workers; one already running (an outer fork_server) is used as it is.
+
+    The server imports in the background: entered before the lead's own imports and set-up
+    (cli.batch enters it first), its imports overlap them, and the first worker's start blocks
+    only for what is left of them. Workers and the server run numpy single-threaded
+    (SINGLE_THREADED, unless the environment sets those variables); this process's environment
+    is restored once the server has started (spawned workers: on exit).
+    """
+    from multiprocessing import forkserver
+
+    environment = {k: v for k, v in SINGLE_THREADED.items() if k not in os.environ}
+    server = getattr(forkserver, "_forkserver", None)
+    use_server = "forkserver" in multiprocessing.get_all_start_methods() and server is not None
+    started_server = False
+    os.environ.update(environment)  # inherited by the fork server or the spawned workers
+
+    def restore() -> None:
+        for key in environment:
+            os.environ.pop(key, None)
+        environment.clear()
+
+    try:
+        if use_server:
+            context = multiprocessing.get_context("forkserver")
+            started_server = getattr(server, "_forkserver_pid", 0) is None
+            if started_server:
+                context.set_forkserver_preload(list(dict.fromkeys([*WORKER_MODULES, *modules])))
+                forkserver.ensure_running()
+            restore()  # the server keeps its own copy; its workers inherit that
+        else:
+            context = multiprocessing.get_context("spawn")
+        yield context
+    finally:
+        restore()
+        if started_server and hasattr(server, "_stop"):
+            server._stop()

@@ -388,6 +388,26 @@ def test_resuming_checks_every_selected_format(tmp_path, clips, small_robot):
     assert dataset.is_complete(out / "walks" / "clip1_retargeted", ("seed", "csv", "beyondmimic"))
 
 
+def test_the_batch_command_starts_its_fork_server_before_it_imports_jax(tmp_path):
+    """`omniretarget-jax batch` with worker processes starts their fork server before the lead
+    imports JAX (the package and its command line import it only where a module needs it), so
+    that the server's imports of the package and JAX overlap the lead's own; the lead then
+    imports what the run needs. Run in a fresh interpreter, the server recorded, not started."""
+    script = f"""
+import contextlib, sys
+from omniretarget_jax import cores
+entered = []
+cores.fork_server = lambda modules=(): entered.append("jax" in sys.modules) or contextlib.nullcontext()
+from omniretarget_jax.cli import main
+assert "jax" not in sys.modules, "the command line imported JAX"
+code = main(["batch", "--input", {str(tmp_path / "absent")!r}, "--output", {str(tmp_path / "out")!r}, "--workers", "2"])
+print("entered", entered, "code", code, "jax", "jax" in sys.modules)
+"""
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "entered [False] code 2 jax True" in done.stdout, done.stdout + done.stderr[-2000:]
+
+
 def test_bad_output_flags_are_refused(tmp_path, capsys):
     (tmp_path / "in").mkdir()
     flags = ["batch", "--input", str(tmp_path / "in"), "--output", str(tmp_path / "out")]
