@@ -114,3 +114,20 @@ def test_no_module_imports_another_modules_private_names():
                 if private:
                     found.append(f"{path.relative_to(PACKAGE.parent)} imports {private} from {'.' * node.level}{node.module or ''}")
     assert not found, "private names imported across modules (make them public functions):\n" + "\n".join(found)
+
+
+def test_every_public_name_of_the_package_resolves_and_an_unknown_one_is_an_attribute_error():
+    """The package's names load on first use (its __getattr__): each of __all__ is the object its
+    module defines; a misspelled name raises AttributeError naming it."""
+    import importlib
+
+    import pytest
+
+    import omniretarget_jax
+
+    for name in omniretarget_jax.__all__:
+        value = getattr(omniretarget_jax, name)
+        module = importlib.import_module(omniretarget_jax._EXPORTS[name], "omniretarget_jax")
+        assert value is getattr(module, name), name
+    with pytest.raises(AttributeError, match="from_profil"):
+        omniretarget_jax.from_profil  # noqa: B018
