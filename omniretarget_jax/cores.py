@@ -11,8 +11,15 @@ from typing import Iterable
 # Host workers run numpy single-threaded: they are one process per core already, and BLAS
 # thread pools of several processes on the same cores slow the preparation down by half.
 SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-# Imported once by the fork server, before it forks the workers.
-WORKER_MODULES = ["omniretarget_jax.batch", "omniretarget_jax.metrics", "omniretarget_jax.export"]
+# Imported once by the fork server, before it forks the workers: the worker jobs (batch), the
+# set-up they unpickle (robot_setup), the clip loaders (data_sources), sidecars and outputs.
+WORKER_MODULES = [
+    "omniretarget_jax.batch",
+    "omniretarget_jax.robot_setup",
+    "omniretarget_jax.data_sources",
+    "omniretarget_jax.metrics",
+    "omniretarget_jax.export",
+]
 
 
 def usable_cores() -> int:

@@ -388,6 +388,31 @@ def test_resuming_checks_every_selected_format(tmp_path, clips, small_robot):
     assert dataset.is_complete(out / "walks" / "clip1_retargeted", ("seed", "csv", "beyondmimic"))
 
 
+def test_the_fork_server_preloads_every_module_of_the_workers_set_up(retargeter):
+    """The workers unpickle their set-up (a RobotSetup in a Finisher) after the fork: every
+    module of the package it names is among what the fork server imported (cores.WORKER_MODULES,
+    in a fresh interpreter), so that no worker imports it again on its own."""
+    import io
+
+    from omniretarget_jax.batch import Finisher
+    from omniretarget_jax.cores import WORKER_MODULES
+
+    named = set()
+
+    class Recorder(pickle.Unpickler):
+        def find_class(self, module, name):
+            named.add(module)
+            return super().find_class(module, name)
+
+    setup = retargeter.setup()
+    Recorder(io.BytesIO(pickle.dumps((Finisher(setup), setup)))).load()
+    script = f"import sys\nfor m in {WORKER_MODULES!r}: __import__(m)\nprint(sorted(sys.modules))"
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    preloaded = set(eval(done.stdout))  # noqa: S307 - our own subprocess's list of names
+    package = {m for m in named if m.startswith("omniretarget_jax")}
+    assert package and package <= preloaded, sorted(package - preloaded)
+
+
 def test_the_batch_command_starts_its_fork_server_before_it_imports_jax(tmp_path):
     """`omniretarget-jax batch` with worker processes starts their fork server before the lead
     imports JAX (the package and its command line import it only where a module needs it), so
