@@ -37,7 +37,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .cores import fork_server, usable_cores
+from .cores import WORKER_CORES, fork_server, usable_cores
 from .prepare import PreparedClip
 from .solve.buckets import bucket_length, stack_on_device
 from .solve.clip import MIN_LANES, solve_clips
@@ -169,7 +169,7 @@ def default_workers(num_jobs: int) -> int:
     batches and hands the solved clips to the workers, and the device waits when it waits."""
     cores = usable_cores()
     if jax.default_backend() == "cpu":
-        return 0 if cores <= 2 else min(cores, num_jobs)
+        return 0 if cores < WORKER_CORES else min(cores, num_jobs)
     return min(max(cores - 1, 1), num_jobs)
 
 

@@ -11,6 +11,9 @@ from typing import Iterable
 # Host workers run numpy single-threaded: they are one process per core already, and BLAS
 # thread pools of several processes on the same cores slow the preparation down by half.
 SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+# The fewest usable cores on which batch.default_workers starts worker processes (on fewer,
+# the lead prepares the clips itself while XLA solves on the same cores).
+WORKER_CORES = 3
 # Imported once by the fork server, before it forks the workers: the worker jobs (batch), the
 # set-up they unpickle (robot_setup), the clip loaders (data_sources), sidecars and outputs.
 WORKER_MODULES = [

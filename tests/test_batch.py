@@ -406,9 +406,9 @@ def test_the_fork_server_preloads_every_module_of_the_workers_set_up(retargeter)
 
     setup = retargeter.setup()
     Recorder(io.BytesIO(pickle.dumps((Finisher(setup), setup)))).load()
-    script = f"import sys\nfor m in {WORKER_MODULES!r}: __import__(m)\nprint(sorted(sys.modules))"
+    script = f"import json, sys\nfor m in {WORKER_MODULES!r}: __import__(m)\nprint(json.dumps(sorted(sys.modules)))"
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
-    preloaded = set(eval(done.stdout))  # noqa: S307 - our own subprocess's list of names
+    preloaded = set(json.loads(done.stdout))
     package = {m for m in named if m.startswith("omniretarget_jax")}
     assert package and package <= preloaded, sorted(package - preloaded)
 

@@ -12,7 +12,7 @@ from typing import Annotated
 
 import tyro
 
-from ..cores import fork_server, usable_cores
+from ..cores import WORKER_CORES, fork_server, usable_cores
 from ..robot.profile import RobotProfile, robot_config_help
 from ..settings import ResolverName
 from .retarget import (
@@ -282,12 +282,12 @@ def default_glob(source_type: str) -> str:
 def batch_main(argv: list[str]) -> int:
     """Convert the clips; exit 0 when every clip converted, 1 when any failed, 2 on bad flags.
 
-    Where the run will have worker processes (--workers above 1, or by default more than two
-    cores: batch.default_workers), their fork server (cores.fork_server) starts first, before
-    this process imports JAX, so that its imports overlap the lead's own imports and set-up
-    (profile, robot, programs)."""
+    Where the run will have worker processes (--workers above 1, or by default at least
+    cores.WORKER_CORES cores: batch.default_workers), their fork server (cores.fork_server)
+    starts first, before this process imports JAX, so that its imports overlap the lead's own
+    imports and set-up (profile, robot, programs)."""
     args = tyro.cli(BatchArgs, args=argv, prog="omniretarget-jax batch")
-    with_workers = args.workers > 1 if args.workers is not None else usable_cores() > 2
+    with_workers = args.workers > 1 if args.workers is not None else usable_cores() >= WORKER_CORES
     with fork_server([__name__]) if with_workers else contextlib.nullcontext():
         from ..solve.programs import enable_compilation_cache
 
