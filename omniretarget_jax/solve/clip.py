@@ -1,6 +1,7 @@
 """The clip solver: lax.scan over frames, each warm-started from the previous frame's state
-(the first from the initial guess, with more iterations and no smoothness term); vmap over
-clips; one jit per padded shape (every setting is traced, so none recompiles).
+(the first from the initial guess, with more iterations and no smoothness term), each frame
+solved for every clip of the batch at once (vmap over lanes inside the scan); one jit per
+padded shape (every setting is traced, so none recompiles).
 
 Every device solve runs at least MIN_LANES clips side by side: XLA compiles a batch of one
 into a differently ordered (unbatched) program, whose float32 round-off sends the damped
@@ -54,8 +55,12 @@ def frame_settings(params: SolverParams, num_frames: int, dtype):
     return smoothness, iterations
 
 
-def solve_clip(km: KeypointModel, params: SolverParams, scene: Scene, problem: ClipProblem):
-    """Configurations (T, nq) and per-frame diagnostics (each (T,)) for one clip.
+@jax.jit
+def solve_clips(km: KeypointModel, params: SolverParams, scene: Scene, problems: ClipProblem):
+    """Configurations (B, T, nq) and per-frame diagnostics (each (B, T)) of B clips (problems
+    with a leading lane axis), solved side by side: one scan over the passes, each pass
+    solve_frame over the lanes (vmap inside the scan: the frame's program is traced and batched
+    once).
 
     Padded frames (valid False) repeat the previous configuration and report zeros. The first
     frame is solved twice: from the initial guess, then from that solution with the constraint
@@ -63,34 +68,33 @@ def solve_clip(km: KeypointModel, params: SolverParams, scene: Scene, problem: C
     were not candidates there (docs/HISTORY.md). Its diagnostics: energy_initial of the first
     pass, accepted of both, the rest of the second.
     """
-    objects = problem.object
-    scene = Scene(grid=scene.grid, scale=problem.terrain_scale, object_grid=None if objects is None else objects.grid)
-    num_frames = problem.targets.shape[0]
-    smoothness, iterations = frame_settings(params, num_frames, problem.q_init.dtype)
+    objects = problems.object
+    scene = Scene(grid=scene.grid, scale=problems.terrain_scale, object_grid=None if objects is None else objects.grid)
+    axes = Scene(grid=None, scale=0, object_grid=None if objects is None else 0)  # per lane: scale, object grid
+    num_frames = problems.targets.shape[1]
+    smoothness, iterations = frame_settings(params, num_frames, problems.q_init.dtype)
+    solve_lanes = jax.vmap(solve_frame, in_axes=(None, None, axes, 0, 0, None, 0))
 
-    def body(state: FrameState, inputs):
-        frame, valid, frame_smoothness, frame_iterations = inputs
-        new_state, diag = solve_frame(
-            km, params, scene, frame, state, frame_smoothness, jnp.where(valid, frame_iterations, 0)
+    def body(states: FrameState, inputs):
+        frames, valid, pass_smoothness, pass_iterations = inputs  # frames and valid (B, ...)
+        new_states, diag = solve_lanes(
+            km, params, scene, frames, states, pass_smoothness, jnp.where(valid, pass_iterations, 0)
         )
         diag = {k: jnp.where(valid, v, jnp.zeros_like(v)) for k, v in diag.items()}
-        return new_state, (new_state.q, diag)
+        return new_states, (new_states.q, diag)
 
     passes = pass_frames(num_frames)
-    inputs = (jax.tree.map(lambda a: a[passes], clip_frames(problem)), problem.valid[passes], smoothness, iterations)
-    first_pose = None if objects is None else jax.tree.map(lambda a: a[0], objects.pose)
-    start = initial_state(km, scene, problem.q_init, first_pose)
-    _, (trajectory, passes) = jax.lax.scan(body, start, inputs)
-    first, diagnostics = jax.tree.map(lambda a: a[0], passes), jax.tree.map(lambda a: a[1:], passes)
-    diagnostics["energy_initial"] = diagnostics["energy_initial"].at[0].set(first["energy_initial"])
-    diagnostics["accepted"] = diagnostics["accepted"].at[0].add(first["accepted"])
-    return trajectory[1:], diagnostics
-
-
-@jax.jit
-def solve_clips(km: KeypointModel, params: SolverParams, scene: Scene, problems: ClipProblem):
-    """solve_clip over a leading batch axis of problems: (B, T, nq) and (B, T) diagnostics."""
-    return jax.vmap(lambda p: solve_clip(km, params, scene, p))(problems)
+    lanes_last = lambda a: jnp.swapaxes(a[:, passes], 0, 1)  # noqa: E731 - (B, T, ...) -> (P, B, ...)
+    frames = jax.tree.map(lanes_last, jax.vmap(clip_frames)(problems))
+    inputs = (frames, lanes_last(problems.valid), smoothness, iterations)
+    first_pose = None if objects is None else jax.tree.map(lambda a: a[:, 0], objects.pose)
+    start = jax.vmap(initial_state, in_axes=(None, axes, 0, 0))(km, scene, problems.q_init, first_pose)
+    _, (trajectory, diagnostics) = jax.lax.scan(body, start, inputs)
+    trajectory, diagnostics = jax.tree.map(lambda a: jnp.swapaxes(a, 0, 1), (trajectory, diagnostics))  # (B, P, ...)
+    first, diagnostics = jax.tree.map(lambda a: a[:, 0], diagnostics), jax.tree.map(lambda a: a[:, 1:], diagnostics)
+    diagnostics["energy_initial"] = diagnostics["energy_initial"].at[:, 0].set(first["energy_initial"])
+    diagnostics["accepted"] = diagnostics["accepted"].at[:, 0].add(first["accepted"])
+    return trajectory[:, 1:], diagnostics
 
 
 def lane_axes(scene: Scene) -> Scene:
