@@ -191,14 +191,15 @@ class BatchSolver:
     it, called once, where it is first needed), the salt of the programs kept on disk; empty:
     the programs are jitted, not kept. quality: a metrics.device.DeviceQuality, whose figures
     of every batch without an object are computed on the device right after its solve.
+    devices: the devices the clip axis is split over (all local devices when None).
     """
 
-    def __init__(self, keypoints, params, scene, model_digest: str | Callable[[], str] = "", quality=None):
+    def __init__(self, keypoints, params, scene, model_digest: str | Callable[[], str] = "", quality=None, devices=None):
         self.keypoints = keypoints
         self.params = params
         self.scene = scene
         self.quality = quality
-        self.devices = jax.local_devices()
+        self.devices = list(devices) if devices is not None else jax.local_devices()
         self.mesh = Mesh(np.array(self.devices), ("clips",))
         if len(self.devices) > 1:  # robot, settings and scene replicated on every device
             replicated = NamedSharding(self.mesh, PartitionSpec())
@@ -270,6 +271,15 @@ class BatchSolver:
             return cached_compile(batch_figures, "batch_figures", args, cache_folder() / "programs", salt=self.model_digest)
 
         return self._once(("figures", stacked.targets.shape), figures)
+
+    def compiled(self, spec):
+        """The solver compiled (or loaded from disk) for batches of shape `spec` (stacked
+        problems or solve.buckets.problem_spec): call(keypoints, params, scene, stacked) ->
+        (qpos, diagnostics), the first three also as their list of leaves (solve.programs.
+        cached_compile). Needs the programs kept on disk (one device, a model digest)."""
+        if not self._kept_on_disk():
+            raise ValueError("BatchSolver.compiled needs one device and a model digest")
+        return self._program(spec).result()
 
     def program(self, stacked):
         """The compiled solver for this batch shape, stacked problems -> (qpos, diagnostics)

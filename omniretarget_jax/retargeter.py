@@ -2,8 +2,9 @@
 settings (settings.RetargetingSettings), over many clips.
 
     OmniRetargeter(robot, mapping, ...).retarget(motion)
-        = prepare_clip (host, numpy) -> pad to a bucket -> solve_clip (device, one jit per bucket)
-          [-> xyz_nudge (host) when penetration_resolver is "xyz_nudge"]
+        = prepare_clip (host, numpy) -> batch.BatchSolver.launch (the batch engine's: padded to
+          a bucket, MIN_LANES lanes, solve_clips on one device, one program per bucket)
+          -> RobotSetup.result_from [-> xyz_nudge (host) when penetration_resolver is "xyz_nudge"]
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .motion import as_motion_data, resample
-from .batch import retarget_batch
+from .batch import BatchSolver, retarget_batch
 from .prepare import PreparedClip, solves_object
 from .robot.kinematics import KeypointModel, make_keypoint_model
 from .robot.mapping import mapping_problems, untracked_joints
@@ -28,10 +29,10 @@ from .robot.profile import RobotProfile
 from .robot_setup import RobotSetup, build_robot_setup
 from .scene.terrain import Terrain
 from .settings import Resolver, RetargetingSettings
-from .solve.buckets import bucket_length, host_array, problem_spec, stack_on_device
-from .solve.clip import MIN_LANES, clip_frames, frame_settings, initial_states, pass_frames, solve_clips, solve_frames
+from .solve.buckets import bucket_length, host_array, problem_spec
+from .solve.clip import MIN_LANES, clip_frames, frame_settings, initial_states, pass_frames, solve_frames
 from .solve.problem import Scene, solver_params
-from .solve.programs import cache_folder, cached_compile, model_digest
+from .solve.programs import model_digest
 
 
 @dataclass(frozen=True)
@@ -118,9 +119,9 @@ class OmniRetargeter:
         self.terrain = setup.terrain  # the unscaled terrain with the grid of the whole mesh
         self.untracked_joints = untracked_joints(self.model, self.mapping)
         self.keypoints, self.params, self.scene = solver_inputs(setup, self.untracked_joints)
-        # retarget()'s leading solver arguments, flattened once (see solve.programs.cached_compile)
-        self._solver_leaves = jax.tree.leaves((self.keypoints, self.params, self.scene))
-        self._solvers = {}
+        # retarget()'s device side: one clip at a time on the first device, programs kept on disk
+        model = self.model
+        self.solver = BatchSolver(self.keypoints, self.params, self.scene, lambda: model_digest(model), devices=jax.local_devices()[:1])
 
     # -- robot information -------------------------------------------------------------------
     def get_robot_dof(self) -> int:
@@ -152,18 +153,11 @@ class OmniRetargeter:
         (km, params, scene, problems) -> (qpos, diagnostics); with_object: the problems hold an
         ObjectProblem (prepare.solves_object), a program of its own.
 
-        Compiled ahead of time once per bucket length and kept; across processes the lowered
-        program (solve/programs.py) and the compiled one (JAX's cache) are loaded from disk.
+        Compiled ahead of time once per bucket length and kept by self.solver (BatchSolver.
+        compiled); across processes the lowered program (solve/programs.py) and the compiled
+        one (JAX's cache) are loaded from disk.
         """
-        length = bucket_length(num_frames)
-        key = (length, bool(with_object))
-        if key not in self._solvers:
-            programs = cache_folder() / "programs"
-            args = (self.keypoints, self.params, self.scene, self.problem_spec(MIN_LANES, num_frames, with_object))
-            self._solvers[key] = cached_compile(
-                solve_clips, "solve_clips", args, programs, salt=model_digest(self.model)
-            )
-        return self._solvers[key]
+        return self.solver.compiled(self.problem_spec(MIN_LANES, num_frames, with_object))
 
     def problem_spec(self, lanes: int, num_frames: int, with_object: bool = False):
         """The shapes and dtypes (solve.buckets.problem_spec) of `lanes` problems of clips of
@@ -196,12 +190,11 @@ class OmniRetargeter:
         num_frames = motion.num_frames
         with ThreadPoolExecutor(1) as pool:
             preparing = pool.submit(self.prepare, motion, None, enable_terrain_scaling)
-            solver = self.clip_solver(num_frames, solves_object(motion, self.settings.solve))
+            self.clip_solver(num_frames, solves_object(motion, self.settings.solve))  # while it prepares
             prepared = preparing.result()
-        # as batch.BatchSolver.launch puts a batch on the device; lanes: see solve.clip.MIN_LANES
-        device_problem = stack_on_device([prepared.problem], bucket_length(num_frames), MIN_LANES)
         solve_started = time.perf_counter()
-        qpos, diagnostics = solver(self._solver_leaves, device_problem)
+        # lanes: see solve.clip.MIN_LANES; the second lane is filler
+        qpos, diagnostics, _ = self.solver.launch([prepared], bucket_length(num_frames), MIN_LANES)
         qpos = np.asarray(qpos)[0, :num_frames]
         solved = time.perf_counter()
         diagnostics = {k: np.asarray(v)[0, :num_frames] for k, v in diagnostics.items()}
