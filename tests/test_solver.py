@@ -235,6 +235,26 @@ def test_stream_equals_batch(small_retargeter, demo, result, lying_result, clip)
     np.testing.assert_allclose(stream, result.qpos, rtol=0, atol=1e-4)
 
 
+def test_retarget_solves_through_the_batch_engines_launch(small_retargeter, demo, result, monkeypatch):
+    """retarget() puts its clip on the device as a batch of the converter's (BatchSolver.launch:
+    the same stacking, program and call), MIN_LANES lanes of its bucket, on one device."""
+    from omniretarget_jax.batch import BatchSolver
+    from omniretarget_jax.solve.clip import MIN_LANES
+
+    launched = []
+    launch = BatchSolver.launch
+
+    def recorded(self, problems, length, batch):
+        launched.append((self, len(problems), length, batch))
+        return launch(self, problems, length, batch)
+
+    monkeypatch.setattr(BatchSolver, "launch", recorded)
+    again = small_retargeter.retarget(demo)
+    assert launched == [(small_retargeter.solver, 1, bucket_length(len(result.qpos)), MIN_LANES)]
+    assert len(small_retargeter.solver.devices) == 1
+    np.testing.assert_array_equal(again.qpos, result.qpos)
+
+
 def test_two_runs_give_the_same_result(small_retargeter, demo, result):
     again = small_retargeter.retarget(demo)
     np.testing.assert_allclose(again.qpos, result.qpos, rtol=0, atol=1e-7)
