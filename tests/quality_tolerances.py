@@ -1,17 +1,25 @@
 """Tolerances of the device quality figures (metrics/device.py) against the host Evaluator's
-report, shared by test_device_quality.py and the converter tests: counts and labels equal;
-tracking, energy, joint and foot figures within float32 round-off; terrain penetration depth
-within SUPPORT_ERROR on flat ground and TERRAIN_MESH_DEPTH on the climbing boxes;
-self-penetration depth (the sphere model against MuJoCo's geoms) within SELF_DEPTH.
+report, shared by test_device_quality.py, test_real_clips.py and the converter tests: counts
+and labels equal; tracking, energy, joint and foot figures within float32 round-off; terrain
+penetration depth within SUPPORT_ERROR on flat ground and TERRAIN_MESH_DEPTH on the climbing
+boxes; self-penetration depth (the sphere model against MuJoCo's geoms) within SELF_DEPTH.
+check() compares one result's reports as solved and sunk SINK into the ground.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
 import pytest
 
+from omniretarget_jax.solve.buckets import bucket_length, stack_on_device
+
 SUPPORT_ERROR = 0.0015  # m: the support-point subset's lowest point on flat ground (1.3 mm for G1)
-TERRAIN_MESH_DEPTH = 0.002  # m: subset points against the host's 1 cm surface samples on the boxes (measured: 1e-7)
+TERRAIN_MESH_DEPTH = 0.002  # m: subset points against the host's 1 cm surface samples on the boxes (measured on the whole climbing clips sunk 3 cm: 1.3e-7)
 SELF_DEPTH = 0.01  # m: spheres against the collision geoms
+SINK = 0.03  # m: check()'s second comparison, the robot lowered into the ground
 
 EXACT = (
     "stance_frames_left", "stance_frames_right", "contact_frames", "joint_limit_violations",
@@ -55,3 +63,39 @@ def compare(host, device, depth_tolerance: float) -> None:
     for name, value in h.items():  # figures the report lacks (object ones), not labels of the models
         if value is None and name != "self_penetration_worst_pair":
             assert d[name] is None, name
+
+
+def device_figures(quality, results: list, length: int | None = None, padding: float = 0.0) -> list[dict]:
+    """Each result's device figures, the results solved together in one batch padded to length
+    frames (default: their bucket); padded frames hold the last configuration plus padding
+    (rad, and m on the base)."""
+    length = length or bucket_length(max(len(r.qpos) for r in results))
+    lanes = len(results)  # the figures need no MIN_LANES (the solver does)
+    stacked = stack_on_device([r.prepared.problem for r in results], length, lanes)
+    qpos = np.zeros((lanes, length, results[0].qpos.shape[1]), np.float32)
+    for row, result in enumerate(results + [results[0]] * (lanes - len(results))):
+        frames = len(result.qpos)
+        qpos[row, :frames] = result.qpos
+        qpos[row, frames:] = result.qpos[-1] + padding
+    figures = quality.figures(jnp.asarray(qpos), stacked)
+    return [{k: np.asarray(v[row]) for k, v in figures.items()} for row in range(len(results))]
+
+
+def check(quality, evaluator, result, terrain, clip: str, depth_tolerance: float) -> None:
+    """compare() the host and device reports of a result, and of it sunk SINK into the ground
+    (base height lowered: a penetration to compare)."""
+    sunk = result.qpos.copy()
+    sunk[:, 2] -= SINK
+    for motion, name in ((result, clip), (dataclasses.replace(result, qpos=sunk), f"{clip} sunk")):
+        host = evaluator.evaluate(motion, terrain, clip=name)
+        (row,) = device_figures(quality, [motion])
+        device = quality.labels.report(row, name, result.framerate, result.scale)
+        printed(name, host, device)
+        compare(host, device, depth_tolerance)
+    assert host.figures["penetration_max_depth_m"] > SINK / 2
+
+
+def printed(clip: str, host, device) -> None:
+    for name in ("penetration_max_depth_m", "self_penetration_max_depth_m", "penetration_duration",
+                 "self_penetration_duration", "foot_sliding_max_speed_m_s", "joint_acceleration_peak_rad_s2"):  # fmt: skip
+        print(f"{clip} {name}: host {host.figures[name]!r} device {device.figures[name]!r}")

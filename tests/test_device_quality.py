@@ -1,68 +1,24 @@
-"""The device quality figures (metrics/device.py) against the host Evaluator's report, on the
-demo clip (flat ground) and on 4 s of each shipped climbing clip with its boxes (skipped
-without ../shared/data), and their independence of padding.
+"""The device quality figures (metrics/device.py) against the host Evaluator's report on the
+demo clip (flat ground), their independence of padding, and the batch engine's figures
+program. The shipped climbing clips, whole on their boxes, are compared in test_real_clips.py.
 
-Tolerances: quality_tolerances.py. Each clip is compared as solved and sunk 3 cm into the
-ground, so that there is a terrain penetration to compare.
+Tolerances and the comparison (each clip as solved and sunk 3 cm into the ground, so that
+there is a terrain penetration to compare): quality_tolerances.py.
 """
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import shared_path
-from quality_tolerances import SUPPORT_ERROR, TERRAIN_MESH_DEPTH, compare
+from quality_tolerances import SUPPORT_ERROR, check, device_figures
 from robot_tracking import G1_PROFILE, clip_errors
 
-from omniretarget_jax.data_sources import create_data_source
 from omniretarget_jax.demo import t_pose
 from omniretarget_jax.metrics import evaluator_from_profile
 from omniretarget_jax.metrics.device import device_quality
-from omniretarget_jax.retargeter import from_profile
 from omniretarget_jax.robot import load_robot_config
 from omniretarget_jax.solve.buckets import bucket_length, stack_on_device
-
-SINK = 0.03  # m
-CLIMB_WINDOWS = {"seq_0": (2.0, 6.0), "seq_1": (4.0, 8.0)}  # s: the climb onto the boxes
-
-
-def device_figures(quality, results: list, length: int | None = None, padding: float = 0.0) -> list[dict]:
-    """Each result's device figures, the results solved together in one batch padded to length
-    frames (default: their bucket); padded frames hold the last configuration plus padding
-    (rad, and m on the base)."""
-    length = length or bucket_length(max(len(r.qpos) for r in results))
-    lanes = len(results)  # the figures need no MIN_LANES (the solver does)
-    stacked = stack_on_device([r.prepared.problem for r in results], length, lanes)
-    qpos = np.zeros((lanes, length, results[0].qpos.shape[1]), np.float32)
-    for row, result in enumerate(results + [results[0]] * (lanes - len(results))):
-        frames = len(result.qpos)
-        qpos[row, :frames] = result.qpos
-        qpos[row, frames:] = result.qpos[-1] + padding
-    figures = quality.figures(jnp.asarray(qpos), stacked)
-    return [{k: np.asarray(v[row]) for k, v in figures.items()} for row in range(len(results))]
-
-
-def check(quality, evaluator, result, terrain, clip: str, depth_tolerance: float) -> None:
-    """compare() the host and device reports of a result, and of it sunk SINK into the ground
-    (base height lowered: a penetration to compare)."""
-    sunk = result.qpos.copy()
-    sunk[:, 2] -= SINK
-    for motion, name in ((result, clip), (dataclasses.replace(result, qpos=sunk), f"{clip} sunk")):
-        host = evaluator.evaluate(motion, terrain, clip=name)
-        (row,) = device_figures(quality, [motion])
-        device = quality.labels.report(row, name, result.framerate, result.scale)
-        printed(name, host, device)
-        compare(host, device, depth_tolerance)
-    assert host.figures["penetration_max_depth_m"] > SINK / 2
-
-
-def printed(clip: str, host, device) -> None:
-    for name in ("penetration_max_depth_m", "self_penetration_max_depth_m", "penetration_duration",
-                 "self_penetration_duration", "foot_sliding_max_speed_m_s", "joint_acceleration_peak_rad_s2"):  # fmt: skip
-        print(f"{clip} {name}: host {host.figures[name]!r} device {device.figures[name]!r}")
 
 
 @pytest.fixture(scope="module")
@@ -140,25 +96,3 @@ def test_the_batch_engine_keeps_the_figures_program_and_warms_it_beside_the_solv
     jitted = quality.figures(jnp.asarray(qpos), stacked)
     for name, value in jitted.items():
         np.testing.assert_allclose(np.asarray(kept[name]), np.asarray(value), rtol=1e-6, atol=1e-7, err_msg=name)
-
-
-@pytest.fixture(scope="module", params=sorted(CLIMB_WINDOWS))
-def climb(request):
-    """(DeviceQuality, Evaluator, result) of 4 s of a climbing clip on its boxes (mocap entry,
-    terrain scaling on)."""
-    seq = request.param
-    folder = shared_path("mocap_climb", seq)
-    motion = create_data_source("joint_positions", folder / "joints_120fps.npy").load()
-    start, end = (int(s * motion.framerate) for s in CLIMB_WINDOWS[seq])
-    assert motion.root_orientations is None and motion.root_translations is None and not motion.has_object
-    motion = dataclasses.replace(motion, positions=motion.positions[start:end])
-    profile = load_robot_config(source="mocap")
-    retargeter = from_profile(profile, source_target_names=motion.target_names, terrain_mesh_path=str(folder / "terrain.obj"))
-    evaluator = evaluator_from_profile(retargeter, profile)
-    result = retargeter.retarget(motion, enable_terrain_scaling=True)
-    return seq, device_quality(retargeter, evaluator), evaluator, retargeter.solved_terrain(result.prepared), result
-
-
-def test_device_figures_of_the_climbing_clips_are_the_host_reports(climb):
-    seq, quality, evaluator, terrain, result = climb
-    check(quality, evaluator, result, terrain, seq, TERRAIN_MESH_DEPTH)

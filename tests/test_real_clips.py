@@ -10,6 +10,8 @@ profile and its hard constraints (skipped without ../shared/data):
 - the robot's ankle points stay within 10 cm of their targets in all but 2% of the frames (a
   swing foot caught at a box edge, then held there by the sticking through its stance, reads
   12-15 cm for 200 frames of seq_1 when the feet's pitch is free);
+- the device quality figures (metrics/device.py) are the host Evaluator's report within
+  quality_tolerances.py's tolerances, the clip as solved and sunk 3 cm into the boxes and floor;
 - where the source lifts a stance heel, the robot foot pitches about its toe rather than rising
   whole: few frames with both robot feet more than 3 cm above every surface while a source
   foot point is within 3 cm of one (scripts/bench.py floating_frames: 8 and 1 at the defaults;
@@ -22,10 +24,12 @@ import numpy as np
 import pytest
 from bench_script import bench
 from conftest import shared_path
+from quality_tolerances import TERRAIN_MESH_DEPTH, check
 
 from omniretarget_jax.data_sources import create_data_source
 from omniretarget_jax.demo import demo_motion
-from omniretarget_jax.metrics import foot_sliding
+from omniretarget_jax.metrics import evaluator_from_profile, foot_sliding
+from omniretarget_jax.metrics.device import device_quality
 from omniretarget_jax.metrics.evaluate import toe_point
 from omniretarget_jax.post import sole_probe_positions
 from omniretarget_jax.retargeter import from_profile
@@ -142,3 +146,10 @@ def test_a_lifting_heel_lets_the_foot_pitch_instead_of_float(runs, clip):
     floating = bench.floating_frames(report.per_frame["foot_clearance_m"], source)
     print(f"{clip}: {floating} floating frames")
     assert floating <= FLOATING_FRAMES[clip]
+
+
+@pytest.mark.parametrize("clip", CLIPS)
+def test_device_figures_are_the_host_reports(runs, clip):
+    retargeter, result = runs[clip]
+    evaluator = evaluator_from_profile(retargeter, load_robot_config(source="mocap"))
+    check(device_quality(retargeter, evaluator), evaluator, result, retargeter.solved_terrain(result.prepared), clip, TERRAIN_MESH_DEPTH)
