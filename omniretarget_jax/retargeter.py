@@ -273,13 +273,14 @@ class OmniRetargeter:
         first_pose = None if objects is None else jax.tree.map(lambda a: lanes(a[0]), objects.pose)
         states = initial_states(self.keypoints, scene, lanes(problem.q_init), first_pose)
         leaves, structure = jax.tree.flatten((self.keypoints, params, scene))
-        # the passes of solve.clip.solve_clip, with its frames and settings
+        # the passes of solve.clip.solve_clips, with its frames and settings
         num_frames = prepared.problem.num_frames
         smoothness, iterations = map(np.asarray, frame_settings(params, num_frames, jnp.float32))
         frames = jax.tree.map(np.asarray, clip_frames(problem))
         for index, t in enumerate(np.asarray(pass_frames(num_frames))):
             frame = jax.tree.map(lambda a: lanes(a[t]), frames)
-            states, _ = solve_frames(structure, leaves, frame, states, smoothness[index], iterations[index])
+            lane_iterations = np.full(MIN_LANES, iterations[index])
+            states, _ = solve_frames(structure, leaves, frame, states, smoothness[index], lane_iterations)
             if index == 0:
                 continue
             yield self.setup().finish_qpos(np.asarray(states.q[0], dtype=np.float64))

@@ -8,7 +8,9 @@ into a differently ordered (unbatched) program, whose float32 round-off sends th
 Gauss-Newton iterations down slightly different paths (up to 2e-3 rad over a 10 s clip). With
 two or more lanes the arithmetic of a lane does not depend on the batch size, so one clip
 alone or in a batch gives the same numbers; streamed frame by frame (solve_frames, its own
-program) it gives the same on flat ground and within 1e-5 with a moving object.
+program, the same solve_lanes) it gives the same on flat ground; with a moving object XLA orders
+the float32 arithmetic of the two programs differently, and the damped steps amplify it (the
+G1's 60-frame carry-box clip: within 2.4e-4 rad over its first 8 frames, 0.063 rad at most).
 """
 
 from __future__ import annotations
@@ -73,12 +75,11 @@ def solve_clips(km: KeypointModel, params: SolverParams, scene: Scene, problems:
     axes = Scene(grid=None, scale=0, object_grid=None if objects is None else 0)  # per lane: scale, object grid
     num_frames = problems.targets.shape[1]
     smoothness, iterations = frame_settings(params, num_frames, problems.q_init.dtype)
-    solve_lanes = jax.vmap(solve_frame, in_axes=(None, None, axes, 0, 0, None, 0))
 
     def body(states: FrameState, inputs):
         frames, valid, pass_smoothness, pass_iterations = inputs  # frames and valid (B, ...)
         new_states, diag = solve_lanes(
-            km, params, scene, frames, states, pass_smoothness, jnp.where(valid, pass_iterations, 0)
+            km, params, scene, axes, frames, states, pass_smoothness, jnp.where(valid, pass_iterations, 0)
         )
         diag = {k: jnp.where(valid, v, jnp.zeros_like(v)) for k, v in diag.items()}
         return new_states, (new_states.q, diag)
@@ -97,6 +98,15 @@ def solve_clips(km: KeypointModel, params: SolverParams, scene: Scene, problems:
     return trajectory[:, 1:], diagnostics
 
 
+def solve_lanes(km, params, scene: Scene, axes: Scene, frames: FrameData, states: FrameState, smoothness, iterations):
+    """solve_frame over a leading lane axis (B) of frames, states and iterations (B,), the
+    scene's fields with a lane axis where axes says 0: one frame of every lane, as solve_clips'
+    scan and solve_frames' stream solve it."""
+    return jax.vmap(solve_frame, in_axes=(None, None, axes, 0, 0, None, 0))(
+        km, params, scene, frames, states, smoothness, iterations
+    )
+
+
 def lane_axes(scene: Scene) -> Scene:
     """vmap axes of a streamed scene: the moving object's grid has the lane axis, the terrain
     grid and scale do not."""
@@ -105,15 +115,13 @@ def lane_axes(scene: Scene) -> Scene:
 
 @functools.partial(jax.jit, static_argnums=0)
 def solve_frames(structure, leaves: list, frames: FrameData, states: FrameState, smoothness, iterations):
-    """solve_frame over a leading lane axis of frames and states (for streaming), for (km,
-    params, scene) = jax.tree.unflatten(structure, leaves): the caller flattens them once per
-    clip, since flattening the MJX model hashes its arrays at every call (3 ms a frame, most of
-    a streamed frame's time). A moving object's grid (scene.object_grid) has the lane axis too,
+    """solve_lanes of one frame of each lane (for streaming; iterations (B,)), for (km, params,
+    scene) = jax.tree.unflatten(structure, leaves): the caller flattens them once per clip,
+    since flattening the MJX model hashes its arrays at every call (3 ms a frame, most of a
+    streamed frame's time). A moving object's grid (scene.object_grid) has the lane axis too,
     as in solve_clips, so that both run the same arithmetic."""
     km, params, scene = jax.tree.unflatten(structure, leaves)
-    return jax.vmap(solve_frame, in_axes=(None, None, lane_axes(scene), 0, 0, None, None))(
-        km, params, scene, frames, states, smoothness, iterations
-    )
+    return solve_lanes(km, params, scene, lane_axes(scene), frames, states, smoothness, iterations)
 
 
 @jax.jit
