@@ -39,7 +39,9 @@ and, for the climbing clips with hard_constraint, issue 23 item 6's figures by t
 ITEM6_REFERENCE): penetration max and duration, self-penetration max and share of frames,
 foot-sliding duration, contact preservation, tracking error mean and max, and floating frames
 (both robot feet more than 3 cm above every surface while a source foot point, sole or toe, is
-within 3 cm of one);
+within 3 cm of one), and the worst tracked point (its target, frame and distance, and how near
+that target comes to, or how deep it lies inside, the robot's own links off its limb where it
+is more than 15 cm away: worst_tracked_point);
 and the speed of the flat-ground demo clip (the core benchmark's clip) with every constraint on
 against "none": frames/s end to end (retarget(): host preparation + solve) and of the solve,
 medians of --repeats runs alternating between the two.
@@ -483,6 +485,61 @@ def floating_frames(robot_clearance, source_distance, height: float = 0.03) -> i
     return int(((robot_clearance.min(axis=1) > height) & (source_distance.min(axis=1) <= height)).sum())
 
 
+def worst_tracked_point(retargeter, result, far: float = 0.15) -> dict:
+    """The mapped point farthest from its target over the clip (its source target, frame and
+    distance), the frames where it is more than `far` (m) from its target, and the clearance
+    (cm; < 0: inside) of its target from the robot's own body in those frames, at their
+    smallest: to the collision spheres (robot.contact) of the links off the point's limb (not
+    its body, its ancestors below the floating base, nor its descendants)."""
+    import mujoco
+    import numpy as np
+
+    from omniretarget_jax.robot.collision import sphere_world_centers
+
+    model, mapping, spheres = retargeter.model, retargeter.mapping, retargeter.contact.spheres
+    bodies = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name) for name in mapping.body_names]
+    data, points = mujoco.MjData(model), []
+    for q in result.qpos:
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        points.append(data.xpos[bodies] + np.einsum("kij,kj->ki", data.xmat[bodies].reshape(-1, 3, 3), mapping.offsets))
+    targets = np.asarray(result.prepared.problem.targets)
+    error = np.linalg.norm(np.asarray(points) - targets, axis=-1)
+    worst, k = np.unravel_index(error.argmax(), error.shape)
+    limb, b = {bodies[k]}, bodies[k]
+    while model.body_parentid[b] > 1:  # up to, not including, the floating base (body 1)
+        b = int(model.body_parentid[b])
+        limb.add(b)
+    limb |= {c for c in range(model.nbody) if bodies[k] in _ancestors(model, c)}
+    sphere_bodies = np.asarray(spheres.body_ids)
+    off_limb = np.array([int(b) not in limb for b in sphere_bodies])
+    frames = np.nonzero(error[:, k] > far)[0] if error[worst, k] > far else np.array([worst])
+    clearance = []
+    for t in frames:
+        data.qpos[:] = result.qpos[t]
+        mujoco.mj_kinematics(model, data)
+        gap = np.linalg.norm(sphere_world_centers(data, spheres) - targets[t, k], axis=1) - np.asarray(spheres.radii)
+        clearance.append((gap[off_limb].min(), int(t), int(sphere_bodies[off_limb][gap[off_limb].argmin()])))
+    smallest, at, link = min(clearance)
+    return {
+        "target": mapping.target_names[k],
+        "frame": int(worst),
+        "error_cm": round(100 * float(error[worst, k]), 2),
+        f"frames farther than {100 * far:.0f} cm": [int(frames.min()), int(frames.max()), len(frames)],
+        "target clearance from the robot's own links there, smallest (cm)": round(100 * float(smallest), 2),
+        "at frame, link": [at, mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, link)],
+    }
+
+
+def _ancestors(model, body: int) -> set:
+    """body and every body above it."""
+    chain = {body}
+    while body > 0:
+        body = int(model.body_parentid[body])
+        chain.add(body)
+    return chain
+
+
 def item6_figures(retargeter, profile, result, toe_names) -> dict:
     """Issue 23 item 6's figures of one result, by the quality report (metrics.evaluate against
     the clip's own scaled source and terrain) and floating_frames."""
@@ -503,7 +560,8 @@ def item6_figures(retargeter, profile, result, toe_names) -> dict:
             report.per_frame["foot_clearance_m"], source_foot_distance(retargeter, result.prepared, toe_names)
         ),
     }
-    return {**figures, "targets met": {name: bool(test(figures)) for name, test in ITEM6_TARGETS.items()}}
+    met = {name: bool(test(figures)) for name, test in ITEM6_TARGETS.items()}
+    return {**figures, "targets met": met, "worst tracked point": worst_tracked_point(retargeter, result)}
 
 
 def terrain_cases(work: Path) -> list:
