@@ -99,3 +99,25 @@ def printed(clip: str, host, device) -> None:
     for name in ("penetration_max_depth_m", "self_penetration_max_depth_m", "penetration_duration",
                  "self_penetration_duration", "foot_sliding_max_speed_m_s", "joint_acceleration_peak_rad_s2"):  # fmt: skip
         print(f"{clip} {name}: host {host.figures[name]!r} device {device.figures[name]!r}")
+
+
+def first_frames(result, num_frames: int):
+    """result (a RetargetResult without a moving object) cut to its first num_frames frames:
+    qpos, diagnostics, and its prepared clip's per-frame problem fields, motion and scene
+    points, as if the clip had been that long."""
+    prepared, problem, motion = result.prepared, result.prepared.problem, result.prepared.motion
+    assert problem.object is None and motion.root_orientations is None and motion.root_translations is None
+    cut = lambda a: np.asarray(a)[:num_frames]  # noqa: E731
+    problem = dataclasses.replace(
+        problem,
+        targets=cut(problem.targets),
+        laplacian_sqrt=np.asarray(problem.laplacian_sqrt)[: -(-num_frames // problem.topology_interval)],
+        base_quat_target=cut(problem.base_quat_target),
+        stance=cut(problem.stance),
+        valid=cut(problem.valid),
+    )
+    scene_points = None if prepared.scene_points is None else cut(prepared.scene_points)
+    motion = dataclasses.replace(motion, positions=cut(motion.positions))
+    prepared = dataclasses.replace(prepared, problem=problem, motion=motion, scene_points=scene_points)
+    diagnostics = {k: cut(v) for k, v in result.diagnostics.items()}
+    return dataclasses.replace(result, qpos=cut(result.qpos), diagnostics=diagnostics, prepared=prepared)
