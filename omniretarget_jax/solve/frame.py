@@ -129,7 +129,10 @@ def lifted_start(km: KeypointModel, scene: Scene, q: jax.Array) -> tuple[jax.Arr
         depth = jnp.maximum(0.0, -jnp.min(distance - km.sphere_radii))
         return q.at[2].add(jnp.where(i < LIFT_STEPS, depth, 0.0)), kin
 
-    zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(point_kinematics, km, q))
+    # zeros that depend on q: under vmap the loop's carry is batched from the start, so the
+    # loop body (the kinematics) is batched once, not a second time for a carry that became batched
+    like_q = jnp.zeros((), q.dtype) * q[0]
+    zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype) + like_q.astype(x.dtype), jax.eval_shape(point_kinematics, km, q))
     return jax.lax.fori_loop(0, LIFT_STEPS + 1, lift, (q, zeros))
 
 
@@ -253,7 +256,10 @@ def solve_frame(
     kin = state.kinematics
     jac = keypoint_jacobian(kin)
     e_initial, merit, cons = measure(q_prev, kin, jac, state.multipliers)
-    start = Iterate(q_prev, kin, jac, e_initial, merit, cons, state.multipliers, lam0, jnp.int32(0), state.motion)
+    # the counters and damping as functions of the lane's own values (zero times them): under
+    # vmap the loop's whole carry is batched from the start, so its body is batched once
+    lane_zero = jnp.zeros((), jnp.int32) * iterations
+    start = Iterate(q_prev, kin, jac, e_initial, merit, cons, state.multipliers, lam0 + 0 * e_initial, lane_zero, state.motion)
 
     def more(loop):
         """Whether iteration i runs: the frame's iterations, then up to EXTRA_ITERATIONS more
@@ -262,7 +268,7 @@ def solve_frame(
         violated = constraints.violation(it.cons.g, it.cons.switches) > EXTRA_VIOLATION
         return (i <= iterations) | ((iterations > 0) & (i <= iterations + EXTRA_ITERATIONS) & violated)
 
-    _, it = jax.lax.while_loop(more, lambda loop: (loop[0] + 1, step(*loop)), (jnp.int32(1), start))
+    _, it = jax.lax.while_loop(more, lambda loop: (loop[0] + 1, step(*loop)), (lane_zero + 1, start))
     q, kin, objective, multipliers = it.q, it.kin, it.objective, it.multipliers
     g, switches, _ = it.cons
     multipliers = constraints.updated_multipliers(g, switches, multipliers, rho)
