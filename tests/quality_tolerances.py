@@ -108,7 +108,18 @@ def first_frames(result, num_frames: int):
     prepared, problem, motion = result.prepared, result.prepared.problem, result.prepared.motion
     assert problem.object is None and motion.root_orientations is None and motion.root_translations is None
     cut = lambda a: np.asarray(a)[:num_frames]  # noqa: E731
-    problem = dataclasses.replace(
+    problem = problem_first_frames(problem, num_frames)
+    scene_points = None if prepared.scene_points is None else cut(prepared.scene_points)
+    motion = dataclasses.replace(motion, positions=cut(motion.positions))
+    prepared = dataclasses.replace(prepared, problem=problem, motion=motion, scene_points=scene_points)
+    diagnostics = {k: cut(v) for k, v in result.diagnostics.items()}
+    return dataclasses.replace(result, qpos=cut(result.qpos), diagnostics=diagnostics, prepared=prepared)
+
+
+def problem_first_frames(problem, num_frames: int):
+    """A ClipProblem's first num_frames frames (the clip cut short, its settings kept)."""
+    cut = lambda a: np.asarray(a)[:num_frames]  # noqa: E731
+    return dataclasses.replace(
         problem,
         targets=cut(problem.targets),
         laplacian_sqrt=np.asarray(problem.laplacian_sqrt)[: -(-num_frames // problem.topology_interval)],
@@ -116,8 +127,3 @@ def first_frames(result, num_frames: int):
         stance=cut(problem.stance),
         valid=cut(problem.valid),
     )
-    scene_points = None if prepared.scene_points is None else cut(prepared.scene_points)
-    motion = dataclasses.replace(motion, positions=cut(motion.positions))
-    prepared = dataclasses.replace(prepared, problem=problem, motion=motion, scene_points=scene_points)
-    diagnostics = {k: cut(v) for k, v in result.diagnostics.items()}
-    return dataclasses.replace(result, qpos=cut(result.qpos), diagnostics=diagnostics, prepared=prepared)

@@ -27,6 +27,7 @@ import mujoco
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from quality_tolerances import problem_first_frames
 
 from omniretarget_jax import mesh
 from omniretarget_jax.body.names import SMPLX_BODY_JOINTS
@@ -262,19 +263,6 @@ def test_two_runs_give_the_same_result(small_retargeter, demo, result):
         np.testing.assert_allclose(again.diagnostics[key], value, rtol=0, atol=1e-7)
 
 
-def first_frames(problem, num_frames: int):
-    """The problem's first num_frames frames (the clip cut short, its settings kept)."""
-    cut = lambda a: np.asarray(a)[:num_frames]  # noqa: E731
-    return dataclasses.replace(
-        problem,
-        targets=cut(problem.targets),
-        laplacian_sqrt=np.asarray(problem.laplacian_sqrt)[: -(-num_frames // problem.topology_interval)],
-        base_quat_target=cut(problem.base_quat_target),
-        stance=cut(problem.stance),
-        valid=cut(problem.valid),
-    )
-
-
 def solve_padded(retargeter, problems, length):
     """(qpos (B, length, nq), diagnostics (B, length)) of retargeter's compiled solver of the
     length bucket, for the problems padded to length, as numpy arrays."""
@@ -298,7 +286,7 @@ def test_padding_does_not_change_results(small_retargeter, result):
     problem = result.prepared.problem
     num_frames, short = problem.num_frames, 40
     assert bucket_length(num_frames) == 64 > num_frames  # the demo clip is really padded (60 -> 64)
-    q, d = solve_padded(small_retargeter, [problem, first_frames(problem, short)], 64)
+    q, d = solve_padded(small_retargeter, [problem, problem_first_frames(problem, short)], 64)
     # retarget() is this solve, finished in float64; on the device (float32) joint limits hold.
     assert q.dtype == np.float32
     np.testing.assert_allclose(result.qpos, q[0, :num_frames], rtol=0, atol=1e-5)
