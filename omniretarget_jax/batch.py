@@ -2,7 +2,7 @@
 
     jobs --(WorkerPool: RobotSetup(job), prepare.prepare_clip)--> clip files of PreparedClips
          --Bucketer: by (bucket length L, has an object), batches of up to max_batch clips
-         --Launcher: jit(vmap(scan)) on all local devices, asynchronous, split in two on
+         --Launcher: jit(scan(vmap)) on all local devices, asynchronous, split in two on
            out-of-memory--> solved batches, written once as whole arrays (solved files)
          --Finisher (in the workers): RobotSetup.result_from, then the finishing step--> BatchItems
 
@@ -787,7 +787,7 @@ def retarget_batch(retargeter, motions: Iterable, **options) -> list:
     """Retarget many clips; a list of RetargetResult in input order (raises the first error).
 
     Clips of different lengths are grouped in padded length buckets and solved by one
-    jit(vmap(scan)) per bucket and batch size; each result equals retargeter.retarget(clip).
+    jit(scan(vmap)) per bucket and batch size; each result equals retargeter.retarget(clip).
     """
     items = sorted(run_batch(retargeter, motions, **options), key=lambda item: item.index)
     for item in items:

@@ -28,7 +28,7 @@ MIN_LANES = 2
 
 
 def pass_frames(num_frames: int) -> jax.Array:
-    """The frame (num_frames + 1,) solved by each pass of solve_clip: the first frame twice
+    """The frame (num_frames + 1,) solved by each pass of solve_clips: the first frame twice
     (from the initial guess, then from that solution), then every other once."""
     return jnp.concatenate([jnp.zeros(1, jnp.int32), jnp.arange(num_frames, dtype=jnp.int32)])
 
@@ -48,7 +48,7 @@ def clip_frames(problem: ClipProblem) -> FrameData:
 
 
 def frame_settings(params: SolverParams, num_frames: int, dtype):
-    """Per-pass (smoothness weight, iterations) of the num_frames + 1 passes of solve_clip (the
+    """Per-pass (smoothness weight, iterations) of the num_frames + 1 passes of solve_clips (the
     first frame twice): no smoothness on the first frame's passes, first_frame_iterations on
     its first, params.iterations on every other."""
     first = jnp.arange(num_frames + 1) <= 1

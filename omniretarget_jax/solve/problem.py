@@ -161,7 +161,7 @@ class Scene:
     """What the robot stands on, on the device: grid None for flat ground at z = 0, else the
     SdfGrid of the unscaled scene.Terrain (Terrain.whole), looked up as the terrain scaled by
     scale about the origin (scene.terrain.grid_lookup): one grid, so one compiled program, serves
-    every clip on a terrain whatever its scale. solve_clip sets scale from the clip's
+    every clip on a terrain whatever its scale. solve_clips sets scale from each clip's
     ClipProblem.terrain_scale, and object_grid (the SdfGrid of a moving object in its own
     frame, or None) from its ClipProblem.object."""
 
