@@ -288,7 +288,7 @@ class BatchSolver:
         if not self._kept_on_disk():
             solve = self._sharded if len(self.devices) > 1 else solve_clips
             return functools.partial(solve, self.keypoints, self.params, self.scene)
-        return functools.partial(self._program(stacked).result(), self._leaves)
+        return functools.partial(self.compiled(stacked), self._leaves)
 
     def warm_up(self, spec) -> None:
         """Compile (or load from disk) the programs for a batch of shape `spec`
