@@ -27,6 +27,7 @@ import queue
 import shutil
 import tempfile
 import threading
+import time
 import traceback
 from collections import deque
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
@@ -52,11 +53,17 @@ _worker_finisher = None
 
 def host_worker_init(set_up_file: str) -> None:
     """Worker-process initialiser: JAX work on the host (the SMPL-X skeleton, a finishing
-    step) stays on the CPU, so workers never claim accelerator memory; loads (finisher,
-    preparer) from set_up_file (host_worker_pool) and keeps `preparer` (run on every
-    preparation job) and `finisher` (run on every finishing job)."""
+    step) stays on the CPU, so workers never claim accelerator memory; waits for set_up_file
+    (HostWorkers.set_up writes it), loads (finisher, preparer) from it and keeps `preparer`
+    (run on every preparation job) and `finisher` (run on every finishing job). Exits where
+    its parent (the fork server, which ends with the lead) is gone before the file exists."""
     global _worker_preparer, _worker_finisher
     jax.config.update("jax_platforms", "cpu")
+    parent = os.getppid()
+    while not os.path.exists(set_up_file):
+        if os.getppid() != parent:
+            raise SystemExit("the lead process ended before the workers' set-up was written")
+        time.sleep(SET_UP_POLL_S)
     with open(set_up_file, "rb") as file:
         _worker_finisher, _worker_preparer = pickle.load(file)
 
@@ -128,23 +135,74 @@ def _run_each(function, calls: list[tuple]) -> list:
     return outcomes
 
 
-@contextlib.contextmanager
-def host_worker_pool(workers: int, preparer=None, finisher=None, modules: Iterable[str] = ()):
-    """A ProcessPoolExecutor of `workers` host processes (initialised by host_worker_init),
-    started from fork_server(modules).
+# How often (seconds) a started worker looks for its set-up file.
+SET_UP_POLL_S = 0.002
 
-    The workers' set-up (finisher, preparer) is pickled once into a file that each worker
-    loads itself: a worker's start then writes only that file's name into the new process's
-    pipe, so the lead does not wait, worker after worker, for each to unpickle its set-up."""
-    with (
-        tempfile.TemporaryDirectory(prefix="omniretarget-workers-") as folder,
-        fork_server(modules) as context,
-    ):
-        set_up_file = os.path.join(folder, "set_up.pkl")
-        with open(set_up_file, "wb") as file:
+
+class HostWorkers:
+    """`count` host worker processes (a ProcessPoolExecutor, `executor`, initialised by
+    host_worker_init, started from fork_server(modules)), started on entry, before their
+    set-up exists: each waits for the file that set_up() writes, so that their start overlaps
+    the lead's own set-up (the batch command starts them before it loads the robot).
+
+    The set-up (finisher, preparer) is pickled once into that file, which each worker loads
+    itself: a worker's start writes only the file's name into the new process's pipe. The
+    processes are started from a thread of their own: each start waits for the fork server,
+    which may still be importing the package."""
+
+    def __init__(self, count: int, modules: Iterable[str] = ()):
+        self.count = count
+        self._modules = list(modules)
+        self._stack = contextlib.ExitStack()
+
+    def __enter__(self) -> "HostWorkers":
+        folder = self._stack.enter_context(tempfile.TemporaryDirectory(prefix="omniretarget-workers-"))
+        context = self._stack.enter_context(fork_server(self._modules))
+        self._set_up_file = os.path.join(folder, "set_up.pkl")
+        self.executor = ProcessPoolExecutor(
+            self.count, mp_context=context, initializer=host_worker_init, initargs=(self._set_up_file,)
+        )
+        self._stack.callback(self._close)
+        self._starting = threading.Thread(target=self._start_all, name="omniretarget-worker-start", daemon=True)
+        self._starting.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stack.__exit__(*exc)
+
+    def _start_all(self) -> None:
+        # a ProcessPoolExecutor starts one process per submitted job, up to count
+        with contextlib.suppress(RuntimeError):  # shut down meanwhile
+            for _ in range(self.count):
+                self.executor.submit(int)
+
+    @property
+    def is_set_up(self) -> bool:
+        return os.path.exists(self._set_up_file)
+
+    def set_up(self, preparer=None, finisher=None) -> None:
+        """Write the workers' set-up (once): every worker then loads it and takes jobs."""
+        if self.is_set_up:
+            raise RuntimeError("these workers are set up already; start new HostWorkers for another set-up")
+        temporary = f"{self._set_up_file}.tmp"
+        with open(temporary, "wb") as file:
             pickle.dump((finisher, preparer), file, protocol=pickle.HIGHEST_PROTOCOL)
-        with ProcessPoolExecutor(workers, mp_context=context, initializer=host_worker_init, initargs=(set_up_file,)) as pool:
-            yield pool
+        os.replace(temporary, self._set_up_file)
+
+    def _close(self) -> None:
+        self._starting.join()
+        if not self.is_set_up:  # the workers wait for a set-up: an empty one lets them end
+            self.set_up()
+        self.executor.shutdown(wait=True)
+
+
+@contextlib.contextmanager
+def host_worker_pool(workers: int, preparer=None, finisher=None, modules: Iterable[str] = (), started: HostWorkers | None = None):
+    """The ProcessPoolExecutor of `started` (HostWorkers not yet set up, closed by their
+    owner), or of new HostWorkers of `workers` processes, set up with (preparer, finisher)."""
+    with contextlib.nullcontext(started) if started is not None else HostWorkers(workers, modules) as host:
+        host.set_up(preparer, finisher)
+        yield host.executor
 
 
 def default_max_batch() -> int:
@@ -157,20 +215,25 @@ def default_max_batch() -> int:
     return 32 if jax.default_backend() == "cpu" else 1024
 
 
+def host_worker_count(num_jobs: int | None = None) -> int:
+    """Host worker processes beside the lead: one per usable core (cores.usable_cores) but one,
+    at least one, at most num_jobs."""
+    count = max(usable_cores() - 1, 1)
+    return count if num_jobs is None else min(count, num_jobs)
+
+
 def default_workers(num_jobs: int) -> int:
-    """Host worker processes for num_jobs clips (at most one per clip): none on the CPU backend
-    with two cores or fewer, one per core on a larger CPU backend, one per core but one beside
-    an accelerator (the cores this process may use: cores.usable_cores).
+    """Host worker processes for num_jobs clips: none on the CPU backend with fewer than
+    WORKER_CORES usable cores, else host_worker_count(num_jobs).
 
     On two cores the solve runs on the same cores: the lead process prepares and finishes the
     clips while XLA solves the launched batches (it releases the GIL), which costs less than
-    starting worker processes and passing every clip through them. Beside an accelerator the
-    lead keeps a core of its own: it receives every prepared clip, stacks and launches the
-    batches and hands the solved clips to the workers, and the device waits when it waits."""
-    cores = usable_cores()
-    if jax.default_backend() == "cpu":
-        return 0 if cores < WORKER_CORES else min(cores, num_jobs)
-    return min(max(cores - 1, 1), num_jobs)
+    starting worker processes and passing every clip through them. Elsewhere the lead keeps a
+    core of its own: it receives every prepared clip, stacks and launches the batches and
+    hands the solved clips to the workers, and the device waits when it waits."""
+    if jax.default_backend() == "cpu" and usable_cores() < WORKER_CORES:
+        return 0
+    return host_worker_count(num_jobs)
 
 
 def batch_sizes_for(count: int, max_batch: int, num_devices: int) -> int:
@@ -509,12 +572,13 @@ class Finisher:
 
 
 class WorkerPool:
-    """Host worker processes (host_worker_pool) running jobs of several calls (_run_each);
-    a finished job arrives on one queue as (tag, its outcome per call), so that the lead polls
-    one queue instead of every pending future. pending: jobs submitted and not yet arrived."""
+    """Host worker processes (host_worker_pool: `started` ones, or `workers` new ones) running
+    jobs of several calls (_run_each); a finished job arrives on one queue as (tag, its outcome
+    per call), so that the lead polls one queue instead of every pending future. pending: jobs
+    submitted and not yet arrived."""
 
-    def __init__(self, workers: int, preparer=None, finisher=None, modules: Iterable[str] = ()):
-        self._context = host_worker_pool(workers, preparer, finisher, modules)
+    def __init__(self, workers: int, preparer=None, finisher=None, modules: Iterable[str] = (), started: HostWorkers | None = None):
+        self._context = host_worker_pool(workers, preparer, finisher, modules, started)
         self._done: queue.SimpleQueue = queue.SimpleQueue()
         self.pending: dict[object, int] = {}  # tag -> calls, of the jobs not yet arrived
 
@@ -577,6 +641,7 @@ def run_batch(
     enable_terrain_scaling: bool = False,
     finish=None,
     quality=None,
+    host_workers: HostWorkers | None = None,
 ) -> Iterator[BatchItem]:
     """Retarget every job (a MotionData, DataSource, array or .npy path); yield BatchItems as
     clips finish, in no particular order. Failures are yielded, not raised.
@@ -588,6 +653,8 @@ def run_batch(
     BatchItem.finished (BatchItem.result is then None).
     quality: a metrics.device.DeviceQuality: each result of a batch without an object carries
     its quality figures (RetargetResult.quality_figures), computed on the device.
+    host_workers: worker processes started already (HostWorkers, not yet set up; their owner
+    closes them), used instead of `workers` new ones.
     """
     jobs = list(jobs)
     setup = dataclasses.replace(retargeter.setup(enable_terrain_scaling), mesh_threads=1)
@@ -596,17 +663,13 @@ def run_batch(
     )
     max_batch = max_batch or default_max_batch()
     num_devices = len(solver.devices)
-    workers = workers if workers is not None else default_workers(len(jobs))
+    if host_workers is not None:
+        workers = host_workers.count
+    elif workers is None:
+        workers = default_workers(len(jobs))
     sizes = functools.partial(batch_sizes_for, max_batch=max_batch, num_devices=num_devices)
     bucketer = Bucketer(max_batch)
     launcher = Launcher(solver.launch, sizes)
-
-    def warm_up() -> None:
-        # the first full batch's program, most likely, is loaded (or compiled) while the clips are
-        # prepared; with fewer jobs the batch sizes depend on how the clips fall into buckets, and
-        # a guess would often build a program that no batch uses
-        if len(jobs) >= max_batch:
-            _warm_up(solver, retargeter, jobs[0], sizes(max_batch))
 
     def add(index: int, prepared: PreparedClip) -> None:
         for clips, length in bucketer.add(index, prepared):
@@ -621,10 +684,15 @@ def run_batch(
             on_result(item)
         return item
 
+    # First the first full batch's programs, most likely, start loading (or compiling), while the
+    # workers start and the clips are prepared; with fewer jobs the batch sizes depend on how the
+    # clips fall into buckets, and a guess would often build a program that no batch uses.
+    if len(jobs) >= max_batch:
+        _warm_up(solver, retargeter, jobs[0], sizes(max_batch))
     if workers <= 1 or len(jobs) <= 1:
-        schedule = _in_process(jobs, retargeter.setup(enable_terrain_scaling), Finisher(setup, finish), warm_up, add, flush, launcher)
+        schedule = _in_process(jobs, retargeter.setup(enable_terrain_scaling), Finisher(setup, finish), add, flush, launcher)
     else:
-        schedule = _with_workers(jobs, setup, finish, workers, warm_up, add, flush, launcher)
+        schedule = _with_workers(jobs, setup, finish, workers, add, flush, launcher, host_workers)
     try:
         for item in schedule:
             yield report(item)
@@ -657,12 +725,11 @@ def _finished_in_process(finisher: Finisher, solved: Iterable[Solved], with_step
             yield BatchItem(index, finished=outcome) if with_step else BatchItem(index, result=outcome)
 
 
-def _in_process(jobs: list, setup, finisher: Finisher, warm_up, add, flush, launcher: Launcher) -> Iterator[BatchItem]:
-    """The lead prepares every clip (after warm_up()); launched batches solve asynchronously (XLA
+def _in_process(jobs: list, setup, finisher: Finisher, add, flush, launcher: Launcher) -> Iterator[BatchItem]:
+    """The lead prepares every clip; launched batches solve asynchronously (XLA
     releases the GIL), and each is finished as soon as it is solved, between two preparations.
     While a batch solves, the Delaunay calls run in the lead's thread alone (finisher.setup: one
     mesh thread)."""
-    warm_up()
     with_step = finisher.finish is not None
     if with_step:
         finisher.finish.setup(finisher.setup)
@@ -677,12 +744,11 @@ def _in_process(jobs: list, setup, finisher: Finisher, warm_up, add, flush, laun
     yield from _finished_in_process(finisher, launcher.collect(), with_step)
 
 
-def _with_workers(jobs: list, setup, finish, workers: int, warm_up, add, flush, launcher: Launcher) -> Iterator[BatchItem]:
-    """Worker processes prepare (and, with a finishing step, finish) the clips; the lead only
-    reads the prepared clips, launches the batches and hands the solved ones over; warm_up()
-    runs once the first jobs are submitted, while the workers start. It keeps two jobs (of up
-    to CLIPS_PER_JOB clips) per worker queued, so that finishing jobs do not wait behind all
-    the preparations."""
+def _with_workers(jobs: list, setup, finish, workers: int, add, flush, launcher: Launcher, started=None) -> Iterator[BatchItem]:
+    """Worker processes (`started` HostWorkers, or `workers` new ones) prepare (and, with a
+    finishing step, finish) the clips; the lead only reads the prepared clips, launches the
+    batches and hands the solved ones over. It keeps two jobs (of up to CLIPS_PER_JOB clips)
+    per worker queued, so that finishing jobs do not wait behind all the preparations."""
     finisher = Finisher(setup, finish) if finish is not None else None
     in_lead = Finisher(setup)  # without a finishing step: the results come back to the caller
     modules = [type(finish).__module__] if finish is not None else []
@@ -695,7 +761,7 @@ def _with_workers(jobs: list, setup, finish, workers: int, warm_up, add, flush, 
     preparing = 0  # preparation jobs pending
     with (
         tempfile.TemporaryDirectory(prefix="omniretarget-clips-", dir=clip_file_folder()) as folder,
-        WorkerPool(workers, setup, finisher, modules) as pool,
+        WorkerPool(workers, setup, finisher, modules, started) as pool,
     ):
 
         def feed() -> None:
@@ -757,7 +823,6 @@ def _with_workers(jobs: list, setup, finish, workers: int, warm_up, add, flush, 
                         os.unlink(path)
 
         feed()
-        warm_up()
         while True:
             all_prepared = not todo and not preparing
             if all_prepared:

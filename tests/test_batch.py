@@ -311,8 +311,9 @@ def test_converter_converts_a_folder_and_reports_the_corrupt_clip(tmp_path, clip
 def test_converter_in_worker_processes_writes_the_same_files(tmp_path, clips, monkeypatch, small_robot):
     """Worker processes (forked from a fork server, the lead's model loaded from its binary
     file, the reports scored there from the clip files) write what the lead process alone
-    writes; the fork server runs (importing for the workers) while the lead builds its
-    retargeter, and it and the clip files are gone afterwards."""
+    writes; the fork server runs (importing for the workers) and the workers are started,
+    waiting for their set-up, while the lead builds its retargeter; the server and the clip
+    files are gone afterwards."""
     from multiprocessing import forkserver
 
     import omniretarget_jax.retargeter as retargeter_module
@@ -322,15 +323,22 @@ def test_converter_in_worker_processes_writes_the_same_files(tmp_path, clips, mo
     write_folder(tmp_path / "in", clips[:3], corrupt=False)
     flags = ["batch", "--input", str(tmp_path / "in"), "--format", "seed", "beyondmimic", *small_robot]
     assert main([*flags, "--output", str(tmp_path / "lead"), "--workers", "0"]) == 0
-    server_up, from_profile = [], retargeter_module.from_profile
+    server_up, from_profile, host_workers = [], retargeter_module.from_profile, []
+    enter_workers = engine.HostWorkers.__enter__
+
+    def started_workers(self):
+        host_workers.append(self)
+        return enter_workers(self)
 
     def lead_set_up(*args, **kwargs):
         server_up.append(getattr(forkserver._forkserver, "_forkserver_pid", None) is not None)
+        server_up.append([(w.count, w.is_set_up) for w in host_workers])
         return from_profile(*args, **kwargs)
 
     monkeypatch.setattr(retargeter_module, "from_profile", lead_set_up)
+    monkeypatch.setattr(engine.HostWorkers, "__enter__", started_workers)
     assert main([*flags, "--output", str(tmp_path / "pool"), "--workers", "2", "--max-batch", "2"]) == 0
-    assert server_up == [True]
+    assert server_up == [True, [(2, False)]]
     assert getattr(forkserver._forkserver, "_forkserver_pid", None) is None
     assert list((tmp_path / "clip_files").iterdir()) == []
     for lead in sorted((tmp_path / "lead").rglob("*_retargeted*")):
@@ -417,7 +425,8 @@ def test_the_batch_command_starts_its_fork_server_before_it_imports_jax(tmp_path
     """`omniretarget-jax batch` with worker processes starts their fork server before the lead
     imports JAX (the package and its command line import it only where a module needs it), so
     that the server's imports of the package and JAX overlap the lead's own; the lead then
-    imports what the run needs. Run in a fresh interpreter, the server recorded, not started."""
+    imports what the run needs and starts the workers (batch.HostWorkers, which enter the
+    running server again). Run in a fresh interpreter, the server recorded, not started."""
     script = f"""
 import contextlib, sys
 from omniretarget_jax import cores
@@ -430,7 +439,7 @@ print("entered", entered, "code", code, "jax", "jax" in sys.modules)
 """
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert "entered [False] code 2 jax True" in done.stdout, done.stdout + done.stderr[-2000:]
+    assert "entered [False, True] code 2 jax True" in done.stdout, done.stdout + done.stderr[-2000:]
 
 
 def test_bad_output_flags_are_refused(tmp_path, capsys):

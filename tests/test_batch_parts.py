@@ -168,6 +168,40 @@ def test_worker_pool_runs_preparation_and_finishing_jobs(tmp_path):
     assert "_run_each" in prepared[1].worker_traceback
 
 
+def started_processes(workers: "engine.HostWorkers", count: int) -> int:
+    deadline = time.monotonic() + 60
+    while len(workers.executor._processes) < count and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return len(workers.executor._processes)
+
+
+def test_host_workers_start_before_their_set_up_and_then_take_jobs():
+    with engine.HostWorkers(2, [__name__]) as workers:
+        started = started_processes(workers, 2)
+        set_up_before = workers.is_set_up
+        with engine.WorkerPool(2, operator.neg, started=workers) as pool:
+            pool.submit(engine._prepare_in_worker, [(3, None), (4, None)], "job")
+            ((tag, outcomes),) = pool.arrived(None)
+        assert workers.is_set_up
+    assert (started, set_up_before, outcomes) == (2, False, [-3, -4])
+
+
+def test_host_workers_closed_without_a_set_up_end():
+    import threading
+
+    counts = []
+
+    def run() -> None:
+        with engine.HostWorkers(2) as workers:
+            counts.append(started_processes(workers, 2))
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    thread.join(90)
+    assert not thread.is_alive(), "HostWorkers waited on exit for workers that had no set-up"
+    assert counts == [2]
+
+
 def test_a_pool_that_cannot_start_fails_its_jobs():
     with engine.WorkerPool(1, operator.neg) as pool:
         pool.pool.shutdown()

@@ -71,9 +71,8 @@ class BatchArgs:
     job_list: Path | None = None
     """A file naming the clips to convert, one per line, instead of --glob."""
     workers: int | None = None
-    """Host preparation processes (default: one per core, one per core but one beside an
-    accelerator; none on the CPU backend with two cores or fewer, where this process prepares
-    the clips while XLA solves)."""
+    """Host preparation processes (default: one per core but one; none on the CPU backend with
+    two cores or fewer, where this process prepares the clips while XLA solves)."""
     max_batch: int | None = None
     """Clips per device call (default: 32 on CPU, 1,024 on accelerators)."""
     terrain: Path | None = None
@@ -284,19 +283,24 @@ def batch_main(argv: list[str]) -> int:
 
     Where the run will have worker processes (--workers above 1, or by default at least
     cores.WORKER_CORES cores: batch.default_workers), their fork server (cores.fork_server)
-    starts first, before this process imports JAX, so that its imports overlap the lead's own
-    imports and set-up (profile, robot, programs)."""
+    starts first, before this process imports JAX, and then the workers themselves
+    (batch.HostWorkers, waiting for their set-up), so that their imports and start overlap the
+    lead's own imports and set-up (profile, robot, programs)."""
     args = tyro.cli(BatchArgs, args=argv, prog="omniretarget-jax batch")
     with_workers = args.workers > 1 if args.workers is not None else usable_cores() >= WORKER_CORES
     with fork_server([__name__]) if with_workers else contextlib.nullcontext():
+        from ..batch import HostWorkers, host_worker_count
         from ..solve.programs import enable_compilation_cache
 
-        enable_compilation_cache()
-        return convert(args)
+        count = args.workers if args.workers is not None else host_worker_count()
+        with HostWorkers(count, [__name__]) if with_workers else contextlib.nullcontext() as host_workers:
+            enable_compilation_cache()
+            return convert(args, host_workers)
 
 
-def convert(args: BatchArgs) -> int:
-    """batch_main's run over parsed flags."""
+def convert(args: BatchArgs, host_workers=None) -> int:
+    """batch_main's run over parsed flags, in host_workers (batch.HostWorkers, started and not
+    yet set up) where given."""
     from .. import dataset
     from ..batch import run_batch
     from ..files import remove_stale_temporaries
@@ -384,6 +388,7 @@ def convert(args: BatchArgs) -> int:
         retargeter,
         jobs,
         workers=args.workers,
+        host_workers=host_workers,
         max_batch=args.max_batch,
         enable_terrain_scaling=args.scale_terrain,
         finish=writer,
