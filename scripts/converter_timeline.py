@@ -127,6 +127,8 @@ def main() -> None:
                 "timeline": list(events),
             }
             print(f"{run} run: {args.clips * 300 / wall:,.0f} frames/s", flush=True)
+            if args.output:  # each run's figures kept as soon as they exist
+                args.output.write_text(json.dumps(result, indent=1) + "\n")
         if args.sweep:
             import jax
 
