@@ -42,7 +42,8 @@ from .cores import WORKER_CORES, fork_server, usable_cores
 from .prepare import PreparedClip
 from .solve.buckets import bucket_length, stack_on_device
 from .solve.clip import MIN_LANES, solve_clips
-from .solve.programs import cache_folder, cached_compile, model_digest, source_digest
+from .cache import cache_folder, model_digest
+from .solve.programs import cached_compile, source_digest
 
 
 # This worker process's preparation step (a RobotSetup) and Finisher (set once by
@@ -250,7 +251,7 @@ def batch_sizes_for(count: int, max_batch: int, num_devices: int) -> int:
 class BatchSolver:
     """Device side: solves stacked problems of one bucket on every local device.
 
-    model_digest: solve.programs.model_digest of the robot model (or a callable that computes
+    model_digest: cache.model_digest of the robot model (or a callable that computes
     it, called once, where it is first needed), the salt of the programs kept on disk; empty:
     the programs are jitted, not kept. quality: a metrics.device.DeviceQuality, whose figures
     of every batch without an object are computed on the device right after its solve.

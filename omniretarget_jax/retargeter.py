@@ -32,7 +32,7 @@ from .settings import Resolver, RetargetingSettings
 from .solve.buckets import bucket_length, host_array, problem_spec
 from .solve.clip import MIN_LANES, clip_frames, frame_settings, initial_states, pass_frames, solve_frames
 from .solve.problem import Scene, solver_params
-from .solve.programs import model_digest
+from .cache import model_digest
 
 
 @dataclass(frozen=True)

@@ -1131,7 +1131,7 @@ def lead(args) -> dict:
         from omniretarget_jax.data_sources import create_data_source
         from omniretarget_jax.metrics import evaluator_from_profile
         from omniretarget_jax.solve.buckets import bucket_length, stack_on_device
-        from omniretarget_jax.solve.programs import model_digest
+        from omniretarget_jax.cache import model_digest
 
         profile = load_robot_config()
         started = time.process_time()

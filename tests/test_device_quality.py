@@ -61,7 +61,7 @@ def test_the_batch_engine_keeps_the_figures_program_and_warms_it_beside_the_solv
 
     from omniretarget_jax.batch import BatchSolver
     from omniretarget_jax.solve.buckets import problem_spec_like
-    from omniretarget_jax.solve.programs import cache_folder, model_digest
+    from omniretarget_jax.cache import cache_folder, model_digest
 
     quality, _, result = demo
     r = g1_retargeter

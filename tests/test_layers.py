@@ -10,7 +10,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "omniretarget_jax"
 # one layer are peers and do not import each other. "" is the package's __init__.
 LAYERS = (
     ("keys", "cores", "rotations", "files"),
-    ("body", "settings"),
+    ("body", "settings", "cache"),
     ("scene",),
     ("motion", "robot"),
     ("data_sources", "mesh"),

@@ -7,7 +7,8 @@ import numpy as np
 
 from omniretarget_jax import demo_motion, from_profile, load_robot_config
 from omniretarget_jax.robot.model import load_robot_model
-from omniretarget_jax.solve.programs import model_digest, program_key
+from omniretarget_jax.cache import model_digest
+from omniretarget_jax.solve.programs import program_key
 from humanoid_urdf import write_humanoid_urdf
 
 
@@ -104,7 +105,7 @@ def test_a_retargeter_leaves_jax_configuration_as_it_was(g1_profile):
 
 
 def test_cache_folder_is_jax_s_then_the_environment_s_then_the_user_cache(monkeypatch, tmp_path):
-    from omniretarget_jax.solve.programs import cache_folder
+    from omniretarget_jax.cache import cache_folder
 
     assert cache_folder() == Path(jax.config.jax_compilation_cache_dir)
     directory = jax.config.jax_compilation_cache_dir

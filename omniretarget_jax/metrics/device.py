@@ -40,6 +40,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..cache import kept
+from ..robot import collision
 from ..robot.collision import unit_sphere_points
 from ..robot.kinematics import import_mjx
 from ..scene.sdf import scaled_sdf_lookup
@@ -58,13 +60,19 @@ PAD_RADIUS = -1e3  # radius of a chunk's empty slots (distance z + 1 km)
 
 def support_subset(points: np.ndarray, radii: np.ndarray, body_ids: np.ndarray, directions: int = SUPPORT_DIRECTIONS) -> np.ndarray:
     """Indices of the points (N, 3) with radii (N,) that are, per body of body_ids (N,), the
-    farthest (p . u + r) along one of `directions` near-uniform unit directions u."""
-    u = unit_sphere_points(directions)
-    keep = []
-    for body in np.unique(body_ids):
-        mine = np.flatnonzero(body_ids == body)
-        keep.append(mine[np.unique(np.argmax(points[mine] @ u.T + radii[mine, None], axis=0))])
-    return np.sort(np.concatenate(keep))
+    farthest (p . u + r) along one of `directions` near-uniform unit directions u; kept on disk
+    per input (cache.kept)."""
+
+    def derive() -> dict[str, np.ndarray]:
+        u = unit_sphere_points(directions)
+        keep = []
+        for body in np.unique(body_ids):
+            mine = np.flatnonzero(body_ids == body)
+            keep.append(mine[np.unique(np.argmax(points[mine] @ u.T + radii[mine, None], axis=0))])
+        return {"indices": np.sort(np.concatenate(keep))}
+
+    key = (np.asarray(points, np.float64), np.asarray(radii, np.float64), np.asarray(body_ids), directions)
+    return kept("support_subset", key, derive, sources=[__file__, collision.__file__])["indices"]
 
 
 @jax.tree_util.register_dataclass

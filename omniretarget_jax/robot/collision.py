@@ -45,6 +45,7 @@ import mujoco
 import numpy as np
 from scipy.spatial import ConvexHull
 
+from ..cache import kept, model_digest
 from .model import neutral_joint_pose
 
 
@@ -397,7 +398,8 @@ def robot_spheres(
     min_bulge: float = 0.005,
     visual_bodies: tuple[str, ...] = (),
 ) -> RobotSpheres:
-    """Spheres covering every collision geom of model (rules in the module docstring).
+    """Spheres covering every collision geom of model (rules in the module docstring), kept on
+    disk per model and settings (cache.kept).
 
     visual_bodies: names of bodies whose non-colliding geoms (visual meshes) are covered too,
     for models whose collision geometry of a body is too sparse (the Menagerie G1's feet are 4
@@ -420,19 +422,24 @@ def robot_spheres(
             and g not in geoms
             and model.geom_type[g] != PLANE
         ]
-    body_ids, centers, radii, geom_ids = [], [], [], []
-    for g in sorted(geoms):
-        c, r = _geom_spheres(model, g, bulge, min_bulge, tolerance, relative_tolerance)
-        centers.append(c)
-        radii.append(r)
-        body_ids.append(np.full(len(r), model.geom_bodyid[g]))
-        geom_ids.append(np.full(len(r), g))
-    return RobotSpheres(
-        body_ids=np.concatenate(body_ids).astype(np.int32),
-        centers=np.concatenate(centers),
-        radii=np.concatenate(radii),
-        geom_ids=np.concatenate(geom_ids).astype(np.int32),
-    )
+
+    def derive() -> dict[str, np.ndarray]:
+        body_ids, centers, radii, geom_ids = [], [], [], []
+        for g in sorted(geoms):
+            c, r = _geom_spheres(model, g, bulge, min_bulge, tolerance, relative_tolerance)
+            centers.append(c)
+            radii.append(r)
+            body_ids.append(np.full(len(r), model.geom_bodyid[g]))
+            geom_ids.append(np.full(len(r), g))
+        return dict(
+            body_ids=np.concatenate(body_ids).astype(np.int32),
+            centers=np.concatenate(centers),
+            radii=np.concatenate(radii),
+            geom_ids=np.concatenate(geom_ids).astype(np.int32),
+        )
+
+    key = (model_digest(model), sorted(geoms), tolerance, relative_tolerance, bulge, min_bulge)
+    return RobotSpheres(**kept("robot_spheres", key, derive, sources=[__file__]))
 
 
 def sphere_world_centers(data: mujoco.MjData, spheres: RobotSpheres) -> np.ndarray:

@@ -18,20 +18,8 @@ import threading
 from pathlib import Path
 
 import jax
-import numpy as np
 
-
-def cache_folder() -> Path:
-    """The folder of compiled programs: JAX's persistent-cache folder when one is set, else
-    JAX_COMPILATION_CACHE_DIR, else $XDG_CACHE_HOME/omniretarget_jax/xla (XDG_CACHE_HOME unset
-    or empty: ~/.cache). The exported solver programs go in its programs/ subfolder
-    (cached_compile)."""
-    user_cache = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(
-        jax.config.jax_compilation_cache_dir
-        or os.environ.get("JAX_COMPILATION_CACHE_DIR")
-        or Path(user_cache) / "omniretarget_jax" / "xla"
-    )
+from ..cache import cache_folder
 
 
 def enable_compilation_cache(directory: str | os.PathLike | None = None) -> None:
@@ -99,17 +87,6 @@ def source_digest() -> str:
     its own thread, before it starts them."""
     with _digest_lock:
         return _source_digest()
-
-
-def model_digest(model) -> str:
-    """Digest of every array of a mujoco.MjModel: MJX bakes the kinematic tree into programs."""
-    digest = hashlib.sha256()
-    for name in sorted(dir(model)):
-        value = getattr(model, name, None)
-        if isinstance(value, np.ndarray):
-            digest.update(name.encode())
-            digest.update(np.ascontiguousarray(value).tobytes())
-    return digest.hexdigest()
 
 
 def program_key(function_name: str, args, salt: str = "") -> str:
