@@ -302,9 +302,10 @@ def solver_inputs(setup: RobotSetup, untracked: tuple[str, ...]) -> tuple[Keypoi
         probes=contact.probes if hard else None,
         self_pairs=contact.self_pairs if hard else None,
     )
-    params = jax.tree.map(jnp.asarray, solver_params(solve, setup.joints.names, untracked, setup.neutral_joints))
+    # put from the host (jnp.asarray would compile a copy per leaf's shape)
+    params = jax.device_put(solver_params(solve, setup.joints.names, untracked, setup.neutral_joints))
     grid = setup.terrain.grid
-    return keypoints, params, Scene(grid=None if grid is None else jax.tree.map(jnp.asarray, grid))
+    return keypoints, params, Scene(grid=None if grid is None else jax.device_put(grid))
 
 
 def profile_arguments(profile: RobotProfile) -> dict:

@@ -96,3 +96,28 @@ def test_the_batch_engine_keeps_the_figures_program_and_warms_it_beside_the_solv
     jitted = quality.figures(jnp.asarray(qpos), stacked)
     for name, value in jitted.items():
         np.testing.assert_allclose(np.asarray(kept[name]), np.asarray(value), rtol=1e-6, atol=1e-7, err_msg=name)
+
+
+def test_the_set_up_puts_its_arrays_on_the_device_without_compiling():
+    """A retargeter and its device figures' model put their host arrays on the device as they
+    are (jax.device_put), without a conversion program per array: on a GPU each costs a
+    compilation in the lead's set-up. The one program left is MJX's own (mjx.put_model)."""
+    import jax
+    from jax._src import monitoring
+
+    from omniretarget_jax import from_profile
+
+    jax.clear_caches()  # programs of the same shapes built before would not be built again
+    lowered = []
+
+    def listener(event: str, seconds: float, **_) -> None:
+        if event == "/jax/core/compile/jaxpr_to_mlir_module_duration":
+            lowered.append(event)
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        retargeter = from_profile(load_robot_config(G1_PROFILE))
+        device_quality(retargeter, evaluator_from_profile(retargeter, load_robot_config(G1_PROFILE)))
+    finally:
+        monitoring.unregister_event_duration_listener(listener)
+    assert len(lowered) <= 1, f"{len(lowered)} programs lowered in the set-up"

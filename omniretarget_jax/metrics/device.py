@@ -369,8 +369,9 @@ def device_quality(retargeter, evaluator) -> DeviceQuality:
     pair_matrix[pairs[:, 0], pairs[:, 1]] = True
     sphere_bodies = np.asarray(spheres.body_ids)
     name = lambda b: model.body(int(b)).name  # noqa: E731
-    f32 = lambda a: jnp.asarray(np.asarray(a, np.float64), jnp.float32)  # noqa: E731
-    i32 = lambda a: jnp.asarray(np.asarray(a), jnp.int32)  # noqa: E731
+    # cast on the host and put: jnp.asarray would compile a conversion per shape
+    f32 = lambda a: jax.device_put(np.asarray(a, np.float32))  # noqa: E731
+    i32 = lambda a: jax.device_put(np.asarray(a, np.int32))  # noqa: E731
     quality = QualityModel(
         mjx_model=retargeter.keypoints.mjx_model,
         chunk_bodies=i32(chunk_bodies),
@@ -380,7 +381,7 @@ def device_quality(retargeter, evaluator) -> DeviceQuality:
         sphere_bodies=i32(sphere_bodies),
         sphere_offsets=f32(spheres.centers),
         sphere_radii=f32(spheres.radii),
-        pair_matrix=jnp.asarray(pair_matrix),
+        pair_matrix=jax.device_put(pair_matrix),
         toe_bodies=i32(evaluator.foot_ids),
         toes=f32(np.stack(evaluator.toes)),
         keypoint_bodies=i32(evaluator.keypoint_ids),

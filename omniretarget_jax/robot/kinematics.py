@@ -128,18 +128,19 @@ def make_keypoint_model(
     upper = np.where(limited, ranges[:, 1], np.inf)
     kinematic = _kinematics_only(model)
     pairs = np.sort(np.asarray(self_pairs if self_pairs is not None else [], np.int64).reshape(-1, 2), axis=1)
+    put = jax.device_put  # a host array cast on the host: jnp.asarray compiles a copy per shape
     return KeypointModel(
         mjx_model=mjx.put_model(kinematic),
-        body_ids=jnp.asarray(point_bodies, dtype=jnp.int32),
-        offsets=jnp.asarray(np.concatenate(point_offsets, axis=0)),
-        ancestors=jnp.asarray(ancestors),
-        is_hinge=jnp.asarray(is_hinge),
-        lower=jnp.asarray(lower),
-        upper=jnp.asarray(upper),
-        sphere_radii=jnp.asarray(radii),
-        probe_foot=jnp.asarray(np.asarray(probe_foot, dtype=np.int32)),
-        probe_toe=jnp.asarray(np.asarray(probe_toe, dtype=float)),
-        self_pairs=jnp.asarray(pairs[:, 0] * len(radii) + pairs[:, 1], dtype=jnp.int32),
+        body_ids=put(np.asarray(point_bodies, dtype=np.int32)),
+        offsets=put(np.concatenate(point_offsets, axis=0)),
+        ancestors=put(ancestors),
+        is_hinge=put(is_hinge),
+        lower=put(lower),
+        upper=put(upper),
+        sphere_radii=put(radii),
+        probe_foot=put(np.asarray(probe_foot, dtype=np.int32)),
+        probe_toe=put(np.asarray(probe_toe, dtype=float)),
+        self_pairs=put((pairs[:, 0] * len(radii) + pairs[:, 1]).astype(np.int32)),
         num_keypoints=len(body_ids),
         num_spheres=len(radii),
     )
