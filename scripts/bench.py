@@ -1104,14 +1104,17 @@ def converter_lead(retargeter, profile, jobs, workers: int, frames: int, work: s
 def host_bound(lead_ms_per_clip: float, host_us_per_frame: float | None, frames: int, cores: int) -> dict:
     """Predicted end-to-end frames/s bound of a host of `cores` cores: min(the lead's bound,
     frames / lead CPU per clip; the workers' bound, (cores - 1) * 1e6 / host us per frame
-    (preparation + finishing, bench.py prep's prepare_plus_finishing_us_per_frame))."""
-    lead = frames / lead_ms_per_clip * 1e3
+    (preparation + finishing, bench.py prep's prepare_plus_finishing_us_per_frame)). A lead CPU
+    per clip of 0 or less (the difference of two runs, lost in the machine's noise) gives no
+    lead bound (None)."""
+    lead = frames / lead_ms_per_clip * 1e3 if lead_ms_per_clip > 0 else None
     workers = None if host_us_per_frame is None else (cores - 1) * 1e6 / host_us_per_frame
+    known = [bound for bound in (lead, workers) if bound is not None]
     return {
         "cores": cores,
-        "lead_bound_frames_per_s": round(lead),
+        "lead_bound_frames_per_s": None if lead is None else round(lead),
         "workers_bound_frames_per_s": None if workers is None else round(workers),
-        "end_to_end_bound_frames_per_s": round(lead if workers is None else min(lead, workers)),
+        "end_to_end_bound_frames_per_s": round(min(known)) if known else None,
     }
 
 
@@ -1222,7 +1225,10 @@ def lead(args) -> dict:
     host_us = json.loads(prep_file.read_text())["prepare_plus_finishing_us_per_frame"] if prep_file.exists() else None
     measured = converter["lead_python_threads_cpu_ms_per_clip"]
     bound = host_bound(measured, host_us, args.frames, 16)
-    print(f"predicted end-to-end bound, 16 cores: {bound['end_to_end_bound_frames_per_s']:,} frames/s", flush=True)
+    if bound["lead_bound_frames_per_s"] is None:
+        print(f"the lead's CPU per added clip came out {measured} ms (noise): no lead bound; run again on a quieter machine", flush=True)
+    if bound["end_to_end_bound_frames_per_s"] is not None:
+        print(f"predicted end-to-end bound, 16 cores: {bound['end_to_end_bound_frames_per_s']:,} frames/s", flush=True)
     total = receive + stages["stack_on_device"] + stages["device_get"] + stages["write_solved"] + hand_over + poll_per_clip
     return {
         "machine": machine(),

@@ -1,4 +1,5 @@
-"""scripts/bench.py terrain's issue 23 item 6 figures: floating frames and the targets."""
+"""scripts/bench.py figures: issue 23 item 6 (floating frames, the targets), the batch
+benchmarks' profile, and the predicted host bound."""
 import json
 
 import numpy as np
@@ -30,3 +31,12 @@ def test_the_batch_benchmarks_profile_file_loads(tmp_path):
     loaded = load_robot_config(path)
     assert loaded.retargeting.preparation.topology_interval == 8
     assert loaded.retargeting.preparation.ground_grid_size == load_robot_config().retargeting.preparation.ground_grid_size
+
+
+def test_the_host_bound_is_the_lesser_bound_and_none_for_a_lead_figure_lost_in_noise():
+    bound = bench.host_bound(0.3, 30.0, 300, 16)
+    assert bound["lead_bound_frames_per_s"] == 1_000_000 and bound["workers_bound_frames_per_s"] == 500_000
+    assert bound["end_to_end_bound_frames_per_s"] == 500_000
+    noisy = bench.host_bound(-0.78, 30.0, 300, 16)  # two runs' difference below zero
+    assert noisy["lead_bound_frames_per_s"] is None and noisy["end_to_end_bound_frames_per_s"] == 500_000
+    assert bench.host_bound(0.0, None, 300, 16)["end_to_end_bound_frames_per_s"] is None
