@@ -93,3 +93,12 @@ def test_support_subset_is_loaded_from_disk_in_a_later_call(folder, monkeypatch)
     np.testing.assert_array_equal(device.support_subset(points, radii, bodies, directions=50), derived)
     with pytest.raises(AssertionError, match="derived again"):
         device.support_subset(points[::-1].copy(), radii, bodies, directions=50)
+
+
+def test_arrays_are_derived_where_the_cache_cannot_be_written(tmp_path):
+    blocked = tmp_path / "a file, not a folder"
+    blocked.write_text("")
+    derive, calls = _counted({"a": np.arange(2)})
+    for _ in range(2):
+        np.testing.assert_array_equal(kept("thing", [1], derive, folder=blocked / "geometry")["a"], np.arange(2))
+    assert len(calls) == 2
