@@ -1,6 +1,6 @@
 """Arrays kept on disk (cache.kept): derived once per key, loaded afterwards, derived
-again for another key, another source text or a broken file; the robot's sphere cover and
-the quality figures' support points kept that way."""
+again for another key, another source text or a broken file; the robot's sphere cover, the
+quality figures' support points and the Evaluator's collision surface kept that way."""
 
 from __future__ import annotations
 
@@ -102,3 +102,22 @@ def test_arrays_are_derived_where_the_cache_cannot_be_written(tmp_path):
     for _ in range(2):
         np.testing.assert_array_equal(kept("thing", [1], derive, folder=blocked / "geometry")["a"], np.arange(2))
     assert len(calls) == 2
+
+
+def test_the_collision_surface_is_loaded_from_disk_in_a_later_call(folder, tmp_path, monkeypatch):
+    from omniretarget_jax.metrics import geometry
+
+    model = load_robot_model(write_humanoid_urdf(tmp_path / "humanoid"))
+    derived = {spacing: geometry.collision_surface(model, spacing) for spacing in (None, 0.02)}
+
+    def no_points(*args, **kwargs):
+        raise AssertionError("the surface was derived again")
+
+    monkeypatch.setattr(geometry, "_support_points", no_points)
+    for spacing, surface in derived.items():
+        loaded = geometry.collision_surface(model, spacing)
+        assert loaded.spacing == spacing
+        for name in ("body_ids", "points", "radii", "geom_ids"):
+            np.testing.assert_array_equal(getattr(loaded, name), getattr(surface, name))
+    with pytest.raises(AssertionError, match="derived again"):
+        geometry.collision_surface(model, 0.03)

@@ -34,6 +34,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from ..cache import kept, model_digest
+from ..robot import collision
 from ..robot.collision import (
     BOX,
     CAPSULE,
@@ -132,25 +134,30 @@ def _surface_points(model: mujoco.MjModel, g: int, spacing: float) -> tuple[np.n
 
 
 def collision_surface(model: mujoco.MjModel, spacing: float | None = None) -> CollisionSurface:
-    """Points of every collision geom of model (rules in the module docstring)."""
+    """Points of every collision geom of model (rules in the module docstring), kept on disk
+    per model and spacing (cache.kept)."""
     if spacing is not None and not spacing > 0:
         raise ValueError(f"spacing must be positive or None, got {spacing}")
-    bodies, points, radii, geoms = [], [], [], []
-    for g in collision_geom_ids(model):
-        local, radius = _support_points(model, g) if spacing is None else _surface_points(model, g, spacing)
-        rot = np.zeros(9)
-        mujoco.mju_quat2Mat(rot, model.geom_quat[g])
-        points.append(model.geom_pos[g] + local @ rot.reshape(3, 3).T)
-        radii.append(np.full(len(local), radius))
-        bodies.append(np.full(len(local), model.geom_bodyid[g]))
-        geoms.append(np.full(len(local), g))
-    return CollisionSurface(
-        body_ids=np.concatenate(bodies).astype(np.int64),
-        points=np.concatenate(points),
-        radii=np.concatenate(radii),
-        geom_ids=np.concatenate(geoms).astype(np.int64),
-        spacing=spacing,
-    )
+
+    def derive() -> dict[str, np.ndarray]:
+        bodies, points, radii, geoms = [], [], [], []
+        for g in collision_geom_ids(model):
+            local, radius = _support_points(model, g) if spacing is None else _surface_points(model, g, spacing)
+            rot = np.zeros(9)
+            mujoco.mju_quat2Mat(rot, model.geom_quat[g])
+            points.append(model.geom_pos[g] + local @ rot.reshape(3, 3).T)
+            radii.append(np.full(len(local), radius))
+            bodies.append(np.full(len(local), model.geom_bodyid[g]))
+            geoms.append(np.full(len(local), g))
+        return dict(
+            body_ids=np.concatenate(bodies).astype(np.int64),
+            points=np.concatenate(points),
+            radii=np.concatenate(radii),
+            geom_ids=np.concatenate(geoms).astype(np.int64),
+        )
+
+    arrays = kept("collision_surface", (model_digest(model), spacing), derive, sources=[__file__, collision.__file__])
+    return CollisionSurface(**arrays, spacing=spacing)
 
 
 def body_points(xpos: np.ndarray, xmat: np.ndarray, body: int, local: np.ndarray) -> np.ndarray:
