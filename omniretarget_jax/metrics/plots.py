@@ -15,9 +15,6 @@ from ..files import write_atomic
 from .contact import REFERENCE_RATE
 from .report import QualityReport
 
-PLOT_NAMES = ("penetration", "feet", "joints")
-
-
 def _figure(rows: int, columns: int, size: tuple[float, float]):
     try:
         from matplotlib.figure import Figure
