@@ -15,6 +15,7 @@ from ..files import write_atomic
 from .contact import REFERENCE_RATE
 from .report import QualityReport
 
+
 def _figure(rows: int, columns: int, size: tuple[float, float]):
     try:
         from matplotlib.figure import Figure
