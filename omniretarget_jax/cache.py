@@ -43,7 +43,7 @@ def model_digest(model) -> str:
         value = getattr(model, name, None)
         if isinstance(value, np.ndarray):
             digest.update(name.encode())
-            digest.update(np.ascontiguousarray(value).tobytes())
+            digest.update(np.ascontiguousarray(value).data)  # the bytes, not a copy of them
     return digest.hexdigest()
 
 
@@ -59,7 +59,7 @@ def key_digest(name: str, key: Iterable, sources: Iterable[str | os.PathLike] = 
         if isinstance(part, np.ndarray):
             part = np.ascontiguousarray(part)
             digest.update(f"{part.dtype.str}{part.shape}".encode())
-            digest.update(part.tobytes())
+            digest.update(part.data)
         else:
             digest.update(repr(part).encode())
     for source in sources:
