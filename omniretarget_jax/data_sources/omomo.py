@@ -32,7 +32,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import joblib
 import numpy as np
 
 from ..body.names import SMPLX_BODY_JOINTS
@@ -198,6 +197,8 @@ class OmomoDataSource(DataSource):
 def read_sequences(path: Path) -> list[dict]:
     """The sequence dicts of an OMOMO file (a list, or a dict keyed by index, of dicts), each
     checked for the REQUIRED_KEYS and a string seq_name; ValueError naming the file."""
+    import joblib  # here, not at the top: 0.1 s of every process's import otherwise
+
     try:  # joblib reads its own dumps (arrays stored beside the pickle) and plain pickles
         data = joblib.load(path)
     except Exception as error:  # UnpicklingError, EOFError, ValueError, ...
