@@ -39,6 +39,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .cores import WORKER_CORES, fork_server, usable_cores
+from .files import write_atomic
 from .prepare import PreparedClip
 from .solve.buckets import bucket_length, stack_on_device
 from .solve.clip import MIN_LANES, solve_clips
@@ -185,10 +186,7 @@ class HostWorkers:
         """Write the workers' set-up (once): every worker then loads it and takes jobs."""
         if self.is_set_up:
             raise RuntimeError("these workers are set up already; start new HostWorkers for another set-up")
-        temporary = f"{self._set_up_file}.tmp"
-        with open(temporary, "wb") as file:
-            pickle.dump((finisher, preparer), file, protocol=pickle.HIGHEST_PROTOCOL)
-        os.replace(temporary, self._set_up_file)
+        write_atomic(self._set_up_file, lambda file: pickle.dump((finisher, preparer), file, protocol=pickle.HIGHEST_PROTOCOL))
 
     def _close(self) -> None:
         self._starting.join()
