@@ -43,6 +43,7 @@ from ..robot.collision import (
     ELLIPSOID,
     SPHERE,
     geom_solid,
+    geom_to_body,
     hull_solid,
     rigid_root,
     surface_samples,
@@ -143,9 +144,7 @@ def collision_surface(model: mujoco.MjModel, spacing: float | None = None) -> Co
         bodies, points, radii, geoms = [], [], [], []
         for g in collision_geom_ids(model):
             local, radius = _support_points(model, g) if spacing is None else _surface_points(model, g, spacing)
-            rot = np.zeros(9)
-            mujoco.mju_quat2Mat(rot, model.geom_quat[g])
-            points.append(model.geom_pos[g] + local @ rot.reshape(3, 3).T)
+            points.append(geom_to_body(model, g, local))
             radii.append(np.full(len(local), radius))
             bodies.append(np.full(len(local), model.geom_bodyid[g]))
             geoms.append(np.full(len(local), g))

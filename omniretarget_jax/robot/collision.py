@@ -385,9 +385,14 @@ def _geom_spheres(
     else:
         solid = geom_solid(model, g)
         local, radii = _cover(solid, bulge, min_bulge, tolerance, relative_tolerance)
+    return geom_to_body(model, g, local), radii
+
+
+def geom_to_body(model: mujoco.MjModel, g: int, local: np.ndarray) -> np.ndarray:
+    """Points local (M, 3) of geom g's frame in its body's frame: geom_pos + R(geom_quat) local."""
     rot = np.zeros(9)
     mujoco.mju_quat2Mat(rot, model.geom_quat[g])
-    return model.geom_pos[g] + local @ rot.reshape(3, 3).T, radii
+    return model.geom_pos[g] + local @ rot.reshape(3, 3).T
 
 
 def robot_spheres(
