@@ -1,7 +1,7 @@
 """What the package keeps on disk for later processes: its cache folder, the digests that key
 what is kept, and arrays derived from a robot once (the sphere cover of its collision geoms,
-the quality figures' support points: about a second of a converter's set-up), which a later
-process loads instead of deriving them again.
+the quality figures' support points, the Evaluator's collision surface: about a second of a
+converter's set-up), which a later process loads instead of deriving them again.
 
 kept(name, key, derive, sources) = derive(), a dict of numpy arrays, stored in
 geometry_folder()/{name}-{digest}.npz with digest = sha256 of name, every part of key (arrays by
