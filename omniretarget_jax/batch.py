@@ -2,8 +2,9 @@
 
     jobs --(WorkerPool: RobotSetup(job), prepare.prepare_clip)--> clip files of PreparedClips
          --Bucketer: by (bucket length L, has an object), batches of up to max_batch clips
-         --Launcher: jit(scan(vmap)) on all local devices, asynchronous, split in two on
-           out-of-memory--> solved batches, written once as whole arrays (solved files)
+         --Launcher: stacked and transferred in one thread while the batch before solves,
+           jit(scan(vmap)) on all local devices in another, split in two on out-of-memory-->
+           solved batches, written once as whole arrays (solved files)
          --Finisher (in the workers): RobotSetup.result_from, then the finishing step--> BatchItems
 
 The lead process prepares nothing once there are workers: it reads the prepared clips, stacks
@@ -56,9 +57,10 @@ _worker_finisher = None
 def host_worker_init(set_up_file: str) -> None:
     """Worker-process initialiser: JAX work on the host (the SMPL-X skeleton, a finishing
     step) stays on the CPU, so workers never claim accelerator memory; waits for set_up_file
-    (HostWorkers.set_up writes it), loads (finisher, preparer) from it and keeps `preparer`
-    (run on every preparation job) and `finisher` (run on every finishing job). Exits where
-    its parent (the fork server, which ends with the lead) is gone before the file exists."""
+    (HostWorkers.set_up writes it), loads (finisher, preparer, niceness) from it, keeps
+    `preparer` (run on every preparation job) and `finisher` (run on every finishing job) and
+    adds niceness to its scheduling priority (os.nice). Exits where its parent (the fork
+    server, which ends with the lead) is gone before the file exists."""
     global _worker_preparer, _worker_finisher
     jax.config.update("jax_platforms", "cpu")
     parent = os.getppid()
@@ -67,7 +69,9 @@ def host_worker_init(set_up_file: str) -> None:
             raise SystemExit("the lead process ended before the workers' set-up was written")
         time.sleep(SET_UP_POLL_S)
     with open(set_up_file, "rb") as file:
-        _worker_finisher, _worker_preparer = pickle.load(file)
+        _worker_finisher, _worker_preparer, niceness = pickle.load(file)
+    if niceness:
+        os.nice(niceness)
 
 
 # /dev/shm holds the clip files when it has this much room (bytes) free: a run keeps up to
@@ -182,11 +186,13 @@ class HostWorkers:
     def is_set_up(self) -> bool:
         return os.path.exists(self._set_up_file)
 
-    def set_up(self, preparer=None, finisher=None) -> None:
-        """Write the workers' set-up (once): every worker then loads it and takes jobs."""
+    def set_up(self, preparer=None, finisher=None, niceness: int = 0) -> None:
+        """Write the workers' set-up (once): every worker then loads it, lowers its scheduling
+        priority by niceness (os.nice) and takes jobs."""
         if self.is_set_up:
             raise RuntimeError("these workers are set up already; start new HostWorkers for another set-up")
-        write_atomic(self._set_up_file, lambda file: pickle.dump((finisher, preparer), file, protocol=pickle.HIGHEST_PROTOCOL))
+        set_up = (finisher, preparer, niceness)
+        write_atomic(self._set_up_file, lambda file: pickle.dump(set_up, file, protocol=pickle.HIGHEST_PROTOCOL))
 
     def _close(self) -> None:
         self._starting.join()
@@ -196,11 +202,14 @@ class HostWorkers:
 
 
 @contextlib.contextmanager
-def host_worker_pool(workers: int, preparer=None, finisher=None, modules: Iterable[str] = (), started: HostWorkers | None = None):
+def host_worker_pool(
+    workers: int, preparer=None, finisher=None, modules: Iterable[str] = (), started: HostWorkers | None = None, niceness: int = 0
+):
     """The ProcessPoolExecutor of `started` (HostWorkers not yet set up, closed by their
-    owner), or of new HostWorkers of `workers` processes, set up with (preparer, finisher)."""
+    owner), or of new HostWorkers of `workers` processes, set up with (preparer, finisher,
+    niceness)."""
     with contextlib.nullcontext(started) if started is not None else HostWorkers(workers, modules) as host:
-        host.set_up(preparer, finisher)
+        host.set_up(preparer, finisher, niceness)
         yield host.executor
 
 
@@ -212,6 +221,19 @@ def default_max_batch() -> int:
     dataset solves in several batches that overlap the preparation and the finishing of the
     others, each waiting for as few prepared clips as that allows."""
     return 32 if jax.default_backend() == "cpu" else 1024
+
+
+# Added to the host workers' scheduling priority (os.nice) beside an accelerator: the lead's
+# threads, which receive the clips, stack the batches and drive the device's loops (a GPU's
+# while loops wait on the host thread that launched them), run first when the workers keep
+# every core busy.
+WORKER_NICENESS = 5
+
+
+def worker_niceness() -> int:
+    """WORKER_NICENESS beside an accelerator; 0 on the CPU backend, where the lead's solve and
+    the workers' preparation share the cores as equals."""
+    return 0 if jax.default_backend() == "cpu" else WORKER_NICENESS
 
 
 def host_worker_count(num_jobs: int | None = None) -> int:
@@ -364,12 +386,15 @@ class BatchSolver:
             if self.quality is not None and spec.object is None:
                 threading.Thread(target=self._figures_program, args=(spec,), daemon=True).start()
 
-    def launch(self, problems: list[PreparedClip], length: int, batch: int):
-        """Start the solve of up to `batch` clips padded to `length` frames (asynchronous):
-        (qpos, diagnostics, quality figures or None); the lanes past the clips are filler,
-        their results discarded."""
+    def stack(self, problems: list[PreparedClip], length: int, batch: int):
+        """Up to `batch` clips padded to `length` frames, stacked and put on the devices
+        (solve.buckets.stack_on_device; the lanes past the clips are filler)."""
         sharding = NamedSharding(self.mesh, PartitionSpec("clips")) if len(self.devices) > 1 else None
-        stacked = stack_on_device([p.problem for p in problems], length, batch, sharding)
+        return stack_on_device([p.problem for p in problems], length, batch, sharding)
+
+    def solve(self, stacked):
+        """Start the solve of stacked problems (asynchronous where the backend allows): (qpos,
+        diagnostics, quality figures or None)."""
         qpos, diagnostics = self.program(stacked)(stacked)
         if self.quality is None or stacked.object is not None:
             return qpos, diagnostics, None
@@ -378,6 +403,12 @@ class BatchSolver:
         else:
             figures = self.quality.figures(qpos, stacked)
         return qpos, diagnostics, figures
+
+    def launch(self, problems: list[PreparedClip], length: int, batch: int):
+        """solve(stack(problems, length, batch)): (qpos, diagnostics, quality figures or None)
+        of up to `batch` clips padded to `length` frames; the filler lanes' results are
+        discarded by the caller."""
+        return self.solve(self.stack(problems, length, batch))
 
 
 class Bucketer:
@@ -431,34 +462,59 @@ class Solved:
             yield index, prepared, self.qpos[row, :frames], {k: v[row, :frames] for k, v in self.diagnostics.items()}, figures
 
 
+# Batches stacked on the device and not yet solved, the one solving included (Launcher).
+STACKED_AHEAD = 2
+
+
 def _is_out_of_memory(error: Exception) -> bool:
     return "RESOURCE_EXHAUSTED" in str(error) or "Out of memory" in str(error)
 
 
 class Launcher:
-    """Solves batches asynchronously: launch() hands solve(clips, length, batch) (PreparedClips,
-    returning device arrays (qpos, diagnostics, figures or None) before they are computed) to
-    the launch thread and returns at once, so that the caller goes on receiving and handing
-    over clips while a batch is stacked, transferred and dispatched; collect() gives the Solved
-    batches in launch order. A batch of several clips that runs out of device memory is split
-    in two and both halves relaunched. batch_size: clips -> padded lanes. close() stops the
-    launch thread."""
+    """Solves batches asynchronously: launch() hands a batch to the stacking thread, which runs
+    stack(problems, length, batch) (PreparedClips -> stacked problems on the device), and then
+    to the launch thread, which runs solve(stacked) (-> device arrays (qpos, diagnostics,
+    figures or None)) and waits for them, and returns at once, so that the caller goes on receiving and handing over clips; collect() gives the
+    Solved batches in launch order. The next batch is stacked and transferred while the launch
+    thread waits on the one before (a GPU's while loops keep that thread until the solve ends):
+    at most STACKED_AHEAD batches are stacked and not yet solved. A batch of several clips
+    that runs out of device memory is split in two and both halves relaunched. batch_size:
+    clips -> padded lanes. close() stops both threads."""
 
-    def __init__(self, solve: Callable, batch_size: Callable[[int], int]):
+    def __init__(self, stack: Callable, solve: Callable, batch_size: Callable[[int], int]):
+        self.stack = stack
         self.solve = solve
         self.batch_size = batch_size
         self.in_flight: deque[tuple[list, int, Future]] = deque()
+        self._stacking = ThreadPoolExecutor(1, thread_name_prefix="omniretarget-stack")
         self._thread = ThreadPoolExecutor(1, thread_name_prefix="omniretarget-launch")
+        self._slots = threading.Semaphore(STACKED_AHEAD)
 
     @property
     def busy(self) -> bool:
         return bool(self.in_flight)
 
     def launch(self, clips: list, length: int) -> None:
-        future = self._thread.submit(self.solve, [p for _, p in clips], length, self.batch_size(len(clips)))
-        self.in_flight.append((clips, length, future))
+        stacked = self._stacking.submit(self._stack, [p for _, p in clips], length, self.batch_size(len(clips)))
+        self.in_flight.append((clips, length, self._thread.submit(self._solve, stacked)))
+
+    def _stack(self, problems: list, length: int, batch: int):
+        self._slots.acquire()
+        try:
+            return self.stack(problems, length, batch)
+        except BaseException:
+            self._slots.release()
+            raise
+
+    def _solve(self, stacked: Future):
+        try:
+            return jax.block_until_ready(self.solve(stacked.result()))
+        finally:
+            if stacked.exception() is None:
+                self._slots.release()
 
     def close(self) -> None:
+        self._stacking.shutdown(wait=True)
         self._thread.shutdown(wait=True)
 
     @staticmethod
@@ -574,10 +630,12 @@ class WorkerPool:
     """Host worker processes (host_worker_pool: `started` ones, or `workers` new ones) running
     jobs of several calls (_run_each); a finished job arrives on one queue as (tag, its outcome
     per call), so that the lead polls one queue instead of every pending future. pending: jobs
-    submitted and not yet arrived."""
+    submitted and not yet arrived. niceness: added to the workers' scheduling priority."""
 
-    def __init__(self, workers: int, preparer=None, finisher=None, modules: Iterable[str] = (), started: HostWorkers | None = None):
-        self._context = host_worker_pool(workers, preparer, finisher, modules, started)
+    def __init__(
+        self, workers: int, preparer=None, finisher=None, modules: Iterable[str] = (), started: HostWorkers | None = None, niceness: int = 0
+    ):
+        self._context = host_worker_pool(workers, preparer, finisher, modules, started, niceness)
         self._done: queue.SimpleQueue = queue.SimpleQueue()
         self.pending: dict[object, int] = {}  # tag -> calls, of the jobs not yet arrived
 
@@ -668,7 +726,7 @@ def run_batch(
         workers = default_workers(len(jobs))
     sizes = functools.partial(batch_sizes_for, max_batch=max_batch, num_devices=num_devices)
     bucketer = Bucketer(max_batch)
-    launcher = Launcher(solver.launch, sizes)
+    launcher = Launcher(solver.stack, solver.solve, sizes)
 
     def add(index: int, prepared: PreparedClip) -> None:
         for clips, length in bucketer.add(index, prepared):
@@ -760,7 +818,7 @@ def _with_workers(jobs: list, setup, finish, workers: int, add, flush, launcher:
     preparing = 0  # preparation jobs pending
     with (
         tempfile.TemporaryDirectory(prefix="omniretarget-clips-", dir=clip_file_folder()) as folder,
-        WorkerPool(workers, setup, finisher, modules, started) as pool,
+        WorkerPool(workers, setup, finisher, modules, started, worker_niceness()) as pool,
     ):
 
         def feed() -> None:

@@ -6,8 +6,9 @@
 Writes bench clips (bench.py's bench_clips, 300 frames) and runs `batch_main` over them three
 times (--runs) with one fresh compilation cache: a first run (compiling), then two with the
 programs on disk. Each run reports frames/s and a timeline in seconds from batch_main's start:
-the clip list ready (run_batch called), each batch handed to the Launcher, its dispatch's start
-and end in the launch thread (BatchSolver.launch: stack, transfer, program, call), each solved
+the clip list ready (run_batch called), each batch handed to the Launcher, its stacking's start
+and end in the stacking thread (BatchSolver.stack: stack, transfer), its dispatch's start and
+end in the launch thread (BatchSolver.solve: program, call, the wait), each solved
 batch collected, each program's build (compiled or loaded) and the first prepare and finish job
 back from the workers; the lead process's CPU seconds, and its Python threads' by name
 (bench.python_threads_cpu_s). --sweep N,M,...: the device solve alone at those batch sizes
@@ -31,15 +32,20 @@ from pathlib import Path
 
 
 def instrument(engine, events: list, start: list) -> None:
-    """Wrap engine's (omniretarget_jax.batch) run_batch, Launcher.launch, BatchSolver.launch,
-    Launcher.collect, BatchSolver._once (a program built or loaded) and WorkerPool.arrived (jobs
+    """Wrap engine's (omniretarget_jax.batch) run_batch, Launcher.launch, BatchSolver.stack and
+    BatchSolver.solve (or BatchSolver.launch, where a checkout has no stack step), Launcher.collect, BatchSolver._once (a program built or loaded) and WorkerPool.arrived (jobs
     back from the workers) so that each appends (s since start[0], thread, event, details) to
     events."""
 
     def mark(name: str, **details) -> None:
         events.append((round(time.perf_counter() - start[0], 3), threading.current_thread().name, name, details))
 
-    run_batch, launch, dispatch, collect = engine.run_batch, engine.Launcher.launch, engine.BatchSolver.launch, engine.Launcher.collect
+    # the launch thread's call: BatchSolver.solve where the stacking is a step of its own
+    # (BatchSolver.stack, in the stacking thread), else BatchSolver.launch (stack and solve)
+    split = hasattr(engine.BatchSolver, "stack") and hasattr(engine.BatchSolver, "solve")
+    dispatched = "solve" if split else "launch"
+    run_batch, launch, collect = engine.run_batch, engine.Launcher.launch, engine.Launcher.collect
+    dispatch, stack = getattr(engine.BatchSolver, dispatched), getattr(engine.BatchSolver, "stack", None)
     once, arrived = getattr(engine.BatchSolver, "_once", None), getattr(engine.WorkerPool, "arrived", None)
 
     def timed_run_batch(*args, **kwargs):
@@ -51,11 +57,18 @@ def instrument(engine, events: list, start: list) -> None:
         mark("batch handed to the launcher", clips=len(clips))
         return launch(self, clips, length)
 
-    def timed_dispatch(self, problems, length, batch):
-        mark("dispatch starts", clips=len(problems), lanes=batch)
-        outputs = dispatch(self, problems, length, batch)
+    def timed_dispatch(self, *args):
+        details = {"clips": len(args[0]), "lanes": args[2]} if len(args) == 3 else {"lanes": len(args[0].valid)}
+        mark("dispatch starts", **details)
+        outputs = dispatch(self, *args)
         mark("dispatch returns")
         return outputs
+
+    def timed_stack(self, problems, length, batch):
+        mark("stacking starts", clips=len(problems), lanes=batch)
+        stacked = stack(self, problems, length, batch)
+        mark("batch stacked")
+        return stacked
 
     def timed_collect(self, ready_only=False):
         for solved in collect(self, ready_only):
@@ -82,7 +95,10 @@ def instrument(engine, events: list, start: list) -> None:
     if arrived is not None:
         engine.WorkerPool.arrived = timed_arrived
     engine.run_batch = timed_run_batch
-    engine.Launcher.launch, engine.BatchSolver.launch, engine.Launcher.collect = timed_launch, timed_dispatch, timed_collect
+    engine.Launcher.launch, engine.Launcher.collect = timed_launch, timed_collect
+    setattr(engine.BatchSolver, dispatched, timed_dispatch)
+    if split:
+        engine.BatchSolver.stack = timed_stack
 
 
 def main() -> None:

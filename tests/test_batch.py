@@ -149,19 +149,19 @@ def test_only_the_calling_thread_parses_python_while_the_programs_warm_up(retarg
 
 
 def test_batch_that_exhausts_device_memory_is_split(retargeter, clips, monkeypatch):
-    """A launch of more than two clips fails as XLA does when out of memory; the batch is
-    split until it fits and every clip still gets the one-clip result."""
+    """Stacking more than one clip on the device fails as XLA does when out of memory; the
+    batch is split until it fits and every clip still gets the one-clip result."""
     from omniretarget_jax.batch import BatchSolver
 
-    launch, sizes = BatchSolver.launch, []
+    stack, sizes = BatchSolver.stack, []
 
     def small_device(self, problems, length, batch):
         sizes.append(len(problems))
         if len(problems) > 1:
             raise RuntimeError("RESOURCE_EXHAUSTED: Out of memory while trying to allocate")
-        return launch(self, problems, length, batch)
+        return stack(self, problems, length, batch)
 
-    monkeypatch.setattr(BatchSolver, "launch", small_device)
+    monkeypatch.setattr(BatchSolver, "stack", small_device)
     split = retargeter.retarget_batch(clips[:2] + clips[3:], workers=0, max_batch=4)
     monkeypatch.undo()
     whole = retargeter.retarget_batch(clips[:2] + clips[3:], workers=0, max_batch=4)

@@ -58,9 +58,14 @@ class FakeSolve:
         return qpos, {"energy": qpos[..., 0] * 2}, {"frames": qpos[:, 0, 0]}
 
 
+def launcher_of(solve, batch_size) -> engine.Launcher:
+    """A Launcher whose stacking step hands (clips, length, batch) to solve(clips, length, batch)."""
+    return engine.Launcher(lambda *batch: batch, lambda batch: solve(*batch), batch_size)
+
+
 def test_launcher_splits_a_batch_that_runs_out_of_memory():
     solve = FakeSolve(fits=1)
-    launcher = engine.Launcher(solve, batch_size=lambda n: max(2, n))
+    launcher = launcher_of(solve, batch_size=lambda n: max(2, n))
     clips = [(i, clip(60 + i)) for i in range(4)]
     launcher.launch(clips, 64)
     solved = list(launcher.collect())
@@ -77,11 +82,11 @@ def test_launcher_reports_other_errors_and_a_single_clip_out_of_memory():
     def broken(clips, length, batch):
         raise ValueError("bad batch")
 
-    launcher = engine.Launcher(broken, batch_size=lambda n: n)
+    launcher = launcher_of(broken, batch_size=lambda n: n)
     launcher.launch([(0, clip(60)), (1, clip(60))], 64)
     (solved,) = launcher.collect()
     assert isinstance(solved.error, ValueError) and [i for i, _ in solved.clips] == [0, 1]
-    launcher = engine.Launcher(FakeSolve(fits=0), batch_size=lambda n: n)
+    launcher = launcher_of(FakeSolve(fits=0), batch_size=lambda n: n)
     launcher.launch([(0, clip(60))], 64)
     (solved,) = launcher.collect()
     assert "RESOURCE_EXHAUSTED" in str(solved.error)
@@ -258,7 +263,7 @@ def test_launch_returns_before_the_batch_is_stacked_and_dispatched():
         release.wait(10)
         return FakeSolve(fits=4)(clips, length, batch)
 
-    launcher = engine.Launcher(slow, batch_size=lambda n: n)
+    launcher = launcher_of(slow, batch_size=lambda n: n)
     started = time.monotonic()
     launcher.launch([(0, clip(60)), (1, clip(61))], 64)
     returned = time.monotonic() - started
@@ -268,3 +273,46 @@ def test_launch_returns_before_the_batch_is_stacked_and_dispatched():
     launcher.close()
     assert returned < 5, f"launch waited {returned:.1f} s for the solve to be dispatched"
     assert solved.error is None and [i for i, _ in solved.clips] == [0, 1]
+
+
+def test_launcher_stacks_the_next_batch_while_one_solves_and_no_more():
+    """While batch 0 solves (its solve holds the launch thread), batch 1 is stacked; batch 2
+    waits for a slot (STACKED_AHEAD = 2: one solving, one stacked ahead), then all solve."""
+    import threading
+
+    release, stacked = threading.Event(), []
+
+    def stack(clips, length, batch):
+        stacked.append(clips[0].problem.num_frames)
+        return clips, length, batch
+
+    def solve(batch):
+        release.wait(10)
+        return FakeSolve(fits=4)(*batch)
+
+    launcher = engine.Launcher(stack, solve, batch_size=lambda n: n)
+    for frames in (60, 61, 62):
+        launcher.launch([(frames, clip(frames))], 64)
+    deadline = time.monotonic() + 5
+    while len(stacked) < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.1)  # time enough for a third stacking, were it allowed
+    assert engine.STACKED_AHEAD == 2 and stacked == [60, 61], stacked
+    release.set()
+    solved = list(launcher.collect())
+    launcher.close()
+    assert stacked == [60, 61, 62] and [[i for i, _ in s.clips] for s in solved] == [[60], [61], [62]]
+
+
+def own_niceness(_job) -> int:
+    return os.nice(0)
+
+
+def test_workers_lower_their_priority_by_the_set_ups_niceness():
+    """Beside an accelerator the lead's threads (stacking, the device's loops) run before the
+    workers (batch.worker_niceness); on the CPU backend the workers keep the lead's priority."""
+    with engine.WorkerPool(2, own_niceness, niceness=3) as pool:
+        pool.submit(engine._prepare_in_worker, [(0, None)], "job")
+        ((_, outcomes),) = pool.arrived(None)
+    assert outcomes == [os.nice(0) + 3]
+    assert engine.worker_niceness() == 0  # this test process runs JAX on the CPU
