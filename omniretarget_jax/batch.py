@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Iterable, Iterator
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
@@ -374,17 +375,43 @@ class BatchSolver:
             return functools.partial(solve, self.keypoints, self.params, self.scene)
         return functools.partial(self.compiled(stacked), self._leaves)
 
-    def warm_up(self, spec) -> None:
+    def warm_up(self, spec, run_once: bool | None = None) -> None:
         """Compile (or load from disk) the programs for a batch of shape `spec`
         (solve.buckets.problem_spec) in background threads, the solver's and the quality
-        figures' each in its own, so that the host goes on preparing clips meanwhile. The
-        programs' source digest is made first, in the caller's thread (solve.programs.
-        source_digest: no ast.parse in those threads beside the caller's np.load)."""
-        if self._kept_on_disk():
-            source_digest()
-            threading.Thread(target=self._program, args=(spec,), daemon=True).start()
-            if self.quality is not None and spec.object is None:
-                threading.Thread(target=self._figures_program, args=(spec,), daemon=True).start()
+        figures' each in its own, so that the host goes on preparing clips meanwhile; with
+        run_once (default: on an accelerator) then run them once (run_once). The programs'
+        source digest is made first, in the caller's thread (solve.programs.source_digest: no
+        ast.parse in those threads beside the caller's np.load)."""
+        if not self._kept_on_disk():
+            return
+        source_digest()
+        run_once = jax.default_backend() != "cpu" if run_once is None else run_once
+        figures = self.quality is not None and spec.object is None
+        if figures:
+            threading.Thread(target=self._figures_program, args=(spec,), daemon=True).start()
+        threading.Thread(target=self._run_quietly if run_once else self._program, args=(spec,), daemon=True).start()
+
+    def _run_quietly(self, spec) -> None:
+        try:
+            self.run_once(spec)
+        except Exception:  # noqa: BLE001 - a program that fails to build fails the batch that uses it
+            pass
+
+    def run_once(self, spec):
+        """Run the programs for `spec` on zeros with no solver iterations (SolverParams
+        iterations and first_frame_iterations 0) and wait for them: an executable's first call
+        loads it onto the device (about half a second for the solver on an H100), which is
+        then done while the first batch is prepared. (qpos, diagnostics, figures or None)."""
+        program = self.compiled(spec)
+        no_iterations = dataclasses.replace(
+            self.params, iterations=np.zeros_like(self.params.iterations), first_frame_iterations=np.zeros_like(self.params.first_frame_iterations)
+        )
+        zeros = jax.tree.map(lambda leaf: jnp.zeros(leaf.shape, leaf.dtype), spec)
+        qpos, diagnostics = program(self.keypoints, no_iterations, self.scene, zeros)
+        figures = None
+        if self.quality is not None and spec.object is None:
+            figures = self._figures_program(spec).result()(self.quality.model, self.quality.grid, qpos, zeros)
+        return jax.block_until_ready((qpos, diagnostics, figures))
 
     def stack(self, problems: list[PreparedClip], length: int, batch: int):
         """Up to `batch` clips padded to `length` frames, stacked and put on the devices

@@ -98,6 +98,27 @@ def test_the_batch_engine_keeps_the_figures_program_and_warms_it_beside_the_solv
         np.testing.assert_allclose(np.asarray(kept[name]), np.asarray(value), rtol=1e-6, atol=1e-7, err_msg=name)
 
 
+def test_run_once_runs_the_kept_programs_without_solver_iterations(demo, g1_retargeter):
+    """BatchSolver.run_once (the warm-up's first call of the programs, on an accelerator) runs
+    the solver on zeros with no Gauss-Newton iteration and the figures program after it; the
+    same program then solves a batch with the solver's own iterations."""
+    from omniretarget_jax.batch import BatchSolver
+    from omniretarget_jax.cache import model_digest
+    from omniretarget_jax.solve.buckets import problem_spec_like
+
+    quality, _, result = demo
+    r = g1_retargeter
+    solver = BatchSolver(r.keypoints, r.params, r.scene, model_digest(r.model), quality)
+    length = bucket_length(len(result.qpos))
+    spec = problem_spec_like(result.prepared.problem, 2, length)
+    qpos, diagnostics, figures = solver.run_once(spec)
+    assert qpos.shape == (2, length, result.qpos.shape[1]) and figures is not None
+    assert not np.asarray(diagnostics["accepted"]).any()
+    _, solved, _ = solver.solve(stack_on_device([result.prepared.problem] * 2, length, 2))
+    assert np.asarray(solved["accepted"]).any()
+    assert [key[0] for key in solver.programs] == ["solve", "figures"]  # the same two programs
+
+
 def test_the_set_up_puts_its_arrays_on_the_device_without_compiling():
     """A retargeter and its device figures' model put their host arrays on the device as they
     are (jax.device_put), without a conversion program per array: on a GPU each costs a
