@@ -18,7 +18,7 @@ _EXPORTS = {
     "MotionData": ".motion",
     "ObjectTrack": ".scene.objects",
     "OmniRetargeter": ".retargeter",
-    "RetargetResult": ".retargeter",
+    "RetargetResult": ".result",
     "from_profile": ".retargeter",
     "RobotProfile": ".robot.profile",
     "load_robot_config": ".robot.profile",

@@ -21,18 +21,12 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
-import math
 import os
-import pickle
-import queue
-import shutil
 import tempfile
 import threading
-import time
-import traceback
 from collections import deque
-from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 from typing import Callable, Iterable, Iterator
 
 import jax
@@ -40,178 +34,23 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .cores import WORKER_CORES, fork_server, usable_cores
-from .files import write_atomic
+from .cache import cache_folder, model_digest
+from .cores import WORKER_CORES, usable_cores
 from .prepare import PreparedClip
 from .solve.buckets import bucket_length, stack_on_device
 from .solve.clip import MIN_LANES, solve_clips
-from .cache import cache_folder, model_digest
 from .solve.programs import cached_compile, source_digest
-
-
-# This worker process's preparation step (a RobotSetup) and Finisher (set once by
-# host_worker_init; None in the lead process).
-_worker_preparer = None
-_worker_finisher = None
-
-
-def host_worker_init(set_up_file: str) -> None:
-    """Worker-process initialiser: JAX work on the host (the SMPL-X skeleton, a finishing
-    step) stays on the CPU, so workers never claim accelerator memory; waits for set_up_file
-    (HostWorkers.set_up writes it), loads (finisher, preparer, niceness) from it, keeps
-    `preparer` (run on every preparation job) and `finisher` (run on every finishing job) and
-    adds niceness to its scheduling priority (os.nice). Exits where its parent (the fork
-    server, which ends with the lead) is gone before the file exists."""
-    global _worker_preparer, _worker_finisher
-    jax.config.update("jax_platforms", "cpu")
-    parent = os.getppid()
-    while not os.path.exists(set_up_file):
-        if os.getppid() != parent:
-            raise SystemExit("the lead process ended before the workers' set-up was written")
-        time.sleep(SET_UP_POLL_S)
-    with open(set_up_file, "rb") as file:
-        _worker_finisher, _worker_preparer, niceness = pickle.load(file)
-    if niceness:
-        os.nice(niceness)
-
-
-# /dev/shm holds the clip files when it has this much room (bytes) free: a run keeps up to
-# about 1.5k clips of 0.5 MB (300 frames of G1) there. Else they go to the temporary folder.
-CLIP_FILE_ROOM = 2 << 30
-# Clips per worker job (preparations and finishing steps): every job costs the lead the
-# executor's round trip (thread wake-ups, pipes), about as much as the clip's other lead work.
-CLIPS_PER_JOB = 8
-
-
-def clip_file_folder() -> str | None:
-    """Where a run's folder of clip files goes: /dev/shm (memory) when it exists with
-    CLIP_FILE_ROOM free, else None (tempfile's default folder)."""
-    try:
-        return "/dev/shm" if shutil.disk_usage("/dev/shm").free >= CLIP_FILE_ROOM else None
-    except OSError:
-        return None
-
-
-def write_clip(prepared: PreparedClip, path: str) -> None:
-    with open(path, "wb") as file:
-        pickle.dump(prepared, file, protocol=pickle.HIGHEST_PROTOCOL)
-
-
-def read_clip(path: str) -> PreparedClip:
-    with open(path, "rb") as file:
-        return pickle.load(file)
-
-
-def _prepare_in_worker(job, path: str | None = None) -> PreparedClip | str:
-    """The job's PreparedClip; with a path, written there (write_clip) and the path returned
-    instead (the clip itself where the file cannot be written)."""
-    prepared = _worker_preparer(job)
-    if path is None:
-        return prepared
-    try:
-        write_clip(prepared, path)
-    except OSError:
-        with contextlib.suppress(OSError):
-            os.unlink(path)
-        return prepared
-    return path
-
-
-def _finish_in_worker(index: int, rows: "SolvedRows", path: str | None, prepared: PreparedClip | None = None):
-    """The worker's Finisher on clip `index`: its solver rows read from the solved files, its
-    PreparedClip from its clip file at path (which is then removed) or as given."""
-    if path is not None:
-        prepared = read_clip(path)
-        os.unlink(path)
-    qpos, diagnostics, figures = rows.read()
-    return _worker_finisher(index, qpos, diagnostics, prepared, figures)
-
-
-def _run_each(function, calls: list[tuple]) -> list:
-    """function(*args) for each args of calls (one worker job of several clips): what it
-    returned or the exception it raised, per call. A raised exception carries its traceback's
-    text as worker_traceback (a pickled exception loses its traceback on the way to the lead)."""
-    outcomes = []
-    for args in calls:
-        try:
-            outcomes.append(function(*args))
-        except Exception as error:  # noqa: BLE001 - that clip fails, the others go on
-            with contextlib.suppress(AttributeError):
-                error.worker_traceback = traceback.format_exc()
-            outcomes.append(error)
-    return outcomes
-
-
-# How often (seconds) a started worker looks for its set-up file.
-SET_UP_POLL_S = 0.002
-
-
-class HostWorkers:
-    """`count` host worker processes (a ProcessPoolExecutor, `executor`, initialised by
-    host_worker_init, started from fork_server(modules)), started on entry, before their
-    set-up exists: each waits for the file that set_up() writes, so that their start overlaps
-    the lead's own set-up (the batch command starts them before it loads the robot).
-
-    The set-up (finisher, preparer) is pickled once into that file, which each worker loads
-    itself: a worker's start writes only the file's name into the new process's pipe. The
-    processes are started from a thread of their own: each start waits for the fork server,
-    which may still be importing the package."""
-
-    def __init__(self, count: int, modules: Iterable[str] = ()):
-        self.count = count
-        self._modules = list(modules)
-        self._stack = contextlib.ExitStack()
-
-    def __enter__(self) -> "HostWorkers":
-        folder = self._stack.enter_context(tempfile.TemporaryDirectory(prefix="omniretarget-workers-"))
-        context = self._stack.enter_context(fork_server(self._modules))
-        self._set_up_file = os.path.join(folder, "set_up.pkl")
-        self.executor = ProcessPoolExecutor(
-            self.count, mp_context=context, initializer=host_worker_init, initargs=(self._set_up_file,)
-        )
-        self._stack.callback(self._close)
-        self._starting = threading.Thread(target=self._start_all, name="omniretarget-worker-start", daemon=True)
-        self._starting.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._stack.__exit__(*exc)
-
-    def _start_all(self) -> None:
-        # a ProcessPoolExecutor starts one process per submitted job, up to count
-        with contextlib.suppress(RuntimeError):  # shut down meanwhile
-            for _ in range(self.count):
-                self.executor.submit(int)
-
-    @property
-    def is_set_up(self) -> bool:
-        return os.path.exists(self._set_up_file)
-
-    def set_up(self, preparer=None, finisher=None, niceness: int = 0) -> None:
-        """Write the workers' set-up (once): every worker then loads it, lowers its scheduling
-        priority by niceness (os.nice) and takes jobs."""
-        if self.is_set_up:
-            raise RuntimeError("these workers are set up already; start new HostWorkers for another set-up")
-        set_up = (finisher, preparer, niceness)
-        write_atomic(self._set_up_file, lambda file: pickle.dump(set_up, file, protocol=pickle.HIGHEST_PROTOCOL))
-
-    def _close(self) -> None:
-        self._starting.join()
-        if not self.is_set_up:  # the workers wait for a set-up: an empty one lets them end
-            self.set_up()
-        self.executor.shutdown(wait=True)
-
-
-@contextlib.contextmanager
-def host_worker_pool(
-    workers: int, preparer=None, finisher=None, modules: Iterable[str] = (), started: HostWorkers | None = None, niceness: int = 0
-):
-    """The ProcessPoolExecutor of `started` (HostWorkers not yet set up, closed by their
-    owner), or of new HostWorkers of `workers` processes, set up with (preparer, finisher,
-    niceness)."""
-    with contextlib.nullcontext(started) if started is not None else HostWorkers(workers, modules) as host:
-        host.set_up(preparer, finisher, niceness)
-        yield host.executor
+from .workers import (
+    CLIPS_PER_JOB,
+    Finisher,
+    HostWorkers,
+    WorkerPool,
+    finish_in_worker,
+    prepare_in_worker,
+    clip_file_folder,
+    read_clip,
+    write_solved,
+)
 
 
 def default_max_batch() -> int:
@@ -222,19 +61,6 @@ def default_max_batch() -> int:
     dataset solves in several batches that overlap the preparation and the finishing of the
     others, each waiting for as few prepared clips as that allows."""
     return 32 if jax.default_backend() == "cpu" else 1024
-
-
-# Added to the host workers' scheduling priority (os.nice) beside an accelerator: the lead's
-# threads, which receive the clips, stack the batches and drive the device's loops (a GPU's
-# while loops wait on the host thread that launched them), run first when the workers keep
-# every core busy.
-WORKER_NICENESS = 5
-
-
-def worker_niceness() -> int:
-    """WORKER_NICENESS beside an accelerator; 0 on the CPU backend, where the lead's solve and
-    the workers' preparation share the cores as equals."""
-    return 0 if jax.default_backend() == "cpu" else WORKER_NICENESS
 
 
 def host_worker_count(num_jobs: int | None = None) -> int:
@@ -574,136 +400,6 @@ class Launcher:
             yield Solved(clips, qpos, diagnostics, figures)
 
 
-@dataclass(frozen=True)
-class SolvedRows:
-    """One clip's rows in a solved batch written as whole arrays (write_solved): the files
-    <prefix>.<name>.npy of qpos and each diagnostic, row `row`, its first `frames` frames, and
-    row `row` of <prefix>.figures.npy, the batch's quality figures side by side (B, F) in
-    float64; figures: each figure's (name, first column, shape, dtype), None: no figures."""
-
-    prefix: str
-    names: tuple[str, ...]
-    row: int
-    frames: int
-    figures: tuple[tuple[str, int, tuple[int, ...], str], ...] | None = None
-
-    def read(self) -> tuple[np.ndarray, dict, dict | None]:
-        """(qpos (frames, nq), {name: (frames, ...)}, {figure: value} or None), read from the
-        memory-mapped files."""
-        load = lambda name: np.load(f"{self.prefix}.{name}.npy", mmap_mode="r")[self.row]  # noqa: E731
-        arrays = {n: np.array(load(n)[: self.frames]) for n in self.names}
-        figures = None
-        if self.figures is not None:
-            row = np.array(load("figures"))
-            figures = {
-                name: row[start : start + math.prod(shape)].reshape(shape).astype(dtype)
-                for name, start, shape, dtype in self.figures
-            }
-        return arrays.pop("qpos"), arrays, figures
-
-
-def write_solved(prefix: str, solved: Solved) -> tuple[list[str], list[SolvedRows]]:
-    """Writes a solved batch's arrays once (<prefix>.qpos.npy, <prefix>.<diagnostic>.npy and
-    the figures side by side in <prefix>.figures.npy, so that a clip's finishing opens one file
-    for them all): (the files, each clip's SolvedRows)."""
-    arrays = {"qpos": solved.qpos, **solved.diagnostics}
-    files = []
-    for name, array in arrays.items():
-        files.append(f"{prefix}.{name}.npy")
-        np.save(files[-1], array)
-    layout = None
-    if solved.figures is not None:
-        columns, layout, start = [], [], 0
-        for name, value in solved.figures.items():
-            value = np.asarray(value)
-            layout.append((name, start, value.shape[1:], value.dtype.str))
-            columns.append(value.reshape(len(value), -1).astype(np.float64))
-            start += columns[-1].shape[1]
-        files.append(f"{prefix}.figures.npy")
-        np.save(files[-1], np.concatenate(columns, axis=1))
-        layout = tuple(layout)
-    rows = [SolvedRows(prefix, tuple(arrays), row, p.problem.num_frames, layout) for row, (_, p) in enumerate(solved.clips)]
-    return files, rows
-
-
-@dataclass
-class Finisher:
-    """The finishing of one solved clip, in a worker process or in the lead:
-    setup.result_from(qpos (T, nq), diagnostics, prepared) (with the device's quality figures,
-    when given, as its quality_figures), then, with a finishing step, finish(index, result)
-    (after finish.setup(setup) once per process). Returns what finish returned, else the
-    RetargetResult."""
-
-    setup: object  # robot_setup.RobotSetup
-    finish: object = None
-    _ready: bool = field(default=False, repr=False)
-
-    def __getstate__(self) -> dict:
-        return {**self.__dict__, "_ready": False}
-
-    def __call__(self, index: int, qpos, diagnostics: dict, prepared: PreparedClip, figures: dict | None = None):
-        result = self.setup.result_from(qpos, diagnostics, prepared)
-        if figures is not None:
-            result = dataclasses.replace(result, quality_figures=figures)
-        if self.finish is None:
-            return result
-        if not self._ready:
-            self.finish.setup(self.setup)
-            self._ready = True
-        return self.finish(index, result)
-
-
-class WorkerPool:
-    """Host worker processes (host_worker_pool: `started` ones, or `workers` new ones) running
-    jobs of several calls (_run_each); a finished job arrives on one queue as (tag, its outcome
-    per call), so that the lead polls one queue instead of every pending future. pending: jobs
-    submitted and not yet arrived. niceness: added to the workers' scheduling priority."""
-
-    def __init__(
-        self, workers: int, preparer=None, finisher=None, modules: Iterable[str] = (), started: HostWorkers | None = None, niceness: int = 0
-    ):
-        self._context = host_worker_pool(workers, preparer, finisher, modules, started, niceness)
-        self._done: queue.SimpleQueue = queue.SimpleQueue()
-        self.pending: dict[object, int] = {}  # tag -> calls, of the jobs not yet arrived
-
-    def __enter__(self) -> "WorkerPool":
-        self.pool = self._context.__enter__()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._context.__exit__(*exc)
-
-    def submit(self, function, calls: list[tuple], tag) -> None:
-        """One job: function(*args) for each args of calls, in a worker; tag names it (unique
-        among the pending jobs)."""
-        try:
-            future = self.pool.submit(_run_each, function, calls)
-        except Exception as error:  # noqa: BLE001 - a broken pool: the calls fail
-            future = Future()
-            future.set_exception(error)
-        self.pending[tag] = len(calls)
-        future.add_done_callback(lambda done: self._done.put((tag, done)))
-
-    def arrived(self, timeout: float | None) -> list[tuple[object, list]]:
-        """[(tag, outcome per call: a value or an exception)] of the jobs finished since the
-        last call, waiting up to timeout seconds (None: without limit) for the first."""
-        try:
-            done = [self._done.get(timeout=timeout)]
-        except queue.Empty:
-            return []
-        while not self._done.empty():
-            done.append(self._done.get())
-        arrived = []
-        for tag, future in done:
-            count = self.pending.pop(tag)
-            try:
-                outcomes = future.result()
-            except Exception as error:  # noqa: BLE001 - e.g. a broken pool
-                outcomes = [error] * count
-            arrived.append((tag, outcomes))
-        return arrived
-
-
 @dataclass
 class BatchItem:
     """One clip's outcome: index into the jobs, and a result (or, with a finishing step, what
@@ -845,7 +541,7 @@ def _with_workers(jobs: list, setup, finish, workers: int, add, flush, launcher:
     preparing = 0  # preparation jobs pending
     with (
         tempfile.TemporaryDirectory(prefix="omniretarget-clips-", dir=clip_file_folder()) as folder,
-        WorkerPool(workers, setup, finisher, modules, started, worker_niceness()) as pool,
+        WorkerPool(workers, setup, finisher, modules, started) as pool,
     ):
 
         def feed() -> None:
@@ -853,7 +549,7 @@ def _with_workers(jobs: list, setup, finish, workers: int, add, flush, launcher:
             while todo and preparing < depth:
                 job = [todo.popleft() for _ in range(min(per_job, len(todo)))]
                 calls = [(clip, os.path.join(folder, f"{index}.pkl")) for index, clip in job]
-                pool.submit(_prepare_in_worker, calls, ("prepare", tuple(i for i, _ in job)))
+                pool.submit(prepare_in_worker, calls, ("prepare", tuple(i for i, _ in job)))
                 preparing += 1
 
         def received(index: int, delivered) -> PreparedClip:
@@ -895,7 +591,7 @@ def _with_workers(jobs: list, setup, finish, workers: int, add, flush, launcher:
                     calls.append((index, clip_rows, path, None if path else prepared))
                 for start in range(0, len(calls), per_job):
                     part = calls[start : start + per_job]
-                    pool.submit(_finish_in_worker, part, ("finish", tuple(call[0] for call in part)))
+                    pool.submit(finish_in_worker, part, ("finish", tuple(call[0] for call in part)))
 
         def finished(index: int) -> None:
             """Clip `index` is finished: its solved batch's files go with its last clip."""

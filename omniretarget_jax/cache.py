@@ -17,7 +17,6 @@ import zipfile
 from pathlib import Path
 from typing import Callable, Iterable
 
-import jax
 import numpy as np
 
 from .files import write_atomic_npz
@@ -28,6 +27,7 @@ def cache_folder() -> Path:
     JAX_COMPILATION_CACHE_DIR, else $XDG_CACHE_HOME/omniretarget_jax/xla (XDG_CACHE_HOME unset
     or empty: ~/.cache). The exported solver programs go in its programs/ subfolder
     (solve.programs.cached_compile), the kept arrays in geometry/."""
+    import jax
     user_cache = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
     return Path(
         jax.config.jax_compilation_cache_dir

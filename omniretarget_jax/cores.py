@@ -14,10 +14,10 @@ SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM
 # The fewest usable cores on which batch.default_workers starts worker processes (on fewer,
 # the lead prepares the clips itself while XLA solves on the same cores).
 WORKER_CORES = 3
-# Imported once by the fork server, before it forks the workers: the worker jobs (batch), the
+# Imported once by the fork server, before it forks the workers: the worker jobs (workers), the
 # set-up they unpickle (robot_setup), the clip loaders (data_sources), sidecars and outputs.
 WORKER_MODULES = [
-    "omniretarget_jax.batch",
+    "omniretarget_jax.workers",
     "omniretarget_jax.robot_setup",
     "omniretarget_jax.data_sources",
     "omniretarget_jax.metrics",

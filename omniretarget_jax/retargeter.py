@@ -13,7 +13,6 @@ import dataclasses
 import time
 import warnings
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 from typing import Iterator
 
 import jax
@@ -26,6 +25,7 @@ from .prepare import PreparedClip, solves_object
 from .robot.kinematics import KeypointModel, make_keypoint_model
 from .robot.mapping import mapping_problems, untracked_joints
 from .robot.profile import RobotProfile
+from .result import RetargetResult
 from .robot_setup import RobotSetup, build_robot_setup
 from .scene.terrain import Terrain
 from .settings import Resolver, RetargetingSettings
@@ -33,32 +33,6 @@ from .solve.buckets import bucket_length, host_array, problem_spec
 from .solve.clip import MIN_LANES, clip_frames, frame_settings, initial_states, pass_frames, solve_frames
 from .solve.problem import Scene, solver_params
 from .cache import model_digest
-
-
-@dataclass(frozen=True)
-class RetargetResult:
-    """One retargeted clip.
-
-    qpos: (T, 7 + DOF) rows [base xyz, base quaternion wxyz, joint angles (rad)] at framerate
-    (frames/s); scale: the source-to-robot scale; joint_names: (DOF,) in qpos order;
-    prepared: the PreparedClip that was solved.
-    diagnostics: per-frame solver figures, each (T,) (solve.frame.solve_frame): energy_initial
-    and energy (objective E at the frame's start and end), accepted (Gauss-Newton steps kept),
-    violation (largest constraint violation beyond its tolerance, max(0, -g), metres).
-    timings: wall seconds of "prepare" (host preparation and compilation, overlapped) and
-    "solve" (the device solve), and "solve_started" (time.perf_counter() when it began).
-    quality_figures: the clip's quality figures computed on the device with its solve
-    (metrics.device.clip_figures, one numpy value each), when the batch computed them; else None.
-    """
-
-    qpos: np.ndarray
-    framerate: float
-    scale: float
-    joint_names: tuple[str, ...]
-    diagnostics: dict
-    prepared: PreparedClip
-    timings: dict
-    quality_figures: dict | None = None
 
 
 class OmniRetargeter:

@@ -16,6 +16,7 @@ import numpy as np
 from .body.names import SMPLX_BODY_JOINTS
 from .motion import as_motion_data
 from .prepare import PreparedClip, prepare_clip, solves_object
+from .result import RetargetResult
 from .robot.contact import build_contact_model, foot_keypoint_heights
 from .robot.mapping import KeypointMapping, build_mapping, mapping_problems
 from .robot.model import detect_robot_height, joint_info, load_robot_model, neutral_joint_pose
@@ -120,8 +121,6 @@ class RobotSetup:
     def result_from(self, qpos, diagnostics: dict, prepared: PreparedClip, timings: dict | None = None):
         """A RetargetResult from solver output rows (T, nq) of one clip (after the xyz_nudge
         post-process when that is the penetration resolver)."""
-        from .retargeter import RetargetResult
-
         qpos = self.finish_qpos(qpos)
         if self.settings.solve.penetration_resolver is Resolver.XYZ_NUDGE:
             qpos = self.nudge(qpos, prepared)

@@ -275,7 +275,8 @@ def batch(args) -> dict:
 
         from omniretarget_jax import from_profile, load_robot_config, with_retargeting
         from omniretarget_jax import dataset
-        from omniretarget_jax.batch import host_worker_pool, run_batch
+        from omniretarget_jax.batch import run_batch
+        from omniretarget_jax.workers import host_worker_pool
         from omniretarget_jax.cores import usable_cores
         from omniretarget_jax.cli.batch import batch_main
         from omniretarget_jax.export import write_atomic_text, write_seed_npz
@@ -320,13 +321,13 @@ def batch(args) -> dict:
 
         workers = usable_cores()
         files = sorted(inputs.iterdir())
-        from omniretarget_jax.batch import _prepare_in_worker
+        from omniretarget_jax.workers import prepare_in_worker
 
         # the converter's worker processes, each given the RobotSetup once (as run_batch does)
         with host_worker_pool(workers, dataclasses.replace(retargeter.setup(), mesh_threads=1)) as pool:
-            list(pool.map(_prepare_in_worker, files[:workers]))  # start the workers
+            list(pool.map(prepare_in_worker, files[:workers]))  # start the workers
             started = time.perf_counter()
-            list(pool.map(_prepare_in_worker, files, chunksize=4))
+            list(pool.map(prepare_in_worker, files, chunksize=4))
             prepare_only = time.perf_counter() - started
         print(f"host preparation alone: {frames / prepare_only:.0f} frames/s on {workers} workers", flush=True)
 
@@ -1129,6 +1130,7 @@ def lead(args) -> dict:
 
         from omniretarget_jax import from_profile, load_robot_config
         from omniretarget_jax import batch as engine
+        from omniretarget_jax import workers
         from omniretarget_jax.cli.batch import ClipWriter
         from omniretarget_jax.cores import usable_cores
         from omniretarget_jax.data_sources import create_data_source
@@ -1151,17 +1153,17 @@ def lead(args) -> dict:
         lead_prepare = cpu_ms(lambda: preparer(jobs[0]), 3)
         writer = ClipWriter(Path(work) / "out", names, profile, None, ("seed",), 50, 30.0, retargeter, evaluator)
 
-        folder = tempfile.mkdtemp(prefix="bench-clips-", dir=engine.clip_file_folder())
+        folder = tempfile.mkdtemp(prefix="bench-clips-", dir=workers.clip_file_folder())
         paths = [f"{folder}/{i}.pkl" for i in range(len(jobs))]
-        with engine.host_worker_pool(1, preparer, engine.Finisher(preparer, writer), [ClipWriter.__module__]) as pool:
-            pool.submit(engine._prepare_in_worker, jobs[0]).result()  # the worker is up
-            per_job = engine.CLIPS_PER_JOB  # clips per worker job, as run_batch sends them
+        with workers.host_worker_pool(1, preparer, workers.Finisher(preparer, writer), [ClipWriter.__module__]) as pool:
+            pool.submit(workers.prepare_in_worker, jobs[0]).result()  # the worker is up
+            per_job = workers.CLIPS_PER_JOB  # clips per worker job, as run_batch sends them
             calls = list(zip(jobs, paths))
-            futures = [pool.submit(engine._run_each, engine._prepare_in_worker, calls[i : i + per_job]) for i in range(0, len(calls), per_job)]
+            futures = [pool.submit(workers.run_each, workers.prepare_in_worker, calls[i : i + per_job]) for i in range(0, len(calls), per_job)]
             receive = time.process_time()
-            prepared = [engine.read_clip(path) for future in futures for path in future.result()]
+            prepared = [workers.read_clip(path) for future in futures for path in future.result()]
             receive = (time.process_time() - receive) / len(jobs) * 1e3
-            unpickle = statistics.median(steady_cpu_ms(lambda: engine.read_clip(path), 3) for path in paths)
+            unpickle = statistics.median(steady_cpu_ms(lambda: workers.read_clip(path), 3) for path in paths)
 
             length = bucket_length(max(p.problem.num_frames for p in prepared))
             solver = engine.BatchSolver(retargeter.keypoints, retargeter.params, retargeter.scene, lambda: model_digest(retargeter.model))
@@ -1172,15 +1174,15 @@ def lead(args) -> dict:
             stages["device_get"] = steady_cpu_ms(lambda: jax.device_get(outputs)) / batch
             qpos, diagnostics, figures = jax.device_get(outputs)
             solved = engine.Solved(list(enumerate(prepared)), qpos, diagnostics, figures)
-            stages["write_solved"] = steady_cpu_ms(lambda: engine.write_solved(f"{folder}/solved", solved)) / batch
-            _, rows = engine.write_solved(f"{folder}/solved", solved)
+            stages["write_solved"] = steady_cpu_ms(lambda: workers.write_solved(f"{folder}/solved", solved)) / batch
+            _, rows = workers.write_solved(f"{folder}/solved", solved)
             stages["pickle finishing arguments"] = statistics.median(
                 steady_cpu_ms(lambda: pickle.dumps((i, r, path, None)), 3) for i, (r, path) in enumerate(zip(rows, paths))
             )
-            pool.submit(engine._finish_in_worker, 0, rows[0], None, prepared[0]).result()  # set up
+            pool.submit(workers.finish_in_worker, 0, rows[0], None, prepared[0]).result()  # set up
             hand_over = time.process_time()
             calls = [(i, r, path, None) for i, (r, path) in enumerate(zip(rows, paths))]
-            done = [pool.submit(engine._run_each, engine._finish_in_worker, calls[i : i + per_job]) for i in range(0, len(calls), per_job)]
+            done = [pool.submit(workers.run_each, workers.finish_in_worker, calls[i : i + per_job]) for i in range(0, len(calls), per_job)]
             assert all(isinstance(finished, dict) for future in done for finished in future.result())
             hand_over = (time.process_time() - hand_over) / batch * 1e3
         shutil.rmtree(folder)

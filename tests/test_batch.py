@@ -17,7 +17,7 @@ import pytest
 from conftest import shared_path
 from quality_tolerances import TERRAIN_MESH_DEPTH, compare
 
-from omniretarget_jax import batch as engine, dataset, demo_motion
+from omniretarget_jax import batch as engine, dataset, demo_motion, workers
 from omniretarget_jax.batch import batch_sizes_for, run_batch
 from omniretarget_jax.cli import main
 from omniretarget_jax.cli.batch import ClipWriter, Progress
@@ -73,11 +73,11 @@ def test_worker_processes_give_the_same_results(retargeter, clips, tmp_path, mon
 
 
 def test_clip_that_cannot_go_in_a_clip_file_comes_back_itself(retargeter, clips, tmp_path, monkeypatch):
-    monkeypatch.setattr(engine, "_worker_preparer", retargeter.setup())
+    monkeypatch.setattr(workers, "_worker_preparer", retargeter.setup())
     path = str(tmp_path / "0.pkl")
-    assert engine._prepare_in_worker(clips[0], path) == path
-    written = engine.read_clip(path)
-    itself = engine._prepare_in_worker(clips[0], str(tmp_path / "missing" / "0.pkl"))
+    assert workers.prepare_in_worker(clips[0], path) == path
+    written = workers.read_clip(path)
+    itself = workers.prepare_in_worker(clips[0], str(tmp_path / "missing" / "0.pkl"))
     assert isinstance(itself, PreparedClip)
     np.testing.assert_array_equal(itself.problem.targets, written.problem.targets)
 
@@ -194,11 +194,11 @@ def test_worker_jobs_of_several_clips_report_a_bad_clip_alone(retargeter, clips)
 
 
 def test_a_worker_job_gives_each_calls_outcome():
-    outcomes = engine._run_each(divmod, [(7, 2), (1, 0), (9, 3)])
+    outcomes = workers.run_each(divmod, [(7, 2), (1, 0), (9, 3)])
     assert outcomes[0] == (3, 1) and isinstance(outcomes[1], ZeroDivisionError) and outcomes[2] == (3, 0)
     delivered = pickle.loads(pickle.dumps(outcomes[1]))  # as the lead receives it from a worker
     assert delivered.__traceback__ is None and "ZeroDivisionError" in dataset.error_traceback(delivered)
-    assert "_run_each" in dataset.error_traceback(delivered)
+    assert "run_each" in dataset.error_traceback(delivered)
 
 
 def test_problem_spec_is_what_stack_on_device_puts_on_the_device(retargeter, clips):
@@ -324,7 +324,7 @@ def test_converter_in_worker_processes_writes_the_same_files(tmp_path, clips, mo
     flags = ["batch", "--input", str(tmp_path / "in"), "--format", "seed", "beyondmimic", *small_robot]
     assert main([*flags, "--output", str(tmp_path / "lead"), "--workers", "0"]) == 0
     server_up, from_profile, host_workers = [], retargeter_module.from_profile, []
-    enter_workers = engine.HostWorkers.__enter__
+    enter_workers = workers.HostWorkers.__enter__
 
     def started_workers(self):
         host_workers.append(self)
@@ -336,7 +336,7 @@ def test_converter_in_worker_processes_writes_the_same_files(tmp_path, clips, mo
         return from_profile(*args, **kwargs)
 
     monkeypatch.setattr(retargeter_module, "from_profile", lead_set_up)
-    monkeypatch.setattr(engine.HostWorkers, "__enter__", started_workers)
+    monkeypatch.setattr(workers.HostWorkers, "__enter__", started_workers)
     assert main([*flags, "--output", str(tmp_path / "pool"), "--workers", "2", "--max-batch", "2"]) == 0
     assert server_up == [True, [(2, False)]]
     assert getattr(forkserver._forkserver, "_forkserver_pid", None) is None
@@ -402,7 +402,7 @@ def test_the_fork_server_preloads_every_module_of_the_workers_set_up(retargeter)
     in a fresh interpreter), so that no worker imports it again on its own."""
     import io
 
-    from omniretarget_jax.batch import Finisher
+    from omniretarget_jax.workers import Finisher
     from omniretarget_jax.cores import WORKER_MODULES
 
     named = set()
@@ -425,7 +425,7 @@ def test_the_batch_command_starts_its_fork_server_before_it_imports_jax(tmp_path
     """`omniretarget-jax batch` with worker processes starts their fork server before the lead
     imports JAX (the package and its command line import it only where a module needs it), so
     that the server's imports of the package and JAX overlap the lead's own; the lead then
-    imports what the run needs and starts the workers (batch.HostWorkers, which enter the
+    imports what the run needs and starts the workers (workers.HostWorkers, which enter the
     running server again). Run in a fresh interpreter, the server recorded, not started."""
     script = f"""
 import contextlib, sys

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from omniretarget_jax import batch as engine
+from omniretarget_jax import workers
 
 
 @dataclass
@@ -96,14 +97,14 @@ def test_solved_rows_read_back_each_clips_rows(tmp_path):
     qpos = np.arange(2 * 5 * 3, dtype=np.float32).reshape(2, 5, 3)
     figures = {"tracking_error_max_m": np.array([0.1, 0.2], np.float32)}
     solved = engine.Solved([(7, clip(4)), (9, clip(5))], qpos, {"energy": qpos[..., 0]}, figures)
-    files, rows = engine.write_solved(str(tmp_path / "solved0"), solved)
+    files, rows = workers.write_solved(str(tmp_path / "solved0"), solved)
     assert len(files) == 3
     back, diagnostics, clip_figures = pickle.loads(pickle.dumps(rows[0])).read()
     np.testing.assert_array_equal(back, qpos[0, :4])
     np.testing.assert_array_equal(diagnostics["energy"], qpos[0, :4, 0])
     assert clip_figures == {"tracking_error_max_m": np.float32(0.1)}
     np.testing.assert_array_equal(rows[1].read()[0], qpos[1])
-    _, rows = engine.write_solved(str(tmp_path / "solved1"), engine.Solved([(0, clip(4))], qpos[:1], {}))
+    _, rows = workers.write_solved(str(tmp_path / "solved1"), engine.Solved([(0, clip(4))], qpos[:1], {}))
     assert rows[0].read()[2] is None  # a batch without device figures
 
 
@@ -119,7 +120,7 @@ def test_solved_figures_are_one_file_read_back_exactly(tmp_path):
         "flag": np.array([True, False, True]),
     }
     solved = engine.Solved([(0, clip(4)), (1, clip(3)), (2, clip(2))], qpos, {"energy": qpos[..., 0]}, figures)
-    files, rows = engine.write_solved(str(tmp_path / "solved"), solved)
+    files, rows = workers.write_solved(str(tmp_path / "solved"), solved)
     assert len(files) == 3  # qpos, energy, and one file of all the figures
     for row in rows:
         _, _, back = pickle.loads(pickle.dumps(row)).read()
@@ -152,42 +153,42 @@ class Record:
 
 
 def test_finisher_sets_the_step_up_once_with_the_robot_and_finishes():
-    finisher = engine.Finisher(Halve(), Record())
+    finisher = workers.Finisher(Halve(), Record())
     assert finisher(3, np.full(4, 2.0), {}, None) == (3, 4.0)
-    assert engine.Finisher(Halve())(0, np.full(2, 4.0), {}, None).tolist() == [2.0, 2.0]
+    assert workers.Finisher(Halve())(0, np.full(2, 4.0), {}, None).tolist() == [2.0, 2.0]
     assert pickle.loads(pickle.dumps(finisher))._ready is False  # set up again in each worker
 
 
 def test_worker_pool_runs_preparation_and_finishing_jobs(tmp_path):
     qpos = np.full((2, 3, 1), 8.0, np.float32)
-    _, rows = engine.write_solved(str(tmp_path / "solved"), engine.Solved([(0, clip(3)), (1, clip(2))], qpos, {}))
-    with engine.WorkerPool(2, operator.neg, engine.Finisher(Halve(), Record()), [__name__]) as pool:
-        pool.submit(engine._prepare_in_worker, [(5, None), ("x", None)], ("prepare", (0, 1)))
-        pool.submit(engine._finish_in_worker, [(0, rows[0], None, "clip"), (1, rows[1], None, "clip")], ("finish", (0, 1)))
+    _, rows = workers.write_solved(str(tmp_path / "solved"), engine.Solved([(0, clip(3)), (1, clip(2))], qpos, {}))
+    with workers.WorkerPool(2, operator.neg, workers.Finisher(Halve(), Record()), [__name__]) as pool:
+        pool.submit(workers.prepare_in_worker, [(5, None), ("x", None)], ("prepare", (0, 1)))
+        pool.submit(workers.finish_in_worker, [(0, rows[0], None, "clip"), (1, rows[1], None, "clip")], ("finish", (0, 1)))
         arrived = {}
         while pool.pending:
             arrived.update(pool.arrived(None))
     assert arrived[("finish", (0, 1))] == [(0, 12.0), (1, 8.0)]
     prepared = arrived[("prepare", (0, 1))]
     assert prepared[0] == -5 and isinstance(prepared[1], TypeError)
-    assert "_run_each" in prepared[1].worker_traceback
+    assert "run_each" in prepared[1].worker_traceback
 
 
-def started_processes(workers: "engine.HostWorkers", count: int) -> int:
+def started_processes(host: "workers.HostWorkers", count: int) -> int:
     deadline = time.monotonic() + 60
-    while len(workers.executor._processes) < count and time.monotonic() < deadline:
+    while len(host.executor._processes) < count and time.monotonic() < deadline:
         time.sleep(0.01)
-    return len(workers.executor._processes)
+    return len(host.executor._processes)
 
 
 def test_host_workers_start_before_their_set_up_and_then_take_jobs():
-    with engine.HostWorkers(2, [__name__]) as workers:
-        started = started_processes(workers, 2)
-        set_up_before = workers.is_set_up
-        with engine.WorkerPool(2, operator.neg, started=workers) as pool:
-            pool.submit(engine._prepare_in_worker, [(3, None), (4, None)], "job")
+    with workers.HostWorkers(2, [__name__]) as host:
+        started = started_processes(host, 2)
+        set_up_before = host.is_set_up
+        with workers.WorkerPool(2, operator.neg, started=host) as pool:
+            pool.submit(workers.prepare_in_worker, [(3, None), (4, None)], "job")
             ((tag, outcomes),) = pool.arrived(None)
-        assert workers.is_set_up
+        assert host.is_set_up
     assert (started, set_up_before, outcomes) == (2, False, [-3, -4])
 
 
@@ -197,8 +198,8 @@ def test_host_workers_closed_without_a_set_up_end():
     counts = []
 
     def run() -> None:
-        with engine.HostWorkers(2) as workers:
-            counts.append(started_processes(workers, 2))
+        with workers.HostWorkers(2) as host:
+            counts.append(started_processes(host, 2))
 
     thread = threading.Thread(target=run, daemon=True)
     thread.start()
@@ -208,9 +209,9 @@ def test_host_workers_closed_without_a_set_up_end():
 
 
 def test_a_pool_that_cannot_start_fails_its_jobs():
-    with engine.WorkerPool(1, operator.neg) as pool:
+    with workers.WorkerPool(1, operator.neg) as pool:
         pool.pool.shutdown()
-        pool.submit(engine._prepare_in_worker, [(1, None), (2, None)], "job")
+        pool.submit(workers.prepare_in_worker, [(1, None), (2, None)], "job")
         ((tag, outcomes),) = pool.arrived(None)
     assert tag == "job" and all(isinstance(o, RuntimeError) for o in outcomes)
 
@@ -241,10 +242,10 @@ class SlowToLoad:
 
 def test_starting_workers_does_not_wait_for_them_to_load_their_set_up(tmp_path):
     gate = tmp_path / "gate"
-    with engine.WorkerPool(2, SlowToLoad(str(gate))) as pool:
+    with workers.WorkerPool(2, SlowToLoad(str(gate))) as pool:
         started = time.monotonic()
         for job in range(2):
-            pool.submit(engine._prepare_in_worker, [(job, None)], job)
+            pool.submit(workers.prepare_in_worker, [(job, None)], job)
         submitted = time.monotonic() - started
         gate.touch()
         arrived = {}
@@ -303,16 +304,3 @@ def test_launcher_stacks_the_next_batch_while_one_solves_and_no_more():
     launcher.close()
     assert stacked == [60, 61, 62] and [[i for i, _ in s.clips] for s in solved] == [[60], [61], [62]]
 
-
-def own_niceness(_job) -> int:
-    return os.nice(0)
-
-
-def test_workers_lower_their_priority_by_the_set_ups_niceness():
-    """Beside an accelerator the lead's threads (stacking, the device's loops) run before the
-    workers (batch.worker_niceness); on the CPU backend the workers keep the lead's priority."""
-    with engine.WorkerPool(2, own_niceness, niceness=3) as pool:
-        pool.submit(engine._prepare_in_worker, [(0, None)], "job")
-        ((_, outcomes),) = pool.arrived(None)
-    assert outcomes == [os.nice(0) + 3]
-    assert engine.worker_niceness() == 0  # this test process runs JAX on the CPU

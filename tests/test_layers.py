@@ -9,7 +9,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "omniretarget_jax"
 # Lowest first. A group is a top-level module or subpackage of omniretarget_jax; the groups of
 # one layer are peers and do not import each other. "" is the package's __init__.
 LAYERS = (
-    ("keys", "cores", "rotations", "files"),
+    ("keys", "cores", "rotations", "files", "pytrees"),
     ("body", "settings", "cache"),
     ("scene",),
     ("motion", "robot"),
@@ -21,6 +21,8 @@ LAYERS = (
         "__main__",
         "main",
         "batch",
+        "workers",
+        "result",
         "robot_setup",
         "retargeter",
         "preparation_record",

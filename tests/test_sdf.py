@@ -400,8 +400,8 @@ def test_grid_distance_puts_the_grid_on_the_device_once(stairs_grid, monkeypatch
     from omniretarget_jax.scene import terrain as terrain_module
 
     grids = []
-    lookup = terrain_module._grid_distance
-    monkeypatch.setattr(terrain_module, "_grid_distance", lambda grid, points: grids.append(grid) or lookup(grid, points))
+    lookup = terrain_module._grid_distance()
+    monkeypatch.setattr(terrain_module, "_grid_distance", lambda: lambda grid, points: grids.append(grid) or lookup(grid, points))
     terrain = Terrain(mesh=stairs_mesh(), grid=stairs_grid)
     n = terrain_module.LOOKUP_CHUNK // 5 * 3 + 7  # rows of 5 points: 3 chunks and a padded one
     points = _random_points(np.random.default_rng(3), [-0.6, -0.7, -0.1], [1.5, 0.7, 0.6], n=5 * n)

@@ -119,8 +119,8 @@ class ClipWriter:
     are given; record_settings: PreparationRecord.of's settings) and its quality-report
     sidecar, returns {"frames", "accepted", "report_s"}. The sidecar is made from the figures
     the device computed with the solve (result.quality_figures, turned into a report by
-    quality, a metrics.device.QualityLabels) where the clip has them and they cover it
-    (metrics.device.covers), else by the host Evaluator.
+    quality, a metrics.labels.QualityLabels) where the clip has them and they cover it
+    (metrics.labels.covers), else by the host Evaluator.
 
     Picklable without its retargeter and Evaluator: setup(robot) takes the lead's RobotSetup
     (robot_setup.py: its model, joints, mapping, feet and terrain grid) when given, else builds
@@ -140,7 +140,7 @@ class ClipWriter:
     retargeter: object = None
     evaluator: object = None
     robot: object = None  # robot_setup.RobotSetup, given to setup()
-    quality: object = None  # metrics.device.QualityLabels: sidecars from the device's figures
+    quality: object = None  # metrics.labels.QualityLabels: sidecars from the device's figures
     sources: list | None = None
     record_settings: dict = field(default_factory=dict)
 
@@ -186,7 +186,7 @@ class ClipWriter:
         if self.sources is not None:
             record = PreparationRecord.of(result.prepared, self.sources[index], **self.record_settings)
             write_atomic_text(record_path(stem), record.to_json())
-        from ..metrics.device import covers
+        from ..metrics.labels import covers
 
         started = time.perf_counter()
         if self.quality is not None and result.quality_figures is not None and covers(result.prepared):
@@ -284,12 +284,13 @@ def batch_main(argv: list[str]) -> int:
     Where the run will have worker processes (--workers above 1, or by default at least
     cores.WORKER_CORES cores: batch.default_workers), their fork server (cores.fork_server)
     starts first, before this process imports JAX, and then the workers themselves
-    (batch.HostWorkers, waiting for their set-up), so that their imports and start overlap the
+    (workers.HostWorkers, waiting for their set-up), so that their imports and start overlap the
     lead's own imports and set-up (profile, robot, programs)."""
     args = tyro.cli(BatchArgs, args=argv, prog="omniretarget-jax batch")
     with_workers = args.workers > 1 if args.workers is not None else usable_cores() >= WORKER_CORES
     with fork_server([__name__]) if with_workers else contextlib.nullcontext():
-        from ..batch import HostWorkers, host_worker_count
+        from ..batch import host_worker_count
+        from ..workers import HostWorkers
         from ..solve.programs import enable_compilation_cache
 
         count = args.workers if args.workers is not None else host_worker_count()
@@ -299,7 +300,7 @@ def batch_main(argv: list[str]) -> int:
 
 
 def convert(args: BatchArgs, host_workers=None) -> int:
-    """batch_main's run over parsed flags, in host_workers (batch.HostWorkers, started and not
+    """batch_main's run over parsed flags, in host_workers (workers.HostWorkers, started and not
     yet set up) where given."""
     from .. import dataset
     from ..batch import run_batch

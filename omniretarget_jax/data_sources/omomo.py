@@ -35,7 +35,6 @@ from pathlib import Path
 import numpy as np
 
 from ..body.names import SMPLX_BODY_JOINTS
-from ..body.skeleton import forward_kinematics, skeleton_from_model
 from ..body.smplx_model import GENDERS, fit_length, load_smplx_model, rest_height
 from ..motion import MotionData
 from ..scene.objects import ObjectTrack, load_object_mesh, sample_object_points
@@ -119,6 +118,8 @@ class OmomoDataSource(DataSource):
             gender = gender.decode("utf-8", "replace")
         if not isinstance(gender, str):
             raise ValueError(f"{where}: 'gender' must be a string, got {gender!r}")
+
+        from ..body.skeleton import forward_kinematics, skeleton_from_model  # JAX, imported for these files only
 
         model = load_smplx_model(self.model_directory, model_gender(self.gender, gender.lower(), self.model_directory))
         betas = fit_length(betas, model.num_betas)

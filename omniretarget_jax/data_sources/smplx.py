@@ -36,10 +36,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..body.names import SMPLX_BODY_JOINTS, SMPLX_BODY_PARENTS
-from ..body.skeleton import forward_kinematics, skeleton_from_model, world_orientations
 from ..body.smplx_model import GENDERS, find_model_file, fit_length, load_smplx_model, rest_height
 from ..motion import DEFAULT_FRAMERATE, MotionData, default_target_names
-from ..rotations import quat_exp
 from .base import DataSource
 from .registry import register, unsupported_file
 
@@ -167,6 +165,8 @@ class SmplxDataSource(DataSource):
                 f" with SMPLX_{file_gender.upper()}.npz in model_directory to match",
                 stacklevel=3,
             )
+        from ..body.skeleton import forward_kinematics, skeleton_from_model  # JAX, imported for SMPL-X files only
+
         betas = fit_length(file_betas if self.betas is None else self.betas, model.num_betas)
         skeleton = skeleton_from_model(model)
         joints, quats = forward_kinematics(skeleton, pose, betas, trans)
@@ -219,6 +219,9 @@ def _load_npy(path: Path) -> dict:
 
 def _load_global(path: Path, data) -> dict:
     """An .npz with global_joint_positions (T, J, 3): the MotionData fields."""
+    from ..body.skeleton import world_orientations  # JAX, imported for SMPL-X files only
+    from ..rotations import quat_exp
+
     positions = _array(path, data, "global_joint_positions", ("T", "J", 3))
     num_frames = _check_frames(path, positions.shape[0])
     metadata: dict[str, Any] = {"format": "smplx_global_joint_positions"}

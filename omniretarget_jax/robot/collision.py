@@ -39,14 +39,18 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import jax
 import mujoco
 import numpy as np
 from scipy.spatial import ConvexHull
 
 from ..cache import kept, model_digest
+from ..pytrees import pytree_dataclass
 from .model import neutral_joint_pose
+
+if TYPE_CHECKING:
+    import jax
 
 
 # geom types as plain ints (mujoco's enum does not compare equal to numpy ints from its left)
@@ -64,7 +68,7 @@ SPHERE, CAPSULE, ELLIPSOID, CYLINDER, BOX, MESH, PLANE = (
 )
 
 
-@jax.tree_util.register_dataclass
+@pytree_dataclass
 @dataclass(frozen=True)
 class RobotSpheres:
     """Spheres covering a robot's collision geoms.

@@ -16,11 +16,14 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from .sdf import SdfGrid, build_sdf_grid, mesh_signed_distance
+
+if TYPE_CHECKING:
+    import trimesh
 
 OBJECT_MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf")
 ROTATION_TOLERANCE = 1e-4  # |R^T R - I| and |det R - 1| allowed of a rotation matrix
@@ -132,6 +135,7 @@ def object_grid(mesh: trimesh.Trimesh, nodes: int = 48, margin: float = 0.25) ->
 
 def sample_object_points(mesh: trimesh.Trimesh, count: int, seed: int = 0) -> np.ndarray:
     """(count, 3) seeded, area-weighted samples of the mesh surface, in the object frame."""
+    import trimesh
     if count < 1:
         raise ValueError(f"object sample count must be >= 1, got {count}")
     points, _ = trimesh.sample.sample_surface(mesh, int(count), seed=seed)
@@ -140,6 +144,7 @@ def sample_object_points(mesh: trimesh.Trimesh, count: int, seed: int = 0) -> np
 
 def check_object_mesh(mesh, where: str) -> None:
     """ValueError (naming where) unless mesh is a trimesh.Trimesh with faces and finite vertices."""
+    import trimesh
     if not isinstance(mesh, trimesh.Trimesh):
         raise ValueError(f"{where}: the mesh must be a trimesh.Trimesh, got {type(mesh).__name__}")
     if len(mesh.vertices) == 0 or len(mesh.faces) == 0:
@@ -154,6 +159,7 @@ def load_object_mesh(path: str | Path) -> trimesh.Trimesh:
     FileNotFoundError for a missing file; ValueError naming the file for another suffix, an
     unreadable file or an empty mesh.
     """
+    import trimesh
     path = Path(path).expanduser()
     if not path.is_file():
         raise FileNotFoundError(f"object mesh file not found: {path}")

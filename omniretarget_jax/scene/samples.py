@@ -10,11 +10,15 @@ undersides) are skipped by default: nothing of the robot reaches them.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import trimesh
 from scipy.spatial import cKDTree
 
 from .sdf import mesh_signed_distance
+
+if TYPE_CHECKING:
+    import trimesh
 
 _MAX_ROUNDS = 64
 

@@ -27,17 +27,21 @@ exact for a plane (a floor continues beyond the box) and continuous across the b
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import igl
-import jax
-import jax.numpy as jnp
 import numpy as np
-import trimesh
+
+from ..pytrees import pytree_dataclass
+
+if TYPE_CHECKING:
+    import jax
+    import trimesh
 
 SQRT3_HALF = float(np.sqrt(3.0) / 2.0)
 
 
-@jax.tree_util.register_dataclass
+@pytree_dataclass
 @dataclass(frozen=True)
 class SdfGrid:
     """A signed-distance grid: values[i, j, k] = sdf(origin + spacing * (i, j, k)).
@@ -84,6 +88,7 @@ def mesh_signed_distance(
     Sign by pseudonormal: positive on the side the face normals point to. Vertices are
     merged and zero-area faces dropped first (pseudonormals need shared edges).
     """
+    import trimesh
     clean = trimesh.Trimesh(mesh.vertices, mesh.faces, process=True)
     clean.update_faces(clean.nondegenerate_faces())
     if len(clean.faces) == 0:
@@ -138,6 +143,7 @@ def build_sdf_grid(
 
 def _trilinear(grid: SdfGrid, points: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Trilinear value (...,) and gradient (..., 3) at points (..., 3) inside the grid box."""
+    import jax.numpy as jnp
     values = jnp.asarray(grid.values)
     spacing = jnp.asarray(grid.spacing, dtype=values.dtype)
     shape = jnp.asarray(values.shape)
@@ -162,6 +168,7 @@ def _trilinear(grid: SdfGrid, points: jax.Array) -> tuple[jax.Array, jax.Array]:
 
 
 def _normalize(v: jax.Array, fallback: jax.Array) -> jax.Array:
+    import jax.numpy as jnp
     norm = jnp.linalg.norm(v, axis=-1, keepdims=True)
     safe = jnp.where(norm > 1e-12, norm, 1.0)
     return jnp.where(norm > 1e-12, v / safe, fallback)
@@ -175,6 +182,7 @@ def sdf_lookup(grid: SdfGrid, points: jax.Array) -> tuple[jax.Array, jax.Array]:
     point is clamped to the box and the distance extrapolated along the normal there.
     Pure JAX: jit, vmap and grad work; the grid may be numpy or jax arrays.
     """
+    import jax.numpy as jnp
     values = jnp.asarray(grid.values)
     points = jnp.asarray(points, dtype=values.dtype)
     lower = jnp.asarray(grid.origin, dtype=values.dtype)
@@ -196,6 +204,7 @@ def scaled_sdf_lookup(grid: SdfGrid, points: jax.Array, scale) -> tuple[jax.Arra
     exactly sdf_lookup(scaled_grid(grid, s), p) (up to float rounding) without a copy of the
     values: one grid serves every scale, and the scale can be traced data.
     """
+    import jax.numpy as jnp
     scale = jnp.asarray(scale, dtype=jnp.asarray(grid.values).dtype)
     distance, normal = sdf_lookup(grid, jnp.asarray(points) / scale)
     return scale * distance, normal

@@ -7,13 +7,12 @@ a glTF exported +Y up must be rotated before use.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import jax
-import jax.numpy as jnp
 import numpy as np
-import trimesh
 
 from ..files import write_atomic
 from .sdf import (
@@ -26,6 +25,10 @@ from .sdf import (
     sdf_lookup,
 )
 
+if TYPE_CHECKING:
+    import jax
+    import trimesh
+
 TERRAIN_SUFFIXES = (".obj", ".stl", ".ply", ".gltf", ".glb")
 
 
@@ -36,6 +39,7 @@ def load_terrain(path: str | Path) -> trimesh.Trimesh:
     Raises FileNotFoundError for a missing file and ValueError (naming the file) for an
     unsupported suffix, an unreadable file, or a mesh without vertices or faces.
     """
+    import trimesh
     path = Path(path).expanduser()
     if not path.is_file():
         raise FileNotFoundError(f"terrain mesh file not found: {path}")
@@ -266,6 +270,7 @@ class Terrain:
         padded), so it compiles once per grid shape, not once per array shape. ValueError for a
         mesh terrain without a grid.
         """
+        import jax
         points = np.asarray(points)
         if self.is_flat:
             return points[..., 2]
@@ -277,7 +282,7 @@ class Terrain:
         # the grid on the device once: a numpy grid (tens of MB) passed to each call is copied
         # by each, and the calls run asynchronously, so hundreds of copies would be held at once
         grid = jax.device_put(self.grid)
-        chunks = [_grid_distance(grid, padded[i : i + LOOKUP_CHUNK]) for i in range(0, len(padded), LOOKUP_CHUNK)]
+        chunks = [_grid_distance()(grid, padded[i : i + LOOKUP_CHUNK]) for i in range(0, len(padded), LOOKUP_CHUNK)]
         distance = np.concatenate([np.asarray(c, dtype=np.float64) for c in chunks])[: len(flat)]
         return distance.reshape(points.shape[:-1])
 
@@ -285,6 +290,7 @@ class Terrain:
         """Signed distance (S,) and its gradient (S, 3) at points (S, 3) in JAX: grid_lookup of
         this terrain's grid (at its scale, so looked up at scale 1). ValueError for a mesh
         terrain without a grid."""
+        import jax.numpy as jnp
         if not self.is_flat and self.grid is None:
             raise ValueError("Terrain.lookup: this terrain has no SDF grid")
         return grid_lookup(self.grid, 1.0, jnp.asarray(points))
@@ -301,6 +307,8 @@ def grid_lookup(grid: SdfGrid | None, scale, points: jax.Array) -> tuple[jax.Arr
     turns from cell to cell, and a Gauss-Newton model built on the unit normal there predicts
     decreases that the merit does not show, so every step would be rejected.
     """
+    import jax
+    import jax.numpy as jnp
     if grid is None:
         up = jnp.broadcast_to(jnp.asarray([0.0, 0.0, 1.0], points.dtype), points.shape)
         return points[..., 2], up
@@ -311,6 +319,8 @@ def grid_lookup(grid: SdfGrid | None, scale, points: jax.Array) -> tuple[jax.Arr
 LOOKUP_CHUNK = 8192  # points per call of Terrain.grid_distance's jitted lookup
 
 
-@jax.jit
-def _grid_distance(grid: SdfGrid, points: jax.Array) -> jax.Array:
-    return sdf_lookup(grid, points)[0]
+@functools.cache
+def _grid_distance():
+    """sdf_lookup's distance (grid, points (S, 3)) -> (S,), jitted on first use."""
+    import jax
+    return jax.jit(lambda grid, points: sdf_lookup(grid, points)[0])

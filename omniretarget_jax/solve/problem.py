@@ -7,14 +7,18 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-import jax
 import numpy as np
 
+from ..pytrees import pytree_dataclass
 from ..settings import Resolver, SolveSettings
 
+if TYPE_CHECKING:
+    import jax
 
-@jax.tree_util.register_dataclass
+
+@pytree_dataclass
 @dataclass(frozen=True)
 class ObjectPose:
     """A moving object's pose: rotation R (..., 3, 3), translation p (..., 3), scale c (...,);
@@ -25,7 +29,7 @@ class ObjectPose:
     scale: jax.Array | np.ndarray
 
 
-@jax.tree_util.register_dataclass
+@pytree_dataclass
 @dataclass(frozen=True)
 class ObjectProblem:
     """A clip's moving object for the non-penetration constraint: grid, the SdfGrid of its
@@ -37,7 +41,7 @@ class ObjectProblem:
     pose: ObjectPose = field(metadata={"frames": "repeat"})
 
 
-@jax.tree_util.register_dataclass
+@pytree_dataclass
 @dataclass(frozen=True)
 class ClipProblem:
     """One clip, prepared on the host.
@@ -99,6 +103,7 @@ def frame_rules(tree):
     last frame), "blocks" (per topology block, padded with its last block: padded_length),
     "invalid" (per frame, padded with False) or "clip" (no frame axis). A field without the key
     holds a dataclass whose fields state theirs (ClipProblem.object); static fields are kept."""
+    import jax
     if tree is None:
         return None
     rules = {}
@@ -115,7 +120,7 @@ def frame_rules(tree):
     return dataclasses.replace(tree, **rules)
 
 
-@jax.tree_util.register_dataclass
+@pytree_dataclass
 @dataclass(frozen=True)
 class SolverParams:
     """Energy weights and iteration settings, all traced: changing them does not recompile.
@@ -155,7 +160,7 @@ class SolverParams:
     multiplier_interval: jax.Array
 
 
-@jax.tree_util.register_dataclass
+@pytree_dataclass
 @dataclass(frozen=True)
 class Scene:
     """What the robot stands on, on the device: grid None for flat ground at z = 0, else the

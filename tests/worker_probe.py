@@ -1,0 +1,19 @@
+"""A finishing step that also reports which heavy packages its worker process has imported
+(tests/test_workers.py). This module imports none of them: the workers' fork server imports it."""
+
+import sys
+
+HEAVY = ("jax", "jaxlib", "mujoco.mjx", "trimesh")
+
+
+class HeavyModules:
+    """finish(index, result) of the wrapped step, and the HEAVY packages imported by then."""
+
+    def __init__(self, finish):
+        self.finish = finish
+
+    def setup(self, robot) -> None:
+        self.finish.setup(robot)
+
+    def __call__(self, index: int, result):
+        return self.finish(index, result), sorted(name for name in HEAVY if name in sys.modules)
