@@ -382,9 +382,9 @@ class Launcher:
         except Exception:  # noqa: BLE001 - a failed computation: device_get raises it
             return True
 
-    def collect(self, ready_only: bool = False) -> Iterator[Solved]:
+    def collect(self, ready_only: bool = False, first_only: bool = False) -> Iterator[Solved]:
         """The launched batches' outcomes, in launch order (only those already solved when
-        ready_only; else waiting for each)."""
+        ready_only; else waiting for each; only the first when first_only)."""
         while self.in_flight and (not ready_only or self._done(self.in_flight[0][2])):
             clips, length, launched = self.in_flight.popleft()
             try:
@@ -398,6 +398,8 @@ class Launcher:
                     yield Solved(clips, error=error)
                 continue
             yield Solved(clips, qpos, diagnostics, figures)
+            if first_only:
+                return
 
 
 @dataclass
@@ -611,7 +613,7 @@ def _with_workers(jobs: list, setup, finish, workers: int, add, flush, launcher:
             if not pool.pending:
                 if not launcher.busy:
                     break
-                yield from hand_over(launcher.collect())  # nothing else to wait for
+                yield from hand_over(launcher.collect(first_only=True))  # nothing else to wait for, until it is handed over
                 continue
             for (kind, indices), outcomes in pool.arrived(0.005 if launcher.busy else None):
                 if kind == "prepare":

@@ -304,3 +304,25 @@ def test_launcher_stacks_the_next_batch_while_one_solves_and_no_more():
     launcher.close()
     assert stacked == [60, 61, 62] and [[i for i, _ in s.clips] for s in solved] == [[60], [61], [62]]
 
+
+
+def test_collect_first_only_waits_for_the_first_batch_alone():
+    """The converter's lead, with no worker job pending, waits for the next solved batch alone
+    and then hands it over (its clips' finishing jobs come back while the others solve)."""
+    import threading
+
+    release = threading.Event()
+
+    def solve(clips, length, batch):
+        if clips[0].problem.num_frames == 61:
+            release.wait(10)
+        return FakeSolve(fits=4)(clips, length, batch)
+
+    launcher = launcher_of(solve, batch_size=lambda n: n)
+    launcher.launch([(0, clip(60))], 64)
+    launcher.launch([(1, clip(61))], 64)
+    first = [[i for i, _ in s.clips] for s in launcher.collect(first_only=True)]
+    assert first == [[0]] and launcher.busy  # the second still solving
+    release.set()
+    assert [[i for i, _ in s.clips] for s in launcher.collect()] == [[1]]
+    launcher.close()
