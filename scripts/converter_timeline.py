@@ -70,8 +70,8 @@ def instrument(engine, events: list, start: list) -> None:
         mark("batch stacked")
         return stacked
 
-    def timed_collect(self, ready_only=False):
-        for solved in collect(self, ready_only):
+    def timed_collect(self, *args, **kwargs):
+        for solved in collect(self, *args, **kwargs):
             mark("solved batch collected", clips=len(solved.clips))
             yield solved
 
