@@ -47,10 +47,10 @@ _worker_finisher = None
 def host_worker_init(set_up_file: str) -> None:
     """Worker-process initialiser: JAX work on the host (the SMPL-X skeleton, a finishing
     step; JAX is imported only by what uses it) stays on the CPU, so workers never claim
-    accelerator memory; waits for set_up_file
-    (HostWorkers.set_up writes it), loads (finisher, preparer) from it and keeps `preparer`
-    (run on every preparation job) and `finisher` (run on every finishing job). Exits where
-    its parent (the fork server, which ends with the lead) is gone before the file exists."""
+    accelerator memory; waits for set_up_file (HostWorkers.set_up writes it), loads
+    (finisher, preparer) from it and keeps `preparer` (run on every preparation job) and
+    `finisher` (run on every finishing job). Exits where its parent (the fork server, which
+    ends with the lead) is gone before the file exists."""
     global _worker_preparer, _worker_finisher
     if "jax" in sys.modules:  # a finishing step's module imported it in the fork server
         sys.modules["jax"].config.update("jax_platforms", "cpu")
