@@ -56,10 +56,10 @@ from .workers import (
 def default_max_batch() -> int:
     """Clips per device call: 32 on the CPU (where a batch of 32 solves about as fast per clip
     as one of 64, and the next batch's preparation overlaps its solve), 1,024 on accelerators:
-    the smallest batch whose solve outruns 16 cores' preparation (on an H200, batches of 512 /
-    1,024 / 2,048 solve 173k / 235k / 312k frames/s, 15 workers prepare 232k), so that a
-    dataset solves in several batches that overlap the preparation and the finishing of the
-    others, each waiting for as few prepared clips as that allows."""
+    a dataset solves in several batches that overlap the preparation and the finishing of the
+    others, the first waiting for as few prepared clips as that allows (batches of 2,048 solve
+    faster per clip, 283k against 231k frames/s on an H200, and converted 4,096 clips no faster:
+    docs/PERFORMANCE.md)."""
     return 32 if jax.default_backend() == "cpu" else 1024
 
 
