@@ -95,6 +95,10 @@ def batch_sizes_for(count: int, max_batch: int, num_devices: int) -> int:
     return size
 
 
+# The name prefix of the threads in which BatchSolver.warm_up builds (or loads) its programs.
+PROGRAM_THREAD = "omniretarget-program"
+
+
 class BatchSolver:
     """Device side: solves stacked problems of one bucket on every local device.
 
@@ -214,8 +218,9 @@ class BatchSolver:
         run_once = jax.default_backend() != "cpu" if run_once is None else run_once
         figures = self.quality is not None and spec.object is None
         if figures:
-            threading.Thread(target=self._figures_program, args=(spec,), daemon=True).start()
-        threading.Thread(target=self._run_quietly if run_once else self._program, args=(spec,), daemon=True).start()
+            threading.Thread(target=self._figures_program, args=(spec,), name=f"{PROGRAM_THREAD}-figures", daemon=True).start()
+        solver = self._run_quietly if run_once else self._program
+        threading.Thread(target=solver, args=(spec,), name=f"{PROGRAM_THREAD}-solve", daemon=True).start()
 
     def _run_quietly(self, spec) -> None:
         try:

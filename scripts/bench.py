@@ -112,9 +112,9 @@ frames solved as one batch (the CPU default, 32), G1, the default profile:
 and, once per run, the lead's set-up (from_profile, the Evaluator) and a clip prepared by the
 lead (what each clip would cost it if it prepared them). Then the lead's CPU per clip inside
 the real converter (run_batch with worker processes and ClipWriter over the clips and over the
-clips twice, compiled: its Python threads' CPU, sampled from /proc, and the whole process's,
+clips four times, compiled: its Python threads' CPU, sampled from /proc, and the whole process's,
 which adds XLA's threads; per clip the difference of the two runs over the added clips, apart
-from what a run costs once) and the predicted end-to-end bound of a 16-core host: min(frames / lead CPU per clip,
+from what a run costs once, the threads that load the programs left out) and the predicted end-to-end bound of a 16-core host: min(frames / lead CPU per clip,
 15 workers / benchmarks/prep_cpu.json's prepare_plus_finishing_us_per_frame). On the CPU backend the device is this
 process: device_get and the transfer in stack are host copies here.
 """
@@ -1058,13 +1058,23 @@ def python_threads_cpu_s(run, by_thread: dict | None = None) -> tuple[float, flo
     return sum(used.values()), whole
 
 
+def lead_cpu_per_clip(threads: dict, threads_more: dict, added: int) -> float:
+    """CPU seconds per added clip of the lead's Python threads ({name: CPU s} of a run and of a
+    run of `added` more clips), the programs' build threads (batch.PROGRAM_THREAD: their
+    loading, once per run, varies by more than a run's clips cost) left out."""
+    from omniretarget_jax.batch import PROGRAM_THREAD
+
+    clip_threads = lambda by_name: sum(cpu for name, cpu in by_name.items() if not name.startswith(PROGRAM_THREAD))  # noqa: E731
+    return (clip_threads(threads_more) - clip_threads(threads)) / added
+
+
 def converter_lead(retargeter, profile, jobs, workers: int, frames: int, work: str) -> dict:
     """The lead process's CPU per clip inside the real converter: run_batch with `workers`
     worker processes and the CLI's finishing step (ClipWriter, seed npz and sidecar) over jobs
-    and over jobs twice (each after a first run that compiles); its Python threads' CPU and the
+    and over jobs four times (each after a first run that compiles); its Python threads' CPU and the
     whole process's. Per clip: the difference of the two runs over the added clips (what each
-    further clip costs the lead), apart from what a run costs once (its set-up, the workers'
-    start, the programs' loading)."""
+    further clip costs the lead, lead_cpu_per_clip), apart from what a run costs once (its
+    set-up, the workers' start, the programs' loading)."""
     from omniretarget_jax.batch import run_batch
     from omniretarget_jax.cli.batch import ClipWriter
     from omniretarget_jax.metrics import evaluator_from_profile
@@ -1073,32 +1083,39 @@ def converter_lead(retargeter, profile, jobs, workers: int, frames: int, work: s
     evaluator = evaluator_from_profile(retargeter, profile)
     quality = device_quality(retargeter, evaluator)  # the sidecars' figures on the device, as the CLI
 
-    def run(clips: list, name: str) -> tuple[float, float, float]:
+    # The second run's clips: the jobs this many times, so that the added clips' lead CPU (about
+    # 0.3 ms each) stands out of /proc's 10-ms ticks of each thread.
+    REPEATS = 4
+
+    def run(clips: list, name: str) -> tuple[float, float, float, float]:
+        """(Python threads' CPU s, the same by thread name, the process's CPU s, wall s)."""
         names = [Path(f"clip{i:05d}.npy") for i in range(len(clips))]
         writer = ClipWriter(
             Path(work) / name, names, profile, None, retargeter=retargeter, evaluator=evaluator, quality=quality.labels
         )
-        items = []
+        items, threads = [], {}
         started = time.perf_counter()
         python, whole = python_threads_cpu_s(
-            lambda: items.extend(run_batch(retargeter, clips, workers=workers, finish=writer, quality=quality))
+            lambda: items.extend(run_batch(retargeter, clips, workers=workers, finish=writer, quality=quality)), threads
         )
         assert all(item.error is None for item in items), [item.error for item in items if item.error]
-        return python, whole, time.perf_counter() - started
+        return python, threads, whole, time.perf_counter() - started
 
     run(jobs, "converter_compile")
-    python, whole, wall = run(jobs, "converter_once")
-    python2, whole2, wall2 = run(jobs * 2, "converter_twice")
-    added = len(jobs)
+    python, threads, whole, wall = run(jobs, "converter_once")
+    python2, threads2, whole2, wall2 = run(jobs * REPEATS, f"converter_{REPEATS}_times")
+    added = (REPEATS - 1) * len(jobs)
+    per_clip = lead_cpu_per_clip(threads, threads2, added)
     return {
         "workers": workers,
-        "clips": f"{len(jobs)}, then {2 * len(jobs)}",
-        "lead_python_threads_cpu_ms_per_clip": round((python2 - python) / added * 1e3, 3),
-        "lead_python_threads_cpu_s_once_per_run": round(python - (python2 - python), 2),
+        "clips": f"{len(jobs)}, then {REPEATS * len(jobs)}",
+        # the programs' loading (their own threads, once per run) left out of the difference
+        "lead_python_threads_cpu_ms_per_clip": round(per_clip * 1e3, 3),
+        "lead_python_threads_cpu_s_once_per_run": round(python - per_clip * len(jobs), 2),
         "lead_python_threads_cpu_ms_per_clip (run of the first clips, once-per-run costs included)": round(python / len(jobs) * 1e3, 3),
         "lead_process_cpu_ms_per_clip (with XLA's threads: the solve on the CPU backend)": round((whole2 - whole) / added * 1e3, 3),
         "wall_s": [round(wall, 2), round(wall2, 2)],
-        "frames_per_s": round(2 * len(jobs) * frames / wall2, 1),
+        "frames_per_s": round(REPEATS * len(jobs) * frames / wall2, 1),
     }
 
 

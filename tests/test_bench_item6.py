@@ -40,3 +40,13 @@ def test_the_host_bound_is_the_lesser_bound_and_none_for_a_lead_figure_lost_in_n
     noisy = bench.host_bound(-0.78, 30.0, 300, 16)  # two runs' difference below zero
     assert noisy["lead_bound_frames_per_s"] is None and noisy["end_to_end_bound_frames_per_s"] == 500_000
     assert bench.host_bound(0.0, None, 300, 16)["end_to_end_bound_frames_per_s"] is None
+
+
+def test_the_lead_cpu_per_clip_leaves_the_programs_build_threads_out():
+    """The converter's lead CPU per added clip: the difference of two runs' Python threads, the
+    threads that load the programs (once per run, by a varying amount) left out."""
+    from omniretarget_jax.batch import PROGRAM_THREAD
+
+    once = {"MainThread": 0.25, f"{PROGRAM_THREAD}-solve": 0.27, "omniretarget-launch_": 0.02}
+    more = {"MainThread": 0.31, f"{PROGRAM_THREAD}-solve": 0.19, "omniretarget-launch_": 0.02, "omniretarget-stack_": 0.02}
+    assert abs(bench.lead_cpu_per_clip(once, more, 192) - 0.08 / 192) < 1e-12
