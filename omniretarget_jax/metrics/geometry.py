@@ -45,6 +45,7 @@ from ..robot.collision import (
     geom_solid,
     geom_to_body,
     hull_solid,
+    per_geom_points,
     rigid_root,
     surface_samples,
     unit_sphere_points,
@@ -140,20 +141,13 @@ def collision_surface(model: mujoco.MjModel, spacing: float | None = None) -> Co
     if spacing is not None and not spacing > 0:
         raise ValueError(f"spacing must be positive or None, got {spacing}")
 
+    def points_of(g: int) -> tuple[np.ndarray, float]:
+        local, radius = _support_points(model, g) if spacing is None else _surface_points(model, g, spacing)
+        return geom_to_body(model, g, local), radius
+
     def derive() -> dict[str, np.ndarray]:
-        bodies, points, radii, geoms = [], [], [], []
-        for g in collision_geom_ids(model):
-            local, radius = _support_points(model, g) if spacing is None else _surface_points(model, g, spacing)
-            points.append(geom_to_body(model, g, local))
-            radii.append(np.full(len(local), radius))
-            bodies.append(np.full(len(local), model.geom_bodyid[g]))
-            geoms.append(np.full(len(local), g))
-        return dict(
-            body_ids=np.concatenate(bodies).astype(np.int64),
-            points=np.concatenate(points),
-            radii=np.concatenate(radii),
-            geom_ids=np.concatenate(geoms).astype(np.int64),
-        )
+        body_ids, points, radii, geom_ids = per_geom_points(model, collision_geom_ids(model), points_of)
+        return dict(body_ids=body_ids.astype(np.int64), points=points, radii=radii, geom_ids=geom_ids.astype(np.int64))
 
     arrays = kept("collision_surface", (model_digest(model), spacing), derive, sources=[__file__, collision.__file__])
     return CollisionSurface(**arrays, spacing=spacing)

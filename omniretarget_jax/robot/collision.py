@@ -399,6 +399,20 @@ def geom_to_body(model: mujoco.MjModel, g: int, local: np.ndarray) -> np.ndarray
     return model.geom_pos[g] + local @ rot.reshape(3, 3).T
 
 
+def per_geom_points(model: mujoco.MjModel, geoms, points_of) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(body ids (N,), points (N, 3), radii (N,), geom ids (N,)) of geoms, in their order:
+    geom g's points and radii from points_of(g) -> ((n, 3) in its body's frame, (n,) or one
+    radius for all)."""
+    bodies, points, radii, geom_ids = [], [], [], []
+    for g in geoms:
+        p, r = points_of(g)
+        points.append(p)
+        radii.append(np.broadcast_to(r, len(p)))
+        bodies.append(np.full(len(p), model.geom_bodyid[g]))
+        geom_ids.append(np.full(len(p), g))
+    return np.concatenate(bodies), np.concatenate(points), np.concatenate(radii), np.concatenate(geom_ids)
+
+
 def robot_spheres(
     model: mujoco.MjModel,
     tolerance: float = 0.005,
@@ -433,19 +447,9 @@ def robot_spheres(
         ]
 
     def derive() -> dict[str, np.ndarray]:
-        body_ids, centers, radii, geom_ids = [], [], [], []
-        for g in sorted(geoms):
-            c, r = _geom_spheres(model, g, bulge, min_bulge, tolerance, relative_tolerance)
-            centers.append(c)
-            radii.append(r)
-            body_ids.append(np.full(len(r), model.geom_bodyid[g]))
-            geom_ids.append(np.full(len(r), g))
-        return dict(
-            body_ids=np.concatenate(body_ids).astype(np.int32),
-            centers=np.concatenate(centers),
-            radii=np.concatenate(radii),
-            geom_ids=np.concatenate(geom_ids).astype(np.int32),
-        )
+        spheres = lambda g: _geom_spheres(model, g, bulge, min_bulge, tolerance, relative_tolerance)  # noqa: E731
+        body_ids, centers, radii, geom_ids = per_geom_points(model, sorted(geoms), spheres)
+        return dict(body_ids=body_ids.astype(np.int32), centers=centers, radii=radii, geom_ids=geom_ids.astype(np.int32))
 
     key = (model_digest(model), sorted(geoms), tolerance, relative_tolerance, bulge, min_bulge)
     return RobotSpheres(**kept("robot_spheres", key, derive, sources=[__file__]))
