@@ -45,9 +45,9 @@ from .workers import (
     Finisher,
     HostWorkers,
     WorkerPool,
+    clip_file_folder,
     finish_in_worker,
     prepare_in_worker,
-    clip_file_folder,
     read_clip,
     write_solved,
 )
@@ -170,9 +170,13 @@ class BatchSolver:
             return cached_compile(solve_clips, "solve_clips", args, cache_folder() / "programs", salt=self.model_digest)
 
         future = self._once(("solve", stacked.targets.shape, stacked.object is not None), solver)
-        if self.quality is not None and stacked.object is None:
+        if self._has_figures(stacked):
             self._figures_program(stacked)
         return future
+
+    def _has_figures(self, stacked) -> bool:
+        """Whether batches like stacked get quality figures: with quality, and no object."""
+        return self.quality is not None and stacked.object is None
 
     def _figures_program(self, stacked) -> Future:
         """The Future of metrics.device.batch_figures compiled for stacked's shape and qpos
@@ -216,8 +220,7 @@ class BatchSolver:
             return
         source_digest()
         run_once = jax.default_backend() != "cpu" if run_once is None else run_once
-        figures = self.quality is not None and spec.object is None
-        if figures:
+        if self._has_figures(spec):
             threading.Thread(target=self._figures_program, args=(spec,), name=f"{PROGRAM_THREAD}-figures", daemon=True).start()
         solver = self._run_quietly if run_once else self._program
         threading.Thread(target=solver, args=(spec,), name=f"{PROGRAM_THREAD}-solve", daemon=True).start()
@@ -239,10 +242,7 @@ class BatchSolver:
         )
         zeros = jax.tree.map(lambda leaf: jnp.zeros(leaf.shape, leaf.dtype), spec)
         qpos, diagnostics = program(self.keypoints, no_iterations, self.scene, zeros)
-        figures = None
-        if self.quality is not None and spec.object is None:
-            figures = self._figures_program(spec).result()(self.quality.model, self.quality.grid, qpos, zeros)
-        return jax.block_until_ready((qpos, diagnostics, figures))
+        return jax.block_until_ready((qpos, diagnostics, self._figures(qpos, zeros)))
 
     def stack(self, problems: list[PreparedClip], length: int, batch: int):
         """Up to `batch` clips padded to `length` frames, stacked and put on the devices
@@ -254,13 +254,15 @@ class BatchSolver:
         """Start the solve of stacked problems (asynchronous where the backend allows): (qpos,
         diagnostics, quality figures or None)."""
         qpos, diagnostics = self.program(stacked)(stacked)
-        if self.quality is None or stacked.object is not None:
-            return qpos, diagnostics, None
+        return qpos, diagnostics, self._figures(qpos, stacked)
+
+    def _figures(self, qpos, stacked):
+        """The quality figures of solved qpos (asynchronous), None where _has_figures is not."""
+        if not self._has_figures(stacked):
+            return None
         if self._kept_on_disk():  # compiled beside the solver, in the warm-up thread
-            figures = self._figures_program(stacked).result()(self.quality.model, self.quality.grid, qpos, stacked)
-        else:
-            figures = self.quality.figures(qpos, stacked)
-        return qpos, diagnostics, figures
+            return self._figures_program(stacked).result()(self.quality.model, self.quality.grid, qpos, stacked)
+        return self.quality.figures(qpos, stacked)
 
     def launch(self, problems: list[PreparedClip], length: int, batch: int):
         """solve(stack(problems, length, batch)): (qpos, diagnostics, quality figures or None)
@@ -332,8 +334,8 @@ class Launcher:
     """Solves batches asynchronously: launch() hands a batch to the stacking thread, which runs
     stack(problems, length, batch) (PreparedClips -> stacked problems on the device), and then
     to the launch thread, which runs solve(stacked) (-> device arrays (qpos, diagnostics,
-    figures or None)) and waits for them, and returns at once, so that the caller goes on receiving and handing over clips; collect() gives the
-    Solved batches in launch order. The next batch is stacked and transferred while the launch
+    figures or None)) and waits for them, and returns at once, so that the caller goes on
+    receiving and handing over clips; collect() gives the Solved batches in launch order. The next batch is stacked and transferred while the launch
     thread waits on the one before (a GPU's while loops keep that thread until the solve ends):
     at most STACKED_AHEAD batches are stacked and not yet solved. A batch of several clips
     that runs out of device memory is split in two and both halves relaunched. batch_size:
