@@ -85,7 +85,7 @@ def append_failure(failures_path: Path, clip: str, error: BaseException) -> None
 
 def error_traceback(error: BaseException) -> str:
     """The traceback text of error: of the worker process that raised it where it has one
-    (batch.run_each), else its own."""
+    (workers.run_each), else its own."""
     return getattr(error, "worker_traceback", None) or "".join(
         traceback.format_exception(type(error), error, error.__traceback__)
     )
