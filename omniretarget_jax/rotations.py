@@ -24,6 +24,17 @@ def quat_multiply(a, b):
     )
 
 
+def quat_to_matrix(q):
+    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4) wxyz."""
+    w, x, y, z = jnp.moveaxis(q, -1, 0)
+    rows = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ]
+    return jnp.stack([jnp.stack(row, axis=-1) for row in rows], axis=-2)
+
+
 def quat_conjugate(q):
     """Inverse of a unit quaternion (..., 4)."""
     return q * jnp.array([1.0, -1.0, -1.0, -1.0])

@@ -70,7 +70,7 @@ _batch_positions = jax.jit(jax.vmap(positions, in_axes=(None, 0)))  # one progra
 
 
 def mapped_points(rt, qpos: np.ndarray) -> np.ndarray:
-    """(T, K, 3) the robot's mapped points at qpos (T, nq) (MJX float32 kinematics)."""
+    """(T, K, 3) the robot's mapped points at qpos (T, nq) (the solver's float32 kinematics)."""
     return np.asarray(_batch_positions(rt.keypoints, jnp.asarray(qpos, jnp.float32)))
 
 

@@ -122,7 +122,7 @@ def test_run_once_runs_the_kept_programs_without_solver_iterations(demo, g1_reta
 def test_the_set_up_puts_its_arrays_on_the_device_without_compiling():
     """A retargeter and its device figures' model put their host arrays on the device as they
     are (jax.device_put), without a conversion program per array: on a GPU each costs a
-    compilation in the lead's set-up. The one program left is MJX's own (mjx.put_model)."""
+    compilation in the lead's set-up."""
     import jax
     from jax._src import monitoring
 
@@ -141,4 +141,4 @@ def test_the_set_up_puts_its_arrays_on_the_device_without_compiling():
         device_quality(retargeter, evaluator_from_profile(retargeter, load_robot_config(G1_PROFILE)))
     finally:
         monitoring.unregister_event_duration_listener(listener)
-    assert len(lowered) <= 1, f"{len(lowered)} programs lowered in the set-up"
+    assert not lowered, f"{len(lowered)} programs lowered in the set-up"

@@ -1,9 +1,9 @@
-"""Keypoint kinematics: MJX points against mujoco.mj_kinematics, analytic Jacobians against
+"""Keypoint kinematics: points, body poses and joint frames against mujoco.mj_kinematics, analytic Jacobians against
 central finite differences through retract, model-building errors, retract/difference.
 
 The comparisons run in float64 (jax.enable_x64 as a context manager, so the rest of the test
-session stays float32); the KeypointModel is built inside the context so that mjx.put_model
-keeps the model's float64 numbers. One float32 comparison covers the solver's own precision.
+session stays float32); the KeypointModel is built inside the context so that its arrays keep
+the model's float64 numbers. One float32 comparison covers the solver's own precision.
 """
 
 from __future__ import annotations
@@ -17,11 +17,11 @@ from conftest import shared_path
 from humanoid_urdf import write_humanoid_urdf
 
 from omniretarget_jax.robot import body_names, joint_info, load_robot_config, load_robot_model
-from omniretarget_jax.robot.kinematics import forward, make_keypoint_model, positions
+from omniretarget_jax.robot.kinematics import body_poses, forward, make_keypoint_model, positions
 from omniretarget_jax.solve.frame import difference, retract
 
-# A small MJCF with what the URDF robots lack: a slide joint, hinge anchors away from the body
-# origin, tilted body frames and a non-axis-aligned hinge axis.
+# A small MJCF with what the URDF robots lack: slide joints, hinge anchors away from the body
+# origin, tilted body frames, non-axis-aligned hinge axes and a body with three joints.
 SLIDE_MJCF = """
 <mujoco model="slide_test">
   <worldbody>
@@ -37,6 +37,12 @@ SLIDE_MJCF = """
           <body name="tip" pos="0.05 0 -0.1">
             <joint name="wrist" type="hinge" axis="1 0 0" pos="0 0.04 0" range="-1 1.5"/>
             <geom type="sphere" size="0.02"/>
+            <body name="finger" pos="0.03 0.01 -0.05" quat="0.8 0.1 -0.5 0.3">
+              <joint name="knuckle" type="hinge" axis="0 0.6 0.8" pos="0.01 0 0.02" range="-1 1"/>
+              <joint name="reach" type="slide" axis="1 0.2 0" pos="0 0.02 0" range="-0.1 0.1"/>
+              <joint name="twist" type="hinge" axis="0.1 0 1" pos="-0.02 0.01 0" range="-1 1"/>
+              <geom type="sphere" size="0.01"/>
+            </body>
           </body>
         </body>
       </body>
@@ -134,6 +140,26 @@ def test_points_match_mujoco_kinematics(robots, name):
     for q, p in zip(qs, points):
         reference = robot.mujoco_points(q)
         np.testing.assert_allclose(p, reference, rtol=0, atol=FK_TOL_X64)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_body_poses_match_mujoco_kinematics(robots, name):
+    """Every body's position and rotation and every joint's anchor and axis (xpos, xmat,
+    xanchor, xaxis) against mujoco.mj_kinematics, in float64."""
+    robot = robots(name)
+    model = robot.model
+    with jax.enable_x64(True):
+        poses = jax.jit(jax.vmap(body_poses, in_axes=(None, 0)))
+        qs = robot.random_configurations(np.random.default_rng(11), 4)
+        xpos, xmat, anchors, axes = (np.asarray(a) for a in poses(robot.km.tree, jnp.asarray(qs)))
+    data = mujoco.MjData(model)
+    for k, q in enumerate(qs):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        np.testing.assert_allclose(xpos[k], data.xpos, rtol=0, atol=FK_TOL_X64)
+        np.testing.assert_allclose(xmat[k].reshape(-1, 9), data.xmat, rtol=0, atol=FK_TOL_X64)
+        np.testing.assert_allclose(anchors[k], data.xanchor[1:], rtol=0, atol=FK_TOL_X64)
+        np.testing.assert_allclose(axes[k], data.xaxis[1:], rtol=0, atol=FK_TOL_X64)
 
 
 def test_points_match_mujoco_in_float32():

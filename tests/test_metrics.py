@@ -255,7 +255,7 @@ def test_evaluate_a_retargeted_demo_clip(demo):
     evaluator, result, errors, report = demo
     figures = report.figures
     assert report.frames == len(result.qpos) == 60 and report.scale == result.scale  # robot_tracking.DEMO_SECONDS
-    # tracking: the same figures as tests/robot_tracking.py (MJX float32 kinematics)
+    # tracking: the same figures as tests/robot_tracking.py (the solver's float32 kinematics)
     assert figures["tracking_error_mean_m"] == pytest.approx(errors.mean(), abs=1e-5)
     assert figures["tracking_error_max_m"] == pytest.approx(errors.max(), abs=1e-5)
     # terrain: the sole probes are points of the collision geometry, so no shallower than them

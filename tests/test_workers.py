@@ -1,4 +1,4 @@
-"""The host workers load no JAX, MJX or trimesh: their modules (cores.WORKER_MODULES) and every
+"""The host workers load no JAX or trimesh: their modules (cores.WORKER_MODULES) and every
 preparation and finishing step of the converter's default path run without them."""
 
 import json

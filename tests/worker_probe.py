@@ -3,7 +3,7 @@
 
 import sys
 
-HEAVY = ("jax", "jaxlib", "mujoco.mjx", "trimesh")
+HEAVY = ("jax", "jaxlib", "trimesh")
 
 
 class HeavyModules:

@@ -43,15 +43,13 @@ import numpy as np
 from ..cache import kept
 from ..robot import collision
 from ..robot.collision import unit_sphere_points
-from ..robot.kinematics import import_mjx
+from ..robot.kinematics import body_poses
 from ..scene.sdf import scaled_sdf_lookup
 from ..settings import Resolver
 from ..solve.constraints import sphere_gaps
 from .contact import REFERENCE_RATE
 from .joints import LIMIT_TOLERANCE
 from .labels import QualityLabels
-
-mjx = import_mjx()
 
 SUPPORT_DIRECTIONS = 1000
 CHUNK = 128  # terrain points per chunk, all of one body
@@ -92,7 +90,7 @@ class QualityModel:
     slide_speed (m/s), limit_tolerance.
     """
 
-    mjx_model: object
+    tree: object
     chunk_bodies: jax.Array
     chunk_columns: jax.Array
     chunk_offsets: jax.Array
@@ -135,11 +133,7 @@ def clip_figures(model: QualityModel, grid, qpos: jax.Array, problem) -> dict:
     joints = jnp.clip(qpos[:, 7:], model.lower, model.upper)
     q = jnp.concatenate([qpos[:, :3], quat, joints], axis=1)
 
-    def pose(qt):
-        data = mjx.kinematics(model.mjx_model, mjx.make_data(model.mjx_model).replace(qpos=qt))
-        return data.xpos, data.xmat
-
-    xpos, xmat = jax.vmap(pose)(q)  # (T, nbody, 3), (T, nbody, 3, 3)
+    xpos, xmat, _, _ = jax.vmap(body_poses, in_axes=(None, 0))(model.tree, q)  # (T, nbody, 3), (T, nbody, 3, 3)
 
     def place(bodies, offsets):
         return xpos[:, bodies] + jnp.einsum("tnij,nj->tni", xmat[:, bodies], offsets)
@@ -296,7 +290,7 @@ def device_quality(retargeter, evaluator) -> DeviceQuality:
     f32 = lambda a: jax.device_put(np.asarray(a, np.float32))  # noqa: E731
     i32 = lambda a: jax.device_put(np.asarray(a, np.int32))  # noqa: E731
     quality = QualityModel(
-        mjx_model=retargeter.keypoints.mjx_model,
+        tree=retargeter.keypoints.tree,
         chunk_bodies=i32(chunk_bodies),
         chunk_columns=i32(chunk_columns),
         chunk_offsets=f32(np.stack(chunk_offsets)),

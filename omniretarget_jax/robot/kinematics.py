@@ -1,4 +1,4 @@
-"""Forward kinematics of the robot's tracked points and their Jacobians, on the device (MJX).
+"""Forward kinematics of the robot's tracked points and their Jacobians, on the device.
 
 Configuration q (nq = 7 + DOF): base position (3), base quaternion wxyz (4), joint values (DOF).
 Tangent vector dq (nv = 6 + DOF): base translation (3, world), base rotation (3, world frame),
@@ -13,9 +13,6 @@ an ancestor of b: a_j x (p_k - anchor_j); a slide joint j: a_j.
 
 from __future__ import annotations
 
-import contextlib
-import copy
-import io
 from dataclasses import dataclass, field
 
 import jax
@@ -23,34 +20,184 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from ..rotations import quat_to_matrix
 from .collision import toe_probes
 
 
-def import_mjx():
-    """`mujoco.mjx`, its import-time stdout notices discarded.
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class BodyTree:
+    """A robot's kinematic tree as frames in depth order, for batched forward kinematics.
 
-    mujoco-mjx prints `Failed to import warp: ...` (and `mujoco_warp`) on stdout when NVIDIA Warp
-    is missing; the JAX backend used here does not need it, and the command line's stdout carries
-    only what the project means to say.
+    Frame 0 is the world, frame 1 the root body (its pose is the free joint's qpos). Every
+    other body is one frame per joint (its first joint's frame in the parent body's last, each
+    further joint's in the one before), or one frame with none; its pose is its last frame's.
+    A frame f below the root has the pose (R_f, p_f) = (R_g, p_g) o (R_loc, p_loc) in its
+    parent frame g, with its joint's value theta = q[qpos_index] - qpos0 (hinge: angle; slide:
+    offset) entering as
+
+        R_loc = A + sin(theta) S + (1 - cos(theta)) C
+        p_loc = p0 + theta d + sin(theta) s + (1 - cos(theta)) c,
+
+    A the fixed rotation, S = A K and C = A K^2 (K = [axis]_x, hinge), d = A axis (slide),
+    s = -S anchor and c = -C anchor (a hinge rotates about its anchor): Rodrigues' formula with
+    the constant parts made once. Frames below the root come in levels (level_sizes, depth
+    2, 3, ...), parent: the parent's index in the level before. Shapes: G frames below the root.
     """
-    with contextlib.redirect_stdout(io.StringIO()):
-        from mujoco import mjx
-    return mjx
+
+    fixed_rotation: jax.Array  # (G, 3, 3) A
+    sin_rotation: jax.Array  # (G, 3, 3) S
+    cos_rotation: jax.Array  # (G, 3, 3) C
+    fixed_position: jax.Array  # (G, 3) p0
+    slide_position: jax.Array  # (G, 3) d
+    sin_position: jax.Array  # (G, 3) s
+    cos_position: jax.Array  # (G, 3) c
+    qpos_index: jax.Array  # (G,) int32 qpos address of the frame's joint (0 with none)
+    qpos0: jax.Array  # (G,) the joint's reference value (q[0] with none: every term is zero)
+    parent: jax.Array  # (G,) int32 parent frame's index in the level before
+    body_frame: jax.Array  # (nbody,) int32 each body's frame (0 the world, 1 the root, 2 + g)
+    joint_parent: jax.Array  # (DOF,) int32 parent frame of each non-free joint's frame
+    joint_anchor: jax.Array  # (DOF, 3) joint anchor in that parent frame, p0 + A anchor
+    joint_axis: jax.Array  # (DOF, 3) joint axis in that parent frame, A axis
+    level_sizes: tuple = field(metadata=dict(static=True), default=())
 
 
-mjx = import_mjx()
+def make_body_tree(model: mujoco.MjModel) -> BodyTree:
+    """The BodyTree of a model whose joint 0 is a free joint on its one root body (the only
+    child of the world) and every other joint hinge or slide."""
+    if model.njnt < 1 or model.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE:
+        raise ValueError("the robot model's first joint must be a free joint")
+    HINGE, SLIDE = int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)
+    root = int(model.jnt_bodyid[0])
+    if model.body_parentid[root] != 0 or model.body_jntnum[root] != 1:
+        raise ValueError("the free joint must be the only joint of a root body")
+    frames = []  # (depth, parent frame, joint or -1, A, p0); frame ids 2 + position in this list
+    body_frame = np.zeros(model.nbody, np.int64)
+    body_frame[root] = 1
+    depth = {0: 0, 1: 1}
+    for body in range(1, model.nbody):
+        if body == root:
+            continue
+        if model.body_parentid[body] == 0:
+            raise ValueError(f"body {body} is a second child of the world: one root body only")
+        parent = int(body_frame[model.body_parentid[body]])
+        rotation = np.zeros(9)
+        mujoco.mju_quat2Mat(rotation, np.asarray(model.body_quat[body], float))
+        fixed = (rotation.reshape(3, 3), np.asarray(model.body_pos[body], float))
+        first = int(model.body_jntadr[body])
+        joints = range(first, first + int(model.body_jntnum[body])) if first >= 0 else range(0)
+        for joint in joints or [-1]:
+            if joint >= 0 and model.jnt_type[joint] not in (HINGE, SLIDE):
+                raise ValueError(f"joint {joint} is neither hinge nor slide")
+            frame = 2 + len(frames)
+            depth[frame] = depth[parent] + 1
+            frames.append((depth[frame], parent, joint, *fixed))
+            parent, fixed = frame, (np.eye(3), np.zeros(3))
+        body_frame[body] = parent
+    order = sorted(range(len(frames)), key=lambda g: frames[g][0])  # stable: by depth
+    new_id = {0: 0, 1: 1, **{2 + g: 2 + position for position, g in enumerate(order)}}
+    sizes, level_start, columns = [], {}, {name: [] for name in ("A", "S", "C", "p0", "d", "s", "c", "index", "qpos0", "parent")}
+    for position, g in enumerate(order):
+        level, parent, joint, fixed_rotation, fixed_position = frames[g]
+        if not sizes or level != frames[order[position - 1]][0]:
+            sizes.append(0)
+            level_start[level] = position
+        sizes[-1] += 1
+        parent_id = new_id[parent]
+        columns["parent"].append(0 if parent_id == 1 else parent_id - 2 - level_start[level - 1])
+        skew, slide, anchor, index, reference = np.zeros((3, 3)), np.zeros(3), np.zeros(3), 0, 0.0
+        if joint >= 0:
+            axis, anchor = np.asarray(model.jnt_axis[joint], float), np.asarray(model.jnt_pos[joint], float)
+            index, reference = int(model.jnt_qposadr[joint]), float(model.qpos0[model.jnt_qposadr[joint]])
+            if model.jnt_type[joint] == HINGE:
+                skew = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+            else:
+                slide = fixed_rotation @ axis
+        sin_rotation, cos_rotation = fixed_rotation @ skew, fixed_rotation @ skew @ skew
+        for name, value in (
+            ("A", fixed_rotation), ("S", sin_rotation), ("C", cos_rotation), ("p0", fixed_position), ("d", slide),
+            ("s", -sin_rotation @ anchor), ("c", -cos_rotation @ anchor), ("index", index), ("qpos0", reference),
+        ):
+            columns[name].append(value)
+    joint_parent, joint_anchor, joint_axis = np.zeros(model.njnt - 1, np.int64), np.zeros((model.njnt - 1, 3)), np.zeros((model.njnt - 1, 3))
+    for _, parent, joint, fixed_rotation, fixed_position in frames:
+        if joint >= 1:
+            joint_parent[joint - 1] = new_id[parent]
+            joint_anchor[joint - 1] = fixed_position + fixed_rotation @ model.jnt_pos[joint]
+            joint_axis[joint - 1] = fixed_rotation @ model.jnt_axis[joint]
+    dtype = np.asarray(model.body_pos).dtype
+    shapes = {"A": (3, 3), "S": (3, 3), "C": (3, 3), "p0": (3,), "d": (3,), "s": (3,), "c": (3,), "index": (), "qpos0": (), "parent": ()}
+
+    def array(name: str, kind=dtype) -> jax.Array:
+        return jax.device_put(np.asarray(columns[name], kind).reshape(len(frames), *shapes[name]))
+
+    return BodyTree(
+        fixed_rotation=array("A"),
+        sin_rotation=array("S"),
+        cos_rotation=array("C"),
+        fixed_position=array("p0"),
+        slide_position=array("d"),
+        sin_position=array("s"),
+        cos_position=array("c"),
+        qpos_index=array("index", np.int32),
+        qpos0=array("qpos0"),
+        parent=array("parent", np.int32),
+        body_frame=jax.device_put(np.asarray([new_id[int(f)] for f in body_frame], np.int32)),
+        joint_parent=jax.device_put(joint_parent.astype(np.int32)),
+        joint_anchor=jax.device_put(joint_anchor.astype(dtype)),
+        joint_axis=jax.device_put(joint_axis.astype(dtype)),
+        level_sizes=tuple(sizes),
+    )
+
+
+def _rotate(rotation: jax.Array, vector: jax.Array) -> jax.Array:
+    """rotation (..., 3, 3) times vector (..., 3), written out (elementwise, fused)."""
+    return sum(rotation[..., :, k] * vector[..., k, None] for k in range(3))
+
+
+def _compose(outer: jax.Array, inner: jax.Array) -> jax.Array:
+    """The product outer @ inner of rotations (..., 3, 3), written out."""
+    return sum(outer[..., :, k, None] * inner[..., None, k, :] for k in range(3))
+
+
+def body_poses(tree: BodyTree, q: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """World poses at configuration q (nq,): body positions (nbody, 3) and rotation matrices
+    (nbody, 3, 3), joint anchors (DOF, 3) and axes (DOF, 3) (mujoco's xpos, xmat, xanchor,
+    xaxis: a joint's in its parent frame, before it moves)."""
+    angle = q[tree.qpos_index] - tree.qpos0
+    sin, one_minus_cos = jnp.sin(angle), 1.0 - jnp.cos(angle)
+    local_rotation = tree.fixed_rotation + sin[:, None, None] * tree.sin_rotation + one_minus_cos[:, None, None] * tree.cos_rotation
+    local_position = (
+        tree.fixed_position + angle[:, None] * tree.slide_position + sin[:, None] * tree.sin_position + one_minus_cos[:, None] * tree.cos_position
+    )
+    quat = q[3:7] / jnp.linalg.norm(q[3:7])
+    rotations = [jnp.eye(3, dtype=q.dtype)[None], quat_to_matrix(quat)[None]]
+    positions = [jnp.zeros((1, 3), q.dtype), q[None, :3]]
+    start = 0
+    for size in tree.level_sizes:
+        level = slice(start, start + size)
+        parent = tree.parent[level]
+        outer, origin = rotations[-1][parent], positions[-1][parent]
+        rotations.append(_compose(outer, local_rotation[level]))
+        positions.append(origin + _rotate(outer, local_position[level]))
+        start += size
+    rotation, position = jnp.concatenate(rotations), jnp.concatenate(positions)
+    joint_rotation = rotation[tree.joint_parent]
+    anchors = position[tree.joint_parent] + _rotate(joint_rotation, tree.joint_anchor)
+    axes = _rotate(joint_rotation, tree.joint_axis)
+    return position[tree.body_frame], rotation[tree.body_frame], anchors, axes
 
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class KeypointModel:
-    """What the solver needs of a robot: its MJX model and the points it tracks.
+    """What the solver needs of a robot: its kinematic tree and the points it tracks.
 
     The N body-fixed points are, in order: K mapped keypoints, S collision-sphere centres and
     P foot-sole probes. Shapes: DOF joints.
     """
 
-    mjx_model: mjx.Model
+    tree: BodyTree
     body_ids: jax.Array  # (N,) int32 body of each point
     offsets: jax.Array  # (N, 3) body-frame offset of each point
     ancestors: jax.Array  # (N, DOF) 1.0 where joint j moves point n
@@ -126,11 +273,10 @@ def make_keypoint_model(
     ranges = np.array([model.jnt_range[j] for j in joints]).reshape(-1, 2)
     lower = np.where(limited, ranges[:, 0], -np.inf)
     upper = np.where(limited, ranges[:, 1], np.inf)
-    kinematic = _kinematics_only(model)
     pairs = np.sort(np.asarray(self_pairs if self_pairs is not None else [], np.int64).reshape(-1, 2), axis=1)
     put = jax.device_put  # a host array cast on the host: jnp.asarray compiles a copy per shape
     return KeypointModel(
-        mjx_model=mjx.put_model(kinematic),
+        tree=make_body_tree(model),
         body_ids=put(np.asarray(point_bodies, dtype=np.int32)),
         offsets=put(np.concatenate(point_offsets, axis=0)),
         ancestors=put(ancestors),
@@ -144,14 +290,6 @@ def make_keypoint_model(
         num_keypoints=len(body_ids),
         num_spheres=len(radii),
     )
-
-
-def _kinematics_only(model: mujoco.MjModel) -> mujoco.MjModel:
-    """A copy with contacts off: MJX rejects some geom pairs that kinematics never needs."""
-    kinematic = copy.copy(model)
-    kinematic.geom_contype[:] = 0
-    kinematic.geom_conaffinity[:] = 0
-    return kinematic
 
 
 @jax.tree_util.register_dataclass
@@ -169,10 +307,9 @@ class PointKinematics:
 
 def point_kinematics(km: KeypointModel, q: jax.Array) -> PointKinematics:
     """PointKinematics of all km's points at configuration q (nq,)."""
-    data = mjx.kinematics(km.mjx_model, mjx.make_data(km.mjx_model).replace(qpos=q))
-    points = data.xpos[km.body_ids] + jnp.einsum("kij,kj->ki", data.xmat[km.body_ids], km.offsets)
-    axes = data.xaxis[1:]  # (DOF, 3)
-    moments = jnp.cross(axes, data.xanchor[1:] - q[:3])
+    xpos, xmat, anchors, axes = body_poses(km.tree, q)
+    points = xpos[km.body_ids] + _rotate(xmat[km.body_ids], km.offsets)
+    moments = jnp.cross(axes, anchors - q[:3])
     return PointKinematics(points, q[:3], axes, moments)
 
 
@@ -218,6 +355,6 @@ def forward(km: KeypointModel, q: jax.Array) -> tuple[jax.Array, jax.Array]:
 
 def positions(km: KeypointModel, q: jax.Array) -> jax.Array:
     """Mapped keypoints (K, 3) at configuration q (nq,)."""
-    data = mjx.kinematics(km.mjx_model, mjx.make_data(km.mjx_model).replace(qpos=q))
+    xpos, xmat, _, _ = body_poses(km.tree, q)
     ids, offsets = km.body_ids[: km.num_keypoints], km.offsets[: km.num_keypoints]
-    return data.xpos[ids] + jnp.einsum("kij,kj->ki", data.xmat[ids], offsets)
+    return xpos[ids] + _rotate(xmat[ids], offsets)
