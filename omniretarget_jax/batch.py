@@ -325,6 +325,10 @@ class Solved:
 # Batches stacked on the device and not yet solved, the one solving included (Launcher).
 STACKED_AHEAD = 2
 
+# Full batches of prepared clips not yet solved below which the workers prepare before they
+# finish (run_batch with workers).
+PREPARED_AHEAD = 2
+
 
 def _is_out_of_memory(error: Exception) -> bool:
     return "RESOURCE_EXHAUSTED" in str(error) or "Out of memory" in str(error)
@@ -481,7 +485,8 @@ def run_batch(
     if workers <= 1 or len(jobs) <= 1:
         schedule = _in_process(jobs, retargeter.setup(enable_terrain_scaling), Finisher(setup, finish), add, flush, launcher)
     else:
-        schedule = _with_workers(jobs, setup, finish, workers, add, flush, launcher, host_workers)
+        ahead = PREPARED_AHEAD * max_batch
+        schedule = _with_workers(jobs, setup, finish, workers, add, flush, launcher, ahead, host_workers)
     try:
         for item in schedule:
             yield report(item)
@@ -533,11 +538,15 @@ def _in_process(jobs: list, setup, finisher: Finisher, add, flush, launcher: Lau
     yield from _finished_in_process(finisher, launcher.collect(), with_step)
 
 
-def _with_workers(jobs: list, setup, finish, workers: int, add, flush, launcher: Launcher, started=None) -> Iterator[BatchItem]:
+def _with_workers(
+    jobs: list, setup, finish, workers: int, add, flush, launcher: Launcher, ahead: int, started=None
+) -> Iterator[BatchItem]:
     """Worker processes (`started` HostWorkers, or `workers` new ones) prepare (and, with a
     finishing step, finish) the clips; the lead only reads the prepared clips, launches the
     batches and hands the solved ones over. It keeps two jobs (of up to CLIPS_PER_JOB clips)
-    per worker queued, so that finishing jobs do not wait behind all the preparations."""
+    per worker queued. Preparation goes first: the finishing jobs of solved clips wait in the
+    lead while fewer than `ahead` prepared clips are not yet solved (the device would wait for
+    them) and clips are left to prepare."""
     finisher = Finisher(setup, finish) if finish is not None else None
     in_lead = Finisher(setup)  # without a finishing step: the results come back to the caller
     modules = [type(finish).__module__] if finish is not None else []
@@ -548,18 +557,24 @@ def _with_workers(jobs: list, setup, finish, workers: int, add, flush, launcher:
     solved_files: dict[int, list] = {}  # solved batch -> [its files, clips not yet finished]
     batch_of: dict[int, int] = {}  # clip index -> its solved batch
     preparing = 0  # preparation jobs pending
+    unsolved = 0  # clips prepared and not yet solved
+    finishing: deque[list] = deque()  # finishing jobs not yet submitted
     with (
         tempfile.TemporaryDirectory(prefix="omniretarget-clips-", dir=clip_file_folder()) as folder,
         WorkerPool(workers, setup, finisher, modules, started) as pool,
     ):
 
         def feed() -> None:
+            """Submit preparation jobs up to `depth` pending, then the finishing jobs that may go."""
             nonlocal preparing
             while todo and preparing < depth:
                 job = [todo.popleft() for _ in range(min(per_job, len(todo)))]
                 calls = [(clip, os.path.join(folder, f"{index}.pkl")) for index, clip in job]
                 pool.submit(prepare_in_worker, calls, ("prepare", tuple(i for i, _ in job)))
                 preparing += 1
+            while finishing and (not todo or unsolved >= ahead):
+                part = finishing.popleft()
+                pool.submit(finish_in_worker, part, ("finish", tuple(call[0] for call in part)))
 
         def received(index: int, delivered) -> PreparedClip:
             """A worker's clip: read from its clip file (kept for the finishing step, else
@@ -576,10 +591,13 @@ def _with_workers(jobs: list, setup, finish, workers: int, add, flush, launcher:
             return prepared
 
         def hand_over(solved: Iterable[Solved]) -> Iterator[BatchItem]:
-            """Solved batches: written once as whole arrays, their clips sent to the workers'
-            Finisher as (index, SolvedRows, clip file) in jobs of up to per_job clips; without
-            a finishing step, results made here. Failures are reported now."""
+            """Solved batches: written once as whole arrays, their clips queued for the workers'
+            Finisher as (index, SolvedRows, clip file) in jobs of up to per_job clips (feed
+            submits them); without a finishing step, results made here. Failures are reported
+            now."""
+            nonlocal unsolved
             for batch in solved:
+                unsolved -= len(batch.clips)
                 if batch.error is not None:
                     for index, _ in batch.clips:
                         with contextlib.suppress(OSError, KeyError):
@@ -598,9 +616,8 @@ def _with_workers(jobs: list, setup, finish, workers: int, add, flush, launcher:
                     batch_of[index] = number
                     path = clip_files.pop(index, None)
                     calls.append((index, clip_rows, path, None if path else prepared))
-                for start in range(0, len(calls), per_job):
-                    part = calls[start : start + per_job]
-                    pool.submit(finish_in_worker, part, ("finish", tuple(call[0] for call in part)))
+                finishing.extend(calls[start : start + per_job] for start in range(0, len(calls), per_job))
+            feed()
 
         def finished(index: int) -> None:
             """Clip `index` is finished: its solved batch's files go with its last clip."""
@@ -628,6 +645,7 @@ def _with_workers(jobs: list, setup, finish, workers: int, add, flush, launcher:
                     for index, delivered in zip(indices, outcomes):
                         try:
                             add(index, received(index, delivered))
+                            unsolved += 1
                         except Exception as error:  # noqa: BLE001 - a bad clip is reported, the batch goes on
                             yield BatchItem(index, error=error)
                     continue

@@ -193,6 +193,49 @@ def test_worker_jobs_of_several_clips_report_a_bad_clip_alone(retargeter, clips)
             np.testing.assert_array_equal(items[index].result.qpos, serial[clip].qpos)
 
 
+def test_workers_prepare_before_they_finish_while_the_device_needs_clips(retargeter, monkeypatch):
+    """Finishing jobs wait in the lead while clips are left to prepare and fewer than
+    PREPARED_AHEAD full batches of prepared clips are unsolved: the device is fed first. Each
+    finishing job's submission records (clips not yet sent to prepare, prepared and unsolved).
+    The clips load slowly and the program is built first, so that the solves keep up with the
+    preparation."""
+    from worker_probe import Frames, SlowClip
+
+    motion = demo_motion(duration=1.0)
+    jobs = [SlowClip(motion, 0.03)] * 80
+    max_batch = 8
+    retargeter.retarget_batch([motion] * max_batch, max_batch=max_batch, workers=0)  # the program
+    ahead = engine.PREPARED_AHEAD * max_batch
+    counts = {"sent": 0, "prepared": 0, "solved": 0}
+    finishing = []
+    submit, arrived, collect = engine.WorkerPool.submit, engine.WorkerPool.arrived, engine.Launcher.collect
+
+    def counted_submit(self, function, calls, tag):
+        if tag[0] == "prepare":
+            counts["sent"] += len(calls)
+        else:
+            finishing.append((len(jobs) - counts["sent"], counts["prepared"] - counts["solved"]))
+        return submit(self, function, calls, tag)
+
+    def counted_arrived(self, timeout):
+        came = arrived(self, timeout)
+        counts["prepared"] += sum(len(outcomes) for (kind, _), outcomes in came if kind == "prepare")
+        return came
+
+    def counted_collect(self, *args, **kwargs):
+        for solved in collect(self, *args, **kwargs):
+            counts["solved"] += len(solved.clips)
+            yield solved
+
+    monkeypatch.setattr(engine.WorkerPool, "submit", counted_submit)
+    monkeypatch.setattr(engine.WorkerPool, "arrived", counted_arrived)
+    monkeypatch.setattr(engine.Launcher, "collect", counted_collect)
+    items = list(run_batch(retargeter, jobs, workers=2, max_batch=max_batch, finish=Frames()))
+    assert [item.error for item in items] == [None] * len(jobs)
+    assert {item.finished for item in items} == {30}
+    assert finishing and all(left == 0 or unsolved >= ahead for left, unsolved in finishing), finishing
+
+
 def test_a_worker_job_gives_each_calls_outcome():
     outcomes = workers.run_each(divmod, [(7, 2), (1, 0), (9, 3)])
     assert outcomes[0] == (3, 1) and isinstance(outcomes[1], ZeroDivisionError) and outcomes[2] == (3, 0)

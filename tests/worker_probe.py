@@ -2,6 +2,7 @@
 (tests/test_workers.py). This module imports none of them: the workers' fork server imports it."""
 
 import sys
+import time
 
 HEAVY = ("jax", "jaxlib", "trimesh")
 
@@ -17,3 +18,24 @@ class HeavyModules:
 
     def __call__(self, index: int, result):
         return self.finish(index, result), sorted(name for name in HEAVY if name in sys.modules)
+
+
+class Frames:
+    """A finishing step that returns the result's frame count."""
+
+    def setup(self, robot) -> None:
+        pass
+
+    def __call__(self, index: int, result) -> int:
+        return len(result.qpos)
+
+
+class SlowClip:
+    """A clip (MotionData) whose load takes `seconds` longer: preparation slower than the solve."""
+
+    def __init__(self, motion, seconds: float):
+        self.motion, self.seconds = motion, seconds
+
+    def load(self):
+        time.sleep(self.seconds)
+        return self.motion
