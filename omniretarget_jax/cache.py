@@ -37,9 +37,13 @@ def cache_folder() -> Path:
 
 
 def model_digest(model) -> str:
-    """Digest of every array of a mujoco.MjModel: MJX bakes the kinematic tree into programs."""
+    """Digest of every array of a mujoco.MjModel (the programs bake the kinematic tree in) but
+    its mesh bounding-volume hierarchies (bvh_*: two thirds of the G1's 78 MB, derived from the
+    mesh vertices and faces, which are hashed)."""
     digest = hashlib.sha256()
     for name in sorted(dir(model)):
+        if name.startswith("bvh_"):
+            continue
         value = getattr(model, name, None)
         if isinstance(value, np.ndarray):
             digest.update(name.encode())

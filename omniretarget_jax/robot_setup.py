@@ -1,12 +1,13 @@
 """A retargeter's host side, made once and picklable: what preparation and finishing need.
 
-Worker processes receive one RobotSetup (its MuJoCo model as a binary model file, written once
-per RobotSetup on its first pickling and loaded in a fraction of the time that compiling the
-robot description takes) instead of the retargeter's JAX state.
+Worker processes receive one RobotSetup (its MuJoCo model as the path of a binary model file,
+robot.model.robot_model_file, loaded in a fraction of the time that compiling the robot
+description takes) instead of the retargeter's JAX state.
 """
 
 from __future__ import annotations
 
+import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,7 +20,7 @@ from .prepare import PreparedClip, prepare_clip, solves_object
 from .result import RetargetResult
 from .robot.contact import build_contact_model, foot_keypoint_heights
 from .robot.mapping import KeypointMapping, build_mapping, mapping_problems
-from .robot.model import detect_robot_height, joint_info, load_robot_model, neutral_joint_pose
+from .robot.model import detect_robot_height, joint_info, load_kept_robot_model, neutral_joint_pose
 from .scene.terrain import Terrain, load_terrain
 from .settings import Resolver, RetargetingSettings
 
@@ -51,22 +52,25 @@ class RobotSetup:
     terrain: Terrain = Terrain.flat()  # the unscaled terrain with the grid of the whole mesh
     terrain_scaling: bool = False
     mesh_threads: int | None = None
+    model_file: str | None = None  # the model's binary file (robot.model.robot_model_file), what a pickle carries
 
     @property
     def feet(self) -> tuple[str, str]:
         return tuple(self.contact.feet)
 
     def __getstate__(self) -> dict:
-        """The fields, the model replaced by the path of its binary file (mj_saveModel), written
-        on the first pickling into a folder removed with this object."""
+        """The fields, the model replaced by the path of its binary file: model_file, or one
+        written (mj_saveModel) on the first pickling into a folder removed with this object."""
         import mujoco
 
+        state = {k: v for k, v in self.__dict__.items() if k != "_model_folder"}
+        if self.model_file is not None and os.path.isfile(self.model_file):
+            return {**state, "model": self.model_file}
         folder = self.__dict__.get("_model_folder")
         if folder is None:
             folder = tempfile.TemporaryDirectory(prefix="omniretarget-robot-")
             mujoco.mj_saveModel(self.model, str(Path(folder.name) / "robot.mjb"), None)
             object.__setattr__(self, "_model_folder", folder)
-        state = {k: v for k, v in self.__dict__.items() if k != "_model_folder"}
         return {**state, "model": str(Path(folder.name) / "robot.mjb")}
 
     def __setstate__(self, state: dict) -> None:
@@ -155,7 +159,7 @@ def build_robot_setup(
     heights above the sole and the terrain (Terrain.whole of the mesh at terrain_mesh_path,
     Terrain.flat() when None). source_target_names None: the SMPL-X body joints."""
     scene, solve = settings.scene, settings.solve
-    model = load_robot_model(robot_urdf_path, replace_cylinders_with_capsules=scene.replace_cylinders_with_capsules)
+    model, model_file = load_kept_robot_model(robot_urdf_path, replace_cylinders_with_capsules=scene.replace_cylinders_with_capsules)
     source_target_names = tuple(source_target_names or SMPLX_BODY_JOINTS)
     problems = mapping_problems(model, joint_mapping, source_target_names)
     if problems:
@@ -181,4 +185,5 @@ def build_robot_setup(
         height_estimation=height_estimation,
         base_orientation=base_orientation,
         terrain=terrain,
+        model_file=str(model_file),
     )

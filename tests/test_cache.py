@@ -13,6 +13,7 @@ from omniretarget_jax.cache import kept
 from omniretarget_jax.metrics import device
 from omniretarget_jax.robot import collision
 from omniretarget_jax.robot.collision import robot_spheres
+from omniretarget_jax.robot import model as robot_model
 from omniretarget_jax.robot.model import load_robot_model
 
 
@@ -121,3 +122,51 @@ def test_the_collision_surface_is_loaded_from_disk_in_a_later_call(folder, tmp_p
             np.testing.assert_array_equal(getattr(loaded, name), getattr(surface, name))
     with pytest.raises(AssertionError, match="derived again"):
         geometry.collision_surface(model, 0.03)
+
+
+MESH_MJCF = """
+<mujoco model="mesh_robot">
+  <asset><mesh name="block" file="block.obj"/></asset>
+  <worldbody>
+    <body name="base" pos="0 0 1">
+      <freejoint/>
+      <geom type="mesh" mesh="block"/>
+      <body name="arm" pos="0.2 0 0"><joint name="hinge" axis="0 1 0"/><geom type="sphere" size="0.05"/></body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def _block(size: float) -> str:
+    corners = [(x, y, z) for x in (0, size) for y in (0, size) for z in (0, size)]
+    faces = ["1 3 2", "2 3 4", "5 6 7", "6 8 7", "1 2 5", "2 6 5", "3 7 4", "4 7 8", "1 5 3", "3 5 7", "2 4 6", "4 8 6"]
+    return "".join(f"v {x} {y} {z}\n" for x, y, z in corners) + "".join(f"f {f}\n" for f in faces)
+
+
+def test_the_compiled_robot_model_is_loaded_from_disk_in_a_later_call(folder, tmp_path, monkeypatch):
+    """load_robot_model compiles a robot once and keeps its binary model file; a later call
+    loads it without compiling, every array equal; an edited robot file or mesh file is compiled
+    again, and so is a broken kept file."""
+    (tmp_path / "block.obj").write_text(_block(0.1))
+    path = tmp_path / "robot.xml"
+    path.write_text(MESH_MJCF)
+    compiled = []
+    compile_spec = robot_model._compile
+    monkeypatch.setattr(robot_model, "_compile", lambda spec, where: compiled.append(where) or compile_spec(spec, where))
+    first = load_robot_model(path)
+    assert len(compiled) == 1 and len(list(folder.glob("robot-*.mjb"))) == 1
+    second = load_robot_model(path)
+    assert len(compiled) == 1
+    for name in ("body_pos", "body_quat", "jnt_axis", "geom_size", "mesh_vert", "qpos0"):
+        np.testing.assert_array_equal(getattr(second, name), getattr(first, name), err_msg=name)
+    (tmp_path / "block.obj").write_text(_block(0.2))
+    assert load_robot_model(path).mesh_vert.max() > first.mesh_vert.max()
+    assert len(compiled) == 2
+    path.write_text(MESH_MJCF.replace('pos="0.2 0 0"', 'pos="0.3 0 0"'))
+    assert load_robot_model(path).body_pos[2, 0] == pytest.approx(0.3)
+    assert len(compiled) == 3
+    kept_file = robot_model.robot_model_file(path)
+    kept_file.write_bytes(b"not a model")
+    assert load_robot_model(path).body_pos[2, 0] == pytest.approx(0.3)
+    assert len(compiled) == 4

@@ -31,3 +31,22 @@ def test_a_mapping_to_a_missing_body_names_it_and_the_robot(g1_profile):
     mapping = {**g1_profile.joint_mapping, "Pelvis": "no_such_body"}
     with pytest.raises(ValueError, match=r"joint mapping for .*: robot body 'no_such_body' \(for 'Pelvis'\)"):
         built(g1_profile, joint_mapping=mapping)
+
+
+def test_a_pickled_setup_carries_its_kept_model_file_and_writes_none(g1_profile, monkeypatch):
+    """A built setup's pickle names the binary model file robot.model.robot_model_file kept
+    (no mj_saveModel in the lead, whose model has 78 MB of meshes); the model loaded from it
+    equals the setup's."""
+    import mujoco
+
+    setup = built(g1_profile)
+    assert setup.model_file and setup.model_file.endswith(".mjb")
+
+    def no_save(*args):
+        raise AssertionError("mj_saveModel called")
+
+    monkeypatch.setattr(mujoco, "mj_saveModel", no_save)
+    copy = pickle.loads(pickle.dumps(setup))
+    assert copy.model_file == setup.model_file
+    for name in ("body_pos", "body_quat", "jnt_range", "geom_size", "mesh_vert"):
+        np.testing.assert_array_equal(getattr(copy.model, name), getattr(setup.model, name), err_msg=name)

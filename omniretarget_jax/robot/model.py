@@ -14,6 +14,8 @@ URDF import settings (set on the parsed file, before MuJoCo reads it):
 
 from __future__ import annotations
 
+import os
+import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -63,11 +65,73 @@ def load_robot_model(
     Raises FileNotFoundError for a missing file, ValueError (naming the file) for an unreadable
     or invalid one, a model with several root bodies, or a joint that is not free/hinge/slide.
     """
+    return load_kept_robot_model(path, replace_cylinders_with_capsules=replace_cylinders_with_capsules)[0]
+
+
+def load_kept_robot_model(path: str | Path, *, replace_cylinders_with_capsules: bool = False) -> tuple[mujoco.MjModel, Path]:
+    """(load_robot_model's model, the binary model file it was loaded from: robot_model_file)."""
+    options = dict(replace_cylinders_with_capsules=replace_cylinders_with_capsules)
+    file = robot_model_file(path, **options)
+    try:
+        return mujoco.MjModel.from_binary_path(str(file)), file
+    except ValueError:  # a broken kept file: compiled again
+        file.unlink(missing_ok=True)
+        file = robot_model_file(path, **options)
+        return mujoco.MjModel.from_binary_path(str(file)), file
+
+
+def robot_model_file(path: str | Path, *, replace_cylinders_with_capsules: bool = False) -> Path:
+    """The binary model file (mj_saveModel) of load_robot_model's model, kept in
+    cache.geometry_folder() as robot-{digest}.mjb, digest of the robot file, every file it
+    references (meshes, textures, height fields, skins, MJCF includes), the options, MuJoCo's
+    version and this module's source: compiled (about a second for the G1's meshes) and written
+    on first use, a later process loads it (a tenth of that). Where the cache folder cannot be
+    written, a temporary file. Same arguments and errors as load_robot_model."""
+    from ..cache import geometry_folder, key_digest
+
     spec = load_robot_spec(path, replace_cylinders_with_capsules=replace_cylinders_with_capsules)
     path = Path(path).expanduser().resolve()
-    model = _compile(spec, path)
-    _check_joints(model, path)
-    return model
+    sources = [path, *_referenced_files(spec, path), Path(__file__)]
+    digest = key_digest("robot", [mujoco.__version__, replace_cylinders_with_capsules, *map(str, sources)], sources)
+    model = None
+    for folder in (geometry_folder(), Path(tempfile.gettempdir()) / "omniretarget_jax"):
+        kept = folder / f"robot-{digest}.mjb"
+        if kept.is_file():
+            return kept
+        if model is None:
+            model = _compile(spec, path)
+            _check_joints(model, path)
+        try:
+            kept.parent.mkdir(parents=True, exist_ok=True)
+            temporary = kept.with_suffix(f".{os.getpid()}.tmp")
+            mujoco.mj_saveModel(model, str(temporary), None)
+            os.replace(temporary, kept)
+            return kept
+        except OSError:
+            continue
+    raise OSError(f"no folder to keep the compiled model of {path} in")
+
+
+def _referenced_files(spec: mujoco.MjSpec, path: Path) -> list[Path]:
+    """The files that spec (of the robot file at path) reads when compiled and that exist:
+    meshes, skins (meshdir), textures (texturedir), height fields (assets at the file's
+    folder), and the MJCF's <include> files, recursively."""
+    base = Path(spec.modelfiledir or path.parent)
+    found = [base / spec.meshdir / item.file for item in [*spec.meshes, *spec.skins] if item.file]
+    found += [base / spec.texturedir / item.file for item in spec.textures if item.file]
+    found += [base / item.file for item in spec.hfields if item.file]
+    pending = [path]
+    while pending:
+        try:
+            root = ET.parse(pending.pop()).getroot()
+        except (OSError, ET.ParseError):
+            continue
+        for include in root.iter("include"):
+            included = path.parent / include.get("file", "")
+            if included.is_file() and included not in found:
+                found.append(included)
+                pending.append(included)
+    return sorted({file for file in found if file.is_file()})
 
 
 def load_robot_spec(
