@@ -19,6 +19,7 @@ read by the lead, and read again and removed by the worker that finishes it.
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import functools
 import os
@@ -119,9 +120,7 @@ class BatchSolver:
         if len(self.devices) > 1:  # robot, settings and scene replicated on every device
             replicated = NamedSharding(self.mesh, PartitionSpec())
             self.keypoints, self.params, self.scene = jax.device_put((keypoints, params, scene), replicated)
-            if quality is not None:
-                model, grid = jax.device_put((quality.model, quality.grid), replicated)
-                self.quality = dataclasses.replace(quality, model=model, grid=grid)
+        self.quality = self._replicated(quality)
         # the programs' leading arguments, flattened once (see solve.programs.cached_compile)
         self._leaves = jax.tree.leaves((self.keypoints, self.params, self.scene))
         # On several devices each solves its own lanes: solve_clips mapped over the shards of
@@ -137,6 +136,20 @@ class BatchSolver:
         self._digest = model_digest
         self.programs: dict[tuple, Future] = {}
         self._lock = threading.Lock()
+
+    def _replicated(self, quality):
+        """quality with its model and grid on every device (as it is on one device)."""
+        if quality is None or len(self.devices) == 1:
+            return quality
+        model, grid = jax.device_put((quality.model, quality.grid), NamedSharding(self.mesh, PartitionSpec()))
+        return dataclasses.replace(quality, model=model, grid=grid)
+
+    def with_quality(self, quality) -> BatchSolver:
+        """This solver with quality figures: its programs (built, being built or to build) are
+        the new one's too."""
+        solver = copy.copy(self)
+        solver.quality = self._replicated(quality)
+        return solver
 
     @property
     def model_digest(self) -> str:
@@ -222,6 +235,8 @@ class BatchSolver:
         run_once = jax.default_backend() != "cpu" if run_once is None else run_once
         if self._has_figures(spec):
             threading.Thread(target=self._figures_program, args=(spec,), name=f"{PROGRAM_THREAD}-figures", daemon=True).start()
+        if ("solve", spec.targets.shape, spec.object is not None) in self.programs:
+            return  # warmed up already
         solver = self._run_quietly if run_once else self._program
         threading.Thread(target=solver, args=(spec,), name=f"{PROGRAM_THREAD}-solve", daemon=True).start()
 
@@ -451,9 +466,7 @@ def run_batch(
     """
     jobs = list(jobs)
     setup = dataclasses.replace(retargeter.setup(enable_terrain_scaling), mesh_threads=1)
-    solver = BatchSolver(
-        retargeter.keypoints, retargeter.params, retargeter.scene, lambda: model_digest(retargeter.model), quality
-    )
+    solver = _batch_solver(retargeter).with_quality(quality)
     max_batch = max_batch or default_max_batch()
     num_devices = len(solver.devices)
     if host_workers is not None:
@@ -477,11 +490,8 @@ def run_batch(
             on_result(item)
         return item
 
-    # First the first full batch's programs, most likely, start loading (or compiling), while the
-    # workers start and the clips are prepared; with fewer jobs the batch sizes depend on how the
-    # clips fall into buckets, and a guess would often build a program that no batch uses.
-    if len(jobs) >= max_batch:
-        _warm_up(solver, retargeter, jobs[0], sizes(max_batch))
+    if jobs:
+        _warm_up(solver, retargeter, jobs[0], len(jobs), max_batch)
     if workers <= 1 or len(jobs) <= 1:
         schedule = _in_process(jobs, retargeter.setup(enable_terrain_scaling), Finisher(setup, finish), add, flush, launcher)
     else:
@@ -494,11 +504,32 @@ def run_batch(
         launcher.close()
 
 
-def _warm_up(solver: BatchSolver, retargeter, job, lanes: int) -> None:
-    """solver.warm_up for `lanes` clips of job's bucket, the job loaded (in this thread) but not
-    prepared; a job that fails to load is skipped here (its preparation reports it)."""
+def _batch_solver(retargeter) -> BatchSolver:
+    """The BatchSolver of run_batch (without quality): on one device the retargeter's own
+    (OmniRetargeter.solver), whose programs then serve both; on several, one over all."""
+    if len(jax.local_devices()) == 1:
+        return retargeter.solver
+    return BatchSolver(retargeter.keypoints, retargeter.params, retargeter.scene, lambda: model_digest(retargeter.model))
+
+
+def warm_up_batch(retargeter, job, count: int, max_batch: int | None = None) -> None:
+    """Start building (or loading) the solver program of run_batch's first full batch for
+    `count` jobs, job the first of them (its MotionData, or anything retarget takes), before
+    run_batch is called: the program is the solver's (retargeter.solver on one device), which
+    run_batch then uses. The quality figures' program is run_batch's to start."""
+    _warm_up(_batch_solver(retargeter), retargeter, job, count, max_batch or default_max_batch())
+
+
+def _warm_up(solver: BatchSolver, retargeter, job, count: int, max_batch: int) -> None:
+    """solver.warm_up for the first full batch of `count` jobs (max_batch clips of job's bucket,
+    the job loaded in this thread but not prepared), while the workers start and the clips are
+    prepared; with fewer than max_batch jobs the batch sizes depend on how the clips fall into
+    buckets, and a guess would often build a program that no batch uses. A job that fails to
+    load is skipped here (its preparation reports it)."""
+    if count < max_batch:
+        return
     try:
-        spec = retargeter.problem_spec_of(job, lanes)
+        spec = retargeter.problem_spec_of(job, batch_sizes_for(max_batch, max_batch, len(solver.devices)))
     except Exception:  # noqa: BLE001 - reported where the clip is prepared
         return
     solver.warm_up(spec)

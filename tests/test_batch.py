@@ -351,6 +351,33 @@ def test_converter_converts_a_folder_and_reports_the_corrupt_clip(tmp_path, clip
     assert "4 already done, 1 to convert" in capsys.readouterr().out
 
 
+def test_the_converter_starts_the_solver_program_before_its_evaluator(tmp_path, clips, monkeypatch, small_robot):
+    """The batch command starts the first full batch's solver program (batch.warm_up_batch,
+    on the retargeter's solver) as soon as the retargeter exists, before it builds the
+    Evaluator and the device figures' model; run_batch then starts only the figures program,
+    on the same solver's programs."""
+    from omniretarget_jax import metrics
+    from omniretarget_jax.batch import BatchSolver
+
+    events = []
+    warm_up, evaluator = BatchSolver.warm_up, metrics.evaluator_from_profile
+
+    def recorded_warm_up(self, spec):
+        events.append(("warm_up", self.quality is not None, ("solve", spec.targets.shape, False) in self.programs))
+        warm_up(self, spec)
+
+    def recorded_evaluator(*args, **kwargs):
+        events.append(("evaluator",))
+        return evaluator(*args, **kwargs)
+
+    monkeypatch.setattr(BatchSolver, "warm_up", recorded_warm_up)
+    monkeypatch.setattr(metrics, "evaluator_from_profile", recorded_evaluator)
+    write_folder(tmp_path / "in", clips[:2], corrupt=False)
+    args = ["batch", "--input", str(tmp_path / "in"), "--output", str(tmp_path / "out"), "--workers", "0", "--max-batch", "2"]
+    assert main([*args, *small_robot]) == 0
+    assert events == [("warm_up", False, False), ("evaluator",), ("warm_up", True, True)], events
+
+
 def test_converter_in_worker_processes_writes_the_same_files(tmp_path, clips, monkeypatch, small_robot):
     """Worker processes (forked from a fork server, the lead's model loaded from its binary
     file, the reports scored there from the clip files) write what the lead process alone

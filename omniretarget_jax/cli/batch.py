@@ -303,7 +303,7 @@ def convert(args: BatchArgs, host_workers=None) -> int:
     """batch_main's run over parsed flags, in host_workers (workers.HostWorkers, started and not
     yet set up) where given."""
     from .. import dataset
-    from ..batch import run_batch
+    from ..batch import run_batch, warm_up_batch
     from ..files import remove_stale_temporaries
     from ..metrics import evaluator_from_profile
     from ..metrics.device import device_quality
@@ -339,6 +339,8 @@ def convert(args: BatchArgs, host_workers=None) -> int:
             names = target_names_for(profile.joint_mapping, profile.source_target_names, motion, entry)
         terrain = None if template.terrain is None else str(template.terrain)
         retargeter = from_profile(profile, source_target_names=names, terrain_mesh_path=terrain)
+        if motion is not None:  # the solver program builds while the rest is set up
+            warm_up_batch(retargeter, motion, len(todo), args.max_batch)
         evaluator = evaluator_from_profile(retargeter, profile)
         try:
             quality = device_quality(retargeter, evaluator)
