@@ -358,12 +358,15 @@ class Launcher:
     thread waits on the one before (a GPU's while loops keep that thread until the solve ends):
     at most STACKED_AHEAD batches are stacked and not yet solved. A batch of several clips
     that runs out of device memory is split in two and both halves relaunched. batch_size:
-    clips -> padded lanes. close() stops both threads."""
+    clips -> padded lanes. on_solved: called (in the launch thread) as each batch's solve ends,
+    solved or failed, so that a caller can wait for that and other events at once. close()
+    stops both threads."""
 
-    def __init__(self, stack: Callable, solve: Callable, batch_size: Callable[[int], int]):
+    def __init__(self, stack: Callable, solve: Callable, batch_size: Callable[[int], int], on_solved: Callable[[], None] | None = None):
         self.stack = stack
         self.solve = solve
         self.batch_size = batch_size
+        self.on_solved = on_solved
         self.in_flight: deque[tuple[list, int, Future]] = deque()
         self._stacking = ThreadPoolExecutor(1, thread_name_prefix="omniretarget-stack")
         self._thread = ThreadPoolExecutor(1, thread_name_prefix="omniretarget-launch")
@@ -375,7 +378,10 @@ class Launcher:
 
     def launch(self, clips: list, length: int) -> None:
         stacked = self._stacking.submit(self._stack, [p for _, p in clips], length, self.batch_size(len(clips)))
-        self.in_flight.append((clips, length, self._thread.submit(self._solve, stacked)))
+        launched = self._thread.submit(self._solve, stacked)
+        if self.on_solved is not None:
+            launched.add_done_callback(lambda _: self.on_solved())
+        self.in_flight.append((clips, length, launched))
 
     def _stack(self, problems: list, length: int, batch: int):
         self._slots.acquire()
@@ -577,7 +583,8 @@ def _with_workers(
     batches and hands the solved ones over. It keeps two jobs (of up to CLIPS_PER_JOB clips)
     per worker queued. Preparation goes first: the finishing jobs of solved clips wait in the
     lead while fewer than `ahead` prepared clips are not yet solved (the device would wait for
-    them) and clips are left to prepare."""
+    them) and clips are left to prepare. The lead waits for a worker job or a solved batch at
+    once (the launcher wakes the pool's wait), without polling."""
     finisher = Finisher(setup, finish) if finish is not None else None
     in_lead = Finisher(setup)  # without a finishing step: the results come back to the caller
     modules = [type(finish).__module__] if finish is not None else []
@@ -594,6 +601,7 @@ def _with_workers(
         tempfile.TemporaryDirectory(prefix="omniretarget-clips-", dir=clip_file_folder()) as folder,
         WorkerPool(workers, setup, finisher, modules, started) as pool,
     ):
+        launcher.on_solved = pool.wake
 
         def feed() -> None:
             """Submit preparation jobs up to `depth` pending, then the finishing jobs that may go."""
@@ -670,7 +678,7 @@ def _with_workers(
                     break
                 yield from hand_over(launcher.collect(first_only=True))  # nothing else to wait for, until it is handed over
                 continue
-            for (kind, indices), outcomes in pool.arrived(0.005 if launcher.busy else None):
+            for (kind, indices), outcomes in pool.arrived(None):
                 if kind == "prepare":
                     preparing -= 1
                     for index, delivered in zip(indices, outcomes):

@@ -306,9 +306,14 @@ class WorkerPool:
         self.pending[tag] = len(calls)
         future.add_done_callback(lambda done: self._done.put((tag, done)))
 
+    def wake(self) -> None:
+        """End a wait in arrived() (from any thread): it returns what arrived, maybe nothing."""
+        self._done.put(None)
+
     def arrived(self, timeout: float | None) -> list[tuple[object, list]]:
         """[(tag, outcome per call: a value or an exception)] of the jobs finished since the
-        last call, waiting up to timeout seconds (None: without limit) for the first."""
+        last call, waiting up to timeout seconds (None: without limit) for the first or for a
+        wake()."""
         try:
             done = [self._done.get(timeout=timeout)]
         except queue.Empty:
@@ -316,7 +321,7 @@ class WorkerPool:
         while not self._done.empty():
             done.append(self._done.get())
         arrived = []
-        for tag, future in done:
+        for tag, future in filter(None, done):
             count = self.pending.pop(tag)
             try:
                 outcomes = future.result()

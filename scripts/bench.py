@@ -1111,6 +1111,9 @@ def converter_lead(retargeter, profile, jobs, workers: int, frames: int, work: s
         "clips": f"{len(jobs)}, then {REPEATS * len(jobs)}",
         # the programs' loading (their own threads, once per run) left out of the difference
         "lead_python_threads_cpu_ms_per_clip": round(per_clip * 1e3, 3),
+        "lead_python_threads_cpu_ms_per_clip_by_thread": {
+            name: round((threads2.get(name, 0.0) - threads.get(name, 0.0)) / added * 1e3, 3) for name in sorted({*threads, *threads2})
+        },
         "lead_python_threads_cpu_s_once_per_run": round(python - per_clip * len(jobs), 2),
         "lead_python_threads_cpu_ms_per_clip (run of the first clips, once-per-run costs included)": round(python / len(jobs) * 1e3, 3),
         "lead_process_cpu_ms_per_clip (with XLA's threads: the solve on the CPU backend)": round((whole2 - whole) / added * 1e3, 3),

@@ -236,6 +236,22 @@ def test_workers_prepare_before_they_finish_while_the_device_needs_clips(retarge
     assert finishing and all(left == 0 or unsolved >= ahead for left, unsolved in finishing), finishing
 
 
+def test_the_lead_waits_for_workers_and_solves_without_polling(retargeter, clips, monkeypatch):
+    """The lead's loop waits on the pool's queue with no timeout (a solved batch wakes it,
+    Launcher.on_solved = WorkerPool.wake): no 5-ms polls while a batch solves, which on two cores
+    cost it more CPU per clip than any of its work."""
+    timeouts, arrived = [], engine.WorkerPool.arrived
+
+    def recorded(self, timeout):
+        timeouts.append(timeout)
+        return arrived(self, timeout)
+
+    monkeypatch.setattr(engine.WorkerPool, "arrived", recorded)
+    items = list(run_batch(retargeter, clips * 3, workers=2, max_batch=2))
+    assert [item.error for item in items] == [None] * 12
+    assert timeouts and set(timeouts) == {None}, timeouts
+
+
 def test_a_worker_job_gives_each_calls_outcome():
     outcomes = workers.run_each(divmod, [(7, 2), (1, 0), (9, 3)])
     assert outcomes[0] == (3, 1) and isinstance(outcomes[1], ZeroDivisionError) and outcomes[2] == (3, 0)

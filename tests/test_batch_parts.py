@@ -79,6 +79,31 @@ def test_launcher_splits_a_batch_that_runs_out_of_memory():
         assert figures == {"frames": 60 + index}  # each clip's own row of the per-clip figures
 
 
+def test_launcher_calls_on_solved_as_each_batch_ends_solved_or_not():
+    """on_solved runs once per launched batch as its solve ends (each solve has returned or
+    raised by then), for a failed batch too; with a WorkerPool's wake() it ends the lead's wait."""
+    ended, seen = [], []
+
+    def broken(clips, length, batch):
+        try:
+            if len(clips) == 1:
+                raise ValueError("bad batch")
+            return FakeSolve(fits=8)(clips, length, batch)
+        finally:
+            ended.append(len(clips))
+
+    launcher = engine.Launcher(lambda *batch: batch, lambda batch: broken(*batch), lambda n: n)
+    launcher.on_solved = lambda: seen.append(len(ended))
+    launcher.launch([(0, clip(60)), (1, clip(60))], 64)
+    launcher.launch([(2, clip(60))], 64)
+    solved = list(launcher.collect())
+    assert [s.error is None for s in solved] == [True, False]
+    assert seen == [1, 2] and ended == [2, 1]
+    pool = workers.WorkerPool(1)
+    pool.wake()
+    assert pool.arrived(None) == []  # a wake alone: back at once, with nothing
+
+
 def test_launcher_reports_other_errors_and_a_single_clip_out_of_memory():
     def broken(clips, length, batch):
         raise ValueError("bad batch")
