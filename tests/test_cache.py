@@ -168,5 +168,6 @@ def test_the_compiled_robot_model_is_loaded_from_disk_in_a_later_call(folder, tm
     assert len(compiled) == 3
     kept_file = robot_model.robot_model_file(path)
     kept_file.write_bytes(b"not a model")
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs the broken file in MUJOCO_LOG.TXT here
     assert load_robot_model(path).body_pos[2, 0] == pytest.approx(0.3)
     assert len(compiled) == 4
