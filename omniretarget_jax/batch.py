@@ -43,6 +43,7 @@ from .solve.clip import MIN_LANES, solve_clips
 from .solve.programs import cached_compile, source_digest
 from .workers import (
     CLIPS_PER_JOB,
+    ClipOnFile,
     Finisher,
     HostWorkers,
     WorkerPool,
@@ -50,6 +51,7 @@ from .workers import (
     finish_in_worker,
     prepare_in_worker,
     read_clip,
+    read_problem,
     write_solved,
 )
 
@@ -287,8 +289,9 @@ class BatchSolver:
 
 
 class Bucketer:
-    """Groups prepared clips by (bucket length, has an object) into batches: add() returns the
-    batch of max_batch clips it fills; flush() the rest."""
+    """Groups prepared clips (PreparedClips, or anything with their .problem: workers.
+    ClipOnFile) by (bucket length, has an object) into batches: add() returns the batch of
+    max_batch clips it fills; flush() the rest."""
 
     def __init__(self, max_batch: int):
         self.max_batch = max_batch
@@ -615,19 +618,20 @@ def _with_workers(
                 part = finishing.popleft()
                 pool.submit(finish_in_worker, part, ("finish", tuple(call[0] for call in part)))
 
-        def received(index: int, delivered) -> PreparedClip:
-            """A worker's clip: read from its clip file (kept for the finishing step, else
-            removed) or as it came; raises its preparation's error."""
+        def received(index: int, delivered) -> PreparedClip | ClipOnFile:
+            """A worker's clip: with a finishing step its problem read from its clip file, which
+            is kept for that step (ClipOnFile); without, the PreparedClip read and the file
+            removed; or the clip as it came. Raises its preparation's error."""
             if isinstance(delivered, Exception):
                 raise delivered
             if not isinstance(delivered, str):
                 return delivered
-            prepared = read_clip(delivered)
             if finish is None:
+                prepared = read_clip(delivered)
                 os.unlink(delivered)
-            else:
-                clip_files[index] = delivered
-            return prepared
+                return prepared
+            clip_files[index] = delivered
+            return ClipOnFile(read_problem(delivered), delivered)
 
         def hand_over(solved: Iterable[Solved]) -> Iterator[BatchItem]:
             """Solved batches: written once as whole arrays, their clips queued for the workers'

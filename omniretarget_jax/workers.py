@@ -2,7 +2,8 @@
 
 HostWorkers starts the processes (from cores.fork_server) before their set-up exists; a
 WorkerPool runs jobs of several clips on them (run_each) and delivers each job's outcomes on one
-queue. A prepared clip goes back to the lead as a clip file (write_clip, read_clip); a solved
+queue. A prepared clip goes back to the lead as a clip file (write_clip; the lead reads its
+problem alone, read_problem, into a ClipOnFile, the finishing worker all of it); a solved
 batch comes to the workers as whole arrays in solved files (write_solved), one clip's rows of
 which a SolvedRows reads; the Finisher turns them into a result and runs the finishing step.
 
@@ -82,13 +83,34 @@ def clip_file_folder() -> str | None:
 
 
 def write_clip(prepared: PreparedClip, path: str) -> None:
+    """A clip file: the clip's problem pickled first, then the rest of the PreparedClip, so
+    that the lead reads the problem alone (read_problem) and the finishing worker all of it."""
     with open(path, "wb") as file:
-        pickle.dump(prepared, file, protocol=pickle.HIGHEST_PROTOCOL)
+        pickle.dump(prepared.problem, file, protocol=pickle.HIGHEST_PROTOCOL)
+        pickle.dump(dataclasses.replace(prepared, problem=None), file, protocol=pickle.HIGHEST_PROTOCOL)
 
 
 def read_clip(path: str) -> PreparedClip:
+    """The PreparedClip of a clip file (write_clip)."""
+    with open(path, "rb") as file:
+        problem = pickle.load(file)
+        return dataclasses.replace(pickle.load(file), problem=problem)
+
+
+def read_problem(path: str):
+    """The ClipProblem of a clip file (write_clip), the rest of it left unread."""
     with open(path, "rb") as file:
         return pickle.load(file)
+
+
+@dataclass(frozen=True)
+class ClipOnFile:
+    """What the lead holds of a clip a worker prepared into a clip file while a worker will
+    finish it: its problem, to stack and solve, and the file, which the finishing worker reads
+    whole (the source motion, about half the file, the lead never reads)."""
+
+    problem: object  # prepare.ClipProblem
+    path: str
 
 
 def prepare_in_worker(job, path: str | None = None) -> PreparedClip | str:

@@ -98,8 +98,8 @@ milliseconds it spends per clip in each stage of its per-clip path (time.process
 process: every thread of the lead, none of the workers'), on --clips bench clips of --frames
 frames solved as one batch (the CPU default, 32), G1, the default profile:
 - receive: a prepared clip arriving from a worker process (a real one-worker pool, jobs of
-  batch.CLIPS_PER_JOB clips: the executor's threads, the pipe, reading the clip file), and of
-  that the file alone;
+  batch.CLIPS_PER_JOB clips: the executor's threads, the pipe, reading the clip's problem from
+  its file), and of that the reading alone;
 - stack_on_device: padding, stacking, casting and putting a batch on the device (per clip);
 - device_get: the solved batch back on the host (per clip);
 - write_solved: a solved batch's arrays written once for the finishing workers (per clip);
@@ -1181,9 +1181,9 @@ def lead(args) -> dict:
             calls = list(zip(jobs, paths))
             futures = [pool.submit(workers.run_each, workers.prepare_in_worker, calls[i : i + per_job]) for i in range(0, len(calls), per_job)]
             receive = time.process_time()
-            prepared = [workers.read_clip(path) for future in futures for path in future.result()]
+            prepared = [workers.ClipOnFile(workers.read_problem(path), path) for future in futures for path in future.result()]
             receive = (time.process_time() - receive) / len(jobs) * 1e3
-            unpickle = statistics.median(steady_cpu_ms(lambda: workers.read_clip(path), 3) for path in paths)
+            unpickle = statistics.median(steady_cpu_ms(lambda: workers.read_problem(path), 3) for path in paths)
 
             length = bucket_length(max(p.problem.num_frames for p in prepared))
             solver = engine.BatchSolver(retargeter.keypoints, retargeter.params, retargeter.scene, lambda: model_digest(retargeter.model))
@@ -1232,7 +1232,7 @@ def lead(args) -> dict:
 
     per_clip = {
         "receive a prepared clip from a worker (pool, pipe, reading its clip file)": receive,
-        "  of which reading the clip file": unpickle,
+        "  of which reading its problem from the clip file": unpickle,
         "stack_on_device (pad, stack, cast, transfer; per clip of the batch)": stages["stack_on_device"],
         "device_get (per clip of the batch)": stages["device_get"],
         "write_solved (the solved batch's arrays, once; per clip)": stages["write_solved"],

@@ -82,6 +82,34 @@ def test_clip_that_cannot_go_in_a_clip_file_comes_back_itself(retargeter, clips,
     np.testing.assert_array_equal(itself.problem.targets, written.problem.targets)
 
 
+def test_the_lead_reads_a_clip_files_problem_alone(retargeter, clips, tmp_path, monkeypatch):
+    """A clip file holds the problem first (read_problem reads it and stops, short of the
+    source motion) and then the rest (read_clip: the PreparedClip whole). With a finishing step
+    in the workers the lead reads only problems, never a whole clip."""
+    prepared = retargeter.setup()(clips[0])
+    path = str(tmp_path / "0.pkl")
+    workers.write_clip(prepared, path)
+    whole = workers.read_clip(path)
+    np.testing.assert_array_equal(whole.motion.positions, prepared.motion.positions)
+    assert whole.scale == prepared.scale and whole.terrain.is_flat and whole.terrain.scale == prepared.terrain.scale
+    with open(path, "rb") as file:
+        problem = pickle.load(file)
+        assert file.tell() < os.path.getsize(path) / 1.5
+    for name in ("targets", "laplacian_sqrt", "q_init", "valid"):
+        np.testing.assert_array_equal(getattr(problem, name), getattr(prepared.problem, name))
+        np.testing.assert_array_equal(getattr(workers.read_problem(path), name), getattr(prepared.problem, name))
+
+    def no_whole_clip(path):
+        raise AssertionError(f"the lead read all of {path}")
+
+    monkeypatch.setattr(engine, "read_clip", no_whole_clip)
+    from worker_probe import Frames
+
+    items = list(run_batch(retargeter, clips, workers=2, max_batch=2, finish=Frames()))
+    assert [item.error for item in items] == [None] * len(clips)
+    assert sorted(item.finished for item in items) == sorted(len(r.qpos) for r in retargeter.retarget_batch(clips, workers=0))
+
+
 def test_batch_size_does_not_change_results(retargeter, clips):
     """The same clips solved two at a time and four at a time (with filler lanes)."""
     small = retargeter.retarget_batch(clips, workers=0, max_batch=2)
