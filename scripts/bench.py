@@ -1199,7 +1199,7 @@ def lead(args) -> dict:
             stages["pickle finishing arguments"] = statistics.median(
                 steady_cpu_ms(lambda: pickle.dumps((i, r, path, None)), 3) for i, (r, path) in enumerate(zip(rows, paths))
             )
-            pool.submit(workers.finish_in_worker, 0, rows[0], None, prepared[0]).result()  # set up
+            pool.submit(workers.finish_in_worker, 0, rows[0], None, workers.read_clip(paths[0])).result()  # set up
             hand_over = time.process_time()
             calls = [(i, r, path, None) for i, (r, path) in enumerate(zip(rows, paths))]
             done = [pool.submit(workers.run_each, workers.finish_in_worker, calls[i : i + per_job]) for i in range(0, len(calls), per_job)]
