@@ -7,7 +7,7 @@ problem alone, read_problem, into a ClipOnFile, the finishing worker all of it);
 batch comes to the workers as whole arrays in solved files (write_solved), one clip's rows of
 which a SolvedRows reads; the Finisher turns them into a result and runs the finishing step.
 
-This module and those it imports load no JAX (nor MJX, nor trimesh): a worker pool starts in
+This module and those it imports load no JAX (nor trimesh): a worker pool starts in
 the time its processes take to import numpy, scipy and MuJoCo (tests/test_workers.py).
 """
 

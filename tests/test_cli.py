@@ -111,7 +111,7 @@ def test_version_is_the_installed_package_version(capsys):
 
 @pytest.mark.parametrize("command", [[], ["retarget"], ["batch"], ["eval"], ["make-profile"]])
 def test_help_prints_only_the_help(command):
-    """stdout of `omniretarget-jax [SUBCOMMAND] --help` is the help alone (no mjx import notice)."""
+    """stdout of `omniretarget-jax [SUBCOMMAND] --help` is the help alone (no import-time notice)."""
     code = "import sys; from omniretarget_jax.cli import main; sys.exit(main(sys.argv[1:]))"
     done = subprocess.run([sys.executable, "-c", code, *command, "--help"], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr

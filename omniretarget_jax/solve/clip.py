@@ -117,9 +117,9 @@ def lane_axes(scene: Scene) -> Scene:
 def solve_frames(structure, leaves: list, frames: FrameData, states: FrameState, smoothness, iterations):
     """solve_lanes of one frame of each lane (for streaming; iterations (B,)), for (km, params,
     scene) = jax.tree.unflatten(structure, leaves): the caller flattens them once per clip,
-    since flattening the MJX model hashes its arrays at every call (3 ms a frame, most of a
-    streamed frame's time). A moving object's grid (scene.object_grid) has the lane axis too,
-    as in solve_clips, so that both run the same arithmetic."""
+    since flattening the robot's pytrees at every call costs milliseconds a frame. A moving
+    object's grid (scene.object_grid) has the lane axis too, as in solve_clips, so that both
+    run the same arithmetic."""
     km, params, scene = jax.tree.unflatten(structure, leaves)
     return solve_lanes(km, params, scene, lane_axes(scene), frames, states, smoothness, iterations)
 

@@ -119,7 +119,7 @@ def cached_compile(function, name: str, args, directory: str | os.PathLike | Non
     """function (jitted) compiled for args (arrays or ShapeDtypeStructs): a callable over the
     same argument leaves, call(*call_args) = compiled(*jax.tree.leaves(call_args)), so leading
     arguments may come as their list of leaves, flattened once by the caller (flattening an
-    MJX model takes milliseconds). With directory None, plain ahead-of-time compilation. salt
+    keypoint model takes milliseconds). With directory None, plain ahead-of-time compilation. salt
     must name whatever the program bakes in that args' shapes do not show (the robot's tree).
     Compiled with compiler_options()."""
     leaves, treedef = jax.tree.flatten(args)
