@@ -53,7 +53,7 @@ class BodyTree:
     sin_position: jax.Array  # (G, 3) s
     cos_position: jax.Array  # (G, 3) c
     qpos_index: jax.Array  # (G,) int32 qpos address of the frame's joint (0 with none)
-    qpos0: jax.Array  # (G,) the joint's reference value (q[0] with none: every term is zero)
+    qpos0: jax.Array  # (G,) the joint's reference value (0 with none, whose S, C, d, s, c are zero)
     parent: jax.Array  # (G,) int32 parent frame's index in the level before
     body_frame: jax.Array  # (nbody,) int32 each body's frame (0 the world, 1 the root, 2 + g)
     joint_parent: jax.Array  # (DOF,) int32 parent frame of each non-free joint's frame
@@ -62,16 +62,32 @@ class BodyTree:
     level_sizes: tuple = field(metadata=dict(static=True), default=())
 
 
-def make_body_tree(model: mujoco.MjModel) -> BodyTree:
-    """The BodyTree of a model whose joint 0 is a free joint on its one root body (the only
-    child of the world) and every other joint hinge or slide."""
+# The joint types a BodyTree takes below its free root.
+HINGE, SLIDE = int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)
+
+
+@dataclass(frozen=True)
+class _Frame:
+    """One frame below the root while a BodyTree is built: its depth, its parent frame's id
+    (ids: 0 the world, 1 the root, 2 + position in body order), its joint (-1: none) and its
+    fixed pose in the parent (A, p0)."""
+
+    depth: int
+    parent: int
+    joint: int
+    rotation: np.ndarray
+    position: np.ndarray
+
+
+def _frames(model: mujoco.MjModel) -> tuple[list[_Frame], np.ndarray]:
+    """The frames below the root in body order (one per joint of a body, or one for a body
+    without), and each body's last frame's id (nbody,)."""
     if model.njnt < 1 or model.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE:
         raise ValueError("the robot model's first joint must be a free joint")
-    HINGE, SLIDE = int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)
     root = int(model.jnt_bodyid[0])
     if model.body_parentid[root] != 0 or model.body_jntnum[root] != 1:
         raise ValueError("the free joint must be the only joint of a root body")
-    frames = []  # (depth, parent frame, joint or -1, A, p0); frame ids 2 + position in this list
+    frames: list[_Frame] = []
     body_frame = np.zeros(model.nbody, np.int64)
     body_frame[root] = 1
     depth = {0: 0, 1: 1}
@@ -84,68 +100,82 @@ def make_body_tree(model: mujoco.MjModel) -> BodyTree:
         rotation = np.zeros(9)
         mujoco.mju_quat2Mat(rotation, np.asarray(model.body_quat[body], float))
         fixed = (rotation.reshape(3, 3), np.asarray(model.body_pos[body], float))
-        first = int(model.body_jntadr[body])
-        joints = range(first, first + int(model.body_jntnum[body])) if first >= 0 else range(0)
-        for joint in joints or [-1]:
+        first, count = int(model.body_jntadr[body]), int(model.body_jntnum[body])
+        for joint in range(first, first + count) if count else [-1]:
             if joint >= 0 and model.jnt_type[joint] not in (HINGE, SLIDE):
                 raise ValueError(f"joint {joint} is neither hinge nor slide")
             frame = 2 + len(frames)
             depth[frame] = depth[parent] + 1
-            frames.append((depth[frame], parent, joint, *fixed))
+            frames.append(_Frame(depth[frame], parent, joint, *fixed))
             parent, fixed = frame, (np.eye(3), np.zeros(3))
         body_frame[body] = parent
-    order = sorted(range(len(frames)), key=lambda g: frames[g][0])  # stable: by depth
+    return frames, body_frame
+
+
+def _local_terms(model: mujoco.MjModel, frame: _Frame) -> dict:
+    """A frame's constant parts of (R_loc, p_loc) (BodyTree's A, S, C, p0, d, s, c) and its
+    joint's qpos address and reference value."""
+    skew, slide, anchor, index, reference = np.zeros((3, 3)), np.zeros(3), np.zeros(3), 0, 0.0
+    if frame.joint >= 0:
+        axis, anchor = np.asarray(model.jnt_axis[frame.joint], float), np.asarray(model.jnt_pos[frame.joint], float)
+        index = int(model.jnt_qposadr[frame.joint])
+        reference = float(model.qpos0[index])
+        if model.jnt_type[frame.joint] == HINGE:
+            skew = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        else:
+            slide = frame.rotation @ axis
+    sin_rotation, cos_rotation = frame.rotation @ skew, frame.rotation @ skew @ skew
+    return {
+        "fixed_rotation": frame.rotation,
+        "sin_rotation": sin_rotation,
+        "cos_rotation": cos_rotation,
+        "fixed_position": frame.position,
+        "slide_position": slide,
+        "sin_position": -sin_rotation @ anchor,
+        "cos_position": -cos_rotation @ anchor,
+        "qpos_index": index,
+        "qpos0": reference,
+    }
+
+
+def make_body_tree(model: mujoco.MjModel) -> BodyTree:
+    """The BodyTree of a model whose joint 0 is a free joint on its one root body (the only
+    child of the world) and every other joint hinge or slide."""
+    frames, body_frame = _frames(model)
+    order = sorted(range(len(frames)), key=lambda g: frames[g].depth)  # stable: by depth
     new_id = {0: 0, 1: 1, **{2 + g: 2 + position for position, g in enumerate(order)}}
-    sizes, level_start, columns = [], {}, {name: [] for name in ("A", "S", "C", "p0", "d", "s", "c", "index", "qpos0", "parent")}
+    sizes, level_start, parents = [], {}, []
     for position, g in enumerate(order):
-        level, parent, joint, fixed_rotation, fixed_position = frames[g]
-        if not sizes or level != frames[order[position - 1]][0]:
+        depth = frames[g].depth
+        if not sizes or depth != frames[order[position - 1]].depth:
             sizes.append(0)
-            level_start[level] = position
+            level_start[depth] = position
         sizes[-1] += 1
-        parent_id = new_id[parent]
-        columns["parent"].append(0 if parent_id == 1 else parent_id - 2 - level_start[level - 1])
-        skew, slide, anchor, index, reference = np.zeros((3, 3)), np.zeros(3), np.zeros(3), 0, 0.0
-        if joint >= 0:
-            axis, anchor = np.asarray(model.jnt_axis[joint], float), np.asarray(model.jnt_pos[joint], float)
-            index, reference = int(model.jnt_qposadr[joint]), float(model.qpos0[model.jnt_qposadr[joint]])
-            if model.jnt_type[joint] == HINGE:
-                skew = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-            else:
-                slide = fixed_rotation @ axis
-        sin_rotation, cos_rotation = fixed_rotation @ skew, fixed_rotation @ skew @ skew
-        for name, value in (
-            ("A", fixed_rotation), ("S", sin_rotation), ("C", cos_rotation), ("p0", fixed_position), ("d", slide),
-            ("s", -sin_rotation @ anchor), ("c", -cos_rotation @ anchor), ("index", index), ("qpos0", reference),
-        ):
-            columns[name].append(value)
-    joint_parent, joint_anchor, joint_axis = np.zeros(model.njnt - 1, np.int64), np.zeros((model.njnt - 1, 3)), np.zeros((model.njnt - 1, 3))
-    for _, parent, joint, fixed_rotation, fixed_position in frames:
-        if joint >= 1:
-            joint_parent[joint - 1] = new_id[parent]
-            joint_anchor[joint - 1] = fixed_position + fixed_rotation @ model.jnt_pos[joint]
-            joint_axis[joint - 1] = fixed_rotation @ model.jnt_axis[joint]
+        parent = new_id[frames[g].parent]
+        parents.append(0 if parent == 1 else parent - 2 - level_start[depth - 1])
+    terms = [_local_terms(model, frames[g]) for g in order]
+    dofs = model.njnt - 1
+    joint_parent, joint_anchor, joint_axis = np.zeros(dofs, np.int64), np.zeros((dofs, 3)), np.zeros((dofs, 3))
+    for frame in frames:
+        if frame.joint >= 1:
+            joint_parent[frame.joint - 1] = new_id[frame.parent]
+            joint_anchor[frame.joint - 1] = frame.position + frame.rotation @ model.jnt_pos[frame.joint]
+            joint_axis[frame.joint - 1] = frame.rotation @ model.jnt_axis[frame.joint]
     dtype = np.asarray(model.body_pos).dtype
-    shapes = {"A": (3, 3), "S": (3, 3), "C": (3, 3), "p0": (3,), "d": (3,), "s": (3,), "c": (3,), "index": (), "qpos0": (), "parent": ()}
+    shapes = {name: np.shape(value) for name, value in _local_terms(model, _Frame(2, 1, -1, np.eye(3), np.zeros(3))).items()}
 
-    def array(name: str, kind=dtype) -> jax.Array:
-        return jax.device_put(np.asarray(columns[name], kind).reshape(len(frames), *shapes[name]))
+    def column(name: str, kind=dtype) -> jax.Array:
+        return jax.device_put(np.asarray([t[name] for t in terms], kind).reshape(len(terms), *shapes[name]))
 
+    put = lambda values, kind: jax.device_put(np.asarray(values, kind))  # noqa: E731
     return BodyTree(
-        fixed_rotation=array("A"),
-        sin_rotation=array("S"),
-        cos_rotation=array("C"),
-        fixed_position=array("p0"),
-        slide_position=array("d"),
-        sin_position=array("s"),
-        cos_position=array("c"),
-        qpos_index=array("index", np.int32),
-        qpos0=array("qpos0"),
-        parent=array("parent", np.int32),
-        body_frame=jax.device_put(np.asarray([new_id[int(f)] for f in body_frame], np.int32)),
-        joint_parent=jax.device_put(joint_parent.astype(np.int32)),
-        joint_anchor=jax.device_put(joint_anchor.astype(dtype)),
-        joint_axis=jax.device_put(joint_axis.astype(dtype)),
+        **{name: column(name) for name in shapes if name != "qpos_index"},
+        qpos_index=column("qpos_index", np.int32),
+        parent=put(parents, np.int32),
+        body_frame=put([new_id[int(f)] for f in body_frame], np.int32),
+        joint_parent=put(joint_parent, np.int32),
+        joint_anchor=put(joint_anchor, dtype),
+        joint_axis=put(joint_axis, dtype),
         level_sizes=tuple(sizes),
     )
 
