@@ -357,19 +357,20 @@ class Launcher:
     stack(problems, length, batch) (PreparedClips -> stacked problems on the device), and then
     to the launch thread, which runs solve(stacked) (-> device arrays (qpos, diagnostics,
     figures or None)) and waits for them, and returns at once, so that the caller goes on
-    receiving and handing over clips; collect() gives the Solved batches in launch order. The next batch is stacked and transferred while the launch
-    thread waits on the one before (a GPU's while loops keep that thread until the solve ends):
-    at most STACKED_AHEAD batches are stacked and not yet solved. A batch of several clips
-    that runs out of device memory is split in two and both halves relaunched. batch_size:
-    clips -> padded lanes. on_solved: called (in the launch thread) as each batch's solve ends,
-    solved or failed, so that a caller can wait for that and other events at once. close()
+    receiving and handing over clips; collect() gives the Solved batches in launch order. The
+    next batch is stacked and transferred while the launch thread waits on the one before (a
+    GPU's while loops keep that thread until the solve ends): at most STACKED_AHEAD batches are
+    stacked and not yet solved. A batch of several clips that runs out of device memory is
+    split in two and both halves relaunched. batch_size: clips -> padded lanes. on_solved
+    (None, or set by the caller): called (in the launch thread) as each batch's solve ends,
+    solved or failed, so that the caller can wait for that and other events at once. close()
     stops both threads."""
 
-    def __init__(self, stack: Callable, solve: Callable, batch_size: Callable[[int], int], on_solved: Callable[[], None] | None = None):
+    def __init__(self, stack: Callable, solve: Callable, batch_size: Callable[[int], int]):
         self.stack = stack
         self.solve = solve
         self.batch_size = batch_size
-        self.on_solved = on_solved
+        self.on_solved: Callable[[], None] | None = None
         self.in_flight: deque[tuple[list, int, Future]] = deque()
         self._stacking = ThreadPoolExecutor(1, thread_name_prefix="omniretarget-stack")
         self._thread = ThreadPoolExecutor(1, thread_name_prefix="omniretarget-launch")
@@ -594,7 +595,6 @@ def _with_workers(
     depth = 2 * workers
     per_job = max(1, min(CLIPS_PER_JOB, len(jobs) // depth))
     todo = deque(enumerate(jobs))
-    clip_files: dict[int, str] = {}  # clip index -> its clip file, until it is finished
     solved_files: dict[int, list] = {}  # solved batch -> [its files, clips not yet finished]
     batch_of: dict[int, int] = {}  # clip index -> its solved batch
     preparing = 0  # preparation jobs pending
@@ -630,7 +630,6 @@ def _with_workers(
                 prepared = read_clip(delivered)
                 os.unlink(delivered)
                 return prepared
-            clip_files[index] = delivered
             return ClipOnFile(read_problem(delivered), delivered)
 
         def hand_over(solved: Iterable[Solved]) -> Iterator[BatchItem]:
@@ -642,9 +641,10 @@ def _with_workers(
             for batch in solved:
                 unsolved -= len(batch.clips)
                 if batch.error is not None:
-                    for index, _ in batch.clips:
-                        with contextlib.suppress(OSError, KeyError):
-                            os.unlink(clip_files.pop(index))
+                    for index, prepared in batch.clips:
+                        if isinstance(prepared, ClipOnFile):
+                            with contextlib.suppress(OSError):
+                                os.unlink(prepared.path)
                         yield BatchItem(index, error=batch.error)
                     continue
                 if finisher is None:
@@ -657,8 +657,8 @@ def _with_workers(
                 calls = []
                 for (index, prepared), clip_rows in zip(batch.clips, rows):
                     batch_of[index] = number
-                    path = clip_files.pop(index, None)
-                    calls.append((index, clip_rows, path, None if path else prepared))
+                    on_file = isinstance(prepared, ClipOnFile)
+                    calls.append((index, clip_rows, prepared.path if on_file else None, None if on_file else prepared))
                 finishing.extend(calls[start : start + per_job] for start in range(0, len(calls), per_job))
             feed()
 

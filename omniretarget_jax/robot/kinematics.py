@@ -257,8 +257,7 @@ def make_keypoint_model(
     The model's first joint must be a free joint on its root body and the others hinge or
     slide (robot.model.load_robot_model guarantees this).
     """
-    if model.njnt < 1 or model.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE:
-        raise ValueError("the robot model's first joint must be a free joint")
+    tree = make_body_tree(model)  # first: it checks the free root and the joint types
     body_ids = []
     for name in body_names:
         body_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
@@ -306,7 +305,7 @@ def make_keypoint_model(
     pairs = np.sort(np.asarray(self_pairs if self_pairs is not None else [], np.int64).reshape(-1, 2), axis=1)
     put = jax.device_put  # a host array cast on the host: jnp.asarray compiles a copy per shape
     return KeypointModel(
-        tree=make_body_tree(model),
+        tree=tree,
         body_ids=put(np.asarray(point_bodies, dtype=np.int32)),
         offsets=put(np.concatenate(point_offsets, axis=0)),
         ancestors=put(ancestors),
