@@ -7,13 +7,15 @@
            solved batches, written once as whole arrays (solved files)
          --Finisher (in the workers): RobotSetup.result_from, then the finishing step--> BatchItems
 
-The lead process prepares nothing once there are workers: it reads the prepared clips, stacks
-and launches the batches and hands solved rows over as (file, row) references. Without workers
+The lead process prepares nothing once there are workers: it stacks the prepared clips'
+problems from their clip files (one read a clip, no unpickling), launches the batches and
+hands solved rows over as (file, row) references. Without workers
 (two cores or fewer on the CPU backend) the lead prepares and finishes the clips itself while
 XLA solves the launched batches (it releases the GIL).
 
 A clip file is written by the worker that prepares the clip (in /dev/shm where it has room),
-read by the lead, and read again and removed by the worker that finishes it.
+its problem's rows read by the lead, and the clip read and the file removed by the worker
+that finishes it.
 """
 
 from __future__ import annotations
@@ -38,11 +40,13 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from .cache import cache_folder, model_digest
 from .cores import WORKER_CORES, usable_cores
 from .prepare import PreparedClip
-from .solve.buckets import bucket_length, stack_on_device
+from .solve.buckets import stack_on_device
+from .solve.device_rows import bucket_length
 from .solve.clip import MIN_LANES, solve_clips
 from .solve.programs import cached_compile, source_digest
 from .workers import (
     CLIPS_PER_JOB,
+    MAX_CLIPS_PER_JOB,
     ClipOnFile,
     Finisher,
     HostWorkers,
@@ -51,7 +55,6 @@ from .workers import (
     finish_in_worker,
     prepare_in_worker,
     read_clip,
-    read_problem,
     write_solved,
 )
 
@@ -85,6 +88,13 @@ def default_workers(num_jobs: int) -> int:
     if jax.default_backend() == "cpu" and usable_cores() < WORKER_CORES:
         return 0
     return host_worker_count(num_jobs)
+
+
+def job_size(clips: int, jobs: int, smallest: int = CLIPS_PER_JOB) -> int:
+    """Clips in the next worker job, of `clips` left to hand out in about `jobs` jobs (one
+    round of them on the workers): clips // jobs, at least `smallest` (CLIPS_PER_JOB, fewer for
+    a small run), at most MAX_CLIPS_PER_JOB and `clips`."""
+    return min(clips, max(smallest, min(MAX_CLIPS_PER_JOB, clips // jobs)))
 
 
 def batch_sizes_for(count: int, max_batch: int, num_devices: int) -> int:
@@ -261,9 +271,10 @@ class BatchSolver:
         qpos, diagnostics = program(self.keypoints, no_iterations, self.scene, zeros)
         return jax.block_until_ready((qpos, diagnostics, self._figures(qpos, zeros)))
 
-    def stack(self, problems: list[PreparedClip], length: int, batch: int):
-        """Up to `batch` clips padded to `length` frames, stacked and put on the devices
-        (solve.buckets.stack_on_device; the lanes past the clips are filler)."""
+    def stack(self, problems: list, length: int, batch: int):
+        """Up to `batch` clips (PreparedClips, or ClipOnFiles: their problems read from their
+        clip files) padded to `length` frames, stacked and put on the devices (solve.buckets.
+        stack_on_device; the lanes past the clips are filler)."""
         sharding = NamedSharding(self.mesh, PartitionSpec("clips")) if len(self.devices) > 1 else None
         return stack_on_device([p.problem for p in problems], length, batch, sharding)
 
@@ -584,11 +595,13 @@ def _with_workers(
 ) -> Iterator[BatchItem]:
     """Worker processes (`started` HostWorkers, or `workers` new ones) prepare (and, with a
     finishing step, finish) the clips; the lead only reads the prepared clips, launches the
-    batches and hands the solved ones over. It keeps two jobs (of up to CLIPS_PER_JOB clips)
-    per worker queued. Preparation goes first: the finishing jobs of solved clips wait in the
-    lead while fewer than `ahead` prepared clips are not yet solved (the device would wait for
-    them) and clips are left to prepare. The lead waits for a worker job or a solved batch at
-    once (the launcher wakes the pool's wait), without polling."""
+    batches and hands the solved ones over. It keeps two jobs per worker queued: preparation
+    jobs of CLIPS_PER_JOB clips for the first `ahead` clips (the first batches wait for them),
+    then of job_size (up to MAX_CLIPS_PER_JOB, smaller again near the end); a solved batch's
+    finishing jobs of job_size over the workers. Preparation goes first: the finishing jobs of
+    solved clips wait in the lead while fewer than `ahead` prepared clips are not yet solved
+    (the device would wait for them) and clips are left to prepare. The lead waits for a worker
+    job or a solved batch at once (the launcher wakes the pool's wait), without polling."""
     finisher = Finisher(setup, finish) if finish is not None else None
     in_lead = Finisher(setup)  # without a finishing step: the results come back to the caller
     modules = [type(finish).__module__] if finish is not None else []
@@ -610,7 +623,8 @@ def _with_workers(
             """Submit preparation jobs up to `depth` pending, then the finishing jobs that may go."""
             nonlocal preparing
             while todo and preparing < depth:
-                job = [todo.popleft() for _ in range(min(per_job, len(todo)))]
+                size = min(per_job, len(todo)) if len(jobs) - len(todo) < ahead else job_size(len(todo), depth, per_job)
+                job = [todo.popleft() for _ in range(size)]
                 calls = [(clip, os.path.join(folder, f"{index}.pkl")) for index, clip in job]
                 pool.submit(prepare_in_worker, calls, ("prepare", tuple(i for i, _ in job)))
                 preparing += 1
@@ -619,22 +633,20 @@ def _with_workers(
                 pool.submit(finish_in_worker, part, ("finish", tuple(call[0] for call in part)))
 
         def received(index: int, delivered) -> PreparedClip | ClipOnFile:
-            """A worker's clip: with a finishing step its problem read from its clip file, which
-            is kept for that step (ClipOnFile); without, the PreparedClip read and the file
-            removed; or the clip as it came. Raises its preparation's error."""
+            """A worker's clip: with a finishing step its ClipOnFile (its problem stacked from
+            the clip file, which is kept for that step); without, the PreparedClip read and the
+            file removed; or the clip as it came. Raises its preparation's error."""
             if isinstance(delivered, Exception):
                 raise delivered
-            if not isinstance(delivered, str):
-                return delivered
-            if finish is None:
-                prepared = read_clip(delivered)
-                os.unlink(delivered)
+            if finish is None and isinstance(delivered, ClipOnFile):
+                prepared = read_clip(delivered.path)
+                os.unlink(delivered.path)
                 return prepared
-            return ClipOnFile(read_problem(delivered), delivered)
+            return delivered
 
         def hand_over(solved: Iterable[Solved]) -> Iterator[BatchItem]:
             """Solved batches: written once as whole arrays, their clips queued for the workers'
-            Finisher as (index, SolvedRows, clip file) in jobs of up to per_job clips (feed
+            Finisher as (index, SolvedRows, clip file) in jobs of job_size clips (feed
             submits them); without a finishing step, results made here. Failures are reported
             now."""
             nonlocal unsolved
@@ -659,7 +671,8 @@ def _with_workers(
                     batch_of[index] = number
                     on_file = isinstance(prepared, ClipOnFile)
                     calls.append((index, clip_rows, prepared.path if on_file else None, None if on_file else prepared))
-                finishing.extend(calls[start : start + per_job] for start in range(0, len(calls), per_job))
+                size = job_size(len(calls), workers, per_job)
+                finishing.extend(calls[start : start + size] for start in range(0, len(calls), size))
             feed()
 
         def finished(index: int) -> None:

@@ -29,7 +29,8 @@ from .result import RetargetResult
 from .robot_setup import RobotSetup, build_robot_setup
 from .scene.terrain import Terrain
 from .settings import Resolver, RetargetingSettings
-from .solve.buckets import bucket_length, host_array, problem_spec
+from .solve.buckets import host_array, problem_spec
+from .solve.device_rows import bucket_length
 from .solve.clip import MIN_LANES, clip_frames, frame_settings, initial_states, pass_frames, solve_frames
 from .solve.problem import Scene, solver_params
 from .cache import model_digest

@@ -60,12 +60,15 @@ class RobotSetup:
 
     def __getstate__(self) -> dict:
         """The fields, the model replaced by the path of its binary file: model_file, or one
-        written (mj_saveModel) on the first pickling into a folder removed with this object."""
+        written (mj_saveModel) on the first pickling into a folder removed with this object
+        (or, for an unpickled set-up whose model is not loaded yet, the file it came with)."""
         import mujoco
 
-        state = {k: v for k, v in self.__dict__.items() if k != "_model_folder"}
+        state = {k: v for k, v in self.__dict__.items() if k not in ("_model_folder", "_model_path")}
         if self.model_file is not None and os.path.isfile(self.model_file):
             return {**state, "model": self.model_file}
+        if "model" not in self.__dict__:
+            return {**state, "model": self.__dict__["_model_path"]}
         folder = self.__dict__.get("_model_folder")
         if folder is None:
             folder = tempfile.TemporaryDirectory(prefix="omniretarget-robot-")
@@ -74,11 +77,24 @@ class RobotSetup:
         return {**state, "model": str(Path(folder.name) / "robot.mjb")}
 
     def __setstate__(self, state: dict) -> None:
+        """The fields; the model is loaded from its binary file where it is first used
+        (__getattr__): preparation never uses it, so a worker's first preparations do not
+        wait for it (0.13 s for the G1's 78 MB)."""
+        for key, value in state.items():
+            if key != "model":
+                object.__setattr__(self, key, value)
+        object.__setattr__(self, "_model_path", state["model"])
+
+    def __getattr__(self, name: str):
+        """Only for attributes not set: the model of an unpickled set-up, loaded on first use."""
+        path = self.__dict__.get("_model_path")
+        if name != "model" or path is None:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
         import mujoco
 
-        for key, value in state.items():
-            object.__setattr__(self, key, value)
-        object.__setattr__(self, "model", mujoco.MjModel.from_binary_path(state["model"]))
+        model = mujoco.MjModel.from_binary_path(path)
+        object.__setattr__(self, "model", model)
+        return model
 
     def __call__(self, motion) -> PreparedClip:
         """Load (if it is a file or a DataSource) and prepare one clip."""

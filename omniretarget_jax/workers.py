@@ -2,10 +2,11 @@
 
 HostWorkers starts the processes (from cores.fork_server) before their set-up exists; a
 WorkerPool runs jobs of several clips on them (run_each) and delivers each job's outcomes on one
-queue. A prepared clip goes back to the lead as a clip file (write_clip; the lead reads its
-problem alone, read_problem, into a ClipOnFile, the finishing worker all of it); a solved
-batch comes to the workers as whole arrays in solved files (write_solved), one clip's rows of
-which a SolvedRows reads; the Finisher turns them into a result and runs the finishing step.
+queue. A prepared clip goes back to the lead as a clip file and its ClipOnFile (write_clip: the
+pickled clip, then its problem's device rows, which the lead reads straight into a batch's
+arrays; the finishing worker reads the clip whole); a solved batch comes to the workers as
+whole arrays in solved files (write_solved), one clip's rows of which a SolvedRows reads; the
+Finisher turns them into a result and runs the finishing step.
 
 This module and those it imports load no JAX (nor trimesh): a worker pool starts in
 the time its processes take to import numpy, scipy and MuJoCo (tests/test_workers.py).
@@ -33,6 +34,7 @@ import numpy as np
 
 from .cores import fork_server
 from .files import write_atomic
+from .solve.device_rows import ProblemOnFile, write_device_rows
 
 if TYPE_CHECKING:
     from .batch import Solved
@@ -69,8 +71,12 @@ def host_worker_init(set_up_file: str) -> None:
 # about 1.5k clips of 0.5 MB (300 frames of G1) there. Else they go to the temporary folder.
 CLIP_FILE_ROOM = 2 << 30
 # Clips per worker job (preparations and finishing steps): every job costs the lead the
-# executor's round trip (thread wake-ups, pipes), about as much as the clip's other lead work.
+# executor's round trip (its management and feeder threads, the pipes: about 0.5 ms of CPU), as
+# much as four clips' other lead work. Jobs of CLIPS_PER_JOB while the first batches fill and
+# near the end, so that no worker holds many clips that the device or the run waits for, up to
+# MAX_CLIPS_PER_JOB between (batch.job_size).
 CLIPS_PER_JOB = 8
+MAX_CLIPS_PER_JOB = 32
 
 
 def clip_file_folder() -> str | None:
@@ -82,23 +88,18 @@ def clip_file_folder() -> str | None:
         return None
 
 
-def write_clip(prepared: PreparedClip, path: str) -> None:
-    """A clip file: the clip's problem pickled first, then the rest of the PreparedClip, so
-    that the lead reads the problem alone (read_problem) and the finishing worker all of it."""
+def write_clip(prepared: PreparedClip, path: str) -> ProblemOnFile:
+    """A clip file: the PreparedClip pickled, then its problem's device rows (solve.
+    device_rows.write_device_rows), so that the lead stacks the problem without unpickling
+    anything and the finishing worker reads the clip whole (read_clip). The ProblemOnFile of
+    those rows."""
     with open(path, "wb") as file:
-        pickle.dump(prepared.problem, file, protocol=pickle.HIGHEST_PROTOCOL)
-        pickle.dump(dataclasses.replace(prepared, problem=None), file, protocol=pickle.HIGHEST_PROTOCOL)
+        pickle.dump(prepared, file, protocol=pickle.HIGHEST_PROTOCOL)
+        return write_device_rows(prepared.problem, file)
 
 
 def read_clip(path: str) -> PreparedClip:
     """The PreparedClip of a clip file (write_clip)."""
-    with open(path, "rb") as file:
-        problem = pickle.load(file)
-        return dataclasses.replace(pickle.load(file), problem=problem)
-
-
-def read_problem(path: str):
-    """The ClipProblem of a clip file (write_clip), the rest of it left unread."""
     with open(path, "rb") as file:
         return pickle.load(file)
 
@@ -106,26 +107,25 @@ def read_problem(path: str):
 @dataclass(frozen=True)
 class ClipOnFile:
     """What the lead holds of a clip a worker prepared into a clip file while a worker will
-    finish it: its problem, to stack and solve, and the file, which the finishing worker reads
-    whole (the source motion, about half the file, the lead never reads)."""
+    finish it: its problem's device rows there (a ProblemOnFile), to stack and solve, and the
+    file's path, which the finishing worker reads whole."""
 
-    problem: object  # prepare.ClipProblem
+    problem: ProblemOnFile
     path: str
 
 
-def prepare_in_worker(job, path: str | None = None) -> PreparedClip | str:
-    """The job's PreparedClip; with a path, written there (write_clip) and the path returned
-    instead (the clip itself where the file cannot be written)."""
+def prepare_in_worker(job, path: str | None = None) -> PreparedClip | ClipOnFile:
+    """The job's PreparedClip; with a path, written there (write_clip) and its ClipOnFile
+    returned instead (the clip itself where the file cannot be written)."""
     prepared = _worker_preparer(job)
     if path is None:
         return prepared
     try:
-        write_clip(prepared, path)
+        return ClipOnFile(write_clip(prepared, path), path)
     except OSError:
         with contextlib.suppress(OSError):
             os.unlink(path)
         return prepared
-    return path
 
 
 def finish_in_worker(index: int, rows: "SolvedRows", path: str | None, prepared: PreparedClip | None = None):

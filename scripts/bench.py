@@ -98,17 +98,17 @@ milliseconds it spends per clip in each stage of its per-clip path (time.process
 process: every thread of the lead, none of the workers'), on --clips bench clips of --frames
 frames solved as one batch (the CPU default, 32), G1, the default profile:
 - receive: a prepared clip arriving from a worker process (a real one-worker pool, jobs of
-  batch.CLIPS_PER_JOB clips: the executor's threads, the pipe, reading the clip's problem from
-  its file), and of that the reading alone;
-- stack_on_device: padding, stacking, casting and putting a batch on the device (per clip);
+  batch.CLIPS_PER_JOB clips: the executor's threads, the pipe, its ClipOnFile unpickled);
+- stack_on_device: the batch's problems read from their clip files into the stacked arrays
+  and put on the device (per clip);
 - device_get: the solved batch back on the host (per clip);
 - write_solved: a solved batch's arrays written once for the finishing workers (per clip);
 - hand over: a solved clip sent to a worker's finishing step (ClipWriter; a real pool, jobs of
   batch.CLIPS_PER_JOB clips; its PreparedClip read there from the clip file), and of that the
   pickling of its arguments alone;
-- poll: run_batch's event loop, a 5 ms timeout on its completion queue, a wake-up (a done
-  callback putting a future on it) and solved() of a launched batch; per clip at 100k
-  frames/s: two wake-ups per clip (prepared, finished) and the 5 ms timeouts;
+- wake-ups: run_batch's wait on its completion queue ending (a done callback putting a future
+  on it) and solved() of a launched batch, two a job (a preparation job, a finishing job) of
+  batch.CLIPS_PER_JOB clips;
 and, once per run, the lead's set-up (from_profile, the Evaluator) and a clip prepared by the
 lead (what each clip would cost it if it prepared them). Then the lead's CPU per clip inside
 the real converter (run_batch with worker processes and ClipWriter over the clips and over the
@@ -333,7 +333,7 @@ def batch(args) -> dict:
 
         prepared = [item.result.prepared for item in run_batch(retargeter, [np.load(p) for p in sorted(inputs.iterdir())[: max(args.sweep)]])]
         from omniretarget_jax.batch import BatchSolver
-        from omniretarget_jax.solve.buckets import bucket_length
+        from omniretarget_jax.solve.device_rows import bucket_length
 
         length = bucket_length(max(p.problem.num_frames for p in prepared))
         resolver = retargeter.settings.solve.penetration_resolver
@@ -778,7 +778,8 @@ def prep(args) -> dict:
         from omniretarget_jax.metrics import evaluator_from_profile
         from omniretarget_jax.metrics.device import device_quality
         from omniretarget_jax.batch import run_batch
-        from omniretarget_jax.solve.buckets import bucket_length, stack_on_device
+        from omniretarget_jax.solve.buckets import stack_on_device
+        from omniretarget_jax.solve.device_rows import bucket_length
         from omniretarget_jax import dataset
         import jax
 
@@ -1010,10 +1011,22 @@ def steady_cpu_ms(function, repeats: int = 5) -> float:
     return statistics.median(cpu_ms(function) for _ in range(repeats))
 
 
+def thread_cpu_s(tid: int, ticks: int) -> float:
+    """CPU seconds thread `tid` of this process has run: /proc's schedstat (nanoseconds on the
+    CPU), or where that is missing stat's user and system ticks (1 / ticks s each)."""
+    task = Path(f"/proc/self/task/{tid}")
+    try:
+        return int((task / "schedstat").read_text().split()[0]) * 1e-9
+    except (OSError, ValueError, IndexError):
+        fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / ticks
+
+
 def python_threads_cpu_s(run, by_thread: dict | None = None) -> tuple[float, float]:
     """(CPU seconds of this process's Python threads, CPU seconds of the whole process) while
     run() runs: the main thread and every threading.Thread (executor and pool threads
-    included), sampled every 20 ms from /proc (a thread that ends loses at most its last 20 ms);
+    included), sampled every 20 ms from /proc (schedstat's nanoseconds where the kernel has it,
+    else stat's 10-ms ticks; a thread that ends loses at most its last 20 ms);
     the whole process adds XLA's own threads (on the CPU backend: the solve). by_thread, if
     given, receives the Python threads' CPU seconds by name (numbers dropped: "Thread-6
     (_program)" counts as "Thread- (_program)")."""
@@ -1029,10 +1042,10 @@ def python_threads_cpu_s(run, by_thread: dict | None = None) -> tuple[float, flo
             if thread is sampler or thread.native_id is None:
                 continue
             try:
-                fields = Path(f"/proc/self/task/{thread.native_id}/stat").read_text().rsplit(")", 1)[1].split()
+                seconds = thread_cpu_s(thread.native_id, ticks)
             except OSError:
                 continue
-            seen[thread.native_id] = max(seen.get(thread.native_id, 0.0), (int(fields[11]) + int(fields[12])) / ticks)
+            seen[thread.native_id] = max(seen.get(thread.native_id, 0.0), seconds)
             names[thread.native_id] = re.sub(r"\d+", "", thread.name)
 
     def watch() -> None:
@@ -1054,7 +1067,7 @@ def python_threads_cpu_s(run, by_thread: dict | None = None) -> tuple[float, flo
     used = {tid: v - start.get(tid, 0.0) for tid, v in seen.items()}
     if by_thread is not None:
         for tid, seconds in used.items():
-            by_thread[names[tid]] = round(by_thread.get(names[tid], 0.0) + seconds, 2)
+            by_thread[names[tid]] = round(by_thread.get(names[tid], 0.0) + seconds, 4)
     return sum(used.values()), whole
 
 
@@ -1114,6 +1127,7 @@ def converter_lead(retargeter, profile, jobs, workers: int, frames: int, work: s
         "lead_python_threads_cpu_ms_per_clip_by_thread": {
             name: round((threads2.get(name, 0.0) - threads.get(name, 0.0)) / added * 1e3, 3) for name in sorted({*threads, *threads2})
         },
+        "lead_python_threads_cpu_s_by_thread (the two runs)": [threads, threads2],
         "lead_python_threads_cpu_s_once_per_run": round(python - per_clip * len(jobs), 2),
         "lead_python_threads_cpu_ms_per_clip (run of the first clips, once-per-run costs included)": round(python / len(jobs) * 1e3, 3),
         "lead_process_cpu_ms_per_clip (with XLA's threads: the solve on the CPU backend)": round((whole2 - whole) / added * 1e3, 3),
@@ -1155,7 +1169,8 @@ def lead(args) -> dict:
         from omniretarget_jax.cores import usable_cores
         from omniretarget_jax.data_sources import create_data_source
         from omniretarget_jax.metrics import evaluator_from_profile
-        from omniretarget_jax.solve.buckets import bucket_length, stack_on_device
+        from omniretarget_jax.solve.buckets import stack_on_device
+        from omniretarget_jax.solve.device_rows import bucket_length
         from omniretarget_jax.cache import model_digest
 
         profile = load_robot_config()
@@ -1181,9 +1196,9 @@ def lead(args) -> dict:
             calls = list(zip(jobs, paths))
             futures = [pool.submit(workers.run_each, workers.prepare_in_worker, calls[i : i + per_job]) for i in range(0, len(calls), per_job)]
             receive = time.process_time()
-            prepared = [workers.ClipOnFile(workers.read_problem(path), path) for future in futures for path in future.result()]
+            prepared = [clip for future in futures for clip in future.result()]
             receive = (time.process_time() - receive) / len(jobs) * 1e3
-            unpickle = statistics.median(steady_cpu_ms(lambda: workers.read_problem(path), 3) for path in paths)
+            assert all(isinstance(clip, workers.ClipOnFile) for clip in prepared), prepared
 
             length = bucket_length(max(p.problem.num_frames for p in prepared))
             solver = engine.BatchSolver(retargeter.keypoints, retargeter.params, retargeter.scene, lambda: model_digest(retargeter.model))
@@ -1209,39 +1224,29 @@ def lead(args) -> dict:
 
         completed = queue.SimpleQueue()
 
-        def poll_once():
-            try:
-                completed.get(timeout=0.005)
-            except queue.Empty:
-                pass
-
         def wake_up():
             future = Future()
             future.add_done_callback(completed.put)
             future.set_result(None)
             completed.get(timeout=0.005)
 
-        poll = cpu_ms(poll_once, 200)
         woken = cpu_ms(wake_up, 1000)
         leaves = jax.tree.leaves(outputs)
         solved = cpu_ms(lambda: all(leaf.is_ready() for leaf in leaves), 1000)
-        clip_rate = 100_000 / args.frames
-        poll_per_clip = 2 * (woken + solved) + (poll + solved) * 200 / clip_rate
+        wake_ups_per_clip = 2 * (woken + solved) / workers.CLIPS_PER_JOB
         converter = converter_lead(retargeter, profile, jobs, max(2, usable_cores()), args.frames, work)
         print(json.dumps(converter, indent=2), flush=True)
 
     per_clip = {
-        "receive a prepared clip from a worker (pool, pipe, reading its clip file)": receive,
-        "  of which reading its problem from the clip file": unpickle,
-        "stack_on_device (pad, stack, cast, transfer; per clip of the batch)": stages["stack_on_device"],
+        "receive a prepared clip from a worker (pool, pipe, its ClipOnFile)": receive,
+        "stack_on_device (problem rows read from the clip files, transfer; per clip of the batch)": stages["stack_on_device"],
         "device_get (per clip of the batch)": stages["device_get"],
         "write_solved (the solved batch's arrays, once; per clip)": stages["write_solved"],
         "hand over to a finishing worker (pool, pickling, pipe)": hand_over,
         "  of which pickling the finishing arguments": stages["pickle finishing arguments"],
-        "poll: one timeout (completion queue, 5 ms)": poll,
-        "poll: one wake-up (done callback, queue)": woken,
-        "poll: one solved()": solved,
-        "poll per clip at 100k frames/s (2 wake-ups + 200 timeouts/s)": poll_per_clip,
+        "one wake-up (done callback, queue)": woken,
+        "one solved()": solved,
+        "wake-ups per clip (2 a job of CLIPS_PER_JOB clips)": wake_ups_per_clip,
     }
     prep_file = Path("benchmarks/prep_cpu.json")
     host_us = json.loads(prep_file.read_text())["prepare_plus_finishing_us_per_frame"] if prep_file.exists() else None
@@ -1251,12 +1256,12 @@ def lead(args) -> dict:
         print(f"the lead's CPU per added clip came out {measured} ms (noise): no lead bound; run again on a quieter machine", flush=True)
     if bound["end_to_end_bound_frames_per_s"] is not None:
         print(f"predicted end-to-end bound, 16 cores: {bound['end_to_end_bound_frames_per_s']:,} frames/s", flush=True)
-    total = receive + stages["stack_on_device"] + stages["device_get"] + stages["write_solved"] + hand_over + poll_per_clip
+    total = receive + stages["stack_on_device"] + stages["device_get"] + stages["write_solved"] + hand_over + wake_ups_per_clip
     return {
         "machine": machine(),
         "clips": f"{args.clips} clips x {args.frames} frames (bench_clips), one batch of {batch} padded to {length} frames, G1 default profile",
         "lead_cpu_ms_per_clip": {k: round(v, 3) for k, v in per_clip.items()},
-        "lead_cpu_ms_per_clip_total (receive, stack_on_device, device_get, write_solved, hand over, poll)": round(total, 3),
+        "lead_cpu_ms_per_clip_total (receive, stack_on_device, device_get, write_solved, hand over, wake-ups)": round(total, 3),
         "lead_frames_per_s_bound (frames per clip / total)": round(args.frames / total * 1e3),
         "converter (run_batch with worker processes and ClipWriter, second run)": converter,
         "host_us_per_frame (benchmarks/prep_cpu.json prepare_plus_finishing_us_per_frame)": host_us,

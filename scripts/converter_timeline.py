@@ -149,7 +149,7 @@ def main() -> None:
             import jax
 
             from omniretarget_jax import from_profile, load_robot_config
-            from omniretarget_jax.solve.buckets import bucket_length
+            from omniretarget_jax.solve.device_rows import bucket_length
 
             retargeter = from_profile(load_robot_config(profile))
             clips = sorted(inputs.iterdir())[: min(256, args.clips)]

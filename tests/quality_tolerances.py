@@ -14,7 +14,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from omniretarget_jax.solve.buckets import bucket_length, stack_on_device
+from omniretarget_jax.solve.buckets import stack_on_device
+from omniretarget_jax.solve.device_rows import bucket_length
 
 SUPPORT_ERROR = 0.0015  # m: the support-point subset's lowest point on flat ground (1.3 mm for G1)
 TERRAIN_MESH_DEPTH = 0.002  # m: subset points against the host's 1 cm surface samples on the boxes (measured on the whole climbing clips sunk 3 cm: 1.3e-7)

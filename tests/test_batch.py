@@ -75,29 +75,37 @@ def test_worker_processes_give_the_same_results(retargeter, clips, tmp_path, mon
 def test_clip_that_cannot_go_in_a_clip_file_comes_back_itself(retargeter, clips, tmp_path, monkeypatch):
     monkeypatch.setattr(workers, "_worker_preparer", retargeter.setup())
     path = str(tmp_path / "0.pkl")
-    assert workers.prepare_in_worker(clips[0], path) == path
+    on_file = workers.prepare_in_worker(clips[0], path)
+    assert isinstance(on_file, workers.ClipOnFile) and on_file.path == on_file.problem.path == path
     written = workers.read_clip(path)
     itself = workers.prepare_in_worker(clips[0], str(tmp_path / "missing" / "0.pkl"))
     assert isinstance(itself, PreparedClip)
     np.testing.assert_array_equal(itself.problem.targets, written.problem.targets)
 
 
-def test_the_lead_reads_a_clip_files_problem_alone(retargeter, clips, tmp_path, monkeypatch):
-    """A clip file holds the problem first (read_problem reads it and stops, short of the
-    source motion) and then the rest (read_clip: the PreparedClip whole). With a finishing step
-    in the workers the lead reads only problems, never a whole clip."""
-    prepared = retargeter.setup()(clips[0])
-    path = str(tmp_path / "0.pkl")
-    workers.write_clip(prepared, path)
-    whole = workers.read_clip(path)
-    np.testing.assert_array_equal(whole.motion.positions, prepared.motion.positions)
-    assert whole.scale == prepared.scale and whole.terrain.is_flat and whole.terrain.scale == prepared.terrain.scale
-    with open(path, "rb") as file:
-        problem = pickle.load(file)
-        assert file.tell() < os.path.getsize(path) / 1.5
-    for name in ("targets", "laplacian_sqrt", "q_init", "valid"):
-        np.testing.assert_array_equal(getattr(problem, name), getattr(prepared.problem, name))
-        np.testing.assert_array_equal(getattr(workers.read_problem(path), name), getattr(prepared.problem, name))
+def test_the_lead_stacks_a_clip_files_problem_rows(retargeter, clips, tmp_path, monkeypatch):
+    """A clip file holds the pickled clip (read_clip: the PreparedClip whole) and then its
+    problem's device rows, padded to its bucket and cast, which stack_on_device reads into the
+    arrays the problem itself stacks to (a clip with an object too). With a finishing step in
+    the workers the lead unpickles no clip file."""
+    for number, motion in enumerate((clips[1], carry_box(duration=0.5))):
+        prepared = retargeter.setup()(motion)
+        path = str(tmp_path / f"{number}.pkl")
+        on_file = workers.write_clip(prepared, path)
+        whole = workers.read_clip(path)
+        np.testing.assert_array_equal(whole.motion.positions, prepared.motion.positions)
+        np.testing.assert_array_equal(whole.problem.targets, prepared.problem.targets)
+        assert whole.scale == prepared.scale and whole.terrain.scale == prepared.terrain.scale
+        assert os.path.getsize(path) == on_file.offset + sum(row.nbytes for row in on_file.rows)
+        assert on_file.num_frames == prepared.problem.num_frames
+        assert (on_file.object is None) == (prepared.problem.object is None)
+        length = engine.bucket_length(prepared.problem.num_frames)
+        from_file = jax.device_get(stack_on_device([on_file, on_file], length, 3))
+        in_memory = jax.device_get(stack_on_device([prepared.problem, prepared.problem], length, 3))
+        assert jax.tree.structure(from_file) == jax.tree.structure(in_memory)
+        for a, b in zip(jax.tree.leaves(from_file), jax.tree.leaves(in_memory), strict=True):
+            assert a.dtype == b.dtype
+            np.testing.assert_array_equal(a, b)
 
     def no_whole_clip(path):
         raise AssertionError(f"the lead read all of {path}")
@@ -235,12 +243,13 @@ def test_workers_prepare_before_they_finish_while_the_device_needs_clips(retarge
     retargeter.retarget_batch([motion] * max_batch, max_batch=max_batch, workers=0)  # the program
     ahead = engine.PREPARED_AHEAD * max_batch
     counts = {"sent": 0, "prepared": 0, "solved": 0}
-    finishing = []
+    finishing, preparation_jobs = [], []
     submit, arrived, collect = engine.WorkerPool.submit, engine.WorkerPool.arrived, engine.Launcher.collect
 
     def counted_submit(self, function, calls, tag):
         if tag[0] == "prepare":
             counts["sent"] += len(calls)
+            preparation_jobs.append(len(calls))
         else:
             finishing.append((len(jobs) - counts["sent"], counts["prepared"] - counts["solved"]))
         return submit(self, function, calls, tag)
@@ -262,6 +271,10 @@ def test_workers_prepare_before_they_finish_while_the_device_needs_clips(retarge
     assert [item.error for item in items] == [None] * len(jobs)
     assert {item.finished for item in items} == {30}
     assert finishing and all(left == 0 or unsolved >= ahead for left, unsolved in finishing), finishing
+    # jobs of CLIPS_PER_JOB for the first batches, larger between, small again at the end
+    first = preparation_jobs[: ahead // workers.CLIPS_PER_JOB]
+    assert sum(preparation_jobs) == len(jobs) and first == [workers.CLIPS_PER_JOB] * len(first), preparation_jobs
+    assert max(preparation_jobs) > workers.CLIPS_PER_JOB >= preparation_jobs[-1], preparation_jobs
 
 
 def test_the_lead_waits_for_workers_and_solves_without_polling(retargeter, clips, monkeypatch):

@@ -351,3 +351,15 @@ def test_collect_first_only_waits_for_the_first_batch_alone():
     release.set()
     assert [[i for i, _ in s.clips] for s in launcher.collect()] == [[1]]
     launcher.close()
+
+
+def test_job_sizes_grow_with_the_clips_left_and_stay_within_bounds():
+    from omniretarget_jax.batch import job_size
+    from omniretarget_jax.workers import CLIPS_PER_JOB, MAX_CLIPS_PER_JOB
+
+    assert job_size(4096, 30) == MAX_CLIPS_PER_JOB  # many clips left: the largest jobs
+    assert job_size(1024, 15) == MAX_CLIPS_PER_JOB  # a solved batch of 1,024 over 15 workers
+    assert job_size(300, 30) == 10
+    assert job_size(100, 30) == CLIPS_PER_JOB  # near the end: small jobs
+    assert job_size(5, 30) == 5  # never more than are left
+    assert job_size(40, 30, smallest=1) == 1  # a small run's smaller jobs

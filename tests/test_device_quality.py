@@ -18,7 +18,8 @@ from omniretarget_jax.demo import t_pose
 from omniretarget_jax.metrics import evaluator_from_profile
 from omniretarget_jax.metrics.device import device_quality
 from omniretarget_jax.robot import load_robot_config
-from omniretarget_jax.solve.buckets import bucket_length, stack_on_device
+from omniretarget_jax.solve.buckets import stack_on_device
+from omniretarget_jax.solve.device_rows import bucket_length
 
 
 @pytest.fixture(scope="module")

@@ -50,3 +50,27 @@ def test_a_pickled_setup_carries_its_kept_model_file_and_writes_none(g1_profile,
     assert copy.model_file == setup.model_file
     for name in ("body_pos", "body_quat", "jnt_range", "geom_size", "mesh_vert"):
         np.testing.assert_array_equal(getattr(copy.model, name), getattr(setup.model, name), err_msg=name)
+
+
+def test_an_unpickled_setup_prepares_without_loading_its_model(g1_profile, monkeypatch):
+    """A worker's set-up loads its model from the binary file where the model is first used
+    (finishing), not on unpickling: preparation does not need it. Pickled again before that, it
+    names the same file."""
+    import mujoco
+
+    setup = built(g1_profile)
+    loads, load = [], mujoco.MjModel.from_binary_path
+
+    def counted(path):
+        loads.append(path)
+        return load(path)
+
+    monkeypatch.setattr(mujoco.MjModel, "from_binary_path", counted)
+    copy = pickle.loads(pickle.dumps(setup))
+    copy(demo_motion(duration=1.0))
+    assert loads == []
+    again = pickle.loads(pickle.dumps(copy))
+    assert copy.model.nbody == setup.model.nbody and loads == [setup.model_file]
+    assert again.model.nq == setup.model.nq and loads == [setup.model_file] * 2
+    with pytest.raises(AttributeError, match="no_such_field"):
+        copy.no_such_field

@@ -35,8 +35,9 @@ from omniretarget_jax.demo import demo_motion, standing, t_pose
 from omniretarget_jax.metrics import evaluator_from_profile
 from omniretarget_jax.motion import as_motion_data, estimate_source_height
 from omniretarget_jax.retargeter import from_profile
-from omniretarget_jax.solve.buckets import bucket_length, pad_problem, stack_problems
+from omniretarget_jax.solve.buckets import pad_problem, stack_problems
 from omniretarget_jax.solve.clip import solve_clips
+from omniretarget_jax.solve.device_rows import bucket_length
 from omniretarget_jax.solve.frame import EXTRA_ITERATIONS
 
 SMPLX = list(SMPLX_BODY_JOINTS)

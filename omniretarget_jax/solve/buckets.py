@@ -1,4 +1,5 @@
-"""Padded clip lengths, so that clips of different lengths reuse a few compiled programs."""
+"""Padded and stacked problems: clips of different lengths padded to a few bucket lengths
+(device_rows.bucket_length), so that they reuse a few compiled programs."""
 
 from __future__ import annotations
 
@@ -7,42 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..scene.sdf import SdfGrid
+from .device_rows import ProblemOnFile, device_dtype, padded, write_device_row
 from .problem import ClipProblem, ObjectPose, ObjectProblem, frame_rules, padded_length
-
-MIN_BUCKET = 64
-
-
-def bucket_length(num_frames: int) -> int:
-    """Smallest bucket >= num_frames: 64, then four sizes per octave (80, 96, 112, 128, 160...).
-
-    Padding wastes at most 25% of a clip's frames.
-    """
-    if num_frames <= MIN_BUCKET:
-        return MIN_BUCKET
-    octave = 1 << (int(num_frames - 1).bit_length() - 1)  # largest power of two < num_frames
-    step = max(octave // 4, 1)
-    return int(-(-num_frames // step) * step)
-
-
-def _padded(array, rule: str, length: int, out=None) -> np.ndarray:
-    """array padded along its leading axis to length (problem.padded_length of the rule) by its
-    frame rule (problem.frame_rules): "repeat" and "blocks" its last row, "invalid" False; a
-    "clip" array as it is. Written into out (an array of the padded shape) when given."""
-    array = np.asarray(array)
-    if rule == "clip":
-        shape = array.shape
-    elif len(array) > length:
-        raise ValueError(f"cannot pad {len(array)} frames to {length}")
-    else:
-        shape = (length, *array.shape[1:])
-    if out is None:
-        out = np.empty(shape, array.dtype)
-    if rule == "clip":
-        out[...] = array
-    else:
-        out[: len(array)] = array
-        out[len(array) :] = False if rule == "invalid" else array[-1]
-    return out
 
 
 def pad_problem(problem: ClipProblem, length: int) -> ClipProblem:
@@ -51,7 +18,7 @@ def pad_problem(problem: ClipProblem, length: int) -> ClipProblem:
         raise ValueError(f"cannot pad {problem.num_frames} frames to {length}")
     interval = problem.topology_interval
     return jax.tree.map(
-        lambda rule, array: _padded(array, rule, padded_length(rule, length, interval)), frame_rules(problem), problem
+        lambda rule, array: padded(array, rule, padded_length(rule, length, interval)), frame_rules(problem), problem
     )
 
 
@@ -66,34 +33,32 @@ def host_array(array) -> np.ndarray:
     return array.astype(np.float32) if array.dtype.kind == "f" else array
 
 
-def device_dtype(dtype) -> np.dtype:
-    """The dtype that an array of dtype has on the device: float32 for floating."""
-    return np.dtype(np.float32) if np.dtype(dtype).kind == "f" else np.dtype(dtype)
-
-
 def to_device(problem: ClipProblem) -> ClipProblem:
     """The problem on the device: floating arrays as float32, masks boolean."""
     return jax.tree.map(lambda array: jnp.asarray(host_array(array)), problem)
 
 
-def stack_on_device(problems: list[ClipProblem], length: int, batch: int, sharding=None) -> ClipProblem:
+def stack_on_device(problems: list[ClipProblem | ProblemOnFile], length: int, batch: int, sharding=None) -> ClipProblem:
     """`batch` problems padded to `length` frames and stacked on a leading axis, on the device
     (to_device(stack_problems([pad_problem(p, length) ...]))): floating arrays float32, masks
     boolean; rows past len(problems) repeat the first problem (filler lanes).
 
-    Each clip is cast once into freshly allocated stacked arrays (not padded, stacked and
-    cast in three copies); sharding: where jax.device_put puts them (None: the default device).
+    Each clip goes once into freshly allocated stacked arrays: a ClipProblem padded and cast
+    into its rows (device_rows.write_device_row), a ProblemOnFile read into them from its clip
+    file; sharding: where jax.device_put puts them (None: the default device).
     """
-    rows = list(problems) + [problems[0]] * (batch - len(problems))
-    spec = problem_spec_like(rows[0], batch, length)
-
-    def stacked(spec, rule, *arrays):
-        out = np.empty(spec.shape, spec.dtype)
-        for row, array in enumerate(arrays):
-            _padded(array, rule, 0 if rule == "clip" else spec.shape[1], out[row, ...])
-        return out
-
-    return jax.device_put(jax.tree.map(stacked, spec, frame_rules(rows[0]), *rows), sharding)
+    first = problems[0]
+    spec = problem_spec_like(first.layout if isinstance(first, ProblemOnFile) else first, batch, length)
+    stacked = [np.empty(leaf.shape, leaf.dtype) for leaf in jax.tree.leaves(spec)]
+    for row, problem in enumerate(problems):
+        rows = [array[row, ...] for array in stacked]
+        if isinstance(problem, ProblemOnFile):
+            problem.read_into(rows)
+        else:
+            write_device_row(problem, length, rows)
+    for array in stacked:
+        array[len(problems) :] = array[0]
+    return jax.device_put(jax.tree.unflatten(jax.tree.structure(spec), stacked), sharding)
 
 
 def problem_spec(
@@ -130,12 +95,14 @@ def problem_spec(
 
 
 def problem_spec_like(problem: ClipProblem, lanes: int, length: int) -> ClipProblem:
-    """The shapes and dtypes (jax.ShapeDtypeStructs) of `lanes` problems like `problem` padded
-    to `length` frames, as stack_on_device puts them on the device."""
+    """The shapes and dtypes (jax.ShapeDtypeStructs) of `lanes` problems like `problem` (its
+    leaves arrays, or anything with a shape and a dtype: a ProblemOnFile's layout) padded to
+    `length` frames, as stack_on_device puts them on the device."""
 
     def spec(rule, array):
+        array = array if hasattr(array, "dtype") else np.asarray(array)
         rows = padded_length(rule, length, problem.topology_interval)
-        shape = np.shape(array) if rule == "clip" else (rows, *np.shape(array)[1:])
-        return jax.ShapeDtypeStruct((lanes, *shape), device_dtype(np.asarray(array).dtype))
+        shape = tuple(array.shape) if rule == "clip" else (rows, *array.shape[1:])
+        return jax.ShapeDtypeStruct((lanes, *shape), device_dtype(array.dtype))
 
     return jax.tree.map(spec, frame_rules(problem), problem)
