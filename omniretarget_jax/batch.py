@@ -482,11 +482,15 @@ def run_batch(
     BatchItem.finished (BatchItem.result is then None).
     quality: a metrics.device.DeviceQuality: each result of a batch without an object carries
     its quality figures (RetargetResult.quality_figures), computed on the device.
-    host_workers: worker processes started already (HostWorkers, not yet set up; their owner
-    closes them), used instead of `workers` new ones.
+    host_workers: worker processes started already (HostWorkers without a finisher, their
+    preparer written already, worker_preparer(retargeter, enable_terrain_scaling), or not;
+    their owner closes them), used instead of `workers` new ones.
     """
     jobs = list(jobs)
-    setup = dataclasses.replace(retargeter.setup(enable_terrain_scaling), mesh_threads=1)
+    if host_workers is not None and host_workers.preparer is not None:
+        setup = host_workers.preparer  # the workers' own: the finisher refers to it, not to a copy
+    else:
+        setup = worker_preparer(retargeter, enable_terrain_scaling)
     solver = _batch_solver(retargeter).with_quality(quality)
     max_batch = max_batch or default_max_batch()
     num_devices = len(solver.devices)
@@ -523,6 +527,12 @@ def run_batch(
             yield report(item)
     finally:
         launcher.close()
+
+
+def worker_preparer(retargeter, enable_terrain_scaling: bool = False):
+    """The RobotSetup that worker processes prepare clips with: the retargeter's, with one
+    Delaunay thread each (the workers fill the cores)."""
+    return dataclasses.replace(retargeter.setup(enable_terrain_scaling), mesh_threads=1)
 
 
 def _batch_solver(retargeter) -> BatchSolver:

@@ -41,20 +41,21 @@ if TYPE_CHECKING:
     from .prepare import PreparedClip
 
 
-# This worker process's preparation step (a RobotSetup) and Finisher (set once by
-# host_worker_init; None in the lead process).
+# This worker process's preparation step (a RobotSetup, set by host_worker_init) and Finisher
+# (loaded from _worker_finisher_file at its first finishing job); None in the lead process.
 _worker_preparer = None
 _worker_finisher = None
+_worker_finisher_file = None
 
 
-def host_worker_init(set_up_file: str) -> None:
+def host_worker_init(set_up_file: str, finisher_file: str) -> None:
     """Worker-process initialiser: JAX work on the host (the SMPL-X skeleton, a finishing
     step; JAX is imported only by what uses it) stays on the CPU, so workers never claim
-    accelerator memory; waits for set_up_file (HostWorkers.set_up writes it), loads
-    (finisher, preparer) from it and keeps `preparer` (run on every preparation job) and
-    `finisher` (run on every finishing job). Exits where its parent (the fork server, which
-    ends with the lead) is gone before the file exists."""
-    global _worker_preparer, _worker_finisher
+    accelerator memory; waits for set_up_file (HostWorkers.set_preparer writes it) and keeps
+    the preparer it holds (run on every preparation job); the Finisher in finisher_file
+    (HostWorkers.set_finisher) is loaded at the first finishing job. Exits where its parent
+    (the fork server, which ends with the lead) is gone before the set-up exists."""
+    global _worker_preparer, _worker_finisher_file
     if "jax" in sys.modules:  # a finishing step's module imported it in the fork server
         sys.modules["jax"].config.update("jax_platforms", "cpu")
     os.environ["JAX_PLATFORMS"] = "cpu"  # read by JAX where a clip's loading imports it
@@ -64,7 +65,36 @@ def host_worker_init(set_up_file: str) -> None:
             raise SystemExit("the lead process ended before the workers' set-up was written")
         time.sleep(SET_UP_POLL_S)
     with open(set_up_file, "rb") as file:
-        _worker_finisher, _worker_preparer = pickle.load(file)
+        _worker_preparer = pickle.load(file)
+    _worker_finisher_file = finisher_file
+
+
+class _PreparerByName(pickle.Pickler):
+    """Pickles a Finisher with every reference to `preparer` (the workers' set-up, loaded
+    already) as a name, which _PreparerFromName resolves to the worker's own copy."""
+
+    def __init__(self, file, preparer):
+        super().__init__(file, protocol=pickle.HIGHEST_PROTOCOL)
+        self._preparer = preparer
+
+    def persistent_id(self, obj):
+        return "preparer" if self._preparer is not None and obj is self._preparer else None
+
+
+class _PreparerFromName(pickle.Unpickler):
+    def persistent_load(self, name):
+        if name != "preparer":
+            raise pickle.UnpicklingError(f"unknown reference {name!r} in the workers' finisher")
+        return _worker_preparer
+
+
+def _finisher() -> Finisher:
+    """This worker's Finisher, loaded from its file at the first finishing job."""
+    global _worker_finisher
+    if _worker_finisher is None:
+        with open(_worker_finisher_file, "rb") as file:
+            _worker_finisher = _PreparerFromName(file).load()
+    return _worker_finisher
 
 
 # /dev/shm holds the clip files when it has this much room (bytes) free: a run keeps up to
@@ -135,7 +165,7 @@ def finish_in_worker(index: int, rows: "SolvedRows", path: str | None, prepared:
         prepared = read_clip(path)
         os.unlink(path)
     qpos, diagnostics, figures = rows.read()
-    return _worker_finisher(index, qpos, diagnostics, prepared, figures)
+    return _finisher()(index, qpos, diagnostics, prepared, figures)
 
 
 def run_each(function, calls: list[tuple]) -> list:
@@ -160,25 +190,30 @@ SET_UP_POLL_S = 0.002
 class HostWorkers:
     """`count` host worker processes (a ProcessPoolExecutor, `executor`, initialised by
     host_worker_init, started from fork_server(modules)), started on entry, before their
-    set-up exists: each waits for the file that set_up() writes, so that their start overlaps
-    the lead's own set-up (the batch command starts them before it loads the robot).
+    set-up exists: each waits for the file that set_preparer() writes, so that their start
+    overlaps the lead's own set-up (the batch command starts them before it loads the robot).
 
-    The set-up (finisher, preparer) is pickled once into that file, which each worker loads
-    itself: a worker's start writes only the file's name into the new process's pipe. The
-    processes are started from a thread of their own: each start waits for the fork server,
-    which may still be importing the package."""
+    The set-up is pickled once into files that each worker loads itself (a worker's start
+    writes only their names into the new process's pipe): the preparer, which the workers
+    load first and then take preparation jobs, and the Finisher (set_finisher, before any
+    finishing job), loaded at a worker's first finishing job, whose references to the
+    preparer are the worker's preparer (not a second copy). The processes are started from a
+    thread of their own: each start waits for the fork server, which may still be importing
+    the package."""
 
     def __init__(self, count: int, modules: Iterable[str] = ()):
         self.count = count
         self._modules = list(modules)
         self._stack = contextlib.ExitStack()
+        self._preparer = None
 
     def __enter__(self) -> "HostWorkers":
         folder = self._stack.enter_context(tempfile.TemporaryDirectory(prefix="omniretarget-workers-"))
         context = self._stack.enter_context(fork_server(self._modules))
         self._set_up_file = os.path.join(folder, "set_up.pkl")
+        self._finisher_file = os.path.join(folder, "finisher.pkl")
         self.executor = ProcessPoolExecutor(
-            self.count, mp_context=context, initializer=host_worker_init, initargs=(self._set_up_file,)
+            self.count, mp_context=context, initializer=host_worker_init, initargs=(self._set_up_file, self._finisher_file)
         )
         self._stack.callback(self._close)
         self._starting = threading.Thread(target=self._start_all, name="omniretarget-worker-start", daemon=True)
@@ -196,25 +231,50 @@ class HostWorkers:
 
     @property
     def is_set_up(self) -> bool:
+        """Whether the preparer is written (the workers take preparation jobs)."""
         return os.path.exists(self._set_up_file)
 
-    def set_up(self, preparer=None, finisher=None) -> None:
-        """Write the workers' set-up (once): every worker then loads it and takes jobs."""
+    @property
+    def preparer(self):
+        """The preparer set_preparer wrote (None before)."""
+        return self._preparer
+
+    @property
+    def has_finisher(self) -> bool:
+        return os.path.exists(self._finisher_file)
+
+    def set_preparer(self, preparer) -> None:
+        """Write the workers' preparer (once): every worker then loads it and takes jobs."""
         if self.is_set_up:
             raise RuntimeError("these workers are set up already; start new HostWorkers for another set-up")
-        write_atomic(self._set_up_file, lambda file: pickle.dump((finisher, preparer), file, protocol=pickle.HIGHEST_PROTOCOL))
+        self._preparer = preparer
+        write_atomic(self._set_up_file, lambda file: pickle.dump(preparer, file, protocol=pickle.HIGHEST_PROTOCOL))
+
+    def set_finisher(self, finisher) -> None:
+        """Write the workers' Finisher (once, before the first finishing job)."""
+        if self.has_finisher:
+            raise RuntimeError("these workers have a finisher already; start new HostWorkers for another")
+        write_atomic(self._finisher_file, lambda file: _PreparerByName(file, self._preparer).dump(finisher))
+
+    def set_up(self, preparer=None, finisher=None) -> None:
+        """Write the finisher, and the preparer unless set_preparer wrote it already (whose
+        preparer then serves: the caller sets up the workers it started with one set-up)."""
+        if not self.is_set_up:
+            self.set_preparer(preparer)
+        self.set_finisher(finisher)
 
     def _close(self) -> None:
         self._starting.join()
         if not self.is_set_up:  # the workers wait for a set-up: an empty one lets them end
-            self.set_up()
+            self.set_preparer(None)
         self.executor.shutdown(wait=True)
 
 
 @contextlib.contextmanager
 def host_worker_pool(workers: int, preparer=None, finisher=None, modules: Iterable[str] = (), started: HostWorkers | None = None):
-    """The ProcessPoolExecutor of `started` (HostWorkers not yet set up, closed by their
-    owner), or of new HostWorkers of `workers` processes, set up with (preparer, finisher)."""
+    """The ProcessPoolExecutor of `started` (HostWorkers with no finisher yet, their preparer
+    written or not; closed by their owner), or of new HostWorkers of `workers` processes, set
+    up with (preparer, finisher) (HostWorkers.set_up)."""
     with contextlib.nullcontext(started) if started is not None else HostWorkers(workers, modules) as host:
         host.set_up(preparer, finisher)
         yield host.executor

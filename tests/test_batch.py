@@ -462,10 +462,17 @@ def test_converter_in_worker_processes_writes_the_same_files(tmp_path, clips, mo
         server_up.append([(w.count, w.is_set_up) for w in host_workers])
         return from_profile(*args, **kwargs)
 
+    warm_up = engine.warm_up_batch
+
+    def warm_up_after_the_preparer(*args, **kwargs):
+        server_up.append([w.is_set_up for w in host_workers])
+        return warm_up(*args, **kwargs)
+
     monkeypatch.setattr(retargeter_module, "from_profile", lead_set_up)
     monkeypatch.setattr(workers.HostWorkers, "__enter__", started_workers)
+    monkeypatch.setattr(engine, "warm_up_batch", warm_up_after_the_preparer)
     assert main([*flags, "--output", str(tmp_path / "pool"), "--workers", "2", "--max-batch", "2"]) == 0
-    assert server_up == [True, [(2, False)]]
+    assert server_up == [True, [(2, False)], [True]]  # the preparer written before the program loads
     assert getattr(forkserver._forkserver, "_forkserver_pid", None) is None
     assert list((tmp_path / "clip_files").iterdir()) == []
     for lead in sorted((tmp_path / "lead").rglob("*_retargeted*")):

@@ -217,6 +217,34 @@ def test_host_workers_start_before_their_set_up_and_then_take_jobs():
     assert (started, set_up_before, outcomes) == (2, False, [-3, -4])
 
 
+class Preparer:
+    """A preparer standing for a RobotSetup: the finisher refers to it."""
+
+    def __call__(self, job):
+        return job + 1
+
+
+def finisher_shares_the_preparer(job) -> bool:
+    """In a worker: whether its Finisher's set-up is the worker's preparer itself."""
+    return workers._finisher().setup is workers._worker_preparer
+
+
+def test_workers_take_preparation_jobs_before_their_finisher_exists_and_share_the_preparer():
+    """set_preparer alone lets the workers prepare (the batch command writes it before the
+    solver program loads); the Finisher, written later, refers to the worker's preparer, not
+    to a second copy of it (a RobotSetup holds the terrain's grid)."""
+    preparer = Preparer()
+    with workers.HostWorkers(1, [__name__]) as host:
+        host.set_preparer(preparer)
+        assert host.preparer is preparer and not host.has_finisher
+        assert host.executor.submit(workers.run_each, workers.prepare_in_worker, [(1, None)]).result(60) == [2]
+        with workers.WorkerPool(1, None, workers.Finisher(preparer, Record()), started=host) as pool:
+            assert host.has_finisher
+            pool.submit(finisher_shares_the_preparer, [(0,)], "shared")
+            ((tag, outcomes),) = pool.arrived(None)
+    assert outcomes == [True]
+
+
 def test_host_workers_closed_without_a_set_up_end():
     import threading
 

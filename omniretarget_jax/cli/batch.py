@@ -301,9 +301,10 @@ def batch_main(argv: list[str]) -> int:
 
 def convert(args: BatchArgs, host_workers=None) -> int:
     """batch_main's run over parsed flags, in host_workers (workers.HostWorkers, started and not
-    yet set up) where given."""
+    yet set up) where given: their preparer is written as soon as the retargeter exists, before
+    the solver program starts loading, so that they prepare while the lead sets up the rest."""
     from .. import dataset
-    from ..batch import run_batch, warm_up_batch
+    from ..batch import run_batch, warm_up_batch, worker_preparer
     from ..files import remove_stale_temporaries
     from ..metrics import evaluator_from_profile
     from ..metrics.device import device_quality
@@ -339,7 +340,9 @@ def convert(args: BatchArgs, host_workers=None) -> int:
             names = target_names_for(profile.joint_mapping, profile.source_target_names, motion, entry)
         terrain = None if template.terrain is None else str(template.terrain)
         retargeter = from_profile(profile, source_target_names=names, terrain_mesh_path=terrain)
-        if motion is not None:  # the solver program builds while the rest is set up
+        if host_workers is not None and todo:  # the workers prepare while the rest is set up
+            host_workers.set_preparer(worker_preparer(retargeter, args.scale_terrain))
+        if motion is not None:  # the solver program builds meanwhile too
             warm_up_batch(retargeter, motion, len(todo), args.max_batch)
         evaluator = evaluator_from_profile(retargeter, profile)
         try:
