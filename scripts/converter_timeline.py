@@ -8,11 +8,11 @@ times (--runs) with one fresh compilation cache: a first run (compiling), then t
 programs on disk. Each run reports frames/s and a timeline in seconds from batch_main's start:
 the clip list ready (run_batch called), each batch handed to the Launcher, its stacking's start
 and end in the stacking thread (BatchSolver.stack: stack, transfer), its dispatch's start and
-end in the launch thread (BatchSolver.solve: program, call, the wait), each solved
-batch collected, each program's build (compiled or loaded) and the first prepare and finish job
-back from the workers; the lead process's CPU seconds, and its Python threads' by name
-(bench.python_threads_cpu_s). --sweep N,M,...: the device solve alone at those batch sizes
-afterwards.
+end in the launch thread (BatchSolver.solve: program, call, the wait), each solved batch
+collected, each program's build (compiled or loaded), the first prepare and finish job back
+from the workers and the workers' set-up written; the lead process's CPU seconds, and its
+Python threads' by name (bench.python_threads_cpu_s). --sweep N,M,...: the device solve alone
+at those batch sizes afterwards.
 
 --code DIR runs DIR's omniretarget_jax instead (run from inside DIR, so that the workers' fork
 server, which imports from its working folder, imports DIR's package too); the timeline then
@@ -33,8 +33,9 @@ from pathlib import Path
 
 def instrument(engine, events: list, start: list) -> None:
     """Wrap engine's (omniretarget_jax.batch) run_batch, Launcher.launch, BatchSolver.stack and
-    BatchSolver.solve (or BatchSolver.launch, where a checkout has no stack step), Launcher.collect, BatchSolver._once (a program built or loaded) and WorkerPool.arrived (jobs
-    back from the workers) so that each appends (s since start[0], thread, event, details) to
+    BatchSolver.solve (or BatchSolver.launch, where a checkout has no stack step), Launcher.collect, BatchSolver._once (a program built or loaded), WorkerPool.arrived (jobs
+    back from the workers) and HostWorkers.set_preparer and set_up (the workers' set-up
+    written) so that each appends (s since start[0], thread, event, details) to
     events."""
 
     def mark(name: str, **details) -> None:
@@ -90,6 +91,22 @@ def instrument(engine, events: list, start: list) -> None:
             mark("first worker job of its kind arrived", job=kind)
         return jobs
 
+    def timed_method(cls, name: str, event: str) -> None:
+        method = getattr(cls, name, None)
+        if method is None:
+            return
+
+        def timed(self, *args, **kwargs):
+            outcome = method(self, *args, **kwargs)
+            mark(event)
+            return outcome
+
+        setattr(cls, name, timed)
+
+    from omniretarget_jax.workers import HostWorkers
+
+    timed_method(HostWorkers, "set_preparer", "workers' preparer written")
+    timed_method(HostWorkers, "set_up", "workers' set-up written")
     if once is not None:
         engine.BatchSolver._once = timed_once
     if arrived is not None:
