@@ -53,9 +53,12 @@ def host_worker_init(set_up_file: str, finisher_file: str) -> None:
     step; JAX is imported only by what uses it) stays on the CPU, so workers never claim
     accelerator memory; waits for set_up_file (HostWorkers.set_preparer writes it) and keeps
     the preparer it holds (run on every preparation job); the Finisher in finisher_file
-    (HostWorkers.set_finisher) is loaded at the first finishing job. Exits where its parent
-    (the fork server, which ends with the lead) is gone before the set-up exists."""
+    (HostWorkers.set_finisher) is loaded at the first finishing job. Runs at WORKER_NICENESS.
+    Exits where its parent (the fork server, which ends with the lead) is gone before the
+    set-up exists."""
     global _worker_preparer, _worker_finisher_file
+    with contextlib.suppress(OSError):
+        os.nice(WORKER_NICENESS)
     if "jax" in sys.modules:  # a finishing step's module imported it in the fork server
         sys.modules["jax"].config.update("jax_platforms", "cpu")
     os.environ["JAX_PLATFORMS"] = "cpu"  # read by JAX where a clip's loading imports it
@@ -182,6 +185,11 @@ def run_each(function, calls: list[tuple]) -> list:
             outcomes.append(error)
     return outcomes
 
+
+# The workers' scheduling niceness, above the lead's: where the cores are all busy, the lead's
+# threads (compiling the solver in a first run, stacking and launching batches) run first and
+# the workers take what is left (a worker at 10 gets a tenth of a lead thread's share of a core).
+WORKER_NICENESS = 10
 
 # How often (seconds) a started worker looks for its set-up file.
 SET_UP_POLL_S = 0.002

@@ -245,6 +245,19 @@ def test_workers_take_preparation_jobs_before_their_finisher_exists_and_share_th
     assert outcomes == [True]
 
 
+def niceness(_job) -> int:
+    return os.nice(0)
+
+
+def test_workers_run_below_the_leads_priority():
+    """Where the cores are all busy (a first run's compilation beside the preparation), the
+    lead's threads run first: the workers' niceness is WORKER_NICENESS above the lead's."""
+    with workers.WorkerPool(1, niceness) as pool:
+        pool.submit(workers.prepare_in_worker, [(0, None)], "nice")
+        ((tag, outcomes),) = pool.arrived(None)
+    assert outcomes == [min(os.nice(0) + workers.WORKER_NICENESS, 19)]
+
+
 def test_host_workers_closed_without_a_set_up_end():
     import threading
 
