@@ -53,12 +53,10 @@ def host_worker_init(set_up_file: str, finisher_file: str) -> None:
     step; JAX is imported only by what uses it) stays on the CPU, so workers never claim
     accelerator memory; waits for set_up_file (HostWorkers.set_preparer writes it) and keeps
     the preparer it holds (run on every preparation job); the Finisher in finisher_file
-    (HostWorkers.set_finisher) is loaded at the first finishing job. Runs at WORKER_NICENESS.
-    Exits where its parent (the fork server, which ends with the lead) is gone before the
-    set-up exists."""
+    (HostWorkers.set_finisher) is loaded at the first finishing job. Runs at the niceness the
+    set-up names (worker_niceness). Exits where its parent (the fork server, which ends with
+    the lead) is gone before the set-up exists."""
     global _worker_preparer, _worker_finisher_file
-    with contextlib.suppress(OSError):
-        os.nice(WORKER_NICENESS)
     if "jax" in sys.modules:  # a finishing step's module imported it in the fork server
         sys.modules["jax"].config.update("jax_platforms", "cpu")
     os.environ["JAX_PLATFORMS"] = "cpu"  # read by JAX where a clip's loading imports it
@@ -68,7 +66,9 @@ def host_worker_init(set_up_file: str, finisher_file: str) -> None:
             raise SystemExit("the lead process ended before the workers' set-up was written")
         time.sleep(SET_UP_POLL_S)
     with open(set_up_file, "rb") as file:
-        _worker_preparer = pickle.load(file)
+        niceness, _worker_preparer = pickle.load(file)
+    with contextlib.suppress(OSError):
+        os.nice(niceness)
     _worker_finisher_file = finisher_file
 
 
@@ -186,10 +186,18 @@ def run_each(function, calls: list[tuple]) -> list:
     return outcomes
 
 
-# The workers' scheduling niceness, above the lead's: where the cores are all busy, the lead's
-# threads (compiling the solver in a first run, stacking and launching batches) run first and
-# the workers take what is left (a worker at 10 gets a tenth of a lead thread's share of a core).
+# The workers' scheduling niceness beside a lead that solves on an accelerator (worker_niceness).
 WORKER_NICENESS = 10
+
+
+def worker_niceness() -> int:
+    """How much nicer than the lead the workers run: WORKER_NICENESS where the lead computes on
+    an accelerator (JAX imported, its default backend not the CPU), so that where the cores are
+    all busy its threads (compiling the solver in a first run, stacking and launching batches)
+    run first and the workers take what is left (at 10 a worker gets a tenth of a lead thread's
+    share of a core); 0 on the CPU backend, whose solve in the lead is fed by the workers."""
+    jax = sys.modules.get("jax")
+    return WORKER_NICENESS if jax is not None and jax.default_backend() != "cpu" else 0
 
 # How often (seconds) a started worker looks for its set-up file.
 SET_UP_POLL_S = 0.002
@@ -252,11 +260,13 @@ class HostWorkers:
         return os.path.exists(self._finisher_file)
 
     def set_preparer(self, preparer) -> None:
-        """Write the workers' preparer (once): every worker then loads it and takes jobs."""
+        """Write the workers' preparer (once), with their niceness (worker_niceness): every
+        worker then loads it and takes jobs."""
         if self.is_set_up:
             raise RuntimeError("these workers are set up already; start new HostWorkers for another set-up")
         self._preparer = preparer
-        write_atomic(self._set_up_file, lambda file: pickle.dump(preparer, file, protocol=pickle.HIGHEST_PROTOCOL))
+        set_up = (worker_niceness(), preparer)
+        write_atomic(self._set_up_file, lambda file: pickle.dump(set_up, file, protocol=pickle.HIGHEST_PROTOCOL))
 
     def set_finisher(self, finisher) -> None:
         """Write the workers' Finisher (once, before the first finishing job)."""

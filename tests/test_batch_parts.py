@@ -249,13 +249,20 @@ def niceness(_job) -> int:
     return os.nice(0)
 
 
-def test_workers_run_below_the_leads_priority():
+def test_workers_run_below_the_leads_priority_beside_an_accelerator(monkeypatch):
     """Where the cores are all busy (a first run's compilation beside the preparation), the
-    lead's threads run first: the workers' niceness is WORKER_NICENESS above the lead's."""
-    with workers.WorkerPool(1, niceness) as pool:
-        pool.submit(workers.prepare_in_worker, [(0, None)], "nice")
-        ((tag, outcomes),) = pool.arrived(None)
-    assert outcomes == [min(os.nice(0) + workers.WORKER_NICENESS, 19)]
+    lead's threads run first: beside a lead on an accelerator the workers' niceness is
+    WORKER_NICENESS above the lead's; on the CPU backend, whose solve the workers feed, the
+    lead's own."""
+    import jax
+
+    outcomes = {}
+    for backend in ("gpu", "cpu"):
+        monkeypatch.setattr(jax, "default_backend", lambda backend=backend: backend)
+        with workers.WorkerPool(1, niceness) as pool:
+            pool.submit(workers.prepare_in_worker, [(0, None)], backend)
+            ((tag, outcomes[backend]),) = pool.arrived(None)
+    assert outcomes == {"gpu": [min(os.nice(0) + workers.WORKER_NICENESS, 19)], "cpu": [os.nice(0)]}
 
 
 def test_host_workers_closed_without_a_set_up_end():
