@@ -79,3 +79,18 @@ def test_rows_of_another_bucket_are_refused_with_the_file_named(tmp_path):
     with pytest.raises(ValueError, match=str(path)):
         stack_on_device([on_file], 96, 2)
     assert on_file.rows[0].shape == (80, 5, 3)
+
+
+def test_rows_are_read_where_the_platform_has_no_preadv(tmp_path, monkeypatch):
+    import os
+
+    path = tmp_path / "0.bin"
+    with open(path, "wb") as file:
+        on_file = device_rows.write_device_rows(problem(), file)
+    rows = [np.empty(row.shape, row.dtype) for row in on_file.rows]
+    on_file.read_into(rows)
+    monkeypatch.delattr(os, "preadv")
+    again = [np.empty(row.shape, row.dtype) for row in on_file.rows]
+    on_file.read_into(again)
+    for a, b in zip(rows, again, strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -4,7 +4,7 @@ Bucket lengths, the padding of each leaf along the frame axis (its frame rule, p
 frame_rules), the device's dtypes, and a problem's device rows: its leaves padded to its
 bucket length and cast, one row of each of a batch's stacked arrays. A worker writes those rows
 into the clip file after the pickled clip (write_device_rows); the lead reads them straight
-into the batch's arrays (ProblemOnFile.read_into: one system call a clip).
+into the batch's arrays (ProblemOnFile.read_into: one read a clip).
 """
 
 from __future__ import annotations
@@ -136,22 +136,25 @@ class ProblemOnFile:
         """The layout's ObjectProblem (of LeafRows), None without an object."""
         return self.layout.object
 
-    @property
-    def topology_interval(self) -> int:
-        return self.layout.topology_interval
-
     def read_into(self, rows: list[np.ndarray]) -> None:
         """Read each leaf's row into rows (C-contiguous arrays of its LeafRow's shape and dtype,
-        in leaves() order) with one read; OSError naming the file where it falls short."""
+        in leaves() order) with one read (os.preadv where the platform has it); ValueError for
+        rows that do not fit, OSError naming the file where it falls short."""
         for row, spec in zip(rows, self.rows, strict=True):
-            if row.shape != spec.shape or row.dtype != spec.dtype:
+            if row.shape != spec.shape or row.dtype != spec.dtype or not row.flags.c_contiguous:
                 raise ValueError(f"{self.path}: a row of {spec.shape} {spec.dtype} does not fit {row.shape} {row.dtype}")
         expected = sum(row.nbytes for row in rows)
-        fd = os.open(self.path, os.O_RDONLY)
-        try:
-            read = os.preadv(fd, [memoryview(row.reshape(-1)).cast("B") for row in rows], self.offset)
-        finally:
-            os.close(fd)
+        views = [memoryview(row.reshape(-1)).cast("B") for row in rows]
+        if hasattr(os, "preadv"):
+            fd = os.open(self.path, os.O_RDONLY)
+            try:
+                read = os.preadv(fd, views, self.offset)
+            finally:
+                os.close(fd)
+        else:
+            with open(self.path, "rb") as file:
+                file.seek(self.offset)
+                read = sum(file.readinto(view) for view in views)
         if read != expected:
             raise OSError(f"{self.path}: read {read} of the problem's {expected} bytes")
 
