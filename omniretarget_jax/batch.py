@@ -8,7 +8,7 @@
          --Finisher (in the workers): RobotSetup.result_from, then the finishing step--> BatchItems
 
 The lead process prepares nothing once there are workers: it stacks the prepared clips'
-problems from their clip files (one read a clip, no unpickling), launches the batches and
+problems from their clip files (one read a clip, no problem unpickled), launches the batches and
 hands solved rows over as (file, row) references. Without workers
 (two cores or fewer on the CPU backend) the lead prepares and finishes the clips itself while
 XLA solves the launched batches (it releases the GIL).
@@ -41,8 +41,8 @@ from .cache import cache_folder, model_digest
 from .cores import WORKER_CORES, usable_cores
 from .prepare import PreparedClip
 from .solve.buckets import stack_on_device
-from .solve.device_rows import bucket_length
 from .solve.clip import MIN_LANES, solve_clips
+from .solve.device_rows import bucket_length
 from .solve.programs import cached_compile, source_digest
 from .workers import (
     CLIPS_PER_JOB,
