@@ -14,7 +14,6 @@ URDF import settings (set on the parsed file, before MuJoCo reads it):
 
 from __future__ import annotations
 
-import os
 import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -88,6 +87,7 @@ def robot_model_file(path: str | Path, *, replace_cylinders_with_capsules: bool 
     on first use, a later process loads it (a tenth of that). Where the cache folder cannot be
     written, a temporary file. Same arguments and errors as load_robot_model."""
     from ..cache import geometry_folder, key_digest
+    from ..files import write_atomic_file
 
     spec = load_robot_spec(path, replace_cylinders_with_capsules=replace_cylinders_with_capsules)
     path = Path(path).expanduser().resolve()
@@ -102,11 +102,7 @@ def robot_model_file(path: str | Path, *, replace_cylinders_with_capsules: bool 
             model = _compile(spec, path)
             _check_joints(model, path)
         try:
-            kept.parent.mkdir(parents=True, exist_ok=True)
-            temporary = kept.with_suffix(f".{os.getpid()}.tmp")
-            mujoco.mj_saveModel(model, str(temporary), None)
-            os.replace(temporary, kept)
-            return kept
+            return write_atomic_file(kept, lambda temporary: mujoco.mj_saveModel(model, str(temporary), None))
         except OSError:
             continue
     raise OSError(f"no folder to keep the compiled model of {path} in")

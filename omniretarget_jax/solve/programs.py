@@ -20,6 +20,7 @@ from pathlib import Path
 import jax
 
 from ..cache import cache_folder
+from ..files import write_atomic
 
 
 def enable_compilation_cache(directory: str | os.PathLike | None = None) -> None:
@@ -138,10 +139,7 @@ def cached_compile(function, name: str, args, directory: str | os.PathLike | Non
                 exported = None
         if exported is None:
             exported = jax.export.export(jax.jit(flat))(*specs)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            temporary = path.with_suffix(f".{os.getpid()}.tmp")
-            temporary.write_bytes(exported.serialize())
-            os.replace(temporary, path)
+            write_atomic(path, lambda stream: stream.write(exported.serialize()))
         compiled = jax.jit(exported.call).lower(*specs).compile(compiler_options())
     else:
         compiled = jax.jit(flat).lower(*specs).compile(compiler_options())
