@@ -39,7 +39,11 @@ def test_leaves_come_in_jax_order_with_their_frame_rules():
     assert all(a is b for a, b in zip(device_rows.leaves(clip), jax.tree.leaves(clip), strict=True))
     rules = []
     device_rows.map_leaves(lambda rule, _: rules.append(rule), clip)
-    assert rules == jax.tree.leaves(frame_rules(clip))
+    fields = ["repeat", "blocks", "repeat", "repeat", "invalid", "clip", "clip"]  # targets ... terrain_scale
+    assert rules == [*fields, "clip", "clip", "clip", "repeat", "repeat", "repeat"]  # object grid, pose
+    assert jax.tree.leaves(frame_rules(clip)) == rules
+    with pytest.raises(TypeError, match="ObjectPose.rotation has no 'frames' metadata"):
+        device_rows.map_leaves(lambda rule, leaf: leaf, clip.object.pose)
 
 
 def test_rows_on_file_stack_as_the_problem_does(tmp_path):

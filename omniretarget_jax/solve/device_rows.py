@@ -72,20 +72,22 @@ class LeafRow:
         return math.prod(self.shape) * self.dtype.itemsize
 
 
-def map_leaves(function, tree, rule: str | None = None):
+def map_leaves(function, tree, rule: str | None = None, field_name: str = ""):
     """tree (a ClipProblem) with each leaf x replaced by function(rule, x), rule its frame rule
-    (problem.frame_rules), called in the order of jax.tree.leaves(tree); static fields and None
-    kept."""
+    (its field's metadata "frames", or the enclosing field's: problem.frame_rules), called in
+    the order of jax.tree.leaves(tree); static fields and None kept. TypeError naming a field
+    whose leaf has no rule."""
     if tree is None:
         return None
     if isinstance(tree, LeafRow) or not dataclasses.is_dataclass(tree):
         if rule is None:
-            raise TypeError(f"a {type(tree).__name__} leaf without a frame rule")
+            raise TypeError(f"{field_name or type(tree).__name__} has no 'frames' metadata")
         return function(rule, tree)
     changes = {}
     for f in dataclasses.fields(tree):
         if not f.metadata.get("static"):
-            changes[f.name] = map_leaves(function, getattr(tree, f.name), f.metadata.get("frames", rule))
+            name = f"{type(tree).__name__}.{f.name}"
+            changes[f.name] = map_leaves(function, getattr(tree, f.name), f.metadata.get("frames", rule), name)
     return dataclasses.replace(tree, **changes)
 
 

@@ -5,7 +5,6 @@ Shapes: T frames (padded), K mapped points, DOF joints, nq = 7 + DOF.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -102,22 +101,11 @@ def frame_rules(tree):
     the frame axis, from its field's metadata "frames": "repeat" (per frame, padded with its
     last frame), "blocks" (per topology block, padded with its last block: padded_length),
     "invalid" (per frame, padded with False) or "clip" (no frame axis). A field without the key
-    holds a dataclass whose fields state theirs (ClipProblem.object); static fields are kept."""
-    import jax
-    if tree is None:
-        return None
-    rules = {}
-    for f in dataclasses.fields(tree):
-        value = getattr(tree, f.name)
-        if f.metadata.get("static"):
-            continue
-        if "frames" in f.metadata:
-            rules[f.name] = jax.tree.map(lambda _, rule=f.metadata["frames"]: rule, value)
-        elif value is None or dataclasses.is_dataclass(value):
-            rules[f.name] = frame_rules(value)
-        else:
-            raise TypeError(f"{type(tree).__name__}.{f.name} has no 'frames' metadata")
-    return dataclasses.replace(tree, **rules)
+    holds a dataclass whose fields state theirs (ClipProblem.object); static fields are kept.
+    Without JAX (device_rows.map_leaves, the walk that the worker processes use too)."""
+    from .device_rows import map_leaves  # device_rows builds on this module
+
+    return map_leaves(lambda rule, _: rule, tree)
 
 
 @pytree_dataclass
