@@ -92,8 +92,8 @@ def energy_matrices(simplices: list[np.ndarray], num_vertices: int, num_keypoint
     edges = np.concatenate(simplices)[:, TETRAHEDRON_EDGES].reshape(-1, 2)  # (sum of 6 M_t, 2)
     adjacency = np.zeros(len(simplices) * v * v, dtype=bool)  # flat (T, V, V)
     adjacency[frame + edges[:, 0] * v + edges[:, 1]] = True
-    adjacency[frame + edges[:, 1] * v + edges[:, 0]] = True
     adjacency = adjacency.reshape(len(simplices), v, v)
+    adjacency |= np.swapaxes(adjacency, -1, -2)  # symmetric
     degree = adjacency.sum(axis=-1, keepdims=True)  # (T, V, 1)
     l_k = np.eye(v, num_keypoints) - adjacency[..., :num_keypoints] / np.maximum(degree, 1)
     return _weighted_gram(np.where(degree > 0, l_k, 0.0), vertex_weight)
@@ -109,9 +109,14 @@ def laplacian_energy_matrix(
 
 
 def matrix_sqrt(h: np.ndarray) -> np.ndarray:
-    """C with C^T C = H for a symmetric positive semi-definite (..., K, K) H (via eigh)."""
-    eigenvalues, eigenvectors = np.linalg.eigh(h)
-    return np.sqrt(np.clip(eigenvalues, 0.0, None))[..., :, None] * np.swapaxes(eigenvectors, -1, -2)
+    """C with C^T C = H for a symmetric positive semi-definite (..., K, K) H: the transposed
+    Cholesky factor (upper triangular) where every H of the batch is positive definite, else
+    sqrt(Lambda) U^T from H = U Lambda U^T (eigh, 20x the cost on (19, 14, 14))."""
+    try:
+        return np.swapaxes(np.linalg.cholesky(h), -1, -2)
+    except np.linalg.LinAlgError:
+        eigenvalues, eigenvectors = np.linalg.eigh(h)
+        return np.sqrt(np.clip(eigenvalues, 0.0, None))[..., :, None] * np.swapaxes(eigenvectors, -1, -2)
 
 
 def ground_grid(keypoints: np.ndarray, size: int, margin: float, height: float = 0.0) -> np.ndarray:

@@ -30,7 +30,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from . import mesh
 from .motion import MotionData, estimate_source_height, ground, resample, scale
@@ -76,10 +75,31 @@ def base_orientation_targets(
     forward = np.cross(up, right)
     forward = forward / np.linalg.norm(forward, axis=-1, keepdims=True)
     left = np.cross(up, forward)
-    matrices = np.stack([forward, left, up], axis=-1)
-    xyzw = Rotation.from_matrix(matrices).as_quat()
-    wxyz = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
-    return wxyz * np.where(wxyz[:, :1] < 0, -1.0, 1.0)
+    return matrix_to_quaternion(np.stack([forward, left, up], axis=-1))
+
+
+def matrix_to_quaternion(matrices: np.ndarray) -> np.ndarray:
+    """Unit quaternions (..., 4) wxyz, w >= 0, of rotation matrices (..., 3, 3). With
+    4 q_a q = row a of the symmetric table below (4 w^2 = 1 + trace, 4 x^2 = 1 + 2 R_xx -
+    trace, 4 w x = R_zy - R_yz, 4 x y = R_xy + R_yx, ...), q is the row whose diagonal entry
+    4 q_a^2 is the largest, normalised: no division by a small component."""
+    r = np.asarray(matrices, dtype=np.float64)
+    trace = r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2]
+    zy, xz, yx = r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]
+    xy, xz_sum, yz = r[..., 0, 1] + r[..., 1, 0], r[..., 0, 2] + r[..., 2, 0], r[..., 1, 2] + r[..., 2, 1]
+    table = np.stack(
+        [
+            np.stack([1.0 + trace, zy, xz, yx], axis=-1),
+            np.stack([zy, 1.0 + 2.0 * r[..., 0, 0] - trace, xy, xz_sum], axis=-1),
+            np.stack([xz, xy, 1.0 + 2.0 * r[..., 1, 1] - trace, yz], axis=-1),
+            np.stack([yx, xz_sum, yz, 1.0 + 2.0 * r[..., 2, 2] - trace], axis=-1),
+        ],
+        axis=-2,
+    )  # (..., 4, 4)
+    diagonal = np.diagonal(table, axis1=-2, axis2=-1)
+    best = np.take_along_axis(table, np.argmax(diagonal, axis=-1)[..., None, None], axis=-2)[..., 0, :]
+    quaternions = best / np.linalg.norm(best, axis=-1, keepdims=True)
+    return quaternions * np.where(quaternions[..., :1] < 0, -1.0, 1.0)
 
 
 def stance_flags(motion: MotionData, feet: list[str], speed: float) -> np.ndarray:
@@ -94,8 +114,8 @@ def stance_flags(motion: MotionData, feet: list[str], speed: float) -> np.ndarra
 
 def yaw_only(quat_wxyz: np.ndarray) -> np.ndarray:
     """The heading part (4,) wxyz of a base orientation: rotation about +Z only."""
-    forward = Rotation.from_quat(np.r_[quat_wxyz[1:], quat_wxyz[0]]).apply([1.0, 0.0, 0.0])
-    yaw = np.arctan2(forward[1], forward[0])
+    w, x, y, z = quat_wxyz / np.linalg.norm(quat_wxyz)
+    yaw = np.arctan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))  # of R(q) e_x
     return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
 

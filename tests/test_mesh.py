@@ -127,6 +127,15 @@ def test_energy_matrices_of_a_clip_equal_each_frame_s_energy_matrix():
         expected = mesh.energy_matrix(mesh.uniform_laplacian(20, edges), 7, weights)
         np.testing.assert_allclose(h[t], expected, rtol=1e-13, atol=1e-13)
 
+def test_matrix_sqrt_is_the_cholesky_factor_of_positive_definite_batches():
+    rng = np.random.default_rng(9)
+    a = rng.normal(size=(5, 7, 7))
+    h = a @ np.swapaxes(a, -1, -2) + 0.1 * np.eye(7)
+    c = mesh.matrix_sqrt(h)
+    np.testing.assert_array_equal(np.tril(c, -1), 0.0)  # upper triangular
+    np.testing.assert_allclose(np.swapaxes(c, -1, -2) @ c, h, atol=1e-10)
+
+
 def test_matrix_sqrt():
     rng = np.random.default_rng(3)
     # A batch of PSD matrices, one rank deficient (eigh can return tiny negative eigenvalues).

@@ -417,3 +417,31 @@ def test_stance_flags_from_the_horizontal_step():
     m = MotionData(p, ("toe_l", "toe_r"), 30.0)
     flags = stance_flags(m, ["toe_l", "toe_r"], speed=0.3)  # 1 cm per frame at 30 frames/s
     assert flags.tolist() == [[0.0, 0.0], [1.0, 1.0], [1.0, 1.0], [0.0, 1.0]]
+
+
+def test_matrix_to_quaternion_equals_scipy_on_every_branch():
+    """prepare.matrix_to_quaternion against scipy's Rotation (w >= 0): random rotations and
+    rotations by pi about x, y, z and a diagonal (each branch of the table: w, x, y, z
+    largest)."""
+    from omniretarget_jax.prepare import matrix_to_quaternion
+
+    half_turns = Rotation.from_rotvec(np.pi * np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1] / np.sqrt(3)]))
+    rotations = Rotation.concatenate([Rotation.random(200, random_state=5), half_turns, Rotation.identity(1)])
+    expected = rotations.as_quat()[:, [3, 0, 1, 2]]
+    expected *= np.where(expected[:, :1] < 0, -1.0, 1.0)
+    quaternions = matrix_to_quaternion(rotations.as_matrix().reshape(5, 41, 3, 3)).reshape(-1, 4)
+    # a half turn's q and -q both have w = 0: compare up to sign there
+    sign = np.where(np.sum(quaternions * expected, axis=-1, keepdims=True) < 0, -1.0, 1.0)
+    np.testing.assert_allclose(quaternions * sign, expected, atol=1e-12)
+    np.testing.assert_array_less(-1e-15, quaternions[:, 0])
+
+
+def test_yaw_only_is_the_heading_of_the_rotated_x_axis():
+    from omniretarget_jax.prepare import yaw_only
+
+    for rotation in Rotation.random(20, random_state=6):
+        forward = rotation.apply([1.0, 0.0, 0.0])
+        heading = np.arctan2(forward[1], forward[0])
+        x, y, z, w = rotation.as_quat()
+        np.testing.assert_allclose(yaw_only(np.array([w, x, y, z])), [np.cos(heading / 2), 0, 0, np.sin(heading / 2)], atol=1e-12)
+        np.testing.assert_allclose(yaw_only(-3.0 * np.array([w, x, y, z])), yaw_only(np.array([w, x, y, z])), atol=1e-12)
