@@ -34,6 +34,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -242,12 +243,15 @@ def write_outputs(
     *,
     beyondmimic_fps: int = DEFAULT_BEYONDMIMIC_FPS,
     csv_fps: float = DEFAULT_CSV_FPS,
+    joint_names: Sequence[str] | None = None,
 ) -> dict[str, Path]:
     """Write qpos (T, 7 + DOF) at framerate in every selected format to output_paths(path,
-    formats); model is the robot's MjModel (joint and body names, forward kinematics)."""
+    formats); model is the robot's MjModel (joint and body names, forward kinematics);
+    joint_names: its non-free joints' names (joint_info(model).names, found from the model
+    where None)."""
     paths = output_paths(path, formats)
     writers = {
-        "seed": lambda p: write_seed_npz(p, qpos, joint_info(model).names, framerate),
+        "seed": lambda p: write_seed_npz(p, qpos, joint_info(model).names if joint_names is None else joint_names, framerate),
         "beyondmimic": lambda p: write_beyondmimic_npz(p, model, qpos, framerate, beyondmimic_fps),
         "csv": lambda p: write_csv(p, qpos, framerate, csv_fps),
     }

@@ -118,6 +118,16 @@ def test_every_format_is_written_and_reads_back(g1, tmp_path):
     assert np.load(paths["beyondmimic"])["fps"].tolist() == [50]
 
 
+def test_seed_npz_with_the_joint_names_given_equals_the_model_s(g1, tmp_path):
+    qpos = trajectory(g1, 10, 30.0)
+    found = write_outputs(tmp_path / "found", ["seed"], g1, qpos, 30.0)["seed"]
+    given = write_outputs(tmp_path / "given", ["seed"], g1, qpos, 30.0, joint_names=joint_info(g1).names)["seed"]
+    with np.load(found) as a, np.load(given) as b:
+        assert a.files == b.files
+        for key in a.files:
+            np.testing.assert_array_equal(a[key], b[key])
+
+
 def test_damaged_or_missing_outputs_are_not_readable(tmp_path):
     (tmp_path / "a.csv").write_text("1,2\n")
     np.savez(tmp_path / "b.npz", joint_pos=np.zeros((3, 2)))

@@ -179,9 +179,10 @@ class ClipWriter:
 
         clip = self.clips[index]
         stem = dataset.output_stem(self.output, clip)
+        robot = self.robot or self.retargeter
         write_outputs(
-            stem, self.formats, (self.robot or self.retargeter).model, result.qpos, result.framerate,
-            beyondmimic_fps=self.beyondmimic_fps, csv_fps=self.csv_fps,
+            stem, self.formats, robot.model, result.qpos, result.framerate,
+            beyondmimic_fps=self.beyondmimic_fps, csv_fps=self.csv_fps, joint_names=robot.joints.names,
         )
         if self.sources is not None:
             record = PreparationRecord.of(result.prepared, self.sources[index], **self.record_settings)
