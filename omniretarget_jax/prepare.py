@@ -79,25 +79,27 @@ def base_orientation_targets(
 
 
 def matrix_to_quaternion(matrices: np.ndarray) -> np.ndarray:
-    """Unit quaternions (..., 4) wxyz, w >= 0, of rotation matrices (..., 3, 3). With
-    4 q_a q = row a of the symmetric table below (4 w^2 = 1 + trace, 4 x^2 = 1 + 2 R_xx -
-    trace, 4 w x = R_zy - R_yz, 4 x y = R_xy + R_yx, ...), q is the row whose diagonal entry
-    4 q_a^2 is the largest, normalised: no division by a small component."""
+    """Unit quaternions (..., 4) wxyz, w >= 0, of rotation matrices (..., 3, 3). Row a of the
+    symmetric table 4 q_a q (4 w^2 = 1 + trace, 4 x^2 = 1 + 2 R_xx - trace, 4 w x = R_zy - R_yz,
+    4 x y = R_xy + R_yx, ...) is q times 4 q_a: q is the row of the largest diagonal entry
+    4 q_a^2, normalised (no division by a small component)."""
     r = np.asarray(matrices, dtype=np.float64)
     trace = r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2]
-    zy, xz, yx = r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]
-    xy, xz_sum, yz = r[..., 0, 1] + r[..., 1, 0], r[..., 0, 2] + r[..., 2, 0], r[..., 1, 2] + r[..., 2, 1]
+    wx, wy, wz = r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]  # 4 w x, ...
+    xy, xz, yz = r[..., 0, 1] + r[..., 1, 0], r[..., 0, 2] + r[..., 2, 0], r[..., 1, 2] + r[..., 2, 1]  # 4 x y, ...
+    ww = 1.0 + trace
+    xx, yy, zz = (1.0 + 2.0 * r[..., i, i] - trace for i in range(3))  # 4 x^2, 4 y^2, 4 z^2
     table = np.stack(
         [
-            np.stack([1.0 + trace, zy, xz, yx], axis=-1),
-            np.stack([zy, 1.0 + 2.0 * r[..., 0, 0] - trace, xy, xz_sum], axis=-1),
-            np.stack([xz, xy, 1.0 + 2.0 * r[..., 1, 1] - trace, yz], axis=-1),
-            np.stack([yx, xz_sum, yz, 1.0 + 2.0 * r[..., 2, 2] - trace], axis=-1),
+            np.stack([ww, wx, wy, wz], axis=-1),
+            np.stack([wx, xx, xy, xz], axis=-1),
+            np.stack([wy, xy, yy, yz], axis=-1),
+            np.stack([wz, xz, yz, zz], axis=-1),
         ],
         axis=-2,
     )  # (..., 4, 4)
-    diagonal = np.diagonal(table, axis1=-2, axis2=-1)
-    best = np.take_along_axis(table, np.argmax(diagonal, axis=-1)[..., None, None], axis=-2)[..., 0, :]
+    largest = np.argmax(np.stack([ww, xx, yy, zz], axis=-1), axis=-1)
+    best = np.take_along_axis(table, largest[..., None, None], axis=-2)[..., 0, :]
     quaternions = best / np.linalg.norm(best, axis=-1, keepdims=True)
     return quaternions * np.where(quaternions[..., :1] < 0, -1.0, 1.0)
 
