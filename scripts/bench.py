@@ -71,7 +71,7 @@ prep measures the host work per clip of the batch converter on one core (numpy s
 mesh_threads=1, time.process_time()), in microseconds per frame, on --clips bench clips of
 --frames frames (the batch benchmark's clips, .npy files read by the smplx source): Preparer(job)
 whole and stage by stage (load, resample, height estimate, scale, ground, mesh vertices,
-Delaunay, adjacency / Laplacian / H, eigh square root, base orientation, stance), then, on the
+Delaunay, adjacency / Laplacian / H, the square root of H, base orientation, stance), then, on the
 solved clips, the converter's finishing step (cli/batch.py ClipWriter: seed npz, quality report
 from the figures computed on the device with the solve, JSON sidecar) whole and stage by stage,
 with the host Evaluator's report beside it (what `eval` computes, and the sidecar before), and
@@ -749,7 +749,7 @@ def prep_stages(preparer, job) -> dict:
     h = mesh.energy_matrices(simplices, vertices.shape[1], keypoints.shape[1], preparation.laplacian_weight)
     lap("adjacency, Laplacian, H")
     np.repeat(mesh.matrix_sqrt(h), preparation.topology_interval, axis=0)[: len(keypoints)].astype(np.float32)
-    lap("eigh sqrt C (float32)")
+    lap("square root C (mesh.matrix_sqrt, float32)")
     quats = base_orientation_targets(motion.positions, *(motion.index_of(base[k]) for k in ("pelvis", "left_hip", "right_hip", "spine")))
     np.concatenate([motion.positions[0, motion.index_of(base["pelvis"])], yaw_only(quats[0]), preparer.neutral_joints])
     lap("base orientation, q_init")
