@@ -5,7 +5,7 @@ WorkerPool runs jobs of several clips on them (run_each) and delivers each job's
 queue. A prepared clip goes back to the lead as a clip file and its ClipOnFile (write_clip: the
 pickled clip, then its problem's device rows, which the lead reads straight into a batch's
 arrays; the finishing worker reads the clip whole); a solved batch comes to the workers as
-whole arrays in solved files (write_solved), one clip's rows of which a SolvedRows reads; the
+whole arrays in one solved file (write_solved), one clip's rows of which a SolvedRows reads; the
 Finisher turns them into a result and runs the finishing step.
 
 This module and those it imports load no JAX (nor trimesh): a worker pool starts in
@@ -298,27 +298,40 @@ def host_worker_pool(workers: int, preparer=None, finisher=None, modules: Iterab
         yield host.executor
 
 
+# The name of a solved file's block of quality figures (not a diagnostic's name: it has a space).
+FIGURES_BLOCK = "quality figures"
+
+
 @dataclass(frozen=True)
 class SolvedRows:
-    """One clip's rows in a solved batch written as whole arrays (write_solved): the files
-    <prefix>.<name>.npy of qpos and each diagnostic, row `row`, its first `frames` frames, and
-    row `row` of <prefix>.figures.npy, the batch's quality figures side by side (B, F) in
-    float64; figures: each figure's (name, first column, shape, dtype), None: no figures."""
+    """One clip's rows of a solved batch written as whole arrays, back to back in one file
+    (write_solved): blocks holds each array's (name, byte offset, row shape, dtype), the batch's
+    (B, *row shape) array starting at that offset; this clip is row `row`, its first `frames`
+    frames (every array but the FIGURES_BLOCK is per frame); figures: each quality figure's
+    (name, first column, shape, dtype) in the FIGURES_BLOCK's row, the batch's figures side by
+    side (B, F) in float64 (None: no figures)."""
 
-    prefix: str
-    names: tuple[str, ...]
+    path: str
+    blocks: tuple[tuple[str, int, tuple[int, ...], str], ...]
     row: int
     frames: int
     figures: tuple[tuple[str, int, tuple[int, ...], str], ...] | None = None
 
     def read(self) -> tuple[np.ndarray, dict, dict | None]:
-        """(qpos (frames, nq), {name: (frames, ...)}, {figure: value} or None), read from the
-        memory-mapped files."""
-        load = lambda name: np.load(f"{self.prefix}.{name}.npy", mmap_mode="r")[self.row]  # noqa: E731
-        arrays = {n: np.array(load(n)[: self.frames]) for n in self.names}
+        """(qpos (frames, nq), {name: (frames, ...)}, {figure: value} or None): one read of
+        this row from each array, no header parsed; OSError naming the file where it falls
+        short."""
+        arrays = {}
+        with open(self.path, "rb", buffering=0) as file:
+            for name, offset, shape, dtype in self.blocks:
+                out = np.empty(shape if name == FIGURES_BLOCK else (self.frames, *shape[1:]), dtype)
+                file.seek(offset + self.row * math.prod(shape) * out.itemsize)
+                if file.readinto(memoryview(out.reshape(-1)).cast("B")) != out.nbytes:
+                    raise OSError(f"{self.path}: the solved batch's {name} row {self.row} falls short")
+                arrays[name] = out
+        row = arrays.pop(FIGURES_BLOCK, None)
         figures = None
         if self.figures is not None:
-            row = np.array(load("figures"))
             figures = {
                 name: row[start : start + math.prod(shape)].reshape(shape).astype(dtype)
                 for name, start, shape, dtype in self.figures
@@ -327,14 +340,10 @@ class SolvedRows:
 
 
 def write_solved(prefix: str, solved: Solved) -> tuple[list[str], list[SolvedRows]]:
-    """Writes a solved batch's arrays once (<prefix>.qpos.npy, <prefix>.<diagnostic>.npy and
-    the figures side by side in <prefix>.figures.npy, so that a clip's finishing opens one file
-    for them all): (the files, each clip's SolvedRows)."""
+    """Writes a solved batch's arrays once, back to back in <prefix>.solved: qpos, each
+    diagnostic, then the quality figures side by side (B, F) in float64, so that a clip's
+    finishing reads its rows from one file: ([that file], each clip's SolvedRows)."""
     arrays = {"qpos": solved.qpos, **solved.diagnostics}
-    files = []
-    for name, array in arrays.items():
-        files.append(f"{prefix}.{name}.npy")
-        np.save(files[-1], array)
     layout = None
     if solved.figures is not None:
         columns, layout, start = [], [], 0
@@ -343,11 +352,18 @@ def write_solved(prefix: str, solved: Solved) -> tuple[list[str], list[SolvedRow
             layout.append((name, start, value.shape[1:], value.dtype.str))
             columns.append(value.reshape(len(value), -1).astype(np.float64))
             start += columns[-1].shape[1]
-        files.append(f"{prefix}.figures.npy")
-        np.save(files[-1], np.concatenate(columns, axis=1))
+        arrays[FIGURES_BLOCK] = np.concatenate(columns, axis=1)
         layout = tuple(layout)
-    rows = [SolvedRows(prefix, tuple(arrays), row, p.problem.num_frames, layout) for row, (_, p) in enumerate(solved.clips)]
-    return files, rows
+    path, blocks, offset = f"{prefix}.solved", [], 0
+    with open(path, "wb") as file:
+        for name, array in arrays.items():
+            array = np.ascontiguousarray(array)
+            blocks.append((name, offset, array.shape[1:], array.dtype.str))
+            file.write(memoryview(array.reshape(-1)).cast("B"))
+            offset += array.nbytes
+    blocks = tuple(blocks)
+    rows = [SolvedRows(path, blocks, row, p.problem.num_frames, layout) for row, (_, p) in enumerate(solved.clips)]
+    return [path], rows
 
 
 @dataclass
