@@ -4,7 +4,7 @@
          --Bucketer: by (bucket length L, has an object), batches of up to max_batch clips
          --Launcher: stacked and transferred in one thread while the batch before solves,
            jit(scan(vmap)) on all local devices in another, split in two on out-of-memory-->
-           solved batches, written once as whole arrays (solved files)
+           solved batches, each written once as whole arrays (one solved file)
          --Finisher (in the workers): RobotSetup.result_from, then the finishing step--> BatchItems
 
 The lead process prepares nothing once there are workers: it stacks the prepared clips'

@@ -162,7 +162,7 @@ def prepare_in_worker(job, path: str | None = None) -> PreparedClip | ClipOnFile
 
 
 def finish_in_worker(index: int, rows: "SolvedRows", path: str | None, prepared: PreparedClip | None = None):
-    """The worker's Finisher on clip `index`: its solver rows read from the solved files, its
+    """The worker's Finisher on clip `index`: its solver rows read from its batch's solved file, its
     PreparedClip from its clip file at path (which is then removed) or as given."""
     if path is not None:
         prepared = read_clip(path)
