@@ -618,7 +618,7 @@ def _with_workers(
     depth = 2 * workers
     per_job = max(1, min(CLIPS_PER_JOB, len(jobs) // depth))
     todo = deque(enumerate(jobs))
-    solved_files: dict[int, list] = {}  # solved batch -> [its files, clips not yet finished]
+    solved_files: dict[int, list] = {}  # solved batch -> [its file, clips not yet finished]
     batch_of: dict[int, int] = {}  # clip index -> its solved batch
     preparing = 0  # preparation jobs pending
     unsolved = 0  # clips prepared and not yet solved
@@ -674,8 +674,8 @@ def _with_workers(
                         yield BatchItem(index, result=in_lead(index, qpos, diagnostics, prepared, figures))
                     continue
                 number = len(solved_files)
-                files, rows = write_solved(os.path.join(folder, f"solved{number}"), batch)
-                solved_files[number] = [files, len(rows)]
+                path, rows = write_solved(os.path.join(folder, f"solved{number}"), batch)
+                solved_files[number] = [path, len(rows)]
                 calls = []
                 for (index, prepared), clip_rows in zip(batch.clips, rows):
                     batch_of[index] = number
@@ -686,13 +686,12 @@ def _with_workers(
             feed()
 
         def finished(index: int) -> None:
-            """Clip `index` is finished: its solved batch's files go with its last clip."""
+            """Clip `index` is finished: its solved batch's file goes with its last clip."""
             entry = solved_files[batch_of.pop(index)]
             entry[1] -= 1
             if entry[1] == 0:
-                for path in entry[0]:
-                    with contextlib.suppress(OSError):
-                        os.unlink(path)
+                with contextlib.suppress(OSError):
+                    os.unlink(entry[0])
 
         feed()
         while True:

@@ -1,6 +1,7 @@
 """Atomic file writes: every file is filled under a hidden temporary name beside it
 (.name.PID.RANDOM.tmp) and renamed onto its path, so an interrupted run never leaves a partial
-file behind.
+file behind. Raw arrays: written back to back (write_arrays) and read back into arrays of
+known shapes and dtypes at known offsets (read_arrays), with no header to parse.
 """
 
 from __future__ import annotations
@@ -8,7 +9,7 @@ from __future__ import annotations
 import os
 import secrets
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterable
 
 import numpy as np
 
@@ -86,3 +87,31 @@ def _process_alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
+
+
+def write_arrays(file, arrays: Iterable[np.ndarray]) -> list[int]:
+    """Write each array's bytes (C order) back to back to an open binary file, from its current
+    position: the byte offset of each."""
+    offsets = []
+    for array in arrays:
+        offsets.append(file.tell())
+        file.write(memoryview(np.ascontiguousarray(array).reshape(-1)).cast("B"))
+    return offsets
+
+
+def read_arrays(path: str | os.PathLike, pieces: Iterable[tuple[int, list[np.ndarray], str]]) -> None:
+    """Fill arrays from a file written by write_arrays: each piece (offset, arrays, what) reads
+    its arrays (C-contiguous) back to back from byte offset, with one os.preadv where the
+    platform has it (else seek and readinto); OSError naming the file and `what` where it falls
+    short."""
+    with open(path, "rb", buffering=0) as file:
+        for offset, arrays, what in pieces:
+            views = [memoryview(array.reshape(-1)).cast("B") for array in arrays]
+            if hasattr(os, "preadv"):
+                read = os.preadv(file.fileno(), views, offset)
+            else:
+                file.seek(offset)
+                read = sum(file.readinto(view) for view in views)
+            expected = sum(view.nbytes for view in views)
+            if read != expected:
+                raise OSError(f"{path}: {what} falls short: read {read} of {expected} bytes at byte {offset}")

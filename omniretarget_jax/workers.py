@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Iterable
 import numpy as np
 
 from .cores import fork_server
-from .files import write_atomic
+from .files import read_arrays, write_arrays, write_atomic
 from .solve.device_rows import ProblemOnFile, write_device_rows
 
 if TYPE_CHECKING:
@@ -199,6 +199,7 @@ def worker_niceness() -> int:
     jax = sys.modules.get("jax")
     return WORKER_NICENESS if jax is not None and jax.default_backend() != "cpu" else 0
 
+
 # How often (seconds) a started worker looks for its set-up file.
 SET_UP_POLL_S = 0.002
 
@@ -319,16 +320,14 @@ class SolvedRows:
 
     def read(self) -> tuple[np.ndarray, dict, dict | None]:
         """(qpos (frames, nq), {name: (frames, ...)}, {figure: value} or None): one read of
-        this row from each array, no header parsed; OSError naming the file where it falls
-        short."""
-        arrays = {}
-        with open(self.path, "rb", buffering=0) as file:
-            for name, offset, shape, dtype in self.blocks:
-                out = np.empty(shape if name == FIGURES_BLOCK else (self.frames, *shape[1:]), dtype)
-                file.seek(offset + self.row * math.prod(shape) * out.itemsize)
-                if file.readinto(memoryview(out.reshape(-1)).cast("B")) != out.nbytes:
-                    raise OSError(f"{self.path}: the solved batch's {name} row {self.row} falls short")
-                arrays[name] = out
+        this row from each array (files.read_arrays), no header parsed; OSError naming the file
+        where it falls short."""
+        arrays, pieces = {}, []
+        for name, offset, shape, dtype in self.blocks:
+            arrays[name] = np.empty(shape if name == FIGURES_BLOCK else (self.frames, *shape[1:]), dtype)
+            start = offset + self.row * math.prod(shape) * arrays[name].itemsize
+            pieces.append((start, [arrays[name]], f"the solved batch's {name} row {self.row}"))
+        read_arrays(self.path, pieces)
         row = arrays.pop(FIGURES_BLOCK, None)
         figures = None
         if self.figures is not None:
@@ -339,10 +338,11 @@ class SolvedRows:
         return arrays.pop("qpos"), arrays, figures
 
 
-def write_solved(prefix: str, solved: Solved) -> tuple[list[str], list[SolvedRows]]:
-    """Writes a solved batch's arrays once, back to back in <prefix>.solved: qpos, each
-    diagnostic, then the quality figures side by side (B, F) in float64, so that a clip's
-    finishing reads its rows from one file: ([that file], each clip's SolvedRows)."""
+def write_solved(prefix: str, solved: Solved) -> tuple[str, list[SolvedRows]]:
+    """Writes a solved batch's arrays once, back to back in <prefix>.solved (files.
+    write_arrays): qpos, each diagnostic, then the quality figures side by side (B, F) in
+    float64, so that a clip's finishing reads its rows from one file: (that file, each clip's
+    SolvedRows)."""
     arrays = {"qpos": solved.qpos, **solved.diagnostics}
     layout = None
     if solved.figures is not None:
@@ -354,16 +354,13 @@ def write_solved(prefix: str, solved: Solved) -> tuple[list[str], list[SolvedRow
             start += columns[-1].shape[1]
         arrays[FIGURES_BLOCK] = np.concatenate(columns, axis=1)
         layout = tuple(layout)
-    path, blocks, offset = f"{prefix}.solved", [], 0
+    path = f"{prefix}.solved"
+    arrays = {name: np.asarray(array) for name, array in arrays.items()}
     with open(path, "wb") as file:
-        for name, array in arrays.items():
-            array = np.ascontiguousarray(array)
-            blocks.append((name, offset, array.shape[1:], array.dtype.str))
-            file.write(memoryview(array.reshape(-1)).cast("B"))
-            offset += array.nbytes
-    blocks = tuple(blocks)
+        offsets = write_arrays(file, arrays.values())
+    blocks = tuple((name, offset, a.shape[1:], a.dtype.str) for (name, a), offset in zip(arrays.items(), offsets))
     rows = [SolvedRows(path, blocks, row, p.problem.num_frames, layout) for row, (_, p) in enumerate(solved.clips)]
-    return [path], rows
+    return path, rows
 
 
 @dataclass

@@ -123,8 +123,8 @@ def test_solved_rows_read_back_each_clips_rows(tmp_path):
     qpos = np.arange(2 * 5 * 3, dtype=np.float32).reshape(2, 5, 3)
     figures = {"tracking_error_max_m": np.array([0.1, 0.2], np.float32)}
     solved = engine.Solved([(7, clip(4)), (9, clip(5))], qpos, {"energy": qpos[..., 0]}, figures)
-    files, rows = workers.write_solved(str(tmp_path / "solved0"), solved)
-    assert files == [str(tmp_path / "solved0.solved")]  # one file a batch
+    path, rows = workers.write_solved(str(tmp_path / "solved0"), solved)
+    assert path == str(tmp_path / "solved0.solved")  # one file a batch
     back, diagnostics, clip_figures = pickle.loads(pickle.dumps(rows[0])).read()
     np.testing.assert_array_equal(back, qpos[0, :4])
     np.testing.assert_array_equal(diagnostics["energy"], qpos[0, :4, 0])
@@ -146,8 +146,8 @@ def test_solved_figures_are_one_file_read_back_exactly(tmp_path):
         "flag": np.array([True, False, True]),
     }
     solved = engine.Solved([(0, clip(4)), (1, clip(3)), (2, clip(2))], qpos, {"energy": qpos[..., 0]}, figures)
-    files, rows = workers.write_solved(str(tmp_path / "solved"), solved)
-    assert len(files) == 1  # qpos, energy and all the figures
+    path, rows = workers.write_solved(str(tmp_path / "solved"), solved)
+    assert path == str(tmp_path / "solved.solved")  # qpos, energy and all the figures
     for row in rows:
         _, _, back = pickle.loads(pickle.dumps(row)).read()
         assert back.keys() == figures.keys()
@@ -158,7 +158,7 @@ def test_solved_figures_are_one_file_read_back_exactly(tmp_path):
 
 def test_a_short_solved_file_is_an_error_naming_it(tmp_path):
     qpos = np.ones((2, 5, 3), np.float32)
-    (path,), rows = workers.write_solved(str(tmp_path / "solved"), engine.Solved([(0, clip(5)), (1, clip(5))], qpos, {"energy": qpos[..., 0]}))
+    path, rows = workers.write_solved(str(tmp_path / "solved"), engine.Solved([(0, clip(5)), (1, clip(5))], qpos, {"energy": qpos[..., 0]}))
     with open(path, "r+b") as file:
         file.truncate(qpos.nbytes + 30)  # the second clip's energies (bytes 140-160) cut off
     assert rows[0].read()[1]["energy"].tolist() == [1.0] * 5

@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..files import read_arrays, write_arrays
 from .problem import ClipProblem, padded_length
 
 MIN_BUCKET = 64
@@ -140,25 +140,12 @@ class ProblemOnFile:
 
     def read_into(self, rows: list[np.ndarray]) -> None:
         """Read each leaf's row into rows (C-contiguous arrays of its LeafRow's shape and dtype,
-        in leaves() order) with one read (os.preadv where the platform has it); ValueError for
-        rows that do not fit, OSError naming the file where it falls short."""
+        in leaves() order) with one read (files.read_arrays); ValueError for rows that do not
+        fit, OSError naming the file where it falls short."""
         for row, spec in zip(rows, self.rows, strict=True):
             if row.shape != spec.shape or row.dtype != spec.dtype or not row.flags.c_contiguous:
                 raise ValueError(f"{self.path}: a row of {spec.shape} {spec.dtype} does not fit {row.shape} {row.dtype}")
-        expected = sum(row.nbytes for row in rows)
-        views = [memoryview(row.reshape(-1)).cast("B") for row in rows]
-        if hasattr(os, "preadv"):
-            fd = os.open(self.path, os.O_RDONLY)
-            try:
-                read = os.preadv(fd, views, self.offset)
-            finally:
-                os.close(fd)
-        else:
-            with open(self.path, "rb") as file:
-                file.seek(self.offset)
-                read = sum(file.readinto(view) for view in views)
-        if read != expected:
-            raise OSError(f"{self.path}: read {read} of the problem's {expected} bytes")
+        read_arrays(self.path, [(self.offset, rows, "the problem's device rows")])
 
 
 def write_device_rows(problem: ClipProblem, file) -> ProblemOnFile:
@@ -169,7 +156,5 @@ def write_device_rows(problem: ClipProblem, file) -> ProblemOnFile:
     specs = tuple(leaves(layout))
     rows = [np.empty(spec.shape, spec.dtype) for spec in specs]
     write_device_row(problem, length, rows)
-    offset = file.tell()
-    for row in rows:
-        file.write(memoryview(row.reshape(-1)).cast("B"))
+    offset = write_arrays(file, rows)[0]
     return ProblemOnFile(file.name, offset, layout, specs, problem.num_frames)
