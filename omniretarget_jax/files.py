@@ -6,6 +6,7 @@ known shapes and dtypes at known offsets (read_arrays), with no header to parse.
 
 from __future__ import annotations
 
+import io
 import os
 import secrets
 from pathlib import Path
@@ -19,16 +20,16 @@ def _temporary_prefix(path: Path) -> str:
     return f".{path.name}.{os.getpid()}."
 
 
-def _create_temporary(path: Path) -> Path:
-    """A new empty temporary beside path, .name.PID.RANDOM.tmp, created with mode 0o666 less the
-    umask (as open() creates a file), so the renamed file has a new file's permissions."""
+def _open_temporary(path: Path) -> tuple[Path, int]:
+    """A new temporary beside path, .name.PID.RANDOM.tmp, created (O_EXCL) with mode 0o666 less
+    the umask (as open() creates a file), so the renamed file has a new file's permissions:
+    (its path, a descriptor open for writing)."""
     while True:
         temporary = path.parent / f"{_temporary_prefix(path)}{secrets.token_hex(4)}.tmp"
         try:
-            os.close(os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+            return temporary, os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         except FileExistsError:
             continue
-        return temporary
 
 
 def write_atomic_file(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
@@ -36,7 +37,8 @@ def write_atomic_file(path: str | os.PathLike, write: Callable[[Path], None]) ->
     then rename it onto path; the temporary is removed if write fails."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = _create_temporary(path)
+    temporary, descriptor = _open_temporary(path)
+    os.close(descriptor)
     try:
         write(temporary)
         os.replace(temporary, path)
@@ -47,18 +49,27 @@ def write_atomic_file(path: str | os.PathLike, write: Callable[[Path], None]) ->
 
 
 def write_atomic(path: str | os.PathLike, write) -> Path:
-    """Call write(stream) on a temporary file beside path (binary), then rename it onto path."""
-
-    def fill(temporary: Path) -> None:
-        with open(temporary, "wb") as stream:
+    """Call write(stream) on a temporary file beside path (binary, the descriptor that created
+    it), then rename it onto path; the temporary is removed if write fails."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary, descriptor = _open_temporary(path)
+    try:
+        with open(descriptor, "wb") as stream:
             write(stream)
-
-    return write_atomic_file(path, fill)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    return path
 
 
 def write_atomic_npz(path: str | os.PathLike, **arrays) -> Path:
-    """np.savez to a temporary file beside path, then rename it onto path."""
-    return write_atomic(path, lambda stream: np.savez(stream, **arrays))
+    """np.savez to memory, then that archive in one write to a temporary file beside path,
+    renamed onto path."""
+    archive = io.BytesIO()
+    np.savez(archive, **arrays)
+    return write_atomic(path, lambda stream: stream.write(archive.getbuffer()))
 
 
 def write_atomic_text(path: str | os.PathLike, text: str) -> Path:

@@ -161,3 +161,24 @@ def test_written_files_get_a_new_files_permissions(tmp_path, umask, mode):
         os.umask(old)
     for path in written:
         assert stat.S_IMODE(path.stat().st_mode) == mode, path
+
+
+def test_a_failed_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path):
+    from omniretarget_jax.files import write_atomic
+
+    path = write_atomic_text(tmp_path / "a.json", "old")
+
+    def fail(stream):
+        stream.write(b"partial")
+        raise RuntimeError("disk full")
+
+    class Unconvertible:
+        def __array__(self, dtype=None, copy=None):
+            raise ValueError("not an array")
+
+    with pytest.raises(RuntimeError, match="disk full"):
+        write_atomic(path, fail)
+    with pytest.raises(ValueError, match="not an array"):
+        write_atomic_npz(tmp_path / "b.npz", x=np.zeros(2), y=Unconvertible())
+    assert path.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]
