@@ -73,7 +73,8 @@ mesh_threads=1, time.process_time()), in microseconds per frame, on --clips benc
 whole and stage by stage (load, resample, height estimate, scale, ground, mesh vertices,
 Delaunay, adjacency / Laplacian / H, the square root of H, base orientation, stance), then, on the
 solved clips, the converter's finishing step (cli/batch.py ClipWriter: seed npz, quality report
-from the figures computed on the device with the solve, JSON sidecar) whole and stage by stage,
+from the figures computed on the device with the solve, JSON sidecar, preparation record, each
+clip with its source as the converter writes it) whole and stage by stage,
 with the host Evaluator's report beside it (what `eval` computes, and the sidecar before), and
 the device figures' own cost on this CPU (metrics/device.py batch_figures on the --clips clips
 as one batch, compiled: process CPU time over every XLA thread, and wall time).
@@ -774,7 +775,9 @@ def prep(args) -> dict:
         from omniretarget_jax import from_profile, load_robot_config, with_retargeting
         from omniretarget_jax.cli.batch import ClipWriter
         from omniretarget_jax.data_sources import create_data_source
+        from omniretarget_jax.data_sources.config import SourceConfig
         from omniretarget_jax.export import write_atomic_text, write_outputs
+        from omniretarget_jax.preparation_record import PreparationRecord, record_path
         from omniretarget_jax.metrics import evaluator_from_profile
         from omniretarget_jax.metrics.device import device_quality
         from omniretarget_jax.batch import run_batch
@@ -811,11 +814,17 @@ def prep(args) -> dict:
         quality = device_quality(retargeter, evaluator)
         items = sorted(run_batch(retargeter, jobs, quality=quality), key=lambda item: item.index)  # the solve, not timed
         results = [item.result for item in items]
+        # as the converter writes them: with each clip's source, so a preparation record too
+        sources = [SourceConfig(type="smplx", motion=path) for path in files]
+        record_settings = {
+            "terrain_scaling": False, "robot_config": None, "robot_model": None, "penetration_resolver": None,
+            "replace_cylinders_with_capsules": False,
+        }
         writer = ClipWriter(
             Path(work) / "out", [Path(p.name) for p in files], profile, None, retargeter=retargeter,
-            evaluator=evaluator, quality=quality.labels,
+            evaluator=evaluator, quality=quality.labels, sources=sources, record_settings=record_settings,
         )
-        finish = {"quality report from the device figures": 0.0, "npz write": 0.0, "JSON sidecar": 0.0}
+        finish = {"quality report from the device figures": 0.0, "npz write": 0.0, "JSON sidecar": 0.0, "preparation record": 0.0}
         host_report, whole = 0.0, 0.0
         for repeat in range(args.repeats):
             output = Path(work) / f"out{repeat}"  # new files every time, as the converter writes
@@ -827,12 +836,16 @@ def prep(args) -> dict:
                 report = quality.labels.report(result.quality_figures, str(files[index]), result.framerate, result.scale)
                 metrics = time.process_time()
                 write_atomic_text(dataset.sidecar_path(stem), report.to_json(per_frame=False))
+                sidecar = time.process_time()
+                record = PreparationRecord.of(result.prepared, sources[index], **record_settings)
+                write_atomic_text(record_path(stem), record.to_json())
                 ended = time.process_time()
                 evaluator.evaluate(result, writer.solved_terrain(result.prepared), clip=str(files[index]))
                 host_report += time.process_time() - ended
                 finish["npz write"] += npz - started
                 finish["quality report from the device figures"] += metrics - npz
-                finish["JSON sidecar"] += ended - metrics
+                finish["JSON sidecar"] += sidecar - metrics
+                finish["preparation record"] += ended - sidecar
             writer.output = Path(work) / f"writer{repeat}"
             started = time.process_time()
             for index, result in enumerate(results):
@@ -864,7 +877,7 @@ def prep(args) -> dict:
         "settings": {k: retargeter.settings.to_flat_dict()[k] for k in settings},
         "timing": f"time.process_time() in one process, numpy single-threaded, mesh_threads=1; {args.repeats} repeats",
         "host_prepare_us_per_frame": prep_table,
-        "finishing_us_per_frame (seed npz + quality sidecar)": finish_table,
+        "finishing_us_per_frame (seed npz, quality sidecar, preparation record)": finish_table,
         "prepare_plus_finishing_us_per_frame": round(prep_table["Preparer(job), whole"] + finish_table["ClipWriter(index, result), whole"], 2),
         f"device_quality_figures_us_per_frame (CPU backend, {len(results)} clips in one batch)": device_table,
     }
