@@ -246,10 +246,12 @@ def write_outputs(
     joint_names: Sequence[str] | None = None,
 ) -> dict[str, Path]:
     """Write qpos (T, 7 + DOF) at framerate in every selected format to output_paths(path,
-    formats); model is the robot's MjModel (joint and body names, forward kinematics);
-    joint_names: its non-free joints' names (joint_info(model).names, found from the model
-    where None)."""
+    formats); model is the robot's MjModel (joint and body names, forward kinematics), None
+    where no format needs it (the seed npz and the CSV, given joint_names); joint_names: its
+    non-free joints' names (joint_info(model).names, found from the model where None)."""
     paths = output_paths(path, formats)
+    if model is None and ("beyondmimic" in paths or ("seed" in paths and joint_names is None)):
+        raise ValueError(f"writing {sorted(paths)} needs the robot model (the seed npz alone: its joint names)")
     writers = {
         "seed": lambda p: write_seed_npz(p, qpos, joint_info(model).names if joint_names is None else joint_names, framerate),
         "beyondmimic": lambda p: write_beyondmimic_npz(p, model, qpos, framerate, beyondmimic_fps),

@@ -182,3 +182,15 @@ def test_a_failed_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path):
         write_atomic_npz(tmp_path / "b.npz", x=np.zeros(2), y=Unconvertible())
     assert path.read_text() == "old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]
+
+
+def test_outputs_without_the_model_need_only_the_joint_names(g1, tmp_path):
+    qpos = trajectory(g1, 10, 30.0)
+    names = joint_info(g1).names
+    paths = write_outputs(tmp_path / "clip", ["seed", "csv"], None, qpos, 30.0, joint_names=names)
+    assert list(np.load(paths["seed"])["joint_names"]) == list(names)
+    with pytest.raises(ValueError, match="beyondmimic.*needs the robot model"):
+        write_outputs(tmp_path / "other", ["beyondmimic"], None, qpos, 30.0, joint_names=names)
+    with pytest.raises(ValueError, match="joint names"):
+        write_outputs(tmp_path / "other", ["seed"], None, qpos, 30.0)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["clip_retargeted.csv", "clip_retargeted.npz"]

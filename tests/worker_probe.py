@@ -8,16 +8,21 @@ HEAVY = ("jax", "jaxlib", "trimesh")
 
 
 class HeavyModules:
-    """finish(index, result) of the wrapped step, and the HEAVY packages imported by then."""
+    """finish(index, result) of the wrapped step, the HEAVY packages imported by then, and
+    whether the worker's robot set-up has loaded its model (robot_setup.RobotSetup loads it
+    from its file where it is first used)."""
 
     def __init__(self, finish):
         self.finish = finish
+        self.robot = None
 
     def setup(self, robot) -> None:
+        self.robot = robot
         self.finish.setup(robot)
 
     def __call__(self, index: int, result):
-        return self.finish(index, result), sorted(name for name in HEAVY if name in sys.modules)
+        written = self.finish(index, result)
+        return written, sorted(name for name in HEAVY if name in sys.modules), "model" in vars(self.robot)
 
 
 class Frames:

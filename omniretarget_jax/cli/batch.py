@@ -180,8 +180,9 @@ class ClipWriter:
         clip = self.clips[index]
         stem = dataset.output_stem(self.output, clip)
         robot = self.robot or self.retargeter
+        model = robot.model if "beyondmimic" in self.formats else None  # a worker's loads on first use
         write_outputs(
-            stem, self.formats, robot.model, result.qpos, result.framerate,
+            stem, self.formats, model, result.qpos, result.framerate,
             beyondmimic_fps=self.beyondmimic_fps, csv_fps=self.csv_fps, joint_names=robot.joints.names,
         )
         if self.sources is not None:
