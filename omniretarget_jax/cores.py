@@ -11,6 +11,9 @@ from typing import Iterable
 # Host workers run numpy single-threaded: they are one process per core already, and BLAS
 # thread pools of several processes on the same cores slow the preparation down by half.
 SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+# ... and without MuJoCo's OpenGL back end: no worker renders, and importing MuJoCo loads GLFW
+# otherwise (about 0.1 s of the fork server's start, which the first worker waits for).
+WORKER_ENVIRONMENT = {**SINGLE_THREADED, "MUJOCO_GL": "disable"}
 # The fewest usable cores on which batch.default_workers starts worker processes (on fewer,
 # the lead prepares the clips itself while XLA solves on the same cores).
 WORKER_CORES = 3
@@ -43,13 +46,13 @@ def fork_server(modules: Iterable[str] = ()):
 
     The server imports in the background: entered before the lead's own imports and set-up
     (cli.batch enters it first), its imports overlap them, and the first worker's start blocks
-    only for what is left of them. Workers and the server run numpy single-threaded
-    (SINGLE_THREADED, unless the environment sets those variables); this process's environment
-    is restored once the server has started (spawned workers: on exit).
+    only for what is left of them. Workers and the server run with WORKER_ENVIRONMENT (numpy
+    single-threaded, no OpenGL), except for the variables the environment sets; this process's
+    environment is restored once the server has started (spawned workers: on exit).
     """
     from multiprocessing import forkserver
 
-    environment = {k: v for k, v in SINGLE_THREADED.items() if k not in os.environ}
+    environment = {k: v for k, v in WORKER_ENVIRONMENT.items() if k not in os.environ}
     server = getattr(forkserver, "_forkserver", None)
     use_server = "forkserver" in multiprocessing.get_all_start_methods() and server is not None
     started_server = False

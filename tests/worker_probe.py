@@ -5,10 +5,12 @@ import sys
 import time
 
 HEAVY = ("jax", "jaxlib", "trimesh")
+# what the converter's worker processes do not import either (cores.WORKER_ENVIRONMENT: no OpenGL)
+NOT_IN_WORKERS = (*HEAVY, "glfw")
 
 
 class HeavyModules:
-    """finish(index, result) of the wrapped step, the HEAVY packages imported by then, and
+    """finish(index, result) of the wrapped step, the NOT_IN_WORKERS modules imported by then, and
     whether the worker's robot set-up has loaded its model (robot_setup.RobotSetup loads it
     from its file where it is first used)."""
 
@@ -22,7 +24,7 @@ class HeavyModules:
 
     def __call__(self, index: int, result):
         written = self.finish(index, result)
-        return written, sorted(name for name in HEAVY if name in sys.modules), "model" in vars(self.robot)
+        return written, sorted(name for name in NOT_IN_WORKERS if name in sys.modules), "model" in vars(self.robot)
 
 
 class Frames:
