@@ -72,7 +72,7 @@ mesh_threads=1, time.process_time()), in microseconds per frame, on --clips benc
 --frames frames (the batch benchmark's clips, .npy files read by the smplx source): Preparer(job)
 whole and stage by stage (load, resample, height estimate, scale, ground, mesh vertices,
 Delaunay, adjacency / Laplacian / H, the square root of H, base orientation, stance), then, on the
-solved clips, the converter's finishing step (cli/batch.py ClipWriter: seed npz, quality report
+solved clips, the converter's finishing step (conversion.py ClipWriter: seed npz, quality report
 from the figures computed on the device with the solve, JSON sidecar, preparation record, each
 clip with its source as the converter writes it) whole and stage by stage,
 with the host Evaluator's report beside it (what `eval` computes, and the sidecar before), and
@@ -773,7 +773,7 @@ def prep(args) -> dict:
 
         enable_compilation_cache()
         from omniretarget_jax import from_profile, load_robot_config, with_retargeting
-        from omniretarget_jax.cli.batch import ClipWriter
+        from omniretarget_jax.conversion import ClipWriter
         from omniretarget_jax.data_sources import create_data_source
         from omniretarget_jax.data_sources.config import SourceConfig
         from omniretarget_jax.export import write_atomic_text, write_outputs
@@ -1102,7 +1102,7 @@ def converter_lead(retargeter, profile, jobs, workers: int, frames: int, work: s
     further clip costs the lead, lead_cpu_per_clip), apart from what a run costs once (its
     set-up, the workers' start, the programs' loading)."""
     from omniretarget_jax.batch import run_batch
-    from omniretarget_jax.cli.batch import ClipWriter
+    from omniretarget_jax.conversion import ClipWriter
     from omniretarget_jax.metrics import evaluator_from_profile
     from omniretarget_jax.metrics.device import device_quality
 
@@ -1178,7 +1178,7 @@ def lead(args) -> dict:
         from omniretarget_jax import from_profile, load_robot_config
         from omniretarget_jax import batch as engine
         from omniretarget_jax import workers
-        from omniretarget_jax.cli.batch import ClipWriter
+        from omniretarget_jax.conversion import ClipWriter
         from omniretarget_jax.cores import usable_cores
         from omniretarget_jax.data_sources import create_data_source
         from omniretarget_jax.metrics import evaluator_from_profile

@@ -20,7 +20,8 @@ from quality_tolerances import TERRAIN_MESH_DEPTH, compare
 from omniretarget_jax import batch as engine, dataset, demo_motion, workers
 from omniretarget_jax.batch import batch_sizes_for, run_batch
 from omniretarget_jax.cli import main
-from omniretarget_jax.cli.batch import ClipWriter, Progress
+from omniretarget_jax.cli.batch import Progress
+from omniretarget_jax.conversion import ClipWriter
 from omniretarget_jax.demo import carry_box
 from omniretarget_jax.files import remove_stale_temporaries
 from omniretarget_jax.metrics import QualityReport

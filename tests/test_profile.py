@@ -376,7 +376,7 @@ def test_a_file_wins_over_a_shipped_name(robot_dir, tmp_path, monkeypatch):
 
 
 def test_a_shipped_name_reaches_the_source_entries_and_the_preparation_record(tmp_path, monkeypatch):
-    from omniretarget_jax.cli.sources import profile_source_types
+    from omniretarget_jax.data_sources.entries import profile_source_types
     from omniretarget_jax.data_sources.config import SourceConfig
     from omniretarget_jax.preparation_record import PreparationRecord, read_record
 

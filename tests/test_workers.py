@@ -11,7 +11,7 @@ from worker_probe import HEAVY, HeavyModules
 
 from omniretarget_jax import demo_motion
 from omniretarget_jax.batch import run_batch
-from omniretarget_jax.cli.batch import ClipWriter
+from omniretarget_jax.conversion import ClipWriter
 from omniretarget_jax.cores import WORKER_MODULES
 
 

@@ -5,8 +5,9 @@ import sys
 import time
 
 HEAVY = ("jax", "jaxlib", "trimesh")
-# what the converter's worker processes do not import either (cores.WORKER_ENVIRONMENT: no OpenGL)
-NOT_IN_WORKERS = (*HEAVY, "glfw")
+# what the converter's worker processes do not import either: MuJoCo's OpenGL back end
+# (cores.WORKER_ENVIRONMENT) and the command line's modules (tyro)
+NOT_IN_WORKERS = (*HEAVY, "glfw", "tyro")
 
 
 class HeavyModules:

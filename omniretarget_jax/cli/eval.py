@@ -141,7 +141,7 @@ def eval_main(argv: list[str]) -> int:
     from ..retargeter import from_profile
     from ..robot.profile import load_robot_config
     from .retarget import with_contact_flags, with_source_entry
-    from .sources import config_entry, target_names_for
+    from ..data_sources.entries import config_entry, target_names_for
 
     def fail(message: str, code: int) -> int:
         print(f"omniretarget-jax eval: error: {message}", file=sys.stderr)

@@ -16,7 +16,7 @@ import tyro
 
 from ..robot.profile import RobotProfile, robot_config_help, with_retargeting
 from ..settings import ResolverName
-from .sources import choose_source, config_entry, target_names_for
+from ..data_sources.entries import choose_source, config_entry, target_names_for
 
 OutputFormat = Literal["seed", "beyondmimic", "csv"]  # export.FORMATS
 

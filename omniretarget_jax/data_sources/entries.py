@@ -47,7 +47,7 @@ def choose_source(profile_path: Path | None, source: str | None, source_type: st
     entry or a registered adapter type) and an adapter type (None: that of the entry).
     ValueError naming the flag for a name that is neither, an adapter type that is not
     registered, or a --source type that contradicts the adapter type."""
-    from ..data_sources import registered_sources
+    from .registry import registered_sources
 
     entries = profile_source_types(profile_path)
     if source is None:
