@@ -27,6 +27,7 @@ LAYERS = (
         "retargeter",
         "preparation_record",
         "dataset",
+        "conversion",
         "demo",
         "utils",
         "viz",
