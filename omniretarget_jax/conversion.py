@@ -9,6 +9,7 @@ import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 from .data_sources.entries import target_names_for
 from .robot.profile import RobotProfile
@@ -42,14 +43,17 @@ class ClipSource:
 @dataclass
 class ClipWriter:
     """The converter's finishing step, run in the batch workers: writes clip `index`'s outputs
-    in every selected format, its preparation record (when sources, one SourceConfig per clip,
-    are given; record_settings: PreparationRecord.of's settings) and its quality-report
-    sidecar, returns {"frames", "accepted", "report_s"}. The sidecar is made from the figures
+    (clips: each clip's path below `input`, its outputs' below `output`) in every selected
+    format, its preparation record (when `source`, the batch's SourceConfig without a motion,
+    is given: clip i's is source.with_motion(input / clips[i]); record_settings:
+    PreparationRecord.of's settings) and its quality-report sidecar, returns {"frames",
+    "accepted", "report_s"}. The sidecar is made from the figures
     the device computed with the solve (result.quality_figures, turned into a report by
     quality, a metrics.labels.QualityLabels) where the clip has them and they cover it
     (metrics.labels.covers), else by the host Evaluator.
 
-    Picklable without its retargeter and Evaluator: setup(robot) takes the lead's RobotSetup
+    Picklable without its retargeter and Evaluator, the clips' paths as strings (what every
+    worker unpickles does not grow by an object a clip): setup(robot) takes the lead's RobotSetup
     (robot_setup.py: its model, joints, mapping, feet and terrain grid) when given, else builds
     a retargeter from the profile (a RobotProfile) and terrain path; the host
     Evaluator is built from it once per process, by the first clip that needs it (none while
@@ -58,7 +62,7 @@ class ClipWriter:
     """
 
     output: Path
-    clips: list[Path]
+    clips: Sequence[str | Path]
     profile: RobotProfile
     terrain: str | None = None
     formats: tuple[str, ...] = ("seed",)
@@ -68,11 +72,13 @@ class ClipWriter:
     evaluator: object = None
     robot: object = None  # robot_setup.RobotSetup, given to setup()
     quality: object = None  # metrics.labels.QualityLabels: sidecars from the device's figures
-    sources: list | None = None
+    source: object = None  # data_sources.config.SourceConfig of every clip, without a motion
+    input: Path | None = None
     record_settings: dict = field(default_factory=dict)
 
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "retargeter": None, "evaluator": None, "robot": None}
+        clips = tuple(map(str, self.clips))
+        return {**self.__dict__, "clips": clips, "retargeter": None, "evaluator": None, "robot": None}
 
     def setup(self, robot=None) -> None:
         if self.robot is not None or self.retargeter is not None:
@@ -104,7 +110,7 @@ class ClipWriter:
         from .export import write_atomic_text, write_outputs
         from .preparation_record import PreparationRecord, record_path
 
-        clip = self.clips[index]
+        clip = Path(self.clips[index])
         stem = dataset.output_stem(self.output, clip)
         robot = self.robot or self.retargeter
         model = robot.model if "beyondmimic" in self.formats else None  # a worker's loads on first use
@@ -112,8 +118,9 @@ class ClipWriter:
             stem, self.formats, model, result.qpos, result.framerate,
             beyondmimic_fps=self.beyondmimic_fps, csv_fps=self.csv_fps, joint_names=robot.joints.names,
         )
-        if self.sources is not None:
-            record = PreparationRecord.of(result.prepared, self.sources[index], **self.record_settings)
+        if self.source is not None:
+            source = self.source.with_motion(Path(self.input) / clip)
+            record = PreparationRecord.of(result.prepared, source, **self.record_settings)
             write_atomic_text(record_path(stem), record.to_json())
         from .metrics.labels import covers
 

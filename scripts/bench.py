@@ -814,15 +814,16 @@ def prep(args) -> dict:
         quality = device_quality(retargeter, evaluator)
         items = sorted(run_batch(retargeter, jobs, quality=quality), key=lambda item: item.index)  # the solve, not timed
         results = [item.result for item in items]
-        # as the converter writes them: with each clip's source, so a preparation record too
-        sources = [SourceConfig(type="smplx", motion=path) for path in files]
+        # as the converter writes them: with the clips' source, so a preparation record too
+        source = SourceConfig(type="smplx", motion=None)
         record_settings = {
             "terrain_scaling": False, "robot_config": None, "robot_model": None, "penetration_resolver": None,
             "replace_cylinders_with_capsules": False,
         }
         writer = ClipWriter(
             Path(work) / "out", [Path(p.name) for p in files], profile, None, retargeter=retargeter,
-            evaluator=evaluator, quality=quality.labels, sources=sources, record_settings=record_settings,
+            evaluator=evaluator, quality=quality.labels, source=source, input=files[0].parent,
+            record_settings=record_settings,
         )
         finish = {"quality report from the device figures": 0.0, "npz write": 0.0, "JSON sidecar": 0.0, "preparation record": 0.0}
         host_report, whole = 0.0, 0.0
@@ -837,7 +838,7 @@ def prep(args) -> dict:
                 metrics = time.process_time()
                 write_atomic_text(dataset.sidecar_path(stem), report.to_json(per_frame=False))
                 sidecar = time.process_time()
-                record = PreparationRecord.of(result.prepared, sources[index], **record_settings)
+                record = PreparationRecord.of(result.prepared, source.with_motion(files[index]), **record_settings)
                 write_atomic_text(record_path(stem), record.to_json())
                 ended = time.process_time()
                 evaluator.evaluate(result, writer.solved_terrain(result.prepared), clip=str(files[index]))

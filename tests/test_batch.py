@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -627,6 +628,21 @@ def test_a_workers_clip_writer_builds_the_host_evaluator_only_when_a_clip_needs_
     assert writer.robot is robot and writer.evaluator is None and writer.retargeter is None
     evaluator = writer.host_evaluator()
     assert evaluator.model is robot.model and writer.host_evaluator() is evaluator
+
+
+def test_a_workers_clip_writer_holds_its_clips_as_strings(small_profile, tmp_path):
+    """Every worker unpickles the converter's ClipWriter at its first finishing: the clips' paths
+    go as strings and their source as one config without a motion (4,096 Paths and per-clip
+    source configs took 67 ms to unpickle in each worker), and clip i's preparation record still
+    names its own motion file."""
+    from omniretarget_jax.data_sources.config import SourceConfig
+
+    clips = [Path(f"set/clip_{i}.npy") for i in range(1000)]
+    writer = ClipWriter(tmp_path, clips, small_profile, source=SourceConfig(type="smplx", motion=None), input=tmp_path / "in")
+    copy = pickle.loads(pickle.dumps(writer))
+    assert copy.clips == tuple(str(clip) for clip in clips) and copy.source.motion is None
+    assert writer.clips is clips  # the lead's own is as it was given
+    assert copy.source.with_motion(copy.input / copy.clips[7]).motion == tmp_path / "in" / "set" / "clip_7.npy"
 
 
 def test_progress_after_a_failure_reports_no_rate(capsys):

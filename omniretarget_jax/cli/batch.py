@@ -266,8 +266,8 @@ def convert(args: BatchArgs, host_workers=None) -> int:
     }
     writer = ClipWriter(
         args.output, todo, profile, terrain, args.format, args.beyondmimic_fps, args.csv_fps,
-        retargeter, evaluator, quality=None if quality is None else quality.labels, sources=sources,
-        record_settings=settings,
+        retargeter, evaluator, quality=None if quality is None else quality.labels, source=template,
+        input=args.input, record_settings=settings,
     )
     progress = Progress(len(jobs))
     started = time.perf_counter()
