@@ -97,6 +97,15 @@ def job_size(clips: int, jobs: int, smallest: int = CLIPS_PER_JOB) -> int:
     return min(clips, max(smallest, min(MAX_CLIPS_PER_JOB, clips // jobs)))
 
 
+def finishing_job_size(clips: int, workers: int) -> int:
+    """Clips in each finishing job of a solved batch of `clips`, so that its jobs go out in whole
+    rounds over the workers: ceil(clips / (workers * rounds)), rounds = ceil(clips / (workers *
+    MAX_CLIPS_PER_JOB)). The last batch's finishing is the run's tail: 1,024 clips on 15
+    workers in jobs of 23 take 3 rounds of 23 clips, in jobs of 32 3 rounds of 32."""
+    rounds = -(-clips // (workers * MAX_CLIPS_PER_JOB))
+    return max(1, -(-clips // (workers * rounds)))
+
+
 def batch_sizes_for(count: int, max_batch: int, num_devices: int) -> int:
     """Padded batch size for count clips: num_devices * MIN_LANES times a power of two (a power of
     two on 1, 2, 4, 8 devices), at least MIN_LANES lanes on each of
@@ -608,7 +617,7 @@ def _with_workers(
     batches and hands the solved ones over. It keeps two jobs per worker queued: preparation
     jobs of CLIPS_PER_JOB clips for the first `ahead` clips (the first batches wait for them),
     then of job_size (up to MAX_CLIPS_PER_JOB, smaller again near the end); a solved batch's
-    finishing jobs of job_size over the workers. Preparation goes first: the finishing jobs of
+    finishing jobs of finishing_job_size over the workers. Preparation goes first: the finishing jobs of
     solved clips wait in the lead while fewer than `ahead` prepared clips are not yet solved
     (the device would wait for them) and clips are left to prepare. The lead waits for a worker
     job or a solved batch at once (the launcher wakes the pool's wait), without polling."""
@@ -656,7 +665,7 @@ def _with_workers(
 
         def hand_over(solved: Iterable[Solved]) -> Iterator[BatchItem]:
             """Solved batches: written once as whole arrays, their clips queued for the workers'
-            Finisher as (index, SolvedRows, clip file) in jobs of job_size clips (feed
+            Finisher as (index, SolvedRows, clip file) in jobs of finishing_job_size clips (feed
             submits them); without a finishing step, results made here. Failures are reported
             now."""
             nonlocal unsolved
@@ -681,7 +690,7 @@ def _with_workers(
                     batch_of[index] = number
                     on_file = isinstance(prepared, ClipOnFile)
                     calls.append((index, clip_rows, prepared.path if on_file else None, None if on_file else prepared))
-                size = job_size(len(calls), workers, per_job)
+                size = finishing_job_size(len(calls), workers)
                 finishing.extend(calls[start : start + size] for start in range(0, len(calls), size))
             feed()
 

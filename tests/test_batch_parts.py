@@ -412,6 +412,21 @@ def test_collect_first_only_waits_for_the_first_batch_alone():
     launcher.close()
 
 
+@pytest.mark.parametrize("clips, workers", [(1024, 15), (1024, 16), (4096, 15), (1000, 7), (64, 15), (3, 15), (480, 15)])
+def test_a_solved_batchs_finishing_jobs_go_out_in_whole_rounds(clips, workers):
+    """No worker finishes more than its share of a batch (the run's tail, after the last
+    solve) by more than a round's worth of one clip each: in jobs of 32, 1,024 clips on 15
+    workers took 3 rounds of 32 clips (96 a worker) for a share of 69."""
+    from omniretarget_jax.batch import finishing_job_size
+    from omniretarget_jax.workers import MAX_CLIPS_PER_JOB
+
+    size = finishing_job_size(clips, workers)
+    jobs = -(-clips // size)
+    rounds = -(-jobs // workers)
+    assert 1 <= size <= MAX_CLIPS_PER_JOB
+    assert rounds * size <= -(-clips // workers) + rounds  # the busiest worker's clips
+
+
 def test_job_sizes_grow_with_the_clips_left_and_stay_within_bounds():
     from omniretarget_jax.batch import job_size
     from omniretarget_jax.workers import CLIPS_PER_JOB, MAX_CLIPS_PER_JOB
