@@ -105,9 +105,10 @@ def _finisher() -> Finisher:
 CLIP_FILE_ROOM = 2 << 30
 # Clips per worker job (preparations and finishing steps): every job costs the lead the
 # executor's round trip (its management and feeder threads, the pipes: about 0.5 ms of CPU), as
-# much as four clips' other lead work. Jobs of CLIPS_PER_JOB while the first batches fill and
-# near the end, so that no worker holds many clips that the device or the run waits for, up to
-# MAX_CLIPS_PER_JOB between (batch.job_size).
+# much as four clips' other lead work. Preparation jobs of CLIPS_PER_JOB while the first batches
+# fill and near the end, so that no worker holds many clips that the device or the run waits
+# for, up to MAX_CLIPS_PER_JOB between (batch.job_size); a solved batch's finishing jobs in
+# whole rounds over the workers, of at most MAX_CLIPS_PER_JOB (batch.finishing_job_size).
 CLIPS_PER_JOB = 8
 MAX_CLIPS_PER_JOB = 32
 
