@@ -99,9 +99,9 @@ def job_size(clips: int, jobs: int, smallest: int = CLIPS_PER_JOB) -> int:
 
 def finishing_job_size(clips: int, workers: int) -> int:
     """Clips in each finishing job of a solved batch of `clips`, so that its jobs go out in whole
-    rounds over the workers: ceil(clips / (workers * rounds)), rounds = ceil(clips / (workers *
-    MAX_CLIPS_PER_JOB)). The last batch's finishing is the run's tail: 1,024 clips on 15
-    workers in jobs of 23 take 3 rounds of 23 clips, in jobs of 32 3 rounds of 32."""
+    rounds over the workers (the last batch's finishing is the run's tail): ceil(clips /
+    (workers * rounds)), rounds = ceil(clips / (workers * MAX_CLIPS_PER_JOB)); 1,024 clips on
+    15 workers: 45 jobs of 23 (the last of 12), 3 rounds."""
     rounds = -(-clips // (workers * MAX_CLIPS_PER_JOB))
     return max(1, -(-clips // (workers * rounds)))
 
