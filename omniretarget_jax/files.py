@@ -6,11 +6,12 @@ known shapes and dtypes at known offsets (read_arrays), with no header to parse.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import secrets
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
@@ -32,36 +33,37 @@ def _open_temporary(path: Path) -> tuple[Path, int]:
             continue
 
 
-def write_atomic_file(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
-    """Call write(temporary) to fill a temporary file beside path (hidden, ending in .tmp),
-    then rename it onto path; the temporary is removed if write fails."""
+@contextlib.contextmanager
+def _renamed_onto(path: str | os.PathLike) -> Iterator[tuple[Path, int]]:
+    """A new temporary beside path (its folder made if missing): (its path, a descriptor open
+    for writing, which the block closes), renamed onto path when the block ends and removed
+    when it raises."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     temporary, descriptor = _open_temporary(path)
-    os.close(descriptor)
     try:
-        write(temporary)
+        yield temporary, descriptor
         os.replace(temporary, path)
     except BaseException:
-        Path(temporary).unlink(missing_ok=True)
+        temporary.unlink(missing_ok=True)
         raise
-    return path
+
+
+def write_atomic_file(path: str | os.PathLike, write: Callable[[Path], None]) -> Path:
+    """Call write(temporary) to fill a temporary file beside path (hidden, ending in .tmp),
+    then rename it onto path; the temporary is removed if write fails."""
+    with _renamed_onto(path) as (temporary, descriptor):
+        os.close(descriptor)
+        write(temporary)
+    return Path(path)
 
 
 def write_atomic(path: str | os.PathLike, write) -> Path:
     """Call write(stream) on a temporary file beside path (binary, the descriptor that created
     it), then rename it onto path; the temporary is removed if write fails."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary, descriptor = _open_temporary(path)
-    try:
-        with open(descriptor, "wb") as stream:
-            write(stream)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-    return path
+    with _renamed_onto(path) as (_, descriptor), open(descriptor, "wb") as stream:
+        write(stream)
+    return Path(path)
 
 
 def write_atomic_npz(path: str | os.PathLike, **arrays) -> Path:
