@@ -26,8 +26,9 @@ def test_the_workers_modules_import_no_jax():
 def test_the_workers_prepare_and_finish_clips_without_jax(small_retargeter, small_profile, tmp_path):
     """run_batch with two worker processes and the converter's finishing step (ClipWriter, its
     sidecars from the device's figures): each clip is prepared, written and reported in a worker
-    that has imported none of HEAVY (nor GLFW, MuJoCo's OpenGL back end), nor loaded the robot's model (0.13 s and 78 MB a worker
-    for the G1; the seed npz needs only the joint names)."""
+    that has imported none of HEAVY (nor GLFW, MuJoCo's OpenGL back end, nor tyro) and has not
+    loaded the robot's model (0.13 s and 78 MB a worker for the G1; the seed npz needs only the
+    joint names)."""
     from omniretarget_jax.metrics import evaluator_from_profile
     from omniretarget_jax.metrics.device import device_quality
 
