@@ -1,12 +1,13 @@
 """Host worker processes: the preparation and finishing jobs of the dataset converter.
 
-HostWorkers starts the processes (from cores.fork_server) before their set-up exists; a
-WorkerPool runs jobs of several clips on them (run_each) and delivers each job's outcomes on one
-queue. A prepared clip goes back to the lead as a clip file and its ClipOnFile (write_clip: the
-pickled clip, then its problem's device rows, which the lead reads straight into a batch's
-arrays; the finishing worker reads the clip whole); a solved batch comes to the workers as
-whole arrays in one solved file (write_solved), one clip's rows of which a SolvedRows reads; the
-Finisher turns them into a result and runs the finishing step.
+HostWorkers starts the processes (from cores.fork_server) before their set-up exists and
+sends them jobs of several clips (run_each) down a pipe each, their outcomes coming back on
+another that the lead waits on (HostWorkers.receive); a WorkerPool delivers those per clip.
+A prepared clip goes back to the lead as a clip file and its ClipOnFile (write_clip: the pickled
+clip, then its problem's device rows, which the lead reads straight into a batch's arrays; the
+finishing worker reads the clip whole); a solved batch comes to the workers as whole arrays in
+one solved file (write_solved), one clip's rows of which a SolvedRows reads; the Finisher turns
+them into a result and runs the finishing step.
 
 This module and those it imports load no JAX (nor trimesh): a worker pool starts in
 the time its processes take to import numpy, scipy and MuJoCo (tests/test_workers.py).
@@ -21,12 +22,15 @@ import os
 import pickle
 import queue
 import shutil
+import signal
+import socket
 import sys
 import tempfile
 import threading
 import time
 import traceback
-from concurrent.futures import Future, ProcessPoolExecutor
+from collections import deque
+from multiprocessing.connection import Connection, wait
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Iterable
 
@@ -103,9 +107,8 @@ def _finisher() -> Finisher:
 # /dev/shm holds the clip files when it has this much room (bytes) free: a run keeps up to
 # about 1.5k clips of 0.5 MB (300 frames of G1) there. Else they go to the temporary folder.
 CLIP_FILE_ROOM = 2 << 30
-# Clips per worker job (preparations and finishing steps): every job costs the lead the
-# executor's round trip (its management and feeder threads, the pipes: about 0.5 ms of CPU), as
-# much as four clips' other lead work. Preparation jobs of CLIPS_PER_JOB while the first batches
+# Clips per worker job (preparations and finishing steps): every job costs the lead a round trip
+# (the job pickled down a pipe, a wait, the outcomes unpickled). Preparation jobs of CLIPS_PER_JOB while the first batches
 # fill and near the end, so that no worker holds many clips that the device or the run waits
 # for, up to MAX_CLIPS_PER_JOB between (batch.job_size); a solved batch's finishing jobs in
 # whole rounds over the workers, of at most MAX_CLIPS_PER_JOB (batch.finishing_job_size).
@@ -203,13 +206,96 @@ def worker_niceness() -> int:
 
 # How often (seconds) a started worker looks for its set-up file.
 SET_UP_POLL_S = 0.002
+# Jobs a worker holds at once: the one it runs and the next, sent ahead so that it never waits
+# for the lead between two jobs.
+JOBS_PER_WORKER = 2
+# A worker's first message on its results pipe: its set-up is loaded, it takes jobs.
+READY = "ready"
+
+
+def host_worker_main(jobs: Connection, results: Connection, set_up_file: str, finisher_file: str) -> None:
+    """A host worker process: host_worker_init, READY on `results`, then, in order, for each job
+    (function, calls) from `jobs` its run_each outcomes on `results` (for a job that cannot be
+    unpickled, or whose outcomes cannot be pickled, one exception instead). A thread reads `jobs`
+    as they come, so that the lead's send never waits for a job to end. Once the lead closes
+    `jobs`, the worker ends after the job it runs and drops those queued behind it."""
+    host_worker_init(set_up_file, finisher_file)
+    queued: queue.SimpleQueue = queue.SimpleQueue()
+    closed = threading.Event()
+
+    def read() -> None:
+        while True:
+            try:
+                queued.put(jobs.recv())
+            except (EOFError, OSError):
+                break
+            except Exception as error:  # noqa: BLE001 - a job that cannot be unpickled fails alone
+                queued.put(error)
+        closed.set()
+        queued.put(None)
+
+    threading.Thread(target=read, name="omniretarget-worker-jobs", daemon=True).start()
+    results.send(READY)
+    while (job := queued.get()) is not None and not closed.is_set():
+        outcome = job if isinstance(job, Exception) else run_each(*job)
+        try:
+            results.send(outcome)
+        except Exception as error:  # noqa: BLE001 - outcomes that cannot be pickled
+            results.send(RuntimeError(f"host worker {os.getpid()}: its job's outcomes could not be pickled: {error!r}"))
+
+
+@dataclass(frozen=True)
+class _Call:
+    """Call `call` of job `tag`, sent again as a job of its own after the job's worker ended."""
+
+    tag: object
+    call: int
+
+
+class _Worker:
+    """One host worker process as the lead holds it: the process (host_worker_main), the lead's
+    ends of its jobs and results pipes, and the jobs sent to it, (tag, function, calls) oldest
+    first (a worker answers its jobs in order)."""
+
+    def __init__(self, context, number: int, set_up_file: str, finisher_file: str):
+        jobs_in, self.jobs = context.Pipe(duplex=False)
+        self.results, results_out = context.Pipe(duplex=False)
+        self._child_ends = (jobs_in, results_out)
+        self.process = context.Process(
+            target=host_worker_main,
+            args=(jobs_in, results_out, set_up_file, finisher_file),
+            name=f"omniretarget-worker-{number}",
+            daemon=True,
+        )
+        self.sent: deque = deque()
+        self.started = False  # its process started (HostWorkers' start thread sets it)
+        self.ready = False  # READY received
+        self.ended = False  # its process ended, or its start failed
+
+    def start(self) -> None:
+        self.process.start()
+        self.close_child_ends()
+        self.started = True
+
+    def close_child_ends(self) -> None:
+        """Close the lead's copies of the child's pipe ends (so that the lead reads EOF when it ends)."""
+        for end in self._child_ends:
+            end.close()
+
+    def ended_error(self) -> RuntimeError:
+        """The error of a job this worker ended without returning: names its exit code, or the
+        signal that ended it (SIGKILL: most often the kernel's out-of-memory killer)."""
+        self.process.join(1)
+        code = self.process.exitcode
+        how = f"exit code {code}" if code is None or code >= 0 else f"killed by {signal.Signals(-code).name}"
+        return RuntimeError(f"host worker process {self.process.name} (pid {self.process.pid}) ended ({how}) while it ran this job")
 
 
 class HostWorkers:
-    """`count` host worker processes (a ProcessPoolExecutor, `executor`, initialised by
-    host_worker_init, started from fork_server(modules)), started on entry, before their
-    set-up exists: each waits for the file that set_preparer() writes, so that their start
-    overlaps the lead's own set-up (the batch command starts them before it loads the robot).
+    """`count` host worker processes (host_worker_main, started from fork_server(modules)),
+    started on entry, before their set-up exists: each waits for the file that set_preparer()
+    writes, so that their start overlaps the lead's own set-up (the batch command starts them
+    before it loads the robot).
 
     The set-up is pickled once into files that each worker loads itself (a worker's start
     writes only their names into the new process's pipe): the preparer, which the workers
@@ -217,7 +303,14 @@ class HostWorkers:
     finishing job), loaded at a worker's first finishing job, whose references to the
     preparer are the worker's preparer (not a second copy). The processes are started from a
     thread of their own: each start waits for the fork server, which may still be importing
-    the package."""
+    the package.
+
+    Jobs go straight from the calling thread down each worker's pipe, JOBS_PER_WORKER at a time
+    to whichever ready worker holds fewest (submit), and their outcomes come back in the caller's
+    wait (receive), which wake() ends from any thread: no thread of the lead relays them. A
+    worker that ends (a crash, the out-of-memory killer) is replaced, up to `count` times in
+    all; each call of the job it ran runs again alone and the jobs behind it go to the others:
+    only a call that ends its worker again fails, with an error naming how the worker ended."""
 
     def __init__(self, count: int, modules: Iterable[str] = ()):
         self.count = count
@@ -230,9 +323,17 @@ class HostWorkers:
         context = self._stack.enter_context(fork_server(self._modules))
         self._set_up_file = os.path.join(folder, "set_up.pkl")
         self._finisher_file = os.path.join(folder, "finisher.pkl")
-        self.executor = ProcessPoolExecutor(
-            self.count, mp_context=context, initializer=host_worker_init, initargs=(self._set_up_file, self._finisher_file)
-        )
+        self._woken, self._waker = socket.socketpair()
+        for end in (self._woken, self._waker):
+            end.setblocking(False)
+        self._context = context
+        self._workers = [_Worker(context, i, self._set_up_file, self._finisher_file) for i in range(self.count)]
+        self._replacements = self.count  # ended workers that may still be replaced
+        self._queued: deque = deque()  # (tag, function, calls) not yet sent
+        self._failed: list = []  # (tag, exception) of jobs that could not be sent
+        self._calls: dict = {}  # tag -> [outcome per call, calls not yet back] of jobs sent again call by call
+        self._closing = False
+        self._woken_up = False  # wake() called since receive() last returned
         self._stack.callback(self._close)
         self._starting = threading.Thread(target=self._start_all, name="omniretarget-worker-start", daemon=True)
         self._starting.start()
@@ -242,10 +343,19 @@ class HostWorkers:
         self._stack.__exit__(*exc)
 
     def _start_all(self) -> None:
-        # a ProcessPoolExecutor starts one process per submitted job, up to count
-        with contextlib.suppress(RuntimeError):  # shut down meanwhile
-            for _ in range(self.count):
-                self.executor.submit(int)
+        for worker in self._workers:
+            if self._closing:
+                break
+            try:
+                worker.start()
+            except Exception:  # noqa: BLE001 - its jobs go to the others; with none left, they fail
+                worker.ended = True
+            self._nudge()
+
+    @property
+    def processes(self) -> list:
+        """The worker processes started so far."""
+        return [worker.process for worker in self._workers if worker.started]
 
     @property
     def is_set_up(self) -> bool:
@@ -283,21 +393,191 @@ class HostWorkers:
             self.set_preparer(preparer)
         self.set_finisher(finisher)
 
+    def submit(self, tag, function, calls: list[tuple]) -> None:
+        """One job, function(*args) for each args of calls in a worker; its outcomes come back
+        from receive() under `tag`."""
+        self._queued.append((tag, function, calls))
+        self._send()
+
+    def wake(self) -> None:
+        """End a wait in receive() (from any thread): it returns what arrived, maybe nothing."""
+        self._woken_up = True
+        self._nudge()
+
+    def _nudge(self) -> None:
+        """End the wait in receive() for it to look again (a worker started: its end to watch)."""
+        with contextlib.suppress(OSError):  # a nudge already pending, or the workers closed
+            self._waker.send(b"\0")
+
+    def receive(self, timeout: float | None) -> list[tuple[object, list | Exception]]:
+        """[(tag, the job's outcome per call, or one exception for the whole job)] of the jobs
+        returned since the last call, waiting up to timeout seconds (None: without limit) for
+        the first, or for a wake()."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            arrived = self._receive_once(None if deadline is None else max(0.0, deadline - time.monotonic()))
+            if arrived or self._woken_up or (deadline is not None and time.monotonic() >= deadline):
+                self._woken_up = False
+                return arrived
+
+    def _receive_once(self, timeout: float | None) -> list[tuple[object, list | Exception]]:
+        """One wait on the workers' results pipes and processes and on the wake socket: what it
+        brought (READY messages and nudges bring nothing)."""
+        live = [worker for worker in self._workers if not worker.ended]
+        results = {worker.results: worker for worker in live}
+        sentinels = {worker.process.sentinel: worker for worker in live if worker.started}
+        ready = wait([*results, *sentinels, self._woken], 0 if self._failed else timeout)
+        arrived, self._failed = self._failed, []
+        for item in ready:
+            if item is self._woken:
+                with contextlib.suppress(OSError):
+                    while self._woken.recv(4096):
+                        pass
+            elif item in results:
+                self._read(results[item], arrived)
+        for item in ready:
+            if item in sentinels:
+                self._end(sentinels[item], arrived)
+        self._send()
+        arrived.extend(self._failed)
+        self._failed = []
+        return arrived
+
+    def _read(self, worker: _Worker, arrived: list) -> None:
+        """Every message waiting on the worker's results pipe: READY, or its oldest job's
+        outcome; at the pipe's end (the worker has ended), _end."""
+        while not worker.ended and worker.results.poll():
+            try:
+                message = worker.results.recv()
+            except (EOFError, OSError):
+                self._end(worker, arrived)
+                return
+            except Exception as error:  # noqa: BLE001 - outcomes that cannot be unpickled here
+                message = error
+            if isinstance(message, str):
+                worker.ready = True
+            else:
+                self._returned(worker.sent.popleft()[0], message, arrived)
+
+    def _returned(self, tag, outcome: list | Exception, arrived: list) -> None:
+        """A job's outcome: into `arrived`, or, for a call sent again alone (a _Call), into its
+        job's outcomes, which go into `arrived` with the job's last call."""
+        if not isinstance(tag, _Call):
+            arrived.append((tag, outcome))
+            return
+        entry = self._calls[tag.tag]
+        entry[0][tag.call] = outcome if isinstance(outcome, Exception) else outcome[0]
+        entry[1] -= 1
+        if entry[1] == 0:
+            arrived.append((tag.tag, self._calls.pop(tag.tag)[0]))
+
+    def _end(self, worker: _Worker, arrived: list) -> None:
+        """The worker has ended: it is replaced (while replacements are left); each call of the
+        job it ran is queued again as a job of its own (a job of one call fails), the jobs
+        behind it as they were."""
+        if worker.ended:
+            return
+        while True:  # what it sent before it ended
+            try:
+                if not worker.results.poll():
+                    break
+                message = worker.results.recv()
+            except (EOFError, OSError):
+                break
+            except Exception as error:  # noqa: BLE001 - outcomes that cannot be unpickled here
+                message = error
+            if not isinstance(message, str):
+                self._returned(worker.sent.popleft()[0], message, arrived)
+        worker.ended = True
+        worker.jobs.close()
+        worker.results.close()
+        again = list(worker.sent)  # the first was running, those behind it had not started
+        worker.sent.clear()
+        if again:
+            tag, function, calls = again.pop(0)
+            if len(calls) == 1:
+                self._returned(tag, worker.ended_error(), arrived)
+            else:
+                self._calls[tag] = [[None] * len(calls), len(calls)]
+                again[:0] = [(_Call(tag, number), function, [call]) for number, call in enumerate(calls)]
+        self._queued.extendleft(reversed(again))
+        if self._replacements > 0 and not self._closing:
+            self._replacements -= 1
+            number = self._workers.index(worker)
+            replacement = _Worker(self._context, number, self._set_up_file, self._finisher_file)
+            try:
+                replacement.start()
+            except Exception:  # noqa: BLE001 - no replacement: the others take its jobs
+                replacement.close_child_ends()
+                return
+            self._workers[number] = replacement
+
+    def _send(self) -> None:
+        """Send queued jobs to the ready workers that hold fewer than JOBS_PER_WORKER; where every
+        worker has ended, the queued jobs fail."""
+        while self._queued:
+            free = [w for w in self._workers if w.ready and not w.ended and len(w.sent) < JOBS_PER_WORKER]
+            if not free:
+                if all(worker.ended for worker in self._workers):
+                    error = RuntimeError(f"all {self.count} host worker processes have ended")
+                    for tag, _, _ in self._queued:
+                        self._returned(tag, error, self._failed)
+                    self._queued.clear()
+                return
+            worker = min(free, key=lambda w: len(w.sent))
+            tag, function, calls = self._queued.popleft()
+            try:
+                worker.jobs.send((function, calls))
+            except OSError:  # the worker has ended: the job goes to another
+                self._queued.appendleft((tag, function, calls))
+                self._end(worker, self._failed)
+                continue
+            except Exception as error:  # noqa: BLE001 - a job that cannot be pickled fails alone
+                self._returned(tag, error, self._failed)
+                continue
+            worker.sent.append((tag, function, calls))
+
     def _close(self) -> None:
+        """Let the workers end (an empty set-up for those still waiting for one; their jobs
+        pipes closed) and wait for them, reading what they still send so that none waits on a
+        full pipe."""
+        self._closing = True
         self._starting.join()
         if not self.is_set_up:  # the workers wait for a set-up: an empty one lets them end
             self.set_preparer(None)
-        self.executor.shutdown(wait=True)
+        live = [worker for worker in self._workers if not worker.ended]
+        for worker in live:
+            worker.jobs.close()
+            if not worker.started:
+                worker.close_child_ends()
+        reading = {worker.results: worker for worker in live if worker.started}
+        running = {worker.process.sentinel: worker for worker in live if worker.started}
+        while running:
+            for item in wait([*reading, *running]):
+                if item in running:
+                    running.pop(item).process.join()
+                    continue
+                try:
+                    while item.poll():
+                        item.recv()
+                except (EOFError, OSError):
+                    reading.pop(item)
+                except Exception:  # noqa: BLE001 - an outcome nobody waits for
+                    pass
+        for worker in live:
+            worker.results.close()
+        self._woken.close()
+        self._waker.close()
 
 
 @contextlib.contextmanager
 def host_worker_pool(workers: int, preparer=None, finisher=None, modules: Iterable[str] = (), started: HostWorkers | None = None):
-    """The ProcessPoolExecutor of `started` (HostWorkers with no finisher yet, their preparer
-    written or not; closed by their owner), or of new HostWorkers of `workers` processes, set
-    up with (preparer, finisher) (HostWorkers.set_up)."""
+    """`started` HostWorkers (with no finisher yet, their preparer written or not; closed by
+    their owner), or new HostWorkers of `workers` processes, set up with (preparer, finisher)
+    (HostWorkers.set_up)."""
     with contextlib.nullcontext(started) if started is not None else HostWorkers(workers, modules) as host:
         host.set_up(preparer, finisher)
-        yield host.executor
+        yield host
 
 
 # The name of a solved file's block of quality figures (not a diagnostic's name: it has a space).
@@ -393,17 +673,15 @@ class Finisher:
 
 class WorkerPool:
     """Host worker processes (host_worker_pool: `started` ones, or `workers` new ones) running
-    jobs of several calls (run_each); a finished job arrives on one queue as (tag, its outcome
-    per call), so that the lead polls one queue instead of every pending future. pending: jobs
-    submitted and not yet arrived."""
+    jobs of several calls (run_each), each job's outcomes delivered per call. pending: jobs
+    submitted and not yet arrived (tag -> calls)."""
 
     def __init__(self, workers: int, preparer=None, finisher=None, modules: Iterable[str] = (), started: HostWorkers | None = None):
         self._context = host_worker_pool(workers, preparer, finisher, modules, started)
-        self._done: queue.SimpleQueue = queue.SimpleQueue()
-        self.pending: dict[object, int] = {}  # tag -> calls, of the jobs not yet arrived
+        self.pending: dict[object, int] = {}
 
     def __enter__(self) -> "WorkerPool":
-        self.pool = self._context.__enter__()
+        self.host = self._context.__enter__()
         return self
 
     def __exit__(self, *exc) -> None:
@@ -412,34 +690,31 @@ class WorkerPool:
     def submit(self, function, calls: list[tuple], tag) -> None:
         """One job: function(*args) for each args of calls, in a worker; tag names it (unique
         among the pending jobs)."""
-        try:
-            future = self.pool.submit(run_each, function, calls)
-        except Exception as error:  # noqa: BLE001 - a broken pool: the calls fail
-            future = Future()
-            future.set_exception(error)
         self.pending[tag] = len(calls)
-        future.add_done_callback(lambda done: self._done.put((tag, done)))
+        self.host.submit(tag, function, calls)
 
     def wake(self) -> None:
         """End a wait in arrived() (from any thread): it returns what arrived, maybe nothing."""
-        self._done.put(None)
+        self.host.wake()
 
     def arrived(self, timeout: float | None) -> list[tuple[object, list]]:
         """[(tag, outcome per call: a value or an exception)] of the jobs finished since the
         last call, waiting up to timeout seconds (None: without limit) for the first or for a
         wake()."""
-        try:
-            done = [self._done.get(timeout=timeout)]
-        except queue.Empty:
-            return []
-        while not self._done.empty():
-            done.append(self._done.get())
         arrived = []
-        for tag, future in filter(None, done):
+        for tag, outcome in self.host.receive(timeout):
             count = self.pending.pop(tag)
-            try:
-                outcomes = future.result()
-            except Exception as error:  # noqa: BLE001 - e.g. a broken pool
-                outcomes = [error] * count
-            arrived.append((tag, outcomes))
+            arrived.append((tag, [outcome] * count if isinstance(outcome, Exception) else outcome))
         return arrived
+
+    def map(self, function, calls: list[tuple], per_job: int) -> list:
+        """function(*args) for each args of calls, in jobs of per_job calls: the outcomes in
+        order (a value or an exception each)."""
+        jobs = [calls[start : start + per_job] for start in range(0, len(calls), per_job)]
+        tags = [("map", id(jobs), number) for number in range(len(jobs))]
+        for tag, job in zip(tags, jobs):
+            self.submit(function, job, tag)
+        outcomes: dict = {}
+        while any(tag not in outcomes for tag in tags):
+            outcomes.update(self.arrived(None))
+        return [outcome for tag in tags for outcome in outcomes[tag]]

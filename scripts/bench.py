@@ -99,7 +99,8 @@ milliseconds it spends per clip in each stage of its per-clip path (time.process
 process: every thread of the lead, none of the workers'), on --clips bench clips of --frames
 frames solved as one batch (the CPU default, 32), G1, the default profile:
 - receive: a prepared clip arriving from a worker process (a real one-worker pool, jobs of
-  batch.CLIPS_PER_JOB clips: the executor's threads, the pipe, its ClipOnFile unpickled);
+  batch.CLIPS_PER_JOB clips: the job pickled down the worker's pipe, the wait, its ClipOnFile
+  unpickled);
 - stack_on_device: the batch's problems read from their clip files into the stacked arrays
   and put on the device (per clip);
 - device_get: the solved batch back on the host (per clip);
@@ -107,8 +108,8 @@ frames solved as one batch (the CPU default, 32), G1, the default profile:
 - hand over: a solved clip sent to a worker's finishing step (ClipWriter; a real pool, jobs of
   batch.CLIPS_PER_JOB clips; its PreparedClip read there from the clip file), and of that the
   pickling of its arguments alone;
-- wake-ups: run_batch's wait on its completion queue ending (a done callback putting a future
-  on it) and solved() of a launched batch, two a job (a preparation job, a finishing job) of
+- wake-ups: run_batch's wait on the pool ending at a solved batch's wake() (one a batch), and
+  solved() of a launched batch, two a job (a preparation job, a finishing job) of
   batch.CLIPS_PER_JOB clips;
 and, once per run, the lead's set-up (from_profile, the Evaluator) and a clip prepared by the
 lead (what each clip would cost it if it prepared them). Then the lead's CPU per clip inside
@@ -277,7 +278,7 @@ def batch(args) -> dict:
         from omniretarget_jax import from_profile, load_robot_config, with_retargeting
         from omniretarget_jax import dataset
         from omniretarget_jax.batch import run_batch
-        from omniretarget_jax.workers import host_worker_pool
+        from omniretarget_jax.workers import WorkerPool
         from omniretarget_jax.cores import usable_cores
         from omniretarget_jax.cli.batch import batch_main
         from omniretarget_jax.export import write_atomic_text, write_seed_npz
@@ -325,10 +326,10 @@ def batch(args) -> dict:
         from omniretarget_jax.workers import prepare_in_worker
 
         # the converter's worker processes, each given the RobotSetup once (as run_batch does)
-        with host_worker_pool(workers, dataclasses.replace(retargeter.setup(), mesh_threads=1)) as pool:
-            list(pool.map(prepare_in_worker, files[:workers]))  # start the workers
+        with WorkerPool(workers, dataclasses.replace(retargeter.setup(), mesh_threads=1)) as pool:
+            pool.map(prepare_in_worker, [(path,) for path in files[:workers]], 1)  # start the workers
             started = time.perf_counter()
-            list(pool.map(prepare_in_worker, files, chunksize=4))
+            pool.map(prepare_in_worker, [(path,) for path in files], 4)
             prepare_only = time.perf_counter() - started
         print(f"host preparation alone: {frames / prepare_only:.0f} frames/s on {workers} workers", flush=True)
 
@@ -1170,8 +1171,6 @@ def host_bound(lead_ms_per_clip: float, host_us_per_frame: float | None, frames:
 def lead(args) -> dict:
     """The lead process's CPU per clip by stage (see the module docstring)."""
     import pickle
-    import queue
-    from concurrent.futures import Future
 
     with tempfile.TemporaryDirectory() as work:
         import jax
@@ -1204,13 +1203,11 @@ def lead(args) -> dict:
 
         folder = tempfile.mkdtemp(prefix="bench-clips-", dir=workers.clip_file_folder())
         paths = [f"{folder}/{i}.pkl" for i in range(len(jobs))]
-        with workers.host_worker_pool(1, preparer, workers.Finisher(preparer, writer), [ClipWriter.__module__]) as pool:
-            pool.submit(workers.prepare_in_worker, jobs[0]).result()  # the worker is up
+        with workers.WorkerPool(1, preparer, workers.Finisher(preparer, writer), [ClipWriter.__module__]) as pool:
+            pool.map(workers.prepare_in_worker, [(jobs[0],)], 1)  # the worker is up
             per_job = workers.CLIPS_PER_JOB  # clips per worker job, as run_batch sends them
-            calls = list(zip(jobs, paths))
-            futures = [pool.submit(workers.run_each, workers.prepare_in_worker, calls[i : i + per_job]) for i in range(0, len(calls), per_job)]
             receive = time.process_time()
-            prepared = [clip for future in futures for clip in future.result()]
+            prepared = pool.map(workers.prepare_in_worker, list(zip(jobs, paths)), per_job)
             receive = (time.process_time() - receive) / len(jobs) * 1e3
             assert all(isinstance(clip, workers.ClipOnFile) for clip in prepared), prepared
 
@@ -1228,26 +1225,18 @@ def lead(args) -> dict:
             stages["pickle finishing arguments"] = statistics.median(
                 steady_cpu_ms(lambda: pickle.dumps((i, r, path, None)), 3) for i, (r, path) in enumerate(zip(rows, paths))
             )
-            pool.submit(workers.finish_in_worker, 0, rows[0], None, workers.read_clip(paths[0])).result()  # set up
+            pool.map(workers.finish_in_worker, [(0, rows[0], None, workers.read_clip(paths[0]))], 1)  # set up
             hand_over = time.process_time()
             calls = [(i, r, path, None) for i, (r, path) in enumerate(zip(rows, paths))]
-            done = [pool.submit(workers.run_each, workers.finish_in_worker, calls[i : i + per_job]) for i in range(0, len(calls), per_job)]
-            assert all(isinstance(finished, dict) for future in done for finished in future.result())
+            finished = pool.map(workers.finish_in_worker, calls, per_job)
+            assert all(isinstance(outcome, dict) for outcome in finished), finished
             hand_over = (time.process_time() - hand_over) / batch * 1e3
+            woken = cpu_ms(lambda: (pool.wake(), pool.arrived(None)), 1000)
         shutil.rmtree(folder)
 
-        completed = queue.SimpleQueue()
-
-        def wake_up():
-            future = Future()
-            future.add_done_callback(completed.put)
-            future.set_result(None)
-            completed.get(timeout=0.005)
-
-        woken = cpu_ms(wake_up, 1000)
         leaves = jax.tree.leaves(outputs)
         solved = cpu_ms(lambda: all(leaf.is_ready() for leaf in leaves), 1000)
-        wake_ups_per_clip = 2 * (woken + solved) / workers.CLIPS_PER_JOB
+        wake_ups_per_clip = woken / batch + 2 * solved / workers.CLIPS_PER_JOB
         converter = converter_lead(retargeter, profile, jobs, max(2, usable_cores()), args.frames, work)
         print(json.dumps(converter, indent=2), flush=True)
 
@@ -1258,9 +1247,9 @@ def lead(args) -> dict:
         "write_solved (the solved batch's arrays, once; per clip)": stages["write_solved"],
         "hand over to a finishing worker (pool, pickling, pipe)": hand_over,
         "  of which pickling the finishing arguments": stages["pickle finishing arguments"],
-        "one wake-up (done callback, queue)": woken,
+        "one wake-up (a solved batch's wake() and the pool's wait ending)": woken,
         "one solved()": solved,
-        "wake-ups per clip (2 a job of CLIPS_PER_JOB clips)": wake_ups_per_clip,
+        "wake-ups per clip (one a batch; solved() twice a job of CLIPS_PER_JOB clips)": wake_ups_per_clip,
     }
     prep_file = Path("benchmarks/prep_cpu.json")
     host_us = json.loads(prep_file.read_text())["prepare_plus_finishing_us_per_frame"] if prep_file.exists() else None

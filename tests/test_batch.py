@@ -231,6 +231,22 @@ def test_worker_jobs_of_several_clips_report_a_bad_clip_alone(retargeter, clips)
             np.testing.assert_array_equal(items[index].result.qpos, serial[clip].qpos)
 
 
+def test_a_clip_that_ends_its_worker_fails_alone(retargeter, clips):
+    """A clip whose preparation ends its worker process (a crash, the out-of-memory killer)
+    fails with an error naming the exit code; the other clips, of its job too, convert as
+    they would without it (the worker is replaced)."""
+    from worker_probe import WorkerEndingClip
+
+    jobs = [clips[0], clips[1], WorkerEndingClip(), clips[2], clips[3], clips[0], clips[1], clips[2]]
+    items = {item.index: item for item in run_batch(retargeter, jobs, workers=2, max_batch=2)}
+    assert "exit code 9" in str(items[2].error), items[2].error
+    assert all(items[i].error is None for i in items if i != 2), [repr(items[i].error) for i in items if i != 2]
+    serial = retargeter.retarget_batch(clips, workers=0, max_batch=2)
+    for index, clip in enumerate([0, 1, None, 2, 3, 0, 1, 2]):
+        if clip is not None:
+            np.testing.assert_array_equal(items[index].result.qpos, serial[clip].qpos)
+
+
 def test_workers_prepare_before_they_finish_while_the_device_needs_clips(retargeter, monkeypatch):
     """Finishing jobs wait in the lead while clips are left to prepare and fewer than
     PREPARED_AHEAD full batches of prepared clips are unsolved: the device is fed first. Each
@@ -565,10 +581,11 @@ def test_the_batch_command_starts_its_fork_server_before_it_imports_jax(tmp_path
     imports what the run needs and starts the workers (workers.HostWorkers, which enter the
     running server again). Run in a fresh interpreter, the server recorded, not started."""
     script = f"""
-import contextlib, sys
+import contextlib, multiprocessing, sys
 from omniretarget_jax import cores
 entered = []
-cores.fork_server = lambda modules=(): entered.append("jax" in sys.modules) or contextlib.nullcontext()
+spawn = multiprocessing.get_context("spawn")
+cores.fork_server = lambda modules=(): entered.append("jax" in sys.modules) or contextlib.nullcontext(spawn)
 from omniretarget_jax.cli import main
 assert "jax" not in sys.modules, "the command line imported JAX"
 code = main(["batch", "--input", {str(tmp_path / "absent")!r}, "--output", {str(tmp_path / "out")!r}, "--workers", "2"])

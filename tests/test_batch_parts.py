@@ -100,9 +100,9 @@ def test_launcher_calls_on_solved_as_each_batch_ends_solved_or_not():
     solved = list(launcher.collect())
     assert [s.error is None for s in solved] == [True, False]
     assert seen == [1, 2] and ended == [2, 1]
-    pool = workers.WorkerPool(1)
-    pool.wake()
-    assert pool.arrived(None) == []  # a wake alone: back at once, with nothing
+    with workers.WorkerPool(1, operator.neg) as pool:
+        pool.wake()
+        assert pool.arrived(None) == []  # a wake alone: back at once, with nothing
 
 
 def test_launcher_reports_other_errors_and_a_single_clip_out_of_memory():
@@ -212,9 +212,9 @@ def test_worker_pool_runs_preparation_and_finishing_jobs(tmp_path):
 
 def started_processes(host: "workers.HostWorkers", count: int) -> int:
     deadline = time.monotonic() + 60
-    while len(host.executor._processes) < count and time.monotonic() < deadline:
+    while len(host.processes) < count and time.monotonic() < deadline:
         time.sleep(0.01)
-    return len(host.executor._processes)
+    return len(host.processes)
 
 
 def test_host_workers_start_before_their_set_up_and_then_take_jobs():
@@ -248,7 +248,11 @@ def test_workers_take_preparation_jobs_before_their_finisher_exists_and_share_th
     with workers.HostWorkers(1, [__name__]) as host:
         host.set_preparer(preparer)
         assert host.preparer is preparer and not host.has_finisher
-        assert host.executor.submit(workers.run_each, workers.prepare_in_worker, [(1, None)]).result(60) == [2]
+        host.submit("first", workers.prepare_in_worker, [(1, None)])
+        arrived = []
+        while not arrived:
+            arrived = host.receive(60)
+        assert arrived == [("first", [2])]
         with workers.WorkerPool(1, None, workers.Finisher(preparer, Record()), started=host) as pool:
             assert host.has_finisher
             pool.submit(finisher_shares_the_preparer, [(0,)], "shared")
@@ -292,12 +296,52 @@ def test_host_workers_closed_without_a_set_up_end():
     assert counts == [2]
 
 
-def test_a_pool_that_cannot_start_fails_its_jobs():
+def exit_at(job: int) -> int:
+    """A preparation that ends its worker process (exit code 3) at job 0."""
+    if job == 0:
+        os._exit(3)
+    return job
+
+
+def outcomes_of(pool: "workers.WorkerPool") -> dict:
+    arrived = {}
+    while pool.pending:
+        arrived.update(pool.arrived(None))
+    return arrived
+
+
+def test_a_worker_that_ends_fails_only_the_call_that_ended_it():
+    """A worker that ends mid-job (a crash, the out-of-memory killer) is replaced and each call
+    of its jobs runs again alone: only the call that ends its worker again fails, with an error
+    naming the exit code; the other clips of its job and the jobs after it come back. After
+    `count` replacements an ended worker is not replaced, and once every worker has ended, jobs
+    fail at once instead of waiting."""
+    with workers.WorkerPool(2, exit_at) as pool:
+        pool.submit(workers.prepare_in_worker, [(1, None), (0, None), (2, None)], "mixed")
+        for job in range(3, 7):
+            pool.submit(workers.prepare_in_worker, [(job, None)], job)
+        arrived = outcomes_of(pool)
+        first, error, last = arrived.pop("mixed")
+        assert (first, last) == (1, 2) and isinstance(error, RuntimeError) and "exit code 3" in str(error), error
+        assert arrived == {job: [job] for job in range(3, 7)}
+        assert len(pool.host.processes) == 2  # both replaced
+        for attempt in range(2):  # no replacement left: the pool shrinks
+            pool.submit(workers.prepare_in_worker, [(0, None)], attempt)
+            pool.submit(workers.prepare_in_worker, [(7, None)], "after")
+            arrived = outcomes_of(pool)
+            assert isinstance(arrived[attempt][0], RuntimeError)
+        assert "all 2 host worker processes have ended" in str(arrived["after"][0])
+
+
+def test_a_job_that_cannot_be_pickled_fails_alone():
     with workers.WorkerPool(1, operator.neg) as pool:
-        pool.pool.shutdown()
-        pool.submit(workers.prepare_in_worker, [(1, None), (2, None)], "job")
-        ((tag, outcomes),) = pool.arrived(None)
-    assert tag == "job" and all(isinstance(o, RuntimeError) for o in outcomes)
+        pool.submit(workers.prepare_in_worker, [(lambda: 1, None)], "unpicklable")
+        pool.submit(workers.prepare_in_worker, [(2, None)], "fine")
+        arrived = {}
+        while pool.pending:
+            arrived.update(pool.arrived(None))
+    assert arrived["fine"] == [-2]
+    assert isinstance(arrived["unpicklable"][0], Exception) and "lambda" in str(arrived["unpicklable"][0])
 
 
 class Gate:

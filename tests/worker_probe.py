@@ -1,6 +1,7 @@
 """A finishing step that also reports which heavy packages its worker process has imported
 (tests/test_workers.py). This module imports none of them: the workers' fork server imports it."""
 
+import os
 import sys
 import time
 
@@ -36,6 +37,14 @@ class Frames:
 
     def __call__(self, index: int, result) -> int:
         return len(result.qpos)
+
+
+class WorkerEndingClip:
+    """A clip whose load ends the process that loads it (exit code 9), as a crash would: load it
+    only in a worker process."""
+
+    def load(self):
+        os._exit(9)
 
 
 class SlowClip:
