@@ -167,10 +167,10 @@ def prepare_in_worker(job, path: str | None = None) -> PreparedClip | ClipOnFile
 
 def finish_in_worker(index: int, rows: "SolvedRows", path: str | None, prepared: PreparedClip | None = None):
     """The worker's Finisher on clip `index`: its solver rows read from its batch's solved file, its
-    PreparedClip from its clip file at path (which is then removed) or as given."""
+    PreparedClip from its clip file at path (which the lead removes once the clip is back, so that
+    a clip whose worker ended meanwhile is finished again) or as given."""
     if path is not None:
         prepared = read_clip(path)
-        os.unlink(path)
     qpos, diagnostics, figures = rows.read()
     return _finisher()(index, qpos, diagnostics, prepared, figures)
 

@@ -247,6 +247,17 @@ def test_a_clip_that_ends_its_worker_fails_alone(retargeter, clips):
             np.testing.assert_array_equal(items[index].result.qpos, serial[clip].qpos)
 
 
+def test_a_clip_whose_finishing_ends_its_worker_fails_alone(retargeter, clips):
+    """The same where the finishing step ends the worker: the clips of its job, finished before
+    it or not, are finished again by the replacement (the lead removes a clip file once the
+    clip's finishing is back)."""
+    from worker_probe import EndingFrames
+
+    items = {item.index: item for item in run_batch(retargeter, clips * 2, workers=2, max_batch=4, finish=EndingFrames(5))}
+    assert "exit code 9" in str(items[5].error), items[5].error
+    assert {i: items[i].finished for i in items if i != 5} == {i: len(clips[i % 4].positions) for i in range(8) if i != 5}
+
+
 def test_workers_prepare_before_they_finish_while_the_device_needs_clips(retargeter, monkeypatch):
     """Finishing jobs wait in the lead while clips are left to prepare and fewer than
     PREPARED_AHEAD full batches of prepared clips are unsolved: the device is fed first. Each

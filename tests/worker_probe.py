@@ -47,6 +47,18 @@ class WorkerEndingClip:
         os._exit(9)
 
 
+class EndingFrames(Frames):
+    """Frames, except that finishing clip `index` ends the worker process (exit code 9)."""
+
+    def __init__(self, index: int):
+        self.index = index
+
+    def __call__(self, index: int, result) -> int:
+        if index == self.index:
+            os._exit(9)
+        return super().__call__(index, result)
+
+
 class SlowClip:
     """A clip (MotionData) whose load takes `seconds` longer: preparation slower than the solve."""
 
