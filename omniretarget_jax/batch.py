@@ -14,8 +14,8 @@ hands solved rows over as (file, row) references. Without workers
 XLA solves the launched batches (it releases the GIL).
 
 A clip file is written by the worker that prepares the clip (in /dev/shm where it has room),
-its problem's rows read by the lead, the clip read by the worker that finishes it, and the file
-removed by the lead once that finishing is back.
+its problem's rows read by the lead, and the clip read and the file removed by the worker
+that finishes it (once it has sent the finishing job's outcomes).
 """
 
 from __future__ import annotations
@@ -629,7 +629,7 @@ def _with_workers(
     per_job = max(1, min(CLIPS_PER_JOB, len(jobs) // depth))
     todo = deque(enumerate(jobs))
     solved_files: dict[int, list] = {}  # solved batch -> [its file, clips not yet finished]
-    batch_of: dict[int, tuple[int, str | None]] = {}  # clip index -> (its solved batch, its clip file)
+    batch_of: dict[int, int] = {}  # clip index -> its solved batch
     preparing = 0  # preparation jobs pending
     unsolved = 0  # clips prepared and not yet solved
     finishing: deque[list] = deque()  # finishing jobs not yet submitted
@@ -650,7 +650,7 @@ def _with_workers(
                 preparing += 1
             while finishing and (not todo or unsolved >= ahead):
                 part = finishing.popleft()
-                pool.submit(finish_in_worker, part, ("finish", tuple(call[0] for call in part)))
+                pool.submit(finish_in_worker, part, ("finish", tuple(call[0] for call in part)), [call[2] for call in part])
 
         def received(index: int, delivered) -> PreparedClip | ClipOnFile:
             """A worker's clip: with a finishing step its ClipOnFile (its problem stacked from
@@ -688,21 +688,16 @@ def _with_workers(
                 solved_files[number] = [path, len(rows)]
                 calls = []
                 for (index, prepared), clip_rows in zip(batch.clips, rows):
+                    batch_of[index] = number
                     on_file = isinstance(prepared, ClipOnFile)
-                    batch_of[index] = (number, prepared.path if on_file else None)
                     calls.append((index, clip_rows, prepared.path if on_file else None, None if on_file else prepared))
                 size = finishing_job_size(len(calls), workers)
                 finishing.extend(calls[start : start + size] for start in range(0, len(calls), size))
             feed()
 
         def finished(index: int) -> None:
-            """Clip `index` is finished: its clip file goes, and its solved batch's file with the
-            batch's last clip."""
-            number, clip_file = batch_of.pop(index)
-            if clip_file is not None:
-                with contextlib.suppress(OSError):
-                    os.unlink(clip_file)
-            entry = solved_files[number]
+            """Clip `index` is finished: its solved batch's file goes with its last clip."""
+            entry = solved_files[batch_of.pop(index)]
             entry[1] -= 1
             if entry[1] == 0:
                 with contextlib.suppress(OSError):

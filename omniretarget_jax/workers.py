@@ -167,8 +167,8 @@ def prepare_in_worker(job, path: str | None = None) -> PreparedClip | ClipOnFile
 
 def finish_in_worker(index: int, rows: "SolvedRows", path: str | None, prepared: PreparedClip | None = None):
     """The worker's Finisher on clip `index`: its solver rows read from its batch's solved file, its
-    PreparedClip from its clip file at path (which the lead removes once the clip is back, so that
-    a clip whose worker ended meanwhile is finished again) or as given."""
+    PreparedClip from its clip file at path (which the worker removes once the job's outcomes
+    are sent: batch submits it as the job's file) or as given."""
     if path is not None:
         prepared = read_clip(path)
     qpos, diagnostics, figures = rows.read()
@@ -215,10 +215,12 @@ READY = "ready"
 
 def host_worker_main(jobs: Connection, results: Connection, set_up_file: str, finisher_file: str) -> None:
     """A host worker process: host_worker_init, READY on `results`, then, in order, for each job
-    (function, calls) from `jobs` its run_each outcomes on `results` (for a job that cannot be
-    unpickled, or whose outcomes cannot be pickled, one exception instead). A thread reads `jobs`
-    as they come, so that the lead's send never waits for a job to end. Once the lead closes
-    `jobs`, the worker ends after the job it runs and drops those queued behind it."""
+    (function, calls, files) from `jobs` its run_each outcomes on `results` (for a job that
+    cannot be unpickled, or whose outcomes cannot be pickled, one exception instead), and then
+    the job's files removed (the clip files it read: a clip whose worker ended before its
+    outcome was sent runs again from its file). A thread reads `jobs` as they come, so that the
+    lead's send never waits for a job to end. Once the lead closes `jobs`, the worker ends after
+    the job it runs and drops those queued behind it."""
     host_worker_init(set_up_file, finisher_file)
     queued: queue.SimpleQueue = queue.SimpleQueue()
     closed = threading.Event()
@@ -237,11 +239,26 @@ def host_worker_main(jobs: Connection, results: Connection, set_up_file: str, fi
     threading.Thread(target=read, name="omniretarget-worker-jobs", daemon=True).start()
     results.send(READY)
     while (job := queued.get()) is not None and not closed.is_set():
-        outcome = job if isinstance(job, Exception) else run_each(*job)
+        function, calls, files = (None, None, ()) if isinstance(job, Exception) else job
+        outcome = job if isinstance(job, Exception) else run_each(function, calls)
         try:
             results.send(outcome)
         except Exception as error:  # noqa: BLE001 - outcomes that cannot be pickled
             results.send(RuntimeError(f"host worker {os.getpid()}: its job's outcomes could not be pickled: {error!r}"))
+        for path in files:
+            with contextlib.suppress(OSError):
+                os.unlink(path)
+
+
+@dataclass(frozen=True)
+class _Job:
+    """A job as the lead holds it: function(*args) for each args of calls; files: those that
+    the worker removes once it has sent the outcomes."""
+
+    tag: object
+    function: object
+    calls: list
+    files: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -254,8 +271,8 @@ class _Call:
 
 class _Worker:
     """One host worker process as the lead holds it: the process (host_worker_main), the lead's
-    ends of its jobs and results pipes, and the jobs sent to it, (tag, function, calls) oldest
-    first (a worker answers its jobs in order)."""
+    ends of its jobs and results pipes, and the jobs sent to it (_Job), oldest first (a worker
+    answers its jobs in order)."""
 
     def __init__(self, context, number: int, set_up_file: str, finisher_file: str):
         jobs_in, self.jobs = context.Pipe(duplex=False)
@@ -329,7 +346,7 @@ class HostWorkers:
         self._context = context
         self._workers = [_Worker(context, i, self._set_up_file, self._finisher_file) for i in range(self.count)]
         self._replacements = self.count  # ended workers that may still be replaced
-        self._queued: deque = deque()  # (tag, function, calls) not yet sent
+        self._queued: deque[_Job] = deque()  # not yet sent
         self._failed: list = []  # (tag, exception) of jobs that could not be sent
         self._calls: dict = {}  # tag -> [outcome per call, calls not yet back] of jobs sent again call by call
         self._closing = False
@@ -393,10 +410,12 @@ class HostWorkers:
             self.set_preparer(preparer)
         self.set_finisher(finisher)
 
-    def submit(self, tag, function, calls: list[tuple]) -> None:
+    def submit(self, tag, function, calls: list[tuple], files: Iterable[str | None] | None = None) -> None:
         """One job, function(*args) for each args of calls in a worker; its outcomes come back
-        from receive() under `tag`."""
-        self._queued.append((tag, function, calls))
+        from receive() under `tag`. files: per call, a file the worker removes once it has sent
+        the job's outcomes (or None)."""
+        files = tuple(files) if files is not None else (None,) * len(calls)
+        self._queued.append(_Job(tag, function, calls, files))
         self._send()
 
     def wake(self) -> None:
@@ -457,7 +476,7 @@ class HostWorkers:
             if isinstance(message, str):
                 worker.ready = True
             else:
-                self._returned(worker.sent.popleft()[0], message, arrived)
+                self._returned(worker.sent.popleft().tag, message, arrived)
 
     def _returned(self, tag, outcome: list | Exception, arrived: list) -> None:
         """A job's outcome: into `arrived`, or, for a call sent again alone (a _Call), into its
@@ -487,19 +506,22 @@ class HostWorkers:
             except Exception as error:  # noqa: BLE001 - outcomes that cannot be unpickled here
                 message = error
             if not isinstance(message, str):
-                self._returned(worker.sent.popleft()[0], message, arrived)
+                self._returned(worker.sent.popleft().tag, message, arrived)
         worker.ended = True
         worker.jobs.close()
         worker.results.close()
         again = list(worker.sent)  # the first was running, those behind it had not started
         worker.sent.clear()
         if again:
-            tag, function, calls = again.pop(0)
-            if len(calls) == 1:
-                self._returned(tag, worker.ended_error(), arrived)
+            job = again.pop(0)
+            if len(job.calls) == 1:
+                self._returned(job.tag, worker.ended_error(), arrived)
             else:
-                self._calls[tag] = [[None] * len(calls), len(calls)]
-                again[:0] = [(_Call(tag, number), function, [call]) for number, call in enumerate(calls)]
+                self._calls[job.tag] = [[None] * len(job.calls), len(job.calls)]
+                again[:0] = [
+                    _Job(_Call(job.tag, number), job.function, [call], (file,))
+                    for number, (call, file) in enumerate(zip(job.calls, job.files))
+                ]
         self._queued.extendleft(reversed(again))
         if self._replacements > 0 and not self._closing:
             self._replacements -= 1
@@ -520,22 +542,22 @@ class HostWorkers:
             if not free:
                 if all(worker.ended for worker in self._workers):
                     error = RuntimeError(f"all {self.count} host worker processes have ended")
-                    for tag, _, _ in self._queued:
-                        self._returned(tag, error, self._failed)
+                    for job in self._queued:
+                        self._returned(job.tag, error, self._failed)
                     self._queued.clear()
                 return
             worker = min(free, key=lambda w: len(w.sent))
-            tag, function, calls = self._queued.popleft()
+            job = self._queued.popleft()
             try:
-                worker.jobs.send((function, calls))
+                worker.jobs.send((job.function, job.calls, tuple(filter(None, job.files))))
             except OSError:  # the worker has ended: the job goes to another
-                self._queued.appendleft((tag, function, calls))
+                self._queued.appendleft(job)
                 self._end(worker, self._failed)
                 continue
             except Exception as error:  # noqa: BLE001 - a job that cannot be pickled fails alone
-                self._returned(tag, error, self._failed)
+                self._returned(job.tag, error, self._failed)
                 continue
-            worker.sent.append((tag, function, calls))
+            worker.sent.append(job)
 
     def _close(self) -> None:
         """Let the workers end (an empty set-up for those still waiting for one; their jobs
@@ -687,11 +709,12 @@ class WorkerPool:
     def __exit__(self, *exc) -> None:
         self._context.__exit__(*exc)
 
-    def submit(self, function, calls: list[tuple], tag) -> None:
+    def submit(self, function, calls: list[tuple], tag, files: Iterable[str | None] | None = None) -> None:
         """One job: function(*args) for each args of calls, in a worker; tag names it (unique
-        among the pending jobs)."""
+        among the pending jobs); files: per call, a file removed once the job is done
+        (HostWorkers.submit)."""
         self.pending[tag] = len(calls)
-        self.host.submit(tag, function, calls)
+        self.host.submit(tag, function, calls, files)
 
     def wake(self) -> None:
         """End a wait in arrived() (from any thread): it returns what arrived, maybe nothing."""

@@ -249,8 +249,8 @@ def test_a_clip_that_ends_its_worker_fails_alone(retargeter, clips):
 
 def test_a_clip_whose_finishing_ends_its_worker_fails_alone(retargeter, clips):
     """The same where the finishing step ends the worker: the clips of its job, finished before
-    it or not, are finished again by the replacement (the lead removes a clip file once the
-    clip's finishing is back)."""
+    it or not, are finished again by the replacement (a worker removes a job's clip files once
+    it has sent the job's outcomes)."""
     from worker_probe import EndingFrames
 
     items = {item.index: item for item in run_batch(retargeter, clips * 2, workers=2, max_batch=4, finish=EndingFrames(5))}
@@ -275,13 +275,13 @@ def test_workers_prepare_before_they_finish_while_the_device_needs_clips(retarge
     finishing, preparation_jobs = [], []
     submit, arrived, collect = engine.WorkerPool.submit, engine.WorkerPool.arrived, engine.Launcher.collect
 
-    def counted_submit(self, function, calls, tag):
+    def counted_submit(self, function, calls, tag, files=None):
         if tag[0] == "prepare":
             counts["sent"] += len(calls)
             preparation_jobs.append(len(calls))
         else:
             finishing.append((len(jobs) - counts["sent"], counts["prepared"] - counts["solved"]))
-        return submit(self, function, calls, tag)
+        return submit(self, function, calls, tag, files)
 
     def counted_arrived(self, timeout):
         came = arrived(self, timeout)

@@ -333,6 +333,21 @@ def test_a_worker_that_ends_fails_only_the_call_that_ended_it():
         assert "all 2 host worker processes have ended" in str(arrived["after"][0])
 
 
+def test_a_jobs_files_are_removed_once_its_outcomes_are_sent(tmp_path):
+    """The files submitted with a job (a finishing job's clip files) outlive the job's calls:
+    its worker removes them after sending the outcomes."""
+    kept, removed = tmp_path / "kept", tmp_path / "removed"
+    for path in (kept, removed):
+        path.write_bytes(b"clip")
+    with workers.WorkerPool(1, operator.neg) as pool:
+        pool.submit(workers.run_each, [(os.path.exists, [(str(removed),)])], "job", [str(removed)])
+        ((tag, outcomes),) = pool.arrived(None)
+        deadline = time.monotonic() + 30
+        while removed.exists() and time.monotonic() < deadline:
+            time.sleep(0.01)
+    assert outcomes == [[True]] and kept.exists() and not removed.exists()
+
+
 def test_a_job_that_cannot_be_pickled_fails_alone():
     with workers.WorkerPool(1, operator.neg) as pool:
         pool.submit(workers.prepare_in_worker, [(lambda: 1, None)], "unpicklable")
