@@ -239,8 +239,11 @@ def host_worker_main(jobs: Connection, results: Connection, set_up_file: str, fi
     threading.Thread(target=read, name="omniretarget-worker-jobs", daemon=True).start()
     results.send(READY)
     while (job := queued.get()) is not None and not closed.is_set():
-        function, calls, files = (None, None, ()) if isinstance(job, Exception) else job
-        outcome = job if isinstance(job, Exception) else run_each(function, calls)
+        if isinstance(job, Exception):
+            outcome, files = job, ()
+        else:
+            function, calls, files = job
+            outcome = run_each(function, calls)
         try:
             results.send(outcome)
         except Exception as error:  # noqa: BLE001 - outcomes that cannot be pickled
@@ -305,6 +308,8 @@ class _Worker:
         self.process.join(1)
         code = self.process.exitcode
         how = f"exit code {code}" if code is None or code >= 0 else f"killed by {signal.Signals(-code).name}"
+        if code == -signal.SIGKILL:
+            how += ", most often the out-of-memory killer"
         return RuntimeError(f"host worker process {self.process.name} (pid {self.process.pid}) ended ({how}) while it ran this job")
 
 

@@ -3,6 +3,7 @@
 import operator
 import os
 import pickle
+import signal
 import time
 from dataclasses import dataclass
 
@@ -297,9 +298,12 @@ def test_host_workers_closed_without_a_set_up_end():
 
 
 def exit_at(job: int) -> int:
-    """A preparation that ends its worker process (exit code 3) at job 0."""
+    """A preparation that ends its worker process at job 0 (exit code 3) and kills it at job -1
+    (SIGKILL, as the out-of-memory killer does)."""
     if job == 0:
         os._exit(3)
+    if job == -1:
+        os.kill(os.getpid(), signal.SIGKILL)
     return job
 
 
@@ -346,6 +350,13 @@ def test_a_jobs_files_are_removed_once_its_outcomes_are_sent(tmp_path):
         while removed.exists() and time.monotonic() < deadline:
             time.sleep(0.01)
     assert outcomes == [[True]] and kept.exists() and not removed.exists()
+
+
+def test_a_killed_worker_is_named_with_its_signal():
+    with workers.WorkerPool(1, exit_at) as pool:
+        pool.submit(workers.prepare_in_worker, [(-1, None)], "killed")
+        ((tag, (error,)),) = pool.arrived(None)
+    assert "killed by SIGKILL, most often the out-of-memory killer" in str(error), error
 
 
 def test_a_job_that_cannot_be_pickled_fails_alone():
