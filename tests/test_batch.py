@@ -216,30 +216,22 @@ def test_bad_clip_is_reported_and_the_rest_converted(retargeter, clips):
     assert items[0].result is not None and items[2].result is not None
 
 
-def test_worker_jobs_of_several_clips_report_a_bad_clip_alone(retargeter, clips):
+@pytest.mark.parametrize("bad", ["non-finite", "exit code 9"])
+def test_worker_jobs_of_several_clips_report_a_bad_clip_alone(retargeter, clips, bad):
     """Eight clips on two workers go in jobs of two (batch.CLIPS_PER_JOB at most); the bad
-    clip's job still delivers its other clip."""
-    bad = clips[0].positions.copy()
-    bad[3, 2] = np.nan
-    jobs = [clips[0], clips[1], bad, clips[2], clips[3], clips[0], clips[1], clips[2]]
-    items = {item.index: item for item in run_batch(retargeter, jobs, workers=2, max_batch=2)}
-    assert "non-finite" in str(items[2].error)
-    assert all(items[i].error is None for i in items if i != 2), [repr(items[i].error) for i in items if i != 2]
-    serial = retargeter.retarget_batch(clips, workers=0, max_batch=2)
-    for index, clip in enumerate([0, 1, None, 2, 3, 0, 1, 2]):
-        if clip is not None:
-            np.testing.assert_array_equal(items[index].result.qpos, serial[clip].qpos)
-
-
-def test_a_clip_that_ends_its_worker_fails_alone(retargeter, clips):
-    """A clip whose preparation ends its worker process (a crash, the out-of-memory killer)
-    fails with an error naming the exit code; the other clips, of its job too, convert as
-    they would without it (the worker is replaced)."""
+    clip fails alone, with its error, and the others, of its job too, equal the serial solve:
+    a clip with a NaN, or one whose preparation ends its worker process (a crash, the
+    out-of-memory killer: the worker is replaced and the job's other clip runs again)."""
     from worker_probe import WorkerEndingClip
 
-    jobs = [clips[0], clips[1], WorkerEndingClip(), clips[2], clips[3], clips[0], clips[1], clips[2]]
+    if bad == "non-finite":
+        bad_clip = clips[0].positions.copy()
+        bad_clip[3, 2] = np.nan
+    else:
+        bad_clip = WorkerEndingClip()
+    jobs = [clips[0], clips[1], bad_clip, clips[2], clips[3], clips[0], clips[1], clips[2]]
     items = {item.index: item for item in run_batch(retargeter, jobs, workers=2, max_batch=2)}
-    assert "exit code 9" in str(items[2].error), items[2].error
+    assert bad in str(items[2].error), items[2].error
     assert all(items[i].error is None for i in items if i != 2), [repr(items[i].error) for i in items if i != 2]
     serial = retargeter.retarget_batch(clips, workers=0, max_batch=2)
     for index, clip in enumerate([0, 1, None, 2, 3, 0, 1, 2]):
