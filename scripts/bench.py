@@ -1041,16 +1041,25 @@ def python_threads_cpu_s(run, by_thread: dict | None = None) -> tuple[float, flo
     """(CPU seconds of this process's Python threads, CPU seconds of the whole process) while
     run() runs: the main thread and every threading.Thread (executor and pool threads
     included), sampled every 20 ms from /proc (schedstat's nanoseconds where the kernel has it,
-    else stat's 10-ms ticks; a thread that ends loses at most its last 20 ms);
-    the whole process adds XLA's own threads (on the CPU backend: the solve). by_thread, if
-    given, receives the Python threads' CPU seconds by name (numbers dropped: "Thread-6
-    (_program)" counts as "Thread- (_program)")."""
+    else stat's 10-ms ticks), and a thread started meanwhile also as it ends (its
+    time.thread_time() at the end of Thread.run, so that a thread that ends loses none of its
+    last 20 ms); the whole process adds XLA's own threads (on the CPU backend: the solve).
+    by_thread, if given, receives the Python threads' CPU seconds by name (numbers dropped:
+    "Thread-6 (_program)" counts as "Thread- (_program)")."""
     import threading
 
     ticks = os.sysconf("SC_CLK_TCK")
     seen: dict[int, float] = {}
     names: dict[int, str] = {}
     stop = threading.Event()
+    thread_run = threading.Thread.run
+
+    def run_to_its_end(thread) -> None:
+        try:
+            thread_run(thread)
+        finally:
+            seen[thread.native_id] = max(seen.get(thread.native_id, 0.0), time.thread_time())
+            names[thread.native_id] = re.sub(r"\d+", "", thread.name)
 
     def sample() -> None:
         for thread in threading.enumerate():
@@ -1072,9 +1081,11 @@ def python_threads_cpu_s(run, by_thread: dict | None = None) -> tuple[float, flo
     start = dict(seen)
     started = time.process_time()
     sampler.start()
+    threading.Thread.run = run_to_its_end
     try:
         run()
     finally:
+        threading.Thread.run = thread_run
         sample()
         stop.set()
         sampler.join()

@@ -50,3 +50,29 @@ def test_the_lead_cpu_per_clip_leaves_the_programs_build_threads_out():
     once = {"MainThread": 0.25, f"{PROGRAM_THREAD}-solve": 0.27, "omniretarget-launch_": 0.02}
     more = {"MainThread": 0.31, f"{PROGRAM_THREAD}-solve": 0.19, "omniretarget-launch_": 0.02, "omniretarget-stack_": 0.02}
     assert abs(bench.lead_cpu_per_clip(once, more, 192) - 0.08 / 192) < 1e-12
+
+
+def test_a_thread_that_ends_during_the_run_counts_to_its_end(monkeypatch):
+    """The lead's threads' CPU: a thread that starts and ends during the run counts in full,
+    its CPU read as it ends, whatever the 20-ms samples saw of it (here none: /proc unread)."""
+    import threading
+    import time
+
+    def unread(tid, ticks):
+        raise OSError("not sampled")
+
+    def burn() -> None:
+        started = time.thread_time()
+        while time.thread_time() - started < 0.05:
+            pass
+
+    def run() -> None:
+        thread = threading.Thread(target=burn, name="burner")
+        thread.start()
+        thread.join()
+
+    monkeypatch.setattr(bench, "thread_cpu_s", unread)
+    by_thread = {}
+    python, _ = bench.python_threads_cpu_s(run, by_thread)
+    assert by_thread["burner"] >= 0.05 and python >= 0.05, by_thread
+    assert threading.Thread.run.__name__ == "run"  # put back
