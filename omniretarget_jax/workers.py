@@ -572,13 +572,13 @@ class HostWorkers:
         self._starting.join()
         if not self.is_set_up:  # the workers wait for a set-up: an empty one lets them end
             self.set_preparer(None)
-        live = [worker for worker in self._workers if not worker.ended]
-        for worker in live:
+        for worker in self._workers:
             worker.jobs.close()
-            if not worker.started:
+            if not worker.started:  # never started, or its start failed
                 worker.close_child_ends()
-        reading = {worker.results: worker for worker in live if worker.started}
-        running = {worker.process.sentinel: worker for worker in live if worker.started}
+        live = [worker for worker in self._workers if worker.started and not worker.ended]
+        reading = {worker.results: worker for worker in live}
+        running = {worker.process.sentinel: worker for worker in live}
         while running:
             for item in wait([*reading, *running]):
                 if item in running:
@@ -591,7 +591,7 @@ class HostWorkers:
                     reading.pop(item)
                 except Exception:  # noqa: BLE001 - an outcome nobody waits for
                     pass
-        for worker in live:
+        for worker in self._workers:
             worker.results.close()
         self._woken.close()
         self._waker.close()

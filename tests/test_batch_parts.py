@@ -352,6 +352,23 @@ def test_a_jobs_files_are_removed_once_its_outcomes_are_sent(tmp_path):
     assert outcomes == [[True]] and kept.exists() and not removed.exists()
 
 
+def test_a_worker_that_cannot_start_leaves_its_jobs_to_the_others(monkeypatch):
+    start = workers._Worker.start
+
+    def first_fails(self) -> None:
+        if self.process.name.endswith("-0"):
+            raise OSError("no process")
+        start(self)
+
+    monkeypatch.setattr(workers._Worker, "start", first_fails)
+    with workers.WorkerPool(2, operator.neg) as pool:
+        for job in range(4):
+            pool.submit(workers.prepare_in_worker, [(job, None)], job)
+        arrived = outcomes_of(pool)
+        assert len(pool.host.processes) == 1
+    assert arrived == {job: [-job] for job in range(4)}
+
+
 def test_a_killed_worker_is_named_with_its_signal():
     with workers.WorkerPool(1, exit_at) as pool:
         pool.submit(workers.prepare_in_worker, [(-1, None)], "killed")
