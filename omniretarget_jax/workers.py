@@ -108,10 +108,11 @@ def _finisher() -> Finisher:
 # about 1.5k clips of 0.5 MB (300 frames of G1) there. Else they go to the temporary folder.
 CLIP_FILE_ROOM = 2 << 30
 # Clips per worker job (preparations and finishing steps): every job costs the lead a round trip
-# (the job pickled down a pipe, a wait, the outcomes unpickled). Preparation jobs of CLIPS_PER_JOB while the first batches
-# fill and near the end, so that no worker holds many clips that the device or the run waits
-# for, up to MAX_CLIPS_PER_JOB between (batch.job_size); a solved batch's finishing jobs in
-# whole rounds over the workers, of at most MAX_CLIPS_PER_JOB (batch.finishing_job_size).
+# (the job pickled down a pipe, a wait, the outcomes unpickled). Preparation jobs of
+# CLIPS_PER_JOB while the first batches fill and near the end, so that no worker holds many clips
+# that the device or the run waits for, up to MAX_CLIPS_PER_JOB between (batch.job_size); a
+# solved batch's finishing jobs in whole rounds over the workers, of at most MAX_CLIPS_PER_JOB
+# (batch.finishing_job_size).
 CLIPS_PER_JOB = 8
 MAX_CLIPS_PER_JOB = 32
 
@@ -468,14 +469,21 @@ class HostWorkers:
         return arrived
 
     def _read(self, worker: _Worker, arrived: list) -> None:
+        """The messages waiting on the worker's results pipe (_drain); at the pipe's end (the
+        worker has ended), _end."""
+        if self._drain(worker, arrived):
+            self._end(worker, arrived)
+
+    def _drain(self, worker: _Worker, arrived: list) -> bool:
         """Every message waiting on the worker's results pipe: READY, or its oldest job's
-        outcome; at the pipe's end (the worker has ended), _end."""
-        while not worker.ended and worker.results.poll():
+        outcome (_returned into `arrived`). Whether the pipe has reached its end."""
+        while True:
             try:
+                if not worker.results.poll():
+                    return False
                 message = worker.results.recv()
             except (EOFError, OSError):
-                self._end(worker, arrived)
-                return
+                return True
             except Exception as error:  # noqa: BLE001 - outcomes that cannot be unpickled here
                 message = error
             if isinstance(message, str):
@@ -501,17 +509,7 @@ class HostWorkers:
         behind it as they were."""
         if worker.ended:
             return
-        while True:  # what it sent before it ended
-            try:
-                if not worker.results.poll():
-                    break
-                message = worker.results.recv()
-            except (EOFError, OSError):
-                break
-            except Exception as error:  # noqa: BLE001 - outcomes that cannot be unpickled here
-                message = error
-            if not isinstance(message, str):
-                self._returned(worker.sent.popleft().tag, message, arrived)
+        self._drain(worker, arrived)  # what it sent before it ended
         worker.ended = True
         worker.jobs.close()
         worker.results.close()
@@ -583,14 +581,8 @@ class HostWorkers:
             for item in wait([*reading, *running]):
                 if item in running:
                     running.pop(item).process.join()
-                    continue
-                try:
-                    while item.poll():
-                        item.recv()
-                except (EOFError, OSError):
+                elif self._drain(reading[item], []):  # outcomes nobody waits for
                     reading.pop(item)
-                except Exception:  # noqa: BLE001 - an outcome nobody waits for
-                    pass
         for worker in self._workers:
             worker.results.close()
         self._woken.close()

@@ -196,15 +196,21 @@ def test_finisher_sets_the_step_up_once_with_the_robot_and_finishes():
     assert pickle.loads(pickle.dumps(finisher))._ready is False  # set up again in each worker
 
 
+def outcomes_of(pool: "workers.WorkerPool") -> dict:
+    """{tag: outcome per call} of every job pending in the pool, waiting for them all."""
+    arrived = {}
+    while pool.pending:
+        arrived.update(pool.arrived(None))
+    return arrived
+
+
 def test_worker_pool_runs_preparation_and_finishing_jobs(tmp_path):
     qpos = np.full((2, 3, 1), 8.0, np.float32)
     _, rows = workers.write_solved(str(tmp_path / "solved"), engine.Solved([(0, clip(3)), (1, clip(2))], qpos, {}))
     with workers.WorkerPool(2, operator.neg, workers.Finisher(Halve(), Record()), [__name__]) as pool:
         pool.submit(workers.prepare_in_worker, [(5, None), ("x", None)], ("prepare", (0, 1)))
         pool.submit(workers.finish_in_worker, [(0, rows[0], None, "clip"), (1, rows[1], None, "clip")], ("finish", (0, 1)))
-        arrived = {}
-        while pool.pending:
-            arrived.update(pool.arrived(None))
+        arrived = outcomes_of(pool)
     assert arrived[("finish", (0, 1))] == [(0, 12.0), (1, 8.0)]
     prepared = arrived[("prepare", (0, 1))]
     assert prepared[0] == -5 and isinstance(prepared[1], TypeError)
@@ -307,13 +313,6 @@ def exit_at(job: int) -> int:
     return job
 
 
-def outcomes_of(pool: "workers.WorkerPool") -> dict:
-    arrived = {}
-    while pool.pending:
-        arrived.update(pool.arrived(None))
-    return arrived
-
-
 def test_a_worker_that_ends_fails_only_the_call_that_ended_it():
     """A worker that ends mid-job (a crash, the out-of-memory killer) is replaced and each call
     of its jobs runs again alone: only the call that ends its worker again fails, with an error
@@ -380,9 +379,7 @@ def test_a_job_that_cannot_be_pickled_fails_alone():
     with workers.WorkerPool(1, operator.neg) as pool:
         pool.submit(workers.prepare_in_worker, [(lambda: 1, None)], "unpicklable")
         pool.submit(workers.prepare_in_worker, [(2, None)], "fine")
-        arrived = {}
-        while pool.pending:
-            arrived.update(pool.arrived(None))
+        arrived = outcomes_of(pool)
     assert arrived["fine"] == [-2]
     assert isinstance(arrived["unpicklable"][0], Exception) and "lambda" in str(arrived["unpicklable"][0])
 
@@ -419,9 +416,7 @@ def test_starting_workers_does_not_wait_for_them_to_load_their_set_up(tmp_path):
             pool.submit(workers.prepare_in_worker, [(job, None)], job)
         submitted = time.monotonic() - started
         gate.touch()
-        arrived = {}
-        while pool.pending:
-            arrived.update(pool.arrived(None))
+        arrived = outcomes_of(pool)
     assert submitted < 5, f"the lead waited {submitted:.1f} s for its workers to load their set-up"
     assert arrived == {0: [0], 1: [2]}
 
